@@ -1,0 +1,127 @@
+"""Distributed consensus on path parameters and the virtual leader (spec §3, paper Eqs. 16-19, 79).
+
+Each follower i integrates its own path parameter theta_i with the variable-structure law of Eq. 16,
+smoothed by the spec's boundary layer (§3.4)::
+
+    xi_i       = sum_j a_ij (theta_i - theta_j) + a_i0 (theta_i - theta_0)
+    theta_i'   = -gamma xi_i - beta_c tanh(xi_i / eps)
+    theta_i''  = -(gamma + beta_c / eps sech^2(xi_i / eps)) xi_i'
+
+Followers never see each other's true theta_j: they use the last acoustic message from j, extrapolated at
+the rate it carried, theta_hat_j(t) = theta_j(t_s) + theta_dot_j(t_s) (t - t_s). Over one control step the
+neighbour sum is therefore linear in time, and so is the leader term when theta_0 is interpolated along
+its chord; the per-vehicle ODE becomes ``theta_i' = F(deg_i theta_i - (P_i + Q_i tau))``. With perfect
+communication (a message from everyone every step, no delay) this is the spec's coupled law up to the
+O(dt^2) extrapolation error, and it is exact on the spec's steady solution (all rates equal).
+
+The law is stiff: its Jacobian is at most (gamma + beta_c/eps) deg_i. :func:`consensus_substeps`
+chooses RK4 sub-steps so that (gamma + beta_c/eps) deg_max h stays inside RK4's stability interval (2.785)
+with margin (spec §3.4 quotes the same bound).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .paths import Path, leader_rate
+
+__all__ = [
+    "RK4_STABILITY_LIMIT",
+    "consensus_accel",
+    "consensus_rate",
+    "consensus_substeps",
+    "integrate_consensus",
+    "integrate_leader",
+    "leader_speed_rate",
+    "steady_lag",
+]
+
+RK4_STABILITY_LIMIT = 2.785  # |lambda h| on the negative real axis
+_STABILITY_MARGIN = 0.9
+
+
+def consensus_rate(xi: np.ndarray, gamma: float, beta_c: float, eps: float) -> np.ndarray:
+    """theta_dot = -gamma xi - beta_c tanh(xi / eps) (Eq. 16 with the boundary layer, spec §3.4)."""
+    return -gamma * xi - beta_c * np.tanh(xi * (1.0 / eps))
+
+
+def consensus_accel(xi: np.ndarray, xi_dot: np.ndarray, gamma: float, beta_c: float, eps: float) -> np.ndarray:
+    """theta_ddot = -(gamma + beta_c g'(xi)) xi_dot with g = tanh(./eps) (spec §3.3)."""
+    sech2 = 1.0 - np.tanh(xi * (1.0 / eps)) ** 2
+    return -(gamma + (beta_c / eps) * sech2) * xi_dot
+
+
+def consensus_substeps(max_degree: int, dt: float, gamma: float, beta_c: float, eps: float) -> int:
+    """Number of RK4 sub-steps per control step that keeps the consensus integrator stable."""
+    stiffness = (gamma + beta_c / eps) * max(max_degree, 1)
+    return max(1, math.ceil(stiffness * dt / (_STABILITY_MARGIN * RK4_STABILITY_LIMIT)))
+
+
+def integrate_consensus(
+    theta: np.ndarray,
+    deg: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    dt: float,
+    n_sub: int,
+    gamma: float,
+    beta_c: float,
+    eps: float,
+) -> np.ndarray:
+    """RK4 over one control step of theta_i' = F(deg_i theta_i - (p_i + q_i tau)), tau in [0, dt].
+
+    All arrays are ``(B, N)``: ``deg`` = sum_j a_ij + a_i0, ``p`` = the neighbour-and-leader sum at the
+    step start, ``q`` its rate. Returns theta at the end of the step.
+    """
+    h = dt / n_sub
+    th = theta
+    inv_eps = 1.0 / eps
+
+    def rate(th_: np.ndarray, tau: float) -> np.ndarray:
+        xi = deg * th_ - (p + q * tau)
+        return -gamma * xi - beta_c * np.tanh(xi * inv_eps)
+
+    for k in range(n_sub):
+        t0 = k * h
+        k1 = rate(th, t0)
+        k2 = rate(th + (0.5 * h) * k1, t0 + 0.5 * h)
+        k3 = rate(th + (0.5 * h) * k2, t0 + 0.5 * h)
+        k4 = rate(th + h * k3, t0 + h)
+        th = th + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return th
+
+
+def leader_speed_rate(path: Path, theta0: np.ndarray, speed: float) -> np.ndarray:
+    """theta_0' = U_0 / |p'(theta_0)| (Eq. 79 with the spec's U_0, §3.1)."""
+    return leader_rate(path, theta0, speed)[0]
+
+
+def integrate_leader(path: Path, theta0: np.ndarray, speed: float, dt: float) -> np.ndarray:
+    """RK4 step of the virtual leader's path parameter (Eq. 79); the leader moves at exactly U_0 m/s."""
+    k1 = leader_speed_rate(path, theta0, speed)
+    k2 = leader_speed_rate(path, theta0 + 0.5 * dt * k1, speed)
+    k3 = leader_speed_rate(path, theta0 + 0.5 * dt * k2, speed)
+    k4 = leader_speed_rate(path, theta0 + dt * k3, speed)
+    return theta0 + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+
+
+def steady_lag(rate: np.ndarray | float, gamma: float, beta_c: float, eps: float) -> np.ndarray:
+    """xi* solving gamma xi + beta_c tanh(xi/eps) = rate (Newton; the left side is strictly increasing).
+
+    In steady state every theta moves at the leader's rate, so -gamma xi_i - beta_c tanh(xi_i/eps) =
+    rate gives xi_i = -xi*, and the followers trail the leader by xi* (L + A_0)^-1 1
+    (spec §3.4: xi* = 0.2655 on the circle at U_0 = 1).
+    """
+    target = np.asarray(rate, dtype=float)
+    xi = target / (gamma + beta_c / eps)
+    for _ in range(60):
+        t = np.tanh(xi / eps)
+        f = gamma * xi + beta_c * t - target
+        fp = gamma + (beta_c / eps) * (1.0 - t * t)
+        step = f / fp
+        xi = xi - step
+        if np.all(np.abs(step) < 1e-15 * (1.0 + np.abs(xi))):
+            break
+    return xi
