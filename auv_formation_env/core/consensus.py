@@ -7,16 +7,28 @@ smoothed by the spec's boundary layer (§3.4)::
     theta_i'   = -gamma xi_i - beta_c tanh(xi_i / eps)
     theta_i''  = -(gamma + beta_c / eps sech^2(xi_i / eps)) xi_i'
 
-Followers never see each other's true theta_j: they use the last acoustic message from j, extrapolated at
-the rate it carried, theta_hat_j(t) = theta_j(t_s) + theta_dot_j(t_s) (t - t_s). Over one control step the
-neighbour sum is therefore linear in time, and so is the leader term when theta_0 is interpolated along
-its chord; the per-vehicle ODE becomes ``theta_i' = F(deg_i theta_i - (P_i + Q_i tau))``. With perfect
-communication (a message from everyone every step, no delay) this is the spec's coupled law up to the
-O(dt^2) extrapolation error, and it is exact on the spec's steady solution (all rates equal).
+Followers never see each other's true theta_j: they use the last acoustic message from j, advanced at the
+nominal path rate, theta_hat_j(t) = theta_j(t_s) + U_0/|p'(theta_j(t_s))| (t - t_s), which any vehicle can
+compute onboard (the path and U_0 are known to all). Over one control step the neighbour sum is therefore
+linear in time, and so is the leader term when theta_0 is interpolated along its chord; the per-vehicle ODE
+becomes ``theta_i' = F(deg_i theta_i - (P_i + Q_i tau))``. With perfect communication (a message from
+everyone every step, no delay) this is the spec's coupled law up to an O(dt) hold error of the neighbours'
+deviation from the nominal rate, and it is exact on the spec's steady solution on the circle (all rates
+equal to the leader's). Extrapolating with the sender's own consensus rate instead was tried and
+rejected: the rate carries the law's fast mode (time constant 1/(4 deg) s) and feeding it across vehicles
+diverged at dt = 0.5 s.
 
-The law is stiff: its Jacobian is at most (gamma + beta_c/eps) deg_i. :func:`consensus_substeps`
-chooses RK4 sub-steps so that (gamma + beta_c/eps) deg_max h stays inside RK4's stability interval (2.785)
-with margin (spec §3.4 quotes the same bound).
+The law is stiff: its Jacobian is as large as -(gamma + beta_c/eps) deg_i, i.e. -4 N for the paper's
+gains and a complete graph, so explicit RK4 needs (gamma + beta_c/eps) deg_max h < 2.785 (spec §3.4).
+Two integrators are offered:
+
+* ``"exponential"`` (default): exponential Rosenbrock-Euler (Hochbruck & Ostermann 2010), one
+  evaluation per control step, second order, unconditionally stable for this scalar-per-vehicle law
+  and exact on the steady solution (all rates equal), whatever dt and N;
+* ``"rk4"``: the spec's RK4, with :func:`consensus_substeps` sub-steps that keep
+  (gamma + beta_c/eps) deg_max h inside RK4's stability interval with margin.
+
+They agree to O(h^2) (tested); the default is ~10x cheaper at N = 3, dt = 0.5 s.
 """
 
 from __future__ import annotations
@@ -25,14 +37,18 @@ import math
 
 import numpy as np
 
-from .paths import Path, leader_rate
+from .paths import Circle, Path, StraightLine, leader_rate
+
+CONSTANT_SPEED_PATHS = (Circle, StraightLine)
 
 __all__ = [
+    "CONSTANT_SPEED_PATHS",
     "RK4_STABILITY_LIMIT",
     "consensus_accel",
     "consensus_rate",
     "consensus_substeps",
     "integrate_consensus",
+    "integrate_consensus_exponential",
     "integrate_leader",
     "leader_speed_rate",
     "steady_lag",
@@ -93,13 +109,47 @@ def integrate_consensus(
     return th
 
 
+def integrate_consensus_exponential(
+    theta: np.ndarray,
+    deg: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    dt: float,
+    gamma: float,
+    beta_c: float,
+    eps: float,
+) -> np.ndarray:
+    """Exponential Rosenbrock-Euler step of theta_i' = F = -g(xi), xi = deg theta - (p + q tau).
+
+    theta_1 = theta_0 + h phi_1(hJ) F_0 + h^2 phi_2(hJ) dF/dtau, with J = dF/dtheta = -deg g'(xi_0) <= 0
+    and dF/dtau = g'(xi_0) q; phi_1(z) = (e^z - 1)/z, phi_2(z) = (e^z - 1 - z)/z^2 (series near 0).
+    Shapes and meaning as in :func:`integrate_consensus`.
+    """
+    t = np.tanh((deg * theta - p) * (1.0 / eps))
+    xi = deg * theta - p
+    g = gamma * xi + beta_c * t
+    gp = gamma + (beta_c / eps) * (1.0 - t * t)
+    z = -dt * deg * gp
+    small = np.abs(z) < 1e-4
+    zs = np.where(small, 1.0, z)
+    em1 = np.expm1(zs)
+    phi1 = np.where(small, 1.0 + z * (0.5 + z / 6.0), em1 / zs)
+    phi2 = np.where(small, 0.5 + z * (1.0 / 6.0 + z / 24.0), (em1 - zs) / (zs * zs))
+    return theta + dt * (phi1 * -g) + (dt * dt) * (phi2 * (gp * q))
+
+
 def leader_speed_rate(path: Path, theta0: np.ndarray, speed: float) -> np.ndarray:
     """theta_0' = U_0 / |p'(theta_0)| (Eq. 79 with the spec's U_0, §3.1)."""
     return leader_rate(path, theta0, speed)[0]
 
 
 def integrate_leader(path: Path, theta0: np.ndarray, speed: float, dt: float) -> np.ndarray:
-    """RK4 step of the virtual leader's path parameter (Eq. 79); the leader moves at exactly U_0 m/s."""
+    """RK4 step of the virtual leader's path parameter (Eq. 79); the leader moves at exactly U_0 m/s.
+
+    On paths with a constant |p'| (circle, straight line) theta_0' is constant and the step is exact.
+    """
+    if isinstance(path, CONSTANT_SPEED_PATHS):
+        return theta0 + dt * leader_speed_rate(path, theta0, speed)
     k1 = leader_speed_rate(path, theta0, speed)
     k2 = leader_speed_rate(path, theta0 + 0.5 * dt * k1, speed)
     k3 = leader_speed_rate(path, theta0 + 0.5 * dt * k2, speed)

@@ -40,11 +40,6 @@ def observation_dim(n_neighbors: int) -> int:
     return OWN_DIM + PER_NEIGHBOR * n_neighbors
 
 
-def _to_body(c: np.ndarray, s: np.ndarray, vx: np.ndarray, vy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Earth-frame (vx, vy) -> body frame with R(psi)^T."""
-    return c * vx + s * vy, c * vy - s * vx
-
-
 def build_observation(
     x: np.ndarray,
     eta_d: np.ndarray,
@@ -62,36 +57,44 @@ def build_observation(
     """Observation (B, N, observation_dim(K)) float32.
 
     ``x`` (6, B, N) fleet state; ``eta_d*`` (B, N, 3); ``prev_action`` (B, N, 3); ``table`` the channel's
-    last-received messages (F, B, N, N); ``valid`` and ``age`` (B, N, N).
+    last-received messages (F, B, N, N); ``valid`` and ``age`` (B, N, N). Features are written
+    component-first into contiguous (B, N) rows and transposed once at the end.
     """
     b, n = xi.shape
-    obs = np.empty((b, n, observation_dim(n_neighbors)))
+    feat = np.empty((observation_dim(n_neighbors), b, n))
     c = np.cos(x[2])
     s = np.sin(x[2])
-    ex, ey = _to_body(c, s, x[0] - eta_d[..., 0], x[1] - eta_d[..., 1])
-    obs[..., 0] = ex
-    obs[..., 1] = ey
-    obs[..., 0:2] *= 1.0 / POS_SCALE
-    obs[..., 2] = np.sin(heading_error)
-    obs[..., 3] = np.cos(heading_error)
-    obs[..., 4:7] = x[3:6].transpose(1, 2, 0) / VEL_SCALE
-    rvx, rvy = _to_body(c, s, eta_d_dot[..., 0], eta_d_dot[..., 1])
-    obs[..., 7] = rvx
-    obs[..., 8] = rvy
-    obs[..., 9] = eta_d_dot[..., 2]
-    obs[..., 7:10] /= VEL_SCALE
-    rax, ray = _to_body(c, s, eta_d_ddot[..., 0], eta_d_ddot[..., 1])
-    obs[..., 10] = rax
-    obs[..., 11] = ray
-    obs[..., 12] = eta_d_ddot[..., 2]
-    obs[..., 10:13] /= ACC_SCALE
-    obs[..., 13] = xi
-    obs[..., 14] = theta_dot
-    obs[..., 15:18] = prev_action
+    _body_rows(feat[0:2], c, s, x[0] - eta_d[..., 0], x[1] - eta_d[..., 1], 1.0 / POS_SCALE)
+    np.sin(heading_error, out=feat[2])
+    np.cos(heading_error, out=feat[3])
+    np.divide(x[3:6], _VEL_COL, out=feat[4:7])
+    _body_rows(feat[7:9], c, s, eta_d_dot[..., 0], eta_d_dot[..., 1], 1.0 / VEL_SCALE[0], 1.0 / VEL_SCALE[1])
+    np.multiply(eta_d_dot[..., 2], 1.0 / VEL_SCALE[2], out=feat[9])
+    _body_rows(feat[10:12], c, s, eta_d_ddot[..., 0], eta_d_ddot[..., 1], 1.0 / ACC_SCALE[0])
+    np.multiply(eta_d_ddot[..., 2], 1.0 / ACC_SCALE[2], out=feat[12])
+    feat[13] = xi
+    feat[14] = theta_dot
+    feat[15:18] = prev_action.transpose(2, 0, 1)
     if n_neighbors > 0:
-        _neighbor_features(obs[..., OWN_DIM:], x, c, s, table, valid, age, n_neighbors)
-    np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
-    return obs.astype(np.float32)
+        _neighbor_features(feat[OWN_DIM:], x, c, s, table, valid, age, n_neighbors)
+    np.clip(feat, -OBS_CLIP, OBS_CLIP, out=feat)
+    return np.ascontiguousarray(feat.transpose(1, 2, 0), dtype=np.float32)
+
+
+_VEL_COL = VEL_SCALE[:, None, None]
+
+
+def _body_rows(
+    out: np.ndarray, c: np.ndarray, s: np.ndarray, vx: np.ndarray, vy: np.ndarray, kx: float, ky: float | None = None
+) -> None:
+    """out[0], out[1] = R(psi)^T (vx, vy) scaled by (kx, ky)."""
+    np.multiply(c * vx + s * vy, kx, out=out[0])
+    np.multiply(c * vy - s * vx, kx if ky is None else ky, out=out[1])
+
+
+def _to_body(c: np.ndarray, s: np.ndarray, vx: np.ndarray, vy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Earth-frame (vx, vy) -> body frame with R(psi)^T."""
+    return c * vx + s * vy, c * vy - s * vx
 
 
 def _neighbor_features(
@@ -104,31 +107,31 @@ def _neighbor_features(
     age: np.ndarray,
     k: int,
 ) -> None:
-    """Fill ``out`` (B, N, 8 K) with the K nearest neighbours' features from received messages."""
+    """Fill ``out`` (8 K, B, N) with the K nearest neighbours' features from received messages."""
     bsz, n = x.shape[1], x.shape[2]
     dx = table[2] - x[0][..., None]  # (B, receiver, sender), m
     dy = table[3] - x[1][..., None]
-    dist = np.where(valid, np.hypot(dx, dy), 1e200)
-    dist[:, np.arange(n), np.arange(n)] = np.inf  # never observe yourself
-    order = np.argsort(dist, axis=-1, kind="stable")[..., :k]  # (B, N, K)
-    flat = order + (np.arange(bsz * n) * n).reshape(bsz, n, 1)
+    dist2 = dx * dx + dy * dy
+    dist2[~valid] = 1e200
+    dist2[:, _diag(n), _diag(n)] = np.inf  # never observe yourself
+    order = np.argsort(dist2, axis=-1, kind="stable")[..., :k]  # (B, N, K)
+    flat = (order + (np.arange(bsz * n) * n).reshape(bsz, n, 1)).transpose(2, 0, 1)  # (K, B, N)
     src = np.stack([valid, dx, dy, table[4], table[5], table[6], age]).reshape(7, -1)
-    ok_f, pdx_e, pdy_e, psi_j, uj, vj, age_k = src[:, flat]
-    ok = ok_f > 0.5
-    cb, sb = c[..., None], s[..., None]
-    pdx, pdy = _to_body(cb, sb, pdx_e, pdy_e)
-    dpsi = psi_j - x[2][..., None]
+    ok_f, pdx_e, pdy_e, psi_j, uj, vj, age_k = src[:, flat]  # each (K, B, N)
+    feats = out.reshape((k, PER_NEIGHBOR) + c.shape).swapaxes(0, 1)  # (8, K, B, N) view
+    _body_rows(feats[0:2], c, s, pdx_e, pdy_e, 1.0 / NB_POS_SCALE)
+    dpsi = psi_j - x[2]
+    np.sin(dpsi, out=feats[2])
+    np.cos(dpsi, out=feats[3])
     cj, sj = np.cos(psi_j), np.sin(psi_j)
-    vxe = cj * uj - sj * vj - (c * x[3] - s * x[4])[..., None]  # earth-frame relative velocity
-    vye = sj * uj + cj * vj - (s * x[3] + c * x[4])[..., None]
-    rvx, rvy = _to_body(cb, sb, vxe, vye)
-    feats = out.reshape(out.shape[:2] + (k, PER_NEIGHBOR))
-    feats[..., 0] = pdx / NB_POS_SCALE
-    feats[..., 1] = pdy / NB_POS_SCALE
-    feats[..., 2] = np.sin(dpsi)
-    feats[..., 3] = np.cos(dpsi)
-    feats[..., 4] = rvx / NB_VEL_SCALE
-    feats[..., 5] = rvy / NB_VEL_SCALE
-    feats[..., 6] = np.minimum(age_k, 100.0) / AGE_SCALE
-    feats[..., 7] = ok
-    feats[~ok] = 0.0
+    vxe = cj * uj - sj * vj - (c * x[3] - s * x[4])  # earth-frame relative velocity (m/s)
+    vye = sj * uj + cj * vj - (s * x[3] + c * x[4])
+    _body_rows(feats[4:6], c, s, vxe, vye, 1.0 / NB_VEL_SCALE)
+    np.minimum(age_k, 100.0, out=feats[6])
+    feats[6] *= 1.0 / AGE_SCALE
+    feats[7] = ok_f
+    feats *= ok_f  # invalid slots are all zero
+
+
+def _diag(n: int) -> np.ndarray:
+    return np.arange(n)

@@ -147,9 +147,7 @@ class Path:
     def complex_derivatives(self, theta: np.ndarray) -> np.ndarray:
         """Return a complex128 array shaped (4,) + theta.shape: [p, p', p'', p'''] as x + i y."""
         if type(self).derivatives is Path.derivatives:
-            raise NotImplementedError(
-                f"{type(self).__name__} must implement derivatives() or complex_derivatives()"
-            )
+            raise NotImplementedError(f"{type(self).__name__} must implement derivatives() or complex_derivatives()")
         return _pack_complex(*self.derivatives(theta))
 
     def position(self, theta: np.ndarray) -> np.ndarray:
@@ -194,7 +192,8 @@ class Circle(_FlatPath):
         _set(self, "_mik", -1j * k)
 
     def _flat(self, t: np.ndarray) -> np.ndarray:
-        return self._coef * np.exp(t * self._mik)  # sin and cos of k theta computed once
+        e = np.multiply(t, self._mik)
+        return np.multiply(self._coef, np.exp(e, out=e))  # sin and cos of k theta computed once
 
 
 @dataclass(frozen=True)
@@ -234,7 +233,8 @@ class Sinusoid(_FlatPath):
 
     def _flat(self, t: np.ndarray) -> np.ndarray:
         kt = t * self._k
-        c, s = np.cos(kt), np.sin(kt)
+        c = np.cos(kt)
+        s = np.sin(kt, out=kt)
         g0, g1 = (c, s) if self.phase == "cos" else (s, c)
         z = np.empty((4, t.size), dtype=np.complex128)
         x, y = z.real, z.imag
@@ -302,7 +302,8 @@ class Lemniscate(_FlatPath):
         _set(self, "_cy", (_column(0.5 * a, -2.0 * a * k**2), _column(a * k, -4.0 * a * k**3)))
 
     def _flat(self, t: np.ndarray) -> np.ndarray:
-        e1 = np.exp(t * self._ik)  # cos k theta + i sin k theta
+        e1 = np.multiply(t, self._ik)
+        np.exp(e1, out=e1)  # cos k theta + i sin k theta
         e2 = e1 * e1  # cos 2k theta + i sin 2k theta
         z = np.empty((4, t.size), dtype=np.complex128)
         x, y = z.real, z.imag
@@ -384,28 +385,35 @@ def make_path(name: str | Path, **kwargs: object) -> Path:
 # ----------------------------------------------------------------------------------------------
 # heading, reference, leader
 # ----------------------------------------------------------------------------------------------
-def _heading_from_complex(zd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Heading terms from zd = [p', p'', p'''] (C-contiguous complex, (3,) + S); spec §4.3, Eq. 23/80.
+def _heading_from_complex(
+    zd: np.ndarray, psi_out: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Heading terms from zd = [p', p'', p'''] (complex, (3,) + S); spec §4.3, paper Eq. 23/80.
 
     With q_j = conj(p') p^(j) = (p'.p^(j)) + i (p' x p^(j)) and w_j = q_j / |p'|^2:
     kappa = Im w_2 = (x'y'' - y'x'')/|p'|^2 and
     kappa' = Im(w_3 - w_2^2) = (x'y''' - y'x''')/|p'|^2 - 2 (x'y'' - y'x'')(x'x'' + y'y'')/|p'|^4.
-    psi_d = atan2(y' + 0, x'): adding +0.0 turns y' = -0.0 into +0.0, so psi_d is in (-pi, pi].
-    Returns (psi_d (rad), kappa (rad per theta), kappa' (rad per theta^2), 1/|p'|^2).
+    psi_d = atan2(y', x') mapped from [-pi, pi] to (-pi, pi], written into psi_out if given.
+    Returns (psi_d (rad), kappa (rad per theta), kappa' (rad per theta^2), 1/|p'|^2); kappa and
+    kappa' are views into scratch arrays. Large temporaries are kept few (each one costs page faults
+    for big batches), hence the out= arguments.
     """
     d1 = zd[0]
-    q = np.conjugate(d1) * zd
-    inv_n2 = 1.0 / q[0].real
-    w = q[1:] * inv_n2  # [w_2, w_3]; a real multiplier is much cheaper than a complex division
-    kappa = w[0].imag
-    kappa_prime = (w[1] - w[0] * w[0]).imag
-    psi_d = np.arctan2(d1.imag + 0.0, d1.real)
+    q = np.empty_like(zd)
+    np.conjugate(d1, out=q[0])
+    np.multiply(zd[1:], q[0], out=q[1:])
+    inv_n2 = np.reciprocal(np.multiply(q[0], d1, out=q[0]).real)
+    q[1:] *= inv_n2  # [w_2, w_3]; a real multiplier is much cheaper than a complex division
+    kappa = q[1].imag
+    kappa_prime = np.subtract(q[2], np.square(q[1]), out=q[0]).imag
+    if psi_out is None:
+        psi_out = np.empty(d1.shape)
+    psi_d = np.arctan2(d1.imag, d1.real, out=psi_out)
+    np.copyto(psi_d, PI, where=psi_d == -PI)  # x' < 0 with y' = -0 or tiny rounds to -pi
     return psi_d, kappa, kappa_prime, inv_n2
 
 
-def heading_terms(
-    dp: np.ndarray, d2p: np.ndarray, d3p: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def heading_terms(dp: np.ndarray, d2p: np.ndarray, d3p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Desired heading and its theta-derivatives (spec §4.3; paper Eq. 23/80 corrected to atan2).
 
     dp, d2p, d3p: p', p'', p''' shaped (..., 2). Returns (psi_d, kappa, kappa_prime), each shaped
@@ -458,32 +466,33 @@ def reference(
     tdd = np.asarray(theta_ddot, dtype=np.float64)
 
     z = path.complex_derivatives(theta)  # (4, ..., N): p, dp, d2p, d3p
-    psi_d, kappa, kappa_prime, inv_n2 = _heading_from_complex(z[1:])
-    # Complex arithmetic on (..., N) arrays: NumPy coalesces these into one fast 1-D loop, which a
-    # real (..., N, 2) layout with broadcast multipliers would not allow.
-    tangent = z[1] * np.sqrt(inv_n2)  # exp(i psi_d)
-    f = tangent * off[:, :2].view(np.complex128)[:, 0]  # R(psi_d) l (m)
-    jf = f * 1j  # R(psi_d) S l (m per rad)
-
     out = np.empty((3,) + theta.shape + (3,))
     xy = out[..., :2].view(np.complex128)[..., 0]  # (x, y) columns of the three outputs, as x + i y
     ang = out[..., 2]  # heading columns: psi, psi_dot, psi_ddot
 
-    np.add(psi_d, off[:, 2], out=ang[0])
+    psi_d, kappa, kappa_prime, inv_n2 = _heading_from_complex(z[1:], psi_out=ang[0])
     if np.count_nonzero(off[:, 2]):  # psi_d alone is already in (-pi, pi]
-        _wrap_inplace(ang[0])
+        psi_d += off[:, 2]
+        _wrap_inplace(psi_d)
     psi_dot = np.multiply(kappa, td, out=ang[1])
     td2 = td * td
     psi_ddot = np.multiply(kappa_prime, td2, out=ang[2])
     psi_ddot += kappa * tdd
 
+    # Complex arithmetic on (..., N) arrays: NumPy runs these as one fast 1-D loop, which a real
+    # (..., N, 2) layout with broadcast multipliers would not allow.
+    f = np.multiply(z[1], np.sqrt(inv_n2, out=inv_n2))  # exp(i psi_d)
+    f *= off[:, :2].view(np.complex128)[:, 0]  # f = R(psi_d) l (m)
+    jf = f * 1j  # R(psi_d) S l (m per rad)
+    tmp = np.empty_like(f)
+
     np.add(z[0], f, out=xy[0])
     np.multiply(z[1], td, out=xy[1])
-    xy[1] += psi_dot * jf
+    xy[1] += np.multiply(jf, psi_dot, out=tmp)
     np.multiply(z[2], td2, out=xy[2])
-    xy[2] += z[1] * tdd
-    xy[2] += psi_ddot * jf
-    xy[2] -= (psi_dot * psi_dot) * f
+    xy[2] += np.multiply(z[1], tdd, out=tmp)
+    xy[2] += np.multiply(jf, psi_ddot, out=tmp)
+    xy[2] -= np.multiply(f, np.square(psi_dot), out=tmp)
     return out[0], out[1], out[2]
 
 

@@ -38,8 +38,8 @@ def reward_costs(
         "tracking": pos_error / (pos_error + tracking_scale),
         "heading": 0.5 * (1.0 - np.cos(heading_error)),
         "formation": formation_error / (formation_error + formation_scale),
-        "effort": np.mean(action * action, axis=-1),
-        "rate": np.mean(np.square(0.5 * (action - prev_action)), axis=-1),
+        "effort": (action * action).sum(axis=-1) * (1.0 / action.shape[-1]),
+        "rate": np.square(action - prev_action).sum(axis=-1) * (0.25 / action.shape[-1]),
         "collision": collision.astype(float),
     }
 

@@ -22,10 +22,12 @@ from ..config import EnvConfig
 from . import rng
 from .comms import AcousticChannel, ChannelParams
 from .consensus import (
+    CONSTANT_SPEED_PATHS,
     consensus_accel,
     consensus_rate,
     consensus_substeps,
     integrate_consensus,
+    integrate_consensus_exponential,
     integrate_leader,
     steady_lag,
 )
@@ -113,6 +115,7 @@ class FormationSim:
         self.offsets = formation_offsets(cfg.formation, self.N, cfg.formation_spacing)
         self.graph = comm_graph_matrix(cfg)
         self.access = leader_access_vector(cfg)
+        self.access_f = self.access.astype(float)
         self.channel = AcousticChannel(channel_params(cfg, self.graph), self.B, self.N)
         self.n_sub_consensus = consensus_substeps(
             self.N, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps
@@ -121,6 +124,14 @@ class FormationSim:
             cfg.current, cfg.current_speed, cfg.current_direction, cfg.current_sigma, cfg.current_tau, cfg.dt
         )
         self.tau_pos, self.tau_neg = cfg.tau_scale()
+        self.tau_pos_col = self.tau_pos[:, None, None]
+        self.tau_neg_col = self.tau_neg[:, None, None]
+        # theta_0' = U_0 / |p'| is a constant on the circle and the line: skip the path evaluations
+        self.const_rate = (
+            float(leader_rate(self.path, np.zeros(1), cfg.leader_speed)[0][0])
+            if isinstance(self.path, CONSTANT_SPEED_PATHS)
+            else None
+        )
         self.weights = cfg.weights
         b, n = self.B, self.N
         self.x = np.zeros((6, b, n))
@@ -276,7 +287,7 @@ class FormationSim:
             self.action[..., 0] = a[..., 0]
             self.action[..., 2] = a[..., 1]
         ab = self.action.transpose(2, 0, 1)
-        self.tau = np.where(ab >= 0.0, ab * self.tau_pos[:, None, None], ab * self.tau_neg[:, None, None])
+        self.tau = ab * np.where(ab >= 0.0, self.tau_pos_col, self.tau_neg_col)
         self._apply_payload_events()
         current = self.current_mean + self.current_w if self.current_model.active else None
 
@@ -285,10 +296,15 @@ class FormationSim:
         a0 = cons["a0"]
         p = cons["s0"] + a0 * self.theta0[:, None]
         q = cons["s1"] + a0 * ((theta0_new - self.theta0) / c.dt)[:, None]
-        theta_new = integrate_consensus(
-            self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus,
-            c.consensus_gamma, c.consensus_beta, c.consensus_eps,
-        )
+        if c.consensus_integrator == "exponential":
+            theta_new = integrate_consensus_exponential(
+                self.theta, cons["deg"], p, q, c.dt, c.consensus_gamma, c.consensus_beta, c.consensus_eps
+            )
+        else:
+            theta_new = integrate_consensus(
+                self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus,
+                c.consensus_gamma, c.consensus_beta, c.consensus_eps,
+            )
         self.theta_rate_chord = (theta_new - self.theta) / c.dt
         self.theta = theta_new
         self.theta0 = theta0_new
@@ -387,26 +403,36 @@ class FormationSim:
             "truth_theta0": self.theta0,
         }
 
+    def _nominal_rate(self, theta: np.ndarray) -> np.ndarray | float:
+        """U_0 / |p'(theta)| (1/s): the leader's law evaluated anywhere on the path (Eq. 79)."""
+        if self.const_rate is not None:
+            return self.const_rate
+        return leader_rate(self.path, theta, self.cfg.leader_speed)[0]
+
     def _consensus_state(self) -> dict[str, np.ndarray]:
         """Neighbour sums from received messages, xi_i, theta_dot_i, theta_ddot_i (spec §3.3)."""
         c = self.cfg
         ch = self.channel
         age = ch.age(self.t)
         valid = age <= c.message_timeout
-        theta_hat = ch.table[0] + ch.table[1] * np.where(valid, age, 0.0)
+        # Neighbour estimate: received theta_j advanced at the nominal path rate U_0/|p'(theta_j)|, which
+        # every vehicle can compute onboard. Extrapolating with the sender's own (fast) consensus rate
+        # instead feeds the rate back across vehicles and is unstable at acoustic update periods.
+        rate_hat = self._nominal_rate(ch.table[0])
+        theta_hat = ch.table[0] + rate_hat * np.where(valid, age, 0.0)
         th = self.theta
-        a0 = np.broadcast_to(self.access, th.shape).astype(float)
+        a0 = self.access_f
         if c.comm_range_rule == "theta":
             valid = valid & (np.abs(th[..., None] - theta_hat) < c.consensus_range)
             a0 = a0 * (np.abs(th - self.theta0[:, None]) < c.consensus_range)
         w = valid.astype(float)
-        s0 = np.einsum("bij,bij->bi", w, theta_hat)
-        s1 = np.einsum("bij,bij->bi", w, ch.table[1])
+        s0 = (w * theta_hat).sum(axis=2)
+        s1 = (w * rate_hat).sum(axis=2)
         deg = w.sum(axis=2) + a0
         xi = deg * th - s0 - a0 * self.theta0[:, None]
         theta_dot = consensus_rate(xi, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
-        theta0_dot = leader_rate(self.path, self.theta0, c.leader_speed)[0]
-        xi_dot = deg * theta_dot - s1 - a0 * theta0_dot[:, None]
+        theta0_dot = self._nominal_rate(self.theta0)
+        xi_dot = deg * theta_dot - s1 - a0 * (theta0_dot[:, None] if np.ndim(theta0_dot) else theta0_dot)
         theta_ddot = consensus_accel(xi, xi_dot, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
         return {
             "valid": valid, "age": age, "a0": a0, "s0": s0, "s1": s1, "deg": deg, "xi": xi,

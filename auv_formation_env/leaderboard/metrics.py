@@ -1,0 +1,348 @@
+"""Per-episode metrics from the env's ``infos`` time series, and aggregates over seeds.
+
+Every metric is a small pure function of arrays and never reads the shaped reward (except
+:func:`episode_return`, which is the env's reward by definition). Conventions:
+
+* ``t`` (T,) are the sample times in s: the reset sample (t = 0) and then one sample per control step.
+* ``err`` (T, N) is ``infos[agent]["pos_error"]`` (m, x-y distance of each AUV to its own slot).
+* ``tau`` (K, N, 3) is ``infos[agent]["tau"]`` after each of the K steps (the applied, saturated force,
+  N / N / N m); ``action`` (K, N, 3) is ``infos[agent]["action"]`` (normalised, applied); ``nu``
+  (K, N, 3) the body velocity after each step.
+
+Definitions (documented choices):
+
+``t_conv`` (spec §6.2)
+    per AUV, the first sample time t* with ``err(t) <= tol`` for *every* later sample (tol = 1 m);
+    ``inf`` ("> T_end", never) if the last sample is above tol. An episode that *terminated* before its
+    horizon (collision, divergence, non-finite state) counts as never converged for every AUV.
+``rms_error``, ``iae``
+    RMS (m) and integral of the absolute error (m s, rectangle rule ``sum |e| dt``) of the position error
+    over the *evaluation window* of each AUV: the samples from its t_conv to the end for converged AUVs,
+    the last half of the samples otherwise; averaged over AUVs. After convergence the RMS is <= tol by
+    construction, so an unconverged AUV shows up as a larger value.
+``final_error``
+    mean over AUVs of the error at the last sample (spec §6.2 asks for e(T_end) beside t_conv).
+``formation_error``, ``consensus_error``
+    time and fleet mean of ``infos["formation_error"]`` (m) and of ``|infos["consensus_error"]|`` (|xi|).
+``energy``
+    control effort ``sum_k |tau_k|^2 dt`` per AUV (the Euclidean norm mixes N and N m, as is usual for a
+    quadratic effort index; units "N^2 s"), mean over AUVs. ``work`` is the mechanical alternative
+    ``sum_k |tau_k . nu_k| dt`` (J), mean over AUVs.
+``chattering``
+    spec §6.3: ``mean_k |tau_{k+1} - tau_k| / dt`` over the differences in the second half of the steps
+    (Euclidean norm over X, Y, N), mean over AUVs.
+``saturation``
+    fraction of (step, AUV) samples where any axis of the applied normalised action has ``|a| >= 0.999``.
+``collision_steps``, ``collided``
+    number of steps in which any AUV has its collision flag set, and whether there was any.
+``return``
+    sum over the steps of the env reward, mean over agents.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+__all__ = [
+    "DEFAULT_TOL",
+    "METRICS",
+    "aggregate",
+    "bootstrap_ci",
+    "chattering_index",
+    "collision_count",
+    "consensus_error_mean",
+    "control_energy",
+    "control_work",
+    "convergence_time",
+    "episode_metrics",
+    "evaluation_window",
+    "formation_error_mean",
+    "iae",
+    "mean_rank",
+    "rank_table",
+    "rms_error",
+    "saturation_fraction",
+]
+
+DEFAULT_TOL = 1.0  # m, spec §6.2 primary tolerance
+SATURATION_LEVEL = 0.999
+
+#: metric name -> (label, unit, lower is better)
+METRICS: dict[str, tuple[str, str, bool]] = {
+    "rms_error": ("RMS pos. error after conv.", "m", True),
+    "iae": ("IAE after conv.", "m s", True),
+    "final_error": ("final pos. error", "m", True),
+    "t_conv": ("t_conv (1 m, censored at T_end)", "s", True),
+    "conv_frac": ("AUVs converged", "-", False),
+    "formation_error": ("formation error", "m", True),
+    "consensus_error": ("consensus |xi|", "-", True),
+    "energy": ("energy sum |tau|^2 dt", "N^2 s", True),
+    "work": ("work sum |tau.nu| dt", "J", True),
+    "chattering": ("chattering", "N/s", True),
+    "saturation": ("saturated fraction", "-", True),
+    "collision_steps": ("collision steps", "-", True),
+    "collided": ("collided", "-", True),
+    "return": ("return", "-", False),
+    "wall_time_per_step": ("wall time / step", "ms", True),
+}
+
+
+# ---------------------------------------------------------------------------------------------------
+# convergence and tracking error
+
+
+def _as_2d(err: np.ndarray) -> tuple[np.ndarray, bool]:
+    e = np.asarray(err, dtype=float)
+    if e.ndim == 1:
+        return e[:, None], True
+    if e.ndim != 2:
+        raise ValueError(f"error series must be (T,) or (T, N), got shape {e.shape}")
+    return e, False
+
+
+def convergence_time(t: np.ndarray, err: np.ndarray, tol: float = DEFAULT_TOL) -> np.ndarray | float:
+    """Spec §6.2 t_conv per AUV: first sample time after which every sample is <= tol; ``inf`` if none.
+
+    ``t`` (T,), ``err`` (T,) or (T, N). Returns a float for (T,) input, else an (N,) array.
+    """
+    t = np.asarray(t, dtype=float)
+    e, scalar = _as_2d(err)
+    if t.shape != (e.shape[0],):
+        raise ValueError(f"t must have shape ({e.shape[0]},), got {t.shape}")
+    out = np.full(e.shape[1], np.inf)
+    if e.shape[0]:
+        above = ~(e <= tol)  # NaN counts as above
+        for i in range(e.shape[1]):
+            idx = np.nonzero(above[:, i])[0]
+            if idx.size == 0:
+                out[i] = t[0]
+            elif idx[-1] < e.shape[0] - 1:
+                out[i] = t[idx[-1] + 1]
+    return float(out[0]) if scalar else out
+
+
+def evaluation_window(t: np.ndarray, t_conv: np.ndarray) -> np.ndarray:
+    """(T, N) bool: samples with t >= t_conv (converged AUVs), else the last half of the samples."""
+    t = np.asarray(t, dtype=float)
+    tc = np.atleast_1d(np.asarray(t_conv, dtype=float))
+    n_t = t.shape[0]
+    last_half = np.arange(n_t) >= n_t // 2
+    conv = t[:, None] >= tc[None, :]
+    return np.where(np.isfinite(tc)[None, :], conv, last_half[:, None])
+
+
+def rms_error(err: np.ndarray, window: np.ndarray) -> np.ndarray:
+    """(N,) RMS of the error over each AUV's window samples (NaN for an empty window)."""
+    e, _ = _as_2d(err)
+    w = np.asarray(window, dtype=bool).reshape(e.shape)
+    n = w.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(w, e * e, 0.0).sum(axis=0) / n)
+
+
+def iae(err: np.ndarray, window: np.ndarray, dt: float) -> np.ndarray:
+    """(N,) integral of |error| over each AUV's window, rectangle rule ``sum |e| dt`` (m s)."""
+    e, _ = _as_2d(err)
+    w = np.asarray(window, dtype=bool).reshape(e.shape)
+    return np.where(w, np.abs(e), 0.0).sum(axis=0) * float(dt)
+
+
+def formation_error_mean(formation_error: np.ndarray) -> float:
+    """Time and fleet mean of the formation error (m)."""
+    return float(np.mean(np.asarray(formation_error, dtype=float)))
+
+
+def consensus_error_mean(xi: np.ndarray) -> float:
+    """Time and fleet mean of |xi|."""
+    return float(np.mean(np.abs(np.asarray(xi, dtype=float))))
+
+
+# ---------------------------------------------------------------------------------------------------
+# control effort
+
+
+def control_energy(tau: np.ndarray, dt: float) -> np.ndarray:
+    """(N,) ``sum_k |tau_k|^2 dt`` for tau (K, N, 3)."""
+    tau = np.asarray(tau, dtype=float)
+    return np.sum(tau * tau, axis=(0, 2)) * float(dt)
+
+
+def control_work(tau: np.ndarray, nu: np.ndarray, dt: float) -> np.ndarray:
+    """(N,) ``sum_k |tau_k . nu_k| dt`` (J) for tau, nu (K, N, 3)."""
+    p = np.einsum("knj,knj->kn", np.asarray(tau, dtype=float), np.asarray(nu, dtype=float))
+    return np.abs(p).sum(axis=0) * float(dt)
+
+
+def chattering_index(tau: np.ndarray, dt: float) -> np.ndarray:
+    """(N,) mean over the second half of ``|tau_{k+1} - tau_k| / dt`` (Euclidean norm), tau (K, N, 3).
+
+    The K - 1 differences d_0 .. d_{K-2} are split at ``(K - 1) // 2``; fewer than 2 steps give 0.
+    """
+    tau = np.asarray(tau, dtype=float)
+    if tau.shape[0] < 2:
+        return np.zeros(tau.shape[1] if tau.ndim > 1 else 1)
+    d = np.linalg.norm(np.diff(tau, axis=0), axis=-1) / float(dt)  # (K-1, N)
+    return d[(d.shape[0]) // 2:].mean(axis=0)
+
+
+def saturation_fraction(action: np.ndarray, level: float = SATURATION_LEVEL) -> float:
+    """Fraction of (step, AUV) samples with any axis of |action| >= level; action (K, N, A)."""
+    a = np.asarray(action, dtype=float)
+    if a.size == 0:
+        return 0.0
+    return float(np.mean(np.any(np.abs(a) >= level, axis=-1)))
+
+
+def collision_count(collision: np.ndarray) -> int:
+    """Number of steps with any AUV's collision flag set; collision (K, N) bool."""
+    c = np.asarray(collision, dtype=bool)
+    if c.size == 0:
+        return 0
+    return int(np.sum(np.any(c.reshape(c.shape[0], -1), axis=1)))
+
+
+def episode_return(rewards: np.ndarray) -> float:
+    """Sum over steps of the env reward, mean over agents; rewards (K, N)."""
+    r = np.asarray(rewards, dtype=float)
+    return float(r.sum(axis=0).mean()) if r.size else 0.0
+
+
+# ---------------------------------------------------------------------------------------------------
+# one episode
+
+
+def episode_metrics(
+    series: Mapping[str, np.ndarray],
+    dt: float,
+    terminated: bool = False,
+    tol: float = DEFAULT_TOL,
+) -> dict:
+    """All metrics of one episode from its stacked ``infos`` series (see the module docstring).
+
+    ``series`` keys: ``t`` (T,), ``pos_error``, ``formation_error``, ``consensus_error`` (T, N);
+    ``tau``, ``action``, ``nu`` (K, N, 3); ``collision``, ``reward`` (K, N). Returns JSON-friendly values:
+    scalars for the fleet, lists per AUV (``t_conv_per_auv`` with None for never).
+    """
+    t = np.asarray(series["t"], dtype=float)
+    err = np.asarray(series["pos_error"], dtype=float)
+    n = err.shape[1]
+    tc = convergence_time(t, err, tol)
+    if terminated:
+        tc = np.full(n, np.inf)
+    window = evaluation_window(t, tc)
+    rms = rms_error(err, window)
+    ia = iae(err, window, dt)
+    t_end = float(t[-1]) if t.size else 0.0
+    horizon = float(series.get("horizon_s", t_end))
+    censored = np.where(np.isfinite(tc), tc, horizon)
+    tau = np.asarray(series["tau"], dtype=float)
+    steps = int(tau.shape[0])
+    coll = collision_count(series["collision"])
+    return {
+        "steps": steps,
+        "t_end": t_end,
+        "terminated": bool(terminated),
+        "t_conv": float(np.mean(censored)),
+        "t_conv_max": float(np.max(tc)) if np.all(np.isfinite(tc)) else None,
+        "t_conv_per_auv": [float(x) if np.isfinite(x) else None for x in tc],
+        "conv_frac": float(np.mean(np.isfinite(tc))),
+        "rms_error": _finite_mean(rms),
+        "rms_error_per_auv": [_finite_or_none(x) for x in rms],
+        "iae": float(np.mean(ia)),
+        "final_error": float(np.mean(err[-1])) if err.size else float("nan"),
+        "formation_error": formation_error_mean(series["formation_error"]),
+        "consensus_error": consensus_error_mean(series["consensus_error"]),
+        "energy": float(np.mean(control_energy(tau, dt))) if steps else 0.0,
+        "work": float(np.mean(control_work(tau, series["nu"], dt))) if steps else 0.0,
+        "chattering": float(np.mean(chattering_index(tau, dt))) if steps else 0.0,
+        "saturation": saturation_fraction(series["action"]),
+        "collision_steps": coll,
+        "collided": bool(coll > 0),
+        "return": episode_return(series["reward"]),
+    }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def _finite_mean(x: np.ndarray) -> float | None:
+    x = np.asarray(x, dtype=float)
+    return float(np.mean(x)) if np.all(np.isfinite(x)) else None
+
+
+# ---------------------------------------------------------------------------------------------------
+# aggregates over seeds and policies
+
+
+def bootstrap_ci(
+    values: Sequence[float], n_boot: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> tuple[float, float, float]:
+    """(mean, low, high): percentile bootstrap CI of the mean, fixed rng seed (deterministic).
+
+    Non-finite / None values are dropped; an empty input gives NaNs, a single value a zero-width CI.
+    """
+    x = np.array([v for v in values if v is not None], dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    m = float(x.mean())
+    if x.size == 1:
+        return m, m, m
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(n_boot, x.size))
+    means = x[idx].mean(axis=1)
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
+    return m, float(lo), float(hi)
+
+
+def aggregate(records: Sequence[Mapping], metrics: Sequence[str] | None = None) -> dict[str, dict]:
+    """Mean and 95 % bootstrap CI over the records (episodes of one policy x scenario) per metric.
+
+    Returns ``{metric: {"mean", "low", "high", "n"}}`` where n counts the finite values used.
+    """
+    names = list(metrics) if metrics is not None else list(METRICS)
+    out = {}
+    for name in names:
+        vals = [r.get("metrics", r).get(name) for r in records]
+        vals = [float(v) for v in vals if v is not None and np.isfinite(float(v))]
+        m, lo, hi = bootstrap_ci(vals)
+        out[name] = {"mean": m, "low": lo, "high": hi, "n": len(vals)}
+    return out
+
+
+def rank_table(scores: Mapping[str, Mapping[str, float | None]], lower_is_better: bool = True) -> dict:
+    """Ranks per scenario: ``scores[scenario][policy]`` -> ``{scenario: {policy: rank}}``.
+
+    Rank 1 is best; ties share the average rank; a policy with no score (skipped, failed, NaN) in a
+    scenario ranks below every scored policy (tied last among the unscored).
+    """
+    policies = sorted({p for s in scores.values() for p in s})
+    out: dict[str, dict[str, float]] = {}
+    for scen, row in scores.items():
+        vals = []
+        for p in policies:
+            v = row.get(p)
+            v = float(v) if v is not None and np.isfinite(float(v)) else None
+            if v is None:
+                vals.append(np.inf)
+            else:
+                vals.append(v if lower_is_better else -v)
+        vals = np.array(vals)
+        order = np.argsort(vals, kind="stable")
+        ranks = np.empty(len(vals))
+        ranks[order] = np.arange(1, len(vals) + 1, dtype=float)
+        for v in np.unique(vals):  # average ties (inf included)
+            tie = vals == v
+            ranks[tie] = ranks[tie].mean()
+        out[scen] = dict(zip(policies, ranks.tolist(), strict=True))
+    return out
+
+
+def mean_rank(ranks: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
+    """Mean rank of each policy over the scenarios of :func:`rank_table`."""
+    policies = sorted({p for r in ranks.values() for p in r})
+    return {p: float(np.mean([r[p] for r in ranks.values() if p in r])) for p in policies}
