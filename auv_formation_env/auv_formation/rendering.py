@@ -46,6 +46,7 @@ MARGIN_FRAC = 0.15  # margin around the fitted points, fraction of their extent 
 MIN_MARGIN = 8.0  # ... but at least this (m)
 MIN_HULL_FRAC = 0.035  # hull drawn at least this fraction of the view width long (N <= 10; less for more)
 PATH_SAMPLES = 600
+MAX_FULL_LINKS = 16  # above this many agents only each receiver's nearest links are drawn
 LINK_FRESH, LINK_OLD = "#1a1a8c", "#c9b8e8"  # link colour at age 0 and at age 2 comm periods
 LINK_CMAP = LinearSegmentedColormap.from_list("auv_link_age", [LINK_FRESH, LINK_OLD])
 PATH_COLOR = "#8a8a8a"
@@ -85,6 +86,7 @@ class Renderer:
         self._hull = hull_outline(self.hull_length)
         self._colors = agent_colors(self.n)
         self._min_hull_frac = MIN_HULL_FRAC * min(1.0, math.sqrt(10.0 / self.n))
+        self._links_per_agent = max(3, int(cfg.n_neighbors))
         self._closed_path: np.ndarray | None = None
         self._closed = isinstance(env._sim.path, (Circle, Lemniscate))
         self._hull_scale: float | None = None
@@ -124,13 +126,13 @@ class Renderer:
         self.errors = LineCollection([], colors=colors, linewidths=0.8, linestyles=":", zorder=3)
         ax.add_collection(self.errors)
         link_lw = 1.6 * min(1.0, math.sqrt(6.0 / n)) if n > 1 else 1.6
-        self.links = LineCollection([], cmap=LINK_CMAP, linewidths=max(link_lw, 0.25),
-                                    alpha=0.9 if n <= 6 else 0.6 if not many else 0.3, zorder=4)
+        self.links = LineCollection([], cmap=LINK_CMAP, linewidths=max(link_lw, 0.7),
+                                    alpha=0.9 if n <= 6 else 0.65, zorder=4)
         self.links.set_clim(0.0, 1.0)
         ax.add_collection(self.links)
         ms = 7 if not many else 4
         self.slots = ax.scatter(np.zeros(n), np.zeros(n), s=ms**2, marker="x", c=colors, linewidths=1.5, zorder=5)
-        self.hulls = PolyCollection([], facecolors=colors, edgecolors="black", linewidths=0.6 if not many else 0.3,
+        self.hulls = PolyCollection([], facecolors=colors, edgecolors="black", linewidths=0.6 if not many else 0.15,
                                     zorder=6)
         ax.add_collection(self.hulls)
         (self.leader,) = ax.plot([], [], "*", color=LEADER_COLOR, ms=11, mec="white", mew=0.6, zorder=7)
@@ -168,8 +170,11 @@ class Renderer:
             frameon=False, handlelength=1.6, columnspacing=1.0, handletextpad=0.5, borderaxespad=0.0,
         )
         self._hull_legend_text = self.legend.get_texts()[2]
+        caption = "colours: one per agent;  a link runs from the receiver half-way to the sender"
+        if self.n > MAX_FULL_LINKS:
+            caption += f" (its {self._links_per_agent} nearest)"
         self.caption = self.fig.text(
-            0.5, 0.012, "colours: one per agent;  a link runs from the receiver half-way to the sender",
+            0.5, 0.012, caption,
             ha="center", va="bottom", fontsize=5.5, color="#555555",
         )
 
@@ -213,6 +218,14 @@ class Renderer:
         limit = 2.0 * self._comm_period()
         ok = (age < limit) & ~np.eye(self.n, dtype=bool)
         ok &= np.all(np.isfinite(pos), axis=1)[:, None] & np.all(np.isfinite(pos), axis=1)[None, :]
+        if self.n > MAX_FULL_LINKS:  # readability (and speed): each receiver's nearest few links only
+            d = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1))
+            d = np.where(ok, d, np.inf)
+            k = min(self._links_per_agent, self.n - 1)
+            nearest = np.argpartition(d, k - 1, axis=1)[:, :k]
+            keep = np.zeros_like(ok)
+            np.put_along_axis(keep, nearest, True, axis=1)
+            ok &= keep
         i, j = np.nonzero(ok)
         if i.size == 0:
             return np.empty((0, 2, 2)), np.empty(0)
@@ -270,7 +283,11 @@ class Renderer:
         err = np.asarray(out["pos_error"][0], dtype=float)
         mean_err = float(np.mean(err)) if np.all(np.isfinite(err)) else math.nan
         step = int(sim.step_count[0])
-        self.title.set_text(f"t = {t:.1f} s  |  step {step}  |  mean position error {mean_err:.2f} m")
+        if self.compact:
+            hulls = "" if self._hull_scale == 1.0 else f"  (hulls \u00d7{self._hull_scale:g})"
+            self.title.set_text(f"t = {t:.1f} s | mean error {mean_err:.2f} m{hulls}")
+        else:
+            self.title.set_text(f"t = {t:.1f} s  |  step {step}  |  mean position error {mean_err:.2f} m")
 
     def draw(self) -> np.ndarray | None:
         """Render the current state: an (H, W, 3) uint8 array for "rgb_array", None for "human"."""

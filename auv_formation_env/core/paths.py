@@ -422,8 +422,9 @@ def heading_terms(dp: np.ndarray, d2p: np.ndarray, d3p: np.ndarray) -> tuple[np.
     formulas, never from differencing the wrapped angle.
     """
     zd = _pack_complex(*(np.asarray(a, dtype=np.float64) for a in (dp, d2p, d3p)))
-    psi_d, kappa, kappa_prime, _ = _heading_from_complex(zd)
-    return psi_d, kappa, kappa_prime
+    shape = zd.shape[1:]
+    psi_d, kappa, kappa_prime, _ = _heading_from_complex(zd.reshape(3, -1))  # 1-D: out= needs arrays
+    return psi_d.reshape(shape), kappa.reshape(shape), kappa_prime.reshape(shape)
 
 
 def _offsets_array(offsets: np.ndarray, n_agents: int) -> np.ndarray:

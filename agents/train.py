@@ -1,0 +1,495 @@
+"""Train SB3 agents (PPO, SAC, TD3) on the AUV formation env with parameter sharing across agents.
+
+CLI: ``auv-formation train --algo ppo --copies 16 --total-steps 300000`` (or ``python -m agents.train``).
+Every option is a field of :class:`TrainConfig`; ``--help`` lists them.
+
+A run writes to ``<out>/<scenario>_<algo>[_res-<base>]_s<seed>_<YYYYmmdd-HHMMSS>/``:
+
+* ``config.json`` (the TrainConfig and the env keywords), ``tb/`` (TensorBoard: SB3's losses, rollout
+  episode stats, ``reward_terms/*`` means, ``errors/*``, ``time/steps_per_s``, ``eval/*``)
+* ``best.zip`` (best evaluation so far), ``checkpoints/step_<n>.zip`` (periodic), ``final.zip`` (end),
+  ``interrupted.zip`` (Ctrl-C); each loads with ``agents.load(path)`` and resumes with ``--resume``
+* ``evaluations.json`` (eval history, with the fixed baseline's figures), ``curve.json`` (training curve),
+  ``summary.json`` (steps, wall time, final evaluation) and ``curve.png``.
+
+Evaluation runs ``eval_episodes`` fixed-seed episodes (seeds 10000, 10001, ...) of the *evaluation* config
+(the scenario's own horizon, even when ``--max-cycles`` shortens training episodes), deterministic actions,
+and the same episodes under ``eval_baseline`` (a baseline name, "zero", "random" or "none").
+
+Residual RL (``--residual asmc``): the policy's action, times ``residual_scale``, is added to the base
+controller's action, and the policy also observes the base action. The last policy layer is scaled down
+and the action noise starts small, so training starts from (almost exactly) the base controller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["TrainConfig", "TrainResult", "main", "parse_args", "train"]
+
+
+@dataclass
+class TrainConfig:
+    """Options of one training run (CLI flags are the field names with dashes: ``--total-steps``)."""
+
+    algo: str = "ppo"  # "ppo", "sac" or "td3"
+    scenario: str = "default"  # env scenario preset (auv_formation_env.config.SCENARIOS)
+    n_agents: int = 3  # AUVs per fleet
+    copies: int = 16  # fleet copies simulated together; SB3 sees copies * n_agents sub-envs
+    seed: int = 0  # seeds the env copies and the algorithm
+    total_steps: int = 300_000  # agent-env transitions (SB3 timesteps, over all sub-envs)
+    net_arch: str = "64,64"  # hidden layer sizes of policy and value/critic nets, comma-separated
+    residual: str | None = None  # base controller name for residual RL ("asmc", "smc", ...), or None
+    residual_scale: float = 0.3  # applied = clip(base + residual_scale * policy_action, -1, 1)
+    base_preset: str = "tuned"  # gain preset of the residual base controller
+    max_cycles: int | None = None  # training episode horizon (steps); None: the scenario's
+    eval_freq: int = 50_000  # agent-env transitions between evaluations (0: no periodic evaluation)
+    eval_episodes: int = 10  # fixed-seed evaluation episodes
+    eval_baseline: str = "asmc"  # baseline evaluated on the same seeds: a controller, "zero", "random", "none"
+    checkpoint_freq: int = 100_000  # agent-env transitions between checkpoints (0: none)
+    out: str = "runs"  # output directory (a run folder is created inside)
+    run_name: str | None = None  # run folder name; None: <scenario>_<algo>[_res-<base>]_s<seed>_<time>
+    resume: str | None = None  # path of a .zip to continue training from (up to total_steps)
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    n_steps: int = 128  # PPO: rollout steps per sub-env
+    batch_size: int = 1024  # PPO minibatch / SAC, TD3 batch
+    n_epochs: int = 5  # PPO epochs per rollout
+    ent_coef: float = 0.0  # PPO entropy bonus
+    log_std_init: float = -0.5  # PPO/SAC initial log std of the Gaussian policy (residual: -1.5)
+    buffer_size: int = 300_000  # SAC / TD3 replay buffer
+    learning_starts: int = 10_000  # SAC / TD3
+    gradient_steps: int = 4  # SAC / TD3 gradient steps per vector step
+    threads: int = 1  # torch CPU threads
+    progress_bar: bool = True
+    verbose: int = 0
+
+    def __post_init__(self) -> None:
+        from .policy import ALGOS
+
+        self.algo = self.algo.lower()
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.residual in ("", "none", "None"):
+            self.residual = None
+        for name in ("n_agents", "copies", "total_steps", "eval_episodes", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        self.arch()  # validates net_arch
+
+    def arch(self) -> list[int]:
+        try:
+            sizes = [int(x) for x in str(self.net_arch).split(",") if x.strip()]
+        except ValueError as exc:
+            raise ValueError(f"net_arch must be comma-separated integers like '64,64', got {self.net_arch!r}") from exc
+        if not sizes or min(sizes) < 1:
+            raise ValueError(f"net_arch needs at least one positive layer size, got {self.net_arch!r}")
+        return sizes
+
+    def env_kwargs(self, training: bool) -> dict[str, Any]:
+        kw: dict[str, Any] = {"scenario": self.scenario, "n_agents": self.n_agents}
+        if training and self.max_cycles:
+            kw["max_cycles"] = int(self.max_cycles)
+        return kw
+
+    def default_run_name(self) -> str:
+        res = f"_res-{self.residual}" if self.residual else ""
+        return f"{self.scenario}_{self.algo}{res}_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    final_path: Path | None
+    best_path: Path | None
+    steps: int
+    wall_s: float
+    interrupted: bool
+    evaluations: list[dict[str, Any]]
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+
+def _str_or_none(value: str) -> str | None:
+    return None if value.lower() in ("", "none", "null") else value
+
+
+def _int_or_none(value: str) -> int | None:
+    return None if value.lower() in ("", "none", "null") else int(value)
+
+
+def _bool(value: str) -> bool:
+    if value.lower() in ("1", "true", "yes", "on"):
+        return True
+    if value.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected a boolean, got {value!r}")
+
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+    """Parse command-line flags into a :class:`TrainConfig` (one flag per field)."""
+    parser = argparse.ArgumentParser(
+        prog="auv-formation train", description="Train an SB3 agent on auv_formation_v0 (parameter sharing)."
+    )
+    defaults = TrainConfig()
+    comments = _field_comments()
+    for f in dataclasses.fields(TrainConfig):
+        default = getattr(defaults, f.name)
+        kind = {int: int, float: float, bool: _bool, str: str}.get(type(default))
+        if default is None:
+            kind = _int_or_none if f.name == "max_cycles" else _str_or_none
+        flag = "--" + f.name.replace("_", "-")
+        parser.add_argument(flag, type=kind, default=default, help=f"{comments.get(f.name, '')} (default {default})")
+    ns = parser.parse_args(argv)
+    return TrainConfig(**vars(ns))
+
+
+def _field_comments() -> dict[str, str]:
+    """The inline ``# comments`` of TrainConfig's fields, for ``--help``."""
+    import inspect
+
+    out = {}
+    try:
+        for line in inspect.getsource(TrainConfig).splitlines():
+            line = line.strip()
+            if ":" in line and "#" in line and not line.startswith(("#", '"')):
+                out[line.split(":")[0].strip()] = line.split("#", 1)[1].strip()
+    except (OSError, TypeError):  # pragma: no cover - source unavailable
+        pass
+    return out
+
+
+# ------------------------------------------------------------------------------------------ callbacks
+
+
+def _callbacks(cfg: TrainConfig, run_dir: Path, meta: dict[str, Any], eval_config: Any):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from .evaluate import DEFAULT_EVAL_SEEDS, evaluate_model, evaluate_named
+    from .policy import save_model
+
+    class TqdmBar(BaseCallback):
+        def _on_training_start(self) -> None:
+            from tqdm import tqdm
+
+            total = self.locals["total_timesteps"] - self.model.num_timesteps
+            self.bar = tqdm(total=total, unit="step", unit_scale=True, dynamic_ncols=True, desc=run_dir.name)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    class Stats(BaseCallback):
+        """Reward-term breakdown means, errors, steps/s; keeps the training curve for curve.json."""
+
+        def _on_training_start(self) -> None:
+            self.sums: dict[str, float] = {}
+            self.count = 0
+            self.t0, self.n0 = time.perf_counter(), self.model.num_timesteps
+            self.curve: list[dict[str, float]] = []
+
+        def _on_step(self) -> bool:
+            infos = self.locals.get("infos") or []
+            if infos and "reward_terms" in infos[0]:
+                for k in infos[0]["reward_terms"]:
+                    self.sums[k] = self.sums.get(k, 0.0) + sum(inf["reward_terms"][k] for inf in infos)
+                self.sums["pos_error"] = self.sums.get("pos_error", 0.0) + sum(inf["pos_error"] for inf in infos)
+                self.sums["formation_error"] = self.sums.get("formation_error", 0.0) + sum(
+                    inf["formation_error"] for inf in infos
+                )
+                self.count += len(infos)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            if self.count:
+                for k, v in self.sums.items():
+                    group = "errors" if k.endswith("error") else "reward_terms"
+                    self.logger.record(f"{group}/{k}", v / self.count)
+            now = time.perf_counter()
+            if now > self.t0:
+                self.logger.record("time/steps_per_s", (self.model.num_timesteps - self.n0) / (now - self.t0))
+            buf = self.model.ep_info_buffer
+            if buf:
+                self.curve.append({
+                    "timesteps": int(self.model.num_timesteps),
+                    "ep_rew_mean": float(np.mean([e["r"] for e in buf])),
+                    "ep_len_mean": float(np.mean([e["l"] for e in buf])),
+                    "reward_per_step": sum(v for k, v in self.sums.items() if not k.endswith("error"))
+                    / max(self.count, 1),
+                })
+            self.sums, self.count = {}, 0
+            self.t0, self.n0 = now, self.model.num_timesteps
+
+    class Evaluator(BaseCallback):
+        """Periodic fixed-seed evaluation, baseline comparison, best model and periodic checkpoints."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.history: list[dict[str, Any]] = []
+            self.best = -np.inf
+            self.best_path: Path | None = None
+            self.seeds = list(DEFAULT_EVAL_SEEDS[: cfg.eval_episodes]) if cfg.eval_episodes <= 10 else list(
+                range(10_000, 10_000 + cfg.eval_episodes)
+            )
+            self.baseline: dict[str, Any] | None = None
+
+        def _on_training_start(self) -> None:
+            if cfg.eval_baseline and cfg.eval_baseline != "none" and cfg.eval_freq > 0:
+                try:
+                    self.baseline = evaluate_named(cfg.eval_baseline, eval_config, self.seeds)
+                except (ImportError, AttributeError, ValueError) as exc:
+                    print(f"[train] baseline {cfg.eval_baseline!r} not evaluated: {exc}", file=sys.stderr)
+            n = self.model.num_timesteps
+            self.next_eval = (n // cfg.eval_freq + 1) * cfg.eval_freq if cfg.eval_freq > 0 else np.inf
+            self.next_ckpt = (n // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq if cfg.checkpoint_freq else np.inf
+
+        def evaluate(self) -> dict[str, Any]:
+            res = evaluate_model(self.model, eval_config, self.seeds, base=cfg.residual,
+                                 residual_scale=cfg.residual_scale, base_preset=cfg.base_preset)
+            entry = {"timesteps": int(self.model.num_timesteps), "wall_s": time.perf_counter() - T0[0], **res}
+            if self.baseline is not None:
+                entry["baseline"] = cfg.eval_baseline
+                entry["baseline_mean_return"] = self.baseline["mean_return"]
+            self.history.append(entry)
+            self.logger.record("eval/mean_return", res["mean_return"])
+            self.logger.record("eval/mean_pos_error_m", res["mean_pos_error_m"])
+            self.logger.record("eval/terminated_fraction", res["terminated_fraction"])
+            if self.baseline is not None:
+                self.logger.record(f"eval/baseline_{cfg.eval_baseline}_mean_return", self.baseline["mean_return"])
+            if res["mean_return"] > self.best:
+                self.best = res["mean_return"]
+                self.best_path = save_model(self.model, run_dir / "best.zip",
+                                            {**meta, "steps": int(self.model.num_timesteps)})
+            (run_dir / "evaluations.json").write_text(json.dumps(
+                {"baseline": self.baseline, "history": self.history}, indent=1))
+            return entry
+
+        def _on_step(self) -> bool:
+            n = self.model.num_timesteps
+            if n >= self.next_eval:
+                self.next_eval = (n // cfg.eval_freq + 1) * cfg.eval_freq
+                self.evaluate()
+                self.logger.dump(n)
+            if n >= self.next_ckpt:
+                self.next_ckpt = (n // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq
+                save_model(self.model, run_dir / "checkpoints" / f"step_{n}.zip", {**meta, "steps": int(n)})
+            return True
+
+    cbs = [Stats(), Evaluator()]
+    if cfg.progress_bar:
+        cbs.insert(0, TqdmBar())
+    return cbs
+
+
+T0 = [0.0]  # wall-clock start of the current run (perf_counter), shared with the callbacks
+
+# ------------------------------------------------------------------------------------------ model
+
+
+def _build_model(cfg: TrainConfig, env: Any, tb_dir: Path):
+    import torch
+
+    from .policy import algo_class
+
+    cls = algo_class(cfg.algo)
+    arch = cfg.arch()
+    log_std = -1.5 if cfg.residual else cfg.log_std_init
+    common = {"learning_rate": cfg.learning_rate, "gamma": cfg.gamma, "seed": cfg.seed, "device": "cpu",
+              "tensorboard_log": str(tb_dir), "verbose": cfg.verbose}
+    if cfg.algo == "ppo":
+        model = cls("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
+                    ent_coef=cfg.ent_coef, gae_lambda=0.95, clip_range=0.2, max_grad_norm=0.5,
+                    policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "log_std_init": log_std,
+                                   "activation_fn": torch.nn.Tanh}, **common)
+    elif cfg.algo == "sac":
+        model = cls("MlpPolicy", env, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
+                    batch_size=min(cfg.batch_size, 512), train_freq=1, gradient_steps=cfg.gradient_steps,
+                    policy_kwargs={"net_arch": arch, "log_std_init": log_std}, **common)
+    else:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        a = env.action_space.shape[0]
+        sigma = 0.05 if cfg.residual else 0.2
+        model = cls("MlpPolicy", env, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
+                    batch_size=min(cfg.batch_size, 512), train_freq=1, gradient_steps=cfg.gradient_steps,
+                    action_noise=NormalActionNoise(np.zeros(a), sigma * np.ones(a)),
+                    policy_kwargs={"net_arch": arch}, **common)
+    if cfg.residual:
+        _shrink_last_layer(model, cfg.algo)
+    return model
+
+
+def _shrink_last_layer(model: Any, algo: str, factor: float = 0.01) -> None:
+    """Scale the action output layer down (bias 0), so the initial residual is ~0: start as the base."""
+    import torch
+
+    with torch.no_grad():
+        if algo == "ppo":
+            layers = [model.policy.action_net]
+        elif algo == "sac":
+            layers = [model.actor.mu, model.actor.log_std]
+        else:
+            layers = [m for m in model.actor.mu if isinstance(m, torch.nn.Linear)][-1:]
+            layers += [m for m in model.actor_target.mu if isinstance(m, torch.nn.Linear)][-1:]
+        for layer in layers:
+            layer.weight.mul_(factor)
+            layer.bias.zero_()
+        if algo == "sac":
+            model.actor.log_std.bias.fill_(-3.0)
+
+
+# ------------------------------------------------------------------------------------------ run
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Run one training job (see the module docstring for what it writes)."""
+    import torch
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from auv_formation_env.config import make_config
+
+    from .policy import load_model, read_meta, save_model
+    from .vec_env import AUVFormationSB3VecEnv
+
+    torch.set_num_threads(cfg.threads)
+    if cfg.resume:
+        old = read_meta(cfg.resume)
+        if old["algo"] != cfg.algo:
+            raise ValueError(f"--resume {cfg.resume} is a {old['algo'].upper()} model, but --algo is {cfg.algo}")
+        res = old.get("residual")
+        if (res["base"] if res else None) != cfg.residual:
+            raise ValueError(f"--resume {cfg.resume} was trained with residual={res and res['base']!r}; "
+                             f"pass --residual {res and res['base']}")
+    train_config = make_config(**cfg.env_kwargs(training=True))
+    eval_config = make_config(**cfg.env_kwargs(training=False))
+    run_dir = Path(cfg.out) / (cfg.run_name or cfg.default_run_name())
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tb_dir = run_dir / "tb"
+    meta = {
+        "algo": cfg.algo,
+        "env": cfg.env_kwargs(training=False),
+        "train_env": cfg.env_kwargs(training=True),
+        "residual": {"base": cfg.residual, "scale": cfg.residual_scale, "preset": cfg.base_preset}
+        if cfg.residual else None,
+        "net_arch": cfg.arch(),
+        "train_config": dataclasses.asdict(cfg),
+    }
+    (run_dir / "config.json").write_text(json.dumps(meta, indent=1))
+    adapter = AUVFormationSB3VecEnv(cfg.copies, config=train_config, base=cfg.residual,
+                                    residual_scale=cfg.residual_scale, base_preset=cfg.base_preset)
+    env = VecMonitor(adapter)
+    if cfg.resume:
+        model, _ = load_model(cfg.resume, env=env, tensorboard_log=str(tb_dir))
+        env.seed(cfg.seed + model.num_timesteps)  # fresh episodes, not a replay of the first run's
+        remaining = max(cfg.total_steps - model.num_timesteps, 0)
+    else:
+        model = _build_model(cfg, env, tb_dir)
+        remaining = cfg.total_steps
+    meta["obs_dim"] = int(env.observation_space.shape[0])
+    meta["action_dim"] = int(env.action_space.shape[0])
+    callbacks = _callbacks(cfg, run_dir, meta, eval_config)
+    evaluator = callbacks[-1]
+    stats = callbacks[-2]
+    T0[0] = time.perf_counter()
+    interrupted = False
+    final_path = None
+    try:
+        model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=not cfg.resume,
+                    tb_log_name="sb3", progress_bar=False)
+    except KeyboardInterrupt:
+        interrupted = True
+        path = save_model(model, run_dir / "interrupted.zip", {**meta, "steps": int(model.num_timesteps)})
+        print(f"\n[train] interrupted at {model.num_timesteps} steps: model saved to {path}", file=sys.stderr)
+    wall = time.perf_counter() - T0[0]
+    if not interrupted:
+        final_path = save_model(model, run_dir / "final.zip", {**meta, "steps": int(model.num_timesteps)})
+        if cfg.eval_freq > 0 and (not evaluator.history or evaluator.history[-1]["timesteps"] != model.num_timesteps):
+            evaluator.evaluate()
+    env.close()
+    curve = getattr(stats, "curve", [])
+    (run_dir / "curve.json").write_text(json.dumps(curve, indent=1))
+    summary = {
+        "run": run_dir.name,
+        "steps": int(model.num_timesteps),
+        "wall_s": round(wall, 1),
+        "steps_per_s": round((remaining if not interrupted else model.num_timesteps) / max(wall, 1e-9), 1),
+        "interrupted": interrupted,
+        "machine": machine_description(cfg.threads),
+        "final_eval": evaluator.history[-1] if evaluator.history else None,
+        "baseline_eval": evaluator.baseline,
+        "best_eval_mean_return": None if not evaluator.history else float(evaluator.best),
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    try:
+        plot_curve(run_dir, curve, evaluator.history, evaluator.baseline, cfg.eval_baseline)
+    except Exception as exc:  # plotting is a nicety; never lose a trained model over it
+        print(f"[train] could not plot the training curve: {exc}", file=sys.stderr)
+    return TrainResult(run_dir, final_path, evaluator.best_path, int(model.num_timesteps), wall, interrupted,
+                       evaluator.history)
+
+
+def machine_description(threads: int = 1) -> str:
+    import os
+
+    import torch
+
+    text = (f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, "
+            f"torch {torch.__version__} ({threads} thread), {platform.system()} {platform.release()}")
+    return text.replace("  ", " ")
+
+
+def plot_curve(run_dir: Path, curve: list[dict], history: list[dict], baseline: dict | None, name: str) -> Path:
+    """curve.png: training reward per step (left) and evaluation returns vs the baseline (right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), dpi=90)
+    if curve:
+        axes[0].plot([c["timesteps"] for c in curve], [c["reward_per_step"] for c in curve])
+    axes[0].set(xlabel="agent-env steps", ylabel="mean reward per agent-step", title="training")
+    if history:
+        x = [h["timesteps"] for h in history]
+        axes[1].plot(x, [h["mean_return"] for h in history], "o-", label="policy")
+        if baseline is not None:
+            axes[1].axhline(baseline["mean_return"], color="k", ls="--", label=name)
+        axes[1].legend()
+    axes[1].set(xlabel="agent-env steps", ylabel="eval episode return", title="evaluation (fixed seeds)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = run_dir / "curve.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``auv-formation train``: returns 0, or 130 when interrupted (model saved)."""
+    cfg = parse_args(argv)
+    result = train(cfg)
+    last = result.evaluations[-1] if result.evaluations else None
+    print(f"[train] {result.steps} steps in {result.wall_s:.0f} s -> {result.run_dir}")
+    if last is not None:
+        base = f", {last['baseline']} {last['baseline_mean_return']:.1f}" if "baseline" in last else ""
+        print(f"[train] eval mean return {last['mean_return']:.1f}{base}")
+    return 130 if result.interrupted else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,300 @@
+"""SB3 ``VecEnv`` over one batched :class:`~auv_formation_env.vector.AUVFormationVectorEnv`.
+
+Every (copy, agent) pair of a ``B``-copy, ``N``-agent vector env is one SB3 sub-environment, so one
+policy is shared by all agents (parameter sharing) and ``num_envs = B * N``; sub-env ``i`` is agent
+``i % N`` of copy ``i // N``. Observations are ``(B * N, D)`` float32, actions ``(B * N, A)``.
+
+Auto-reset follows SB3: when copy ``b`` ends, its ``N`` sub-envs return ``done=True``, the returned
+observation is the first one of the next episode, ``infos[i]["terminal_observation"]`` holds the
+finished episode's last observation and ``infos[i]["TimeLimit.truncated"]`` is ``truncated and not
+terminated``. Every step's ``infos[i]`` also carries ``reward_terms`` (the weighted reward terms of
+that agent, floats), ``pos_error`` and ``formation_error`` (m), for logging.
+
+Seeding follows SB3 2.x: ``seed(s)`` stores ``s + i`` for every sub-env, used by the next ``reset()``
+only; copy ``b`` is seeded with the seed of its first sub-env (``s + b * N``). Copies without a seed
+continue their own seed sequence (a never-seeded copy draws one from OS entropy).
+
+Residual mode (``base=...``): one classical controller per copy (``baselines`` interface: ``reset(seed)``
+and ``__call__(observations, infos) -> {agent: action}``) computes a base action from PettingZoo-style
+per-copy dicts; the applied action is ``clip(base + residual_scale * policy_action, -1, 1)`` and the
+policy observes ``[obs, clip(base, -1, 1)]`` (``D + A`` entries). The per-copy dicts are built from the
+batched arrays: ``observations = {agent: obs (D,)}`` and ``infos[agent]`` holds the PettingZoo env's
+documented keys ``eta, nu, eta_d, eta_d_dot, eta_d_ddot, theta, theta_dot, theta_ddot, tau, action,
+pos_error, heading_error, formation_error, consensus_error, n_heard, collision, min_distance, t,
+reward_terms, truth`` plus ``formation_offset`` (3,) and ``messages`` (N, 10), which the vector env
+does not export and are computed here from ``venv.sim`` (formation offsets, acoustic channel table),
+exactly as the PettingZoo env does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from auv_formation_env.config import EnvConfig
+from auv_formation_env.core.comms import MSG_FIELDS, T_SEND
+from auv_formation_env.vector import AUVFormationVectorEnv
+
+__all__ = ["AUVFormationSB3VecEnv", "batched_messages", "copy_dicts"]
+
+# documented per-agent info keys of the PettingZoo env that the vector env exports as (B, N, ...) arrays
+_PZ_INFO_KEYS = (
+    "eta", "nu", "eta_d", "eta_d_dot", "eta_d_ddot", "theta", "theta_dot", "theta_ddot", "tau", "action",
+    "pos_error", "heading_error", "formation_error", "consensus_error", "n_heard", "collision",
+    "min_distance",
+)
+_MSG_ROWS = [i for i, f in enumerate(MSG_FIELDS) if f != "t_send"]
+
+
+def batched_messages(venv: AUVFormationVectorEnv) -> np.ndarray:
+    """(B, N receiver, N sender, 10): valid, age s, theta, theta_dot, x, y, psi, u, v, r (PettingZoo layout)."""
+    table = venv.sim.channel.table  # (F, B, N, N)
+    t = np.asarray(venv.sim.t, dtype=float)
+    age = t[:, None, None] - table[T_SEND]
+    valid = age <= venv.config.message_timeout
+    msg = np.concatenate([valid[None].astype(float), np.where(valid, age, np.inf)[None], table[_MSG_ROWS]])
+    return np.moveaxis(msg, 0, -1)
+
+
+def copy_dicts(
+    venv: AUVFormationVectorEnv, obs: np.ndarray, infos: dict[str, Any], b: int, messages: np.ndarray | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+    """PettingZoo-style ``(observations, infos)`` dicts of copy ``b`` from batched vector-env outputs.
+
+    ``messages`` (B, N, N, 10) defaults to :func:`batched_messages` of the vector env's current state, which
+    is the state ``obs``/``infos`` describe when they come from the latest ``reset``/``step``.
+    """
+    if messages is None:
+        messages = batched_messages(venv)
+    offsets = venv.sim.offsets
+    terms = _unwrap(infos["reward_terms"])
+    truth = _unwrap(infos["truth"])
+    observations, out = {}, {}
+    for i, name in enumerate(venv.agents):
+        observations[name] = obs[b, i]
+        info = {k: infos[k][b, i] for k in _PZ_INFO_KEYS}
+        info["reward_terms"] = {k: float(v[b, i]) for k, v in terms.items()}
+        info["t"] = float(np.asarray(infos["t"])[b])
+        info["formation_offset"] = offsets[i]
+        info["messages"] = messages[b, i]
+        info["truth"] = {
+            "payload_mass": float(truth["payload_mass"][b, i]),
+            "current": truth["current"][b],
+            "theta_leader": float(truth["theta_leader"][b]),
+        }
+        out[name] = info
+    return observations, out
+
+
+class AUVFormationSB3VecEnv(VecEnv):
+    """``B`` copies x ``N`` agents of the AUV formation env as ``B * N`` parameter-sharing SB3 sub-envs.
+
+    :param num_copies: ``B``, fleet copies simulated together.
+    :param config: an :class:`EnvConfig` (keywords in ``env_kwargs`` override it).
+    :param base: residual mode: a controller *name* for ``baselines.make_controller``, or a factory
+        ``config -> controller`` (called once per copy); None (default) for plain RL.
+    :param residual_scale: scale of the policy action added to the base action.
+    :param base_preset: preset passed to ``baselines.make_controller`` for a named base.
+    """
+
+    def __init__(
+        self,
+        num_copies: int = 16,
+        config: EnvConfig | None = None,
+        base: str | Callable[[EnvConfig], Any] | None = None,
+        residual_scale: float = 0.3,
+        base_preset: str = "tuned",
+        **env_kwargs: Any,
+    ) -> None:
+        self.venv = AUVFormationVectorEnv(num_envs=num_copies, config=config, **env_kwargs)
+        self.config = self.venv.config
+        self.n_copies = self.venv.num_envs
+        self.n_agents = self.venv.n_agents
+        self.render_mode = None
+        self.base_name = base if isinstance(base, str) else None
+        self.residual_scale = float(residual_scale)
+        self.controllers: list[Any] | None = None
+        if base is not None:
+            if not 0.0 < self.residual_scale <= 2.0:
+                raise ValueError(f"residual_scale must be in (0, 2], got {residual_scale!r}")
+            factory = _controller_factory(base, base_preset)
+            self.controllers = [factory(self.config) for _ in range(self.n_copies)]
+        a_dim = self.config.action_dim
+        d = self.venv.single_observation_space.shape[0] + (a_dim if self.residual else 0)
+        obs_space = gymnasium.spaces.Box(-10.0, 10.0, (d,), np.float32)
+        act_space = gymnasium.spaces.Box(-1.0, 1.0, (a_dim,), np.float32)
+        super().__init__(self.n_copies * self.n_agents, obs_space, act_space)
+        self._actions: np.ndarray | None = None
+        self._base = np.zeros((self.n_copies, self.n_agents, a_dim))
+        self.last_infos: dict[str, Any] = {}
+        self._needs_reset = True
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def residual(self) -> bool:
+        return self.controllers is not None
+
+    # ------------------------------------------------------------------ core API
+    def reset(self) -> np.ndarray:
+        seeds = [self._seeds[b * self.n_agents] for b in range(self.n_copies)]
+        given = [s is not None for s in seeds]
+        if all(given):
+            obs, infos = self.venv.reset(seed=[int(s) for s in seeds])
+        elif not any(given):
+            obs, infos = self.venv.reset(seed=None)
+        else:  # some copies seeded, the others continue their own sequence
+            sim = self.venv.sim
+            mask = np.asarray(given)
+            sim.reset(mask=~mask)
+            out = sim.reset(mask=mask, seeds=np.array([s or 0 for s in seeds], dtype=np.uint64))
+            obs, infos = out["obs"], self.venv._infos(out)
+        self._reset_seeds()
+        self._reset_options()
+        self.last_infos = infos
+        if self.residual:
+            messages = batched_messages(self.venv)
+            for b, ctrl in enumerate(self.controllers):
+                ctrl.reset(None if seeds[b] is None else int(seeds[b]))
+                self._base[b] = self._base_action(ctrl, obs, infos, b, messages)
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._needs_reset = False
+        return self._policy_obs(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        if self._needs_reset:
+            raise RuntimeError("step() called before reset()")
+        b_, n_ = self.n_copies, self.n_agents
+        a = np.asarray(self._actions, dtype=np.float64).reshape(b_, n_, -1)
+        if self.residual:
+            a = np.clip(self._base + self.residual_scale * np.clip(a, -1.0, 1.0), -1.0, 1.0)
+        obs, rew, term, trunc, infos = self.venv.step(a)
+        self.last_infos = infos
+        final = infos["_final"]
+        done = np.repeat(final, n_)
+        term_f, trunc_f = term.reshape(-1), trunc.reshape(-1)
+        terms = {k: v.reshape(-1).tolist() for k, v in infos["reward_terms"].items()}
+        pos = infos["pos_error"].reshape(-1).tolist()
+        form = infos["formation_error"].reshape(-1).tolist()
+        if final.any():  # reward terms / errors of finished copies describe their final step
+            fi = infos["final_info"]
+            terms = {k: v.reshape(-1).tolist() for k, v in _unwrap(fi["reward_terms"]).items()}
+            pos = fi["pos_error"].reshape(-1).tolist()
+            form = fi["formation_error"].reshape(-1).tolist()
+        names = list(terms)
+        cols = [terms[k] for k in names]
+        info_list = [
+            {"reward_terms": dict(zip(names, row, strict=True)), "pos_error": p, "formation_error": f}
+            for row, p, f in zip(zip(*cols, strict=True), pos, form, strict=True)
+        ]
+        if self.residual:
+            messages = batched_messages(self.venv)
+            final_base = None
+            if final.any():
+                final_base = np.zeros_like(self._base)
+                final_msgs = self._final_messages
+                for b in np.flatnonzero(final):
+                    ctrl = self.controllers[b]
+                    final_base[b] = self._base_action(ctrl, infos["final_obs"], infos["final_info"], b, final_msgs)
+                    ctrl.reset(None)
+            for b, ctrl in enumerate(self.controllers):
+                self._base[b] = self._base_action(ctrl, obs, infos, b, messages)
+        if final.any():
+            final_obs = infos["final_obs"]
+            if self.residual:
+                final_obs = np.concatenate([final_obs, np.clip(final_base, -1.0, 1.0)], axis=-1)
+            final_obs = final_obs.reshape(b_ * n_, -1).astype(np.float32)
+            for i in np.flatnonzero(done):
+                info_list[i]["terminal_observation"] = final_obs[i]
+                info_list[i]["TimeLimit.truncated"] = bool(trunc_f[i] and not term_f[i])
+        return self._policy_obs(obs), rew.reshape(-1).astype(np.float32), done, info_list
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def _final_messages(self) -> np.ndarray:
+        # The channel of a finished copy is cleared by the auto-reset, so the final step's messages are
+        # gone; the vector env would have to export them. Until then the reset channel (no valid message)
+        # stands in: controllers see "nothing heard" at the terminal state, which only affects the
+        # base action appended to the *terminal* observation (used for bootstrapping, never applied).
+        return batched_messages(self.venv)
+
+    def _base_action(self, ctrl: Any, obs: np.ndarray, infos: dict, b: int, messages: np.ndarray) -> np.ndarray:
+        o, inf = copy_dicts(self.venv, obs, infos, b, messages)
+        act = ctrl(o, inf)
+        return np.stack([np.asarray(act[name], dtype=np.float64) for name in self.venv.agents])
+
+    def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
+        if self.residual:
+            obs = np.concatenate([obs, np.clip(self._base, -1.0, 1.0)], axis=-1)
+        return obs.reshape(self.num_envs, -1).astype(np.float32)
+
+    def set_copy_seeds(self, seeds: Sequence[int]) -> None:
+        """Seed copy ``b`` with ``seeds[b]`` at the next ``reset()`` (all its agents' sub-envs)."""
+        if len(seeds) != self.n_copies:
+            raise ValueError(f"need {self.n_copies} seeds, got {len(seeds)}")
+        self._seeds = [int(s) for s in seeds for _ in range(self.n_agents)]
+
+    def close(self) -> None:
+        self.venv.close()
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        n = len(list(self._get_indices(indices)))
+        if attr_name == "render_mode":
+            return [None] * n
+        for owner in (self.venv, self.config):
+            if hasattr(owner, attr_name):
+                return [getattr(owner, attr_name)] * n
+        raise AttributeError(f"{type(self).__name__} sub-envs have no attribute {attr_name!r}")
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set an attribute of the shared vector env (it applies to every sub-env, whatever ``indices``)."""
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        """Call a method of the shared vector env once; its result is repeated for each index."""
+        n = len(list(self._get_indices(indices)))
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [result] * n
+
+    def env_is_wrapped(self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False] * len(list(self._get_indices(indices)))
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs
+
+    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, (int, np.integer)):
+            return [int(indices)]
+        return indices
+
+
+def _unwrap(value: Any) -> Any:
+    """The vector env's ``final_info`` wraps nested dicts in 0-d object arrays; undo that."""
+    if isinstance(value, np.ndarray) and value.dtype == object and value.ndim == 0:
+        return value.item()
+    return value
+
+
+def _controller_factory(base: str | Callable[[EnvConfig], Any], preset: str) -> Callable[[EnvConfig], Any]:
+    if callable(base):
+        return base
+    if not isinstance(base, str):
+        raise TypeError(f"base must be a baseline name, a factory or None, got {type(base).__name__}")
+    try:
+        import baselines
+    except ImportError as exc:  # pragma: no cover - the package ships baselines
+        raise ImportError("residual mode with a named base needs the 'baselines' package") from exc
+    known = tuple(getattr(baselines, "REGISTRY", ()))
+    if known and base not in known:
+        raise ValueError(f"unknown baseline {base!r}; known: {known}")
+    return lambda cfg: baselines.make_controller(base, cfg, preset=preset)
+

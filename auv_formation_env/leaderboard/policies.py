@@ -1,0 +1,303 @@
+"""The leaderboard's policy registry: names -> objects with ``reset(seed)`` and ``__call__(obs, infos)``.
+
+Policy names:
+
+``zero``                 all-zero action (drift)
+``random``               uniform actions in [-1, 1], seeded by ``reset(seed)``
+``<controller>:<preset>`` every classical controller of ``baselines.REGISTRY`` x its gain presets,
+                          e.g. ``smc:tuned``, ``asmc:paper`` (``baselines.make_controller``)
+``agent:<name>``         every shipped checkpoint (``agents.available()`` or ``agents/checkpoints/*.zip``),
+                          loaded with ``agents.load(name, config=...)``
+``path/to/model.zip``    a checkpoint file (``agents.load(path, config=...)``)
+``module:Class``         a user policy: ``Class(config)`` (or ``Class()`` if it takes no argument); it must
+                          be callable as ``policy(observations, infos) -> {agent: action}`` and may define
+                          ``reset(seed=None)`` and ``supports(config) -> bool``
+
+The ``baselines`` and ``agents`` packages are optional: when one is missing (or lacks the function the
+leaderboard needs) :func:`available_policies` lists what is there and :func:`skipped_sources` says what
+was left out and why. Errors are explicit: an unknown name raises ``ValueError`` listing the allowed
+ones; a missing checkpoint ``FileNotFoundError``; an unreadable one ``ValueError`` naming the file.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import os
+import sys
+from typing import Any
+
+import numpy as np
+
+from ..config import EnvConfig
+
+__all__ = [
+    "BUILTIN",
+    "PolicyUnsupported",
+    "RandomPolicy",
+    "ZeroPolicy",
+    "available_policies",
+    "check_policy",
+    "make_policy",
+    "skipped_sources",
+]
+
+BUILTIN = ("zero", "random")
+DEFAULT_PRESETS = ("tuned", "paper")
+_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+class PolicyUnsupported(Exception):
+    """The policy cannot run this scenario (e.g. a 3-D action policy under ``action_mode="thrust_yaw"``)."""
+
+
+class ZeroPolicy:
+    """All-zero normalised action: the vehicles coast and drift."""
+
+    def __init__(self, config: EnvConfig) -> None:
+        self.agents = [f"auv_{i}" for i in range(config.n_agents)]
+        self.zero = np.zeros(config.action_dim, dtype=np.float32)
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def __call__(self, observations: dict, infos: dict) -> dict[str, np.ndarray]:
+        return {a: self.zero.copy() for a in self.agents}
+
+
+class RandomPolicy:
+    """Uniform random actions in [-1, 1], reproducible from ``reset(seed)``."""
+
+    def __init__(self, config: EnvConfig) -> None:
+        self.agents = [f"auv_{i}" for i in range(config.n_agents)]
+        self.dim = config.action_dim
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, observations: dict, infos: dict) -> dict[str, np.ndarray]:
+        a = self.rng.uniform(-1.0, 1.0, (len(self.agents), self.dim)).astype(np.float32)
+        return {ag: a[i] for i, ag in enumerate(self.agents)}
+
+
+# ---------------------------------------------------------------------------------------------------
+# optional packages
+
+
+def _import_repo_package(name: str) -> Any:
+    """Import ``name``; if that finds only a namespace package (an editable install made before the
+    package had its ``__init__.py``) but the repository holds the real package, import that one."""
+    mod = importlib.import_module(name)
+    if getattr(mod, "__file__", None) is None and os.path.isfile(os.path.join(_ROOT, name, "__init__.py")):
+        for key in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
+            del sys.modules[key]
+        if _ROOT not in sys.path:
+            sys.path.insert(0, _ROOT)
+        mod = importlib.import_module(name)
+    return mod
+
+
+def _baselines() -> tuple[Any | None, str | None]:
+    try:
+        mod = _import_repo_package("baselines")
+    except Exception as exc:  # noqa: BLE001 - any import failure means "not available"
+        return None, f"package 'baselines' not importable ({type(exc).__name__}: {exc})"
+    if not hasattr(mod, "REGISTRY") or not hasattr(mod, "make_controller"):
+        return None, "package 'baselines' lacks REGISTRY / make_controller"
+    return mod, None
+
+
+def _agents() -> tuple[Any | None, str | None]:
+    try:
+        mod = _import_repo_package("agents")
+    except Exception as exc:  # noqa: BLE001
+        return None, f"package 'agents' not importable ({type(exc).__name__}: {exc})"
+    if not hasattr(mod, "load"):
+        return None, "package 'agents' lacks load()"
+    return mod, None
+
+
+def baseline_names() -> list[str]:
+    """``controller:preset`` for every registered controller and preset (empty if baselines is missing)."""
+    mod, _ = _baselines()
+    if mod is None:
+        return []
+    out = []
+    for name, cls in mod.REGISTRY.items():
+        presets = tuple(getattr(cls, "PRESETS", None) or DEFAULT_PRESETS)
+        ordered = [p for p in DEFAULT_PRESETS if p in presets] + [p for p in presets if p not in DEFAULT_PRESETS]
+        out.extend(f"{name}:{p}" for p in ordered)
+    return out
+
+
+def agent_names() -> list[str]:
+    """``agent:<name>`` for every shipped checkpoint (empty if agents is missing or ships none)."""
+    mod, _ = _agents()
+    if mod is None:
+        return []
+    names: list[str] = []
+    if hasattr(mod, "available"):
+        try:
+            names = [str(n) for n in mod.available()]
+        except Exception:  # noqa: BLE001 - fall back to the files
+            names = []
+    if not names:
+        ckpt_dir = os.path.join(os.path.dirname(os.path.abspath(mod.__file__)), "checkpoints")
+        if os.path.isdir(ckpt_dir):
+            names = sorted(f[:-4] for f in os.listdir(ckpt_dir) if f.endswith(".zip"))
+    return [f"agent:{n}" for n in names]
+
+
+def available_policies() -> list[str]:
+    """Every policy name the leaderboard runs by default, in display order."""
+    return list(BUILTIN) + baseline_names() + agent_names()
+
+
+def skipped_sources() -> list[str]:
+    """Human-readable reasons for policy families that are not available."""
+    out = []
+    _, why = _baselines()
+    if why:
+        out.append(why)
+    mod, why = _agents()
+    if why:
+        out.append(why)
+    elif not agent_names():
+        out.append("package 'agents' ships no checkpoint (agents.available() / agents/checkpoints/*.zip empty)")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# resolving names
+
+
+def _kind(name: str) -> tuple[str, str, str]:
+    """(kind, a, b) of a policy name: builtin, baseline, agent, checkpoint or user."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"policy name must be a non-empty string, got {name!r}")
+    if name in BUILTIN:
+        return "builtin", name, ""
+    if name.endswith(".zip") or os.sep in name or name.startswith("."):
+        return "checkpoint", name, ""
+    if ":" in name:
+        a, b = name.split(":", 1)
+        if a == "agent":
+            return "agent", b, ""
+        mod, _ = _baselines()
+        if mod is not None and a in mod.REGISTRY:
+            return "baseline", a, b
+        return "user", a, b
+    return "unknown", name, ""
+
+
+def _allowed() -> str:
+    return ", ".join(available_policies()) + ", a checkpoint path (*.zip) or module:Class"
+
+
+def check_policy(name: str) -> str:
+    """Validate a policy name cheaply (no env needed); returns its kind or raises a clear error."""
+    kind, a, b = _kind(name)
+    if kind == "builtin":
+        return kind
+    if kind == "baseline":
+        mod, _ = _baselines()
+        presets = tuple(getattr(mod.REGISTRY[a], "PRESETS", None) or DEFAULT_PRESETS)
+        if b not in presets:
+            raise ValueError(f"unknown preset {b!r} for controller {a!r}; allowed: {', '.join(presets)}")
+        return kind
+    if kind == "agent":
+        names = agent_names()
+        if name not in names:
+            mod, why = _agents()
+            extra = f" ({why})" if why else ""
+            raise ValueError(f"unknown agent {b!r}{extra}; shipped agents: {', '.join(names) or 'none'}")
+        return kind
+    if kind == "checkpoint":
+        _check_checkpoint(a)
+        return kind
+    if kind == "user":
+        _user_class(a, b)
+        return kind
+    mod, why = _baselines()
+    hint = ""
+    if mod is None and name in {"passivity", "smc", "asmc", "pd"}:
+        hint = f" ({why})"
+    elif mod is not None and name in mod.REGISTRY:
+        hint = f"; give a preset, e.g. {name}:tuned"
+    raise ValueError(f"unknown policy {name!r}{hint}; allowed: {_allowed()}")
+
+
+def _check_checkpoint(path: str) -> None:
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"checkpoint file not found: {path!r}")
+    mod, why = _agents()
+    if mod is None:
+        raise ValueError(f"cannot load checkpoint {path!r}: {why}")
+    try:
+        mod.load(path, config=None)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any failure to read means a corrupt / foreign file
+        raise ValueError(f"corrupt or unreadable checkpoint {path!r}: {type(exc).__name__}: {exc}") from exc
+
+
+def _user_class(module: str, attr: str) -> Any:
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:
+        raise ValueError(
+            f"unknown policy {module + ':' + attr!r}: cannot import module {module!r} ({exc}); allowed: {_allowed()}"
+        ) from exc
+    obj = getattr(mod, attr, None)
+    if obj is None:
+        raise ValueError(f"module {module!r} has no attribute {attr!r} (policy {module}:{attr})")
+    if not callable(obj):
+        raise ValueError(f"{module}:{attr} is not a class or callable")
+    return obj
+
+
+def _construct_user(cls: Any, config: EnvConfig) -> Any:
+    try:
+        sig = inspect.signature(cls)
+        takes_arg = any(
+            p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.VAR_POSITIONAL) for p in sig.parameters.values()
+        )
+    except (TypeError, ValueError):
+        takes_arg = True
+    policy = cls(config) if takes_arg else cls()
+    if not callable(policy):
+        raise TypeError(f"{cls!r}(config) must return a callable policy(observations, infos) -> actions")
+    return policy
+
+
+def make_policy(name: str, config: EnvConfig) -> Any:
+    """Build the policy ``name`` for ``config``; ``PolicyUnsupported`` if it cannot run that config."""
+    kind = check_policy(name) if _kind(name)[0] not in ("checkpoint",) else "checkpoint"
+    _, a, b = _kind(name)
+    if kind == "builtin":
+        policy = ZeroPolicy(config) if a == "zero" else RandomPolicy(config)
+    elif kind == "baseline":
+        mod, _ = _baselines()
+        policy = mod.make_controller(a, config, preset=b)
+    elif kind in ("agent", "checkpoint"):
+        mod, why = _agents()
+        if mod is None:
+            raise ValueError(f"cannot load {name!r}: {why}")
+        target = a
+        if kind == "checkpoint" and not os.path.isfile(target):
+            raise FileNotFoundError(f"checkpoint file not found: {target!r}")
+        try:
+            policy = mod.load(target, config=config)
+        except (FileNotFoundError, PolicyUnsupported):
+            raise
+        except (ValueError, TypeError, NotImplementedError) as exc:
+            raise PolicyUnsupported(f"{name}: {exc}") from exc
+    else:
+        policy = _construct_user(_user_class(a, b), config)
+    supports = getattr(policy, "supports", None)
+    if callable(supports):
+        ok = supports(config)
+        if not ok:
+            raise PolicyUnsupported(f"{name}.supports(config) is False for this scenario")
+    return policy

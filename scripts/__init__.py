@@ -1,0 +1,1 @@
+"""Command-line scripts (benchmarks, reproduction, leaderboard); each exposes ``main(argv=None)``."""
