@@ -39,6 +39,9 @@ DEFAULT_REWARD_WEIGHTS = {
     "collision": 5.0,
 }
 UNLIMITED_TAU = 1.0e6  # N (N m): action scale when actuator_limits=False ("effectively unlimited")
+# Largest plant RK4 step (s). The fastest open-loop mode of the Table-6 vehicle is the yaw damping,
+# |N_ur| u / m33 = 1.1 1/s at 3 m/s; RK4 is stable for |lambda h| < 2.78, so 1 s keeps a 2.5x margin.
+MAX_PLANT_STEP = 1.0
 
 
 @dataclass(frozen=True)
@@ -194,6 +197,11 @@ def _validate(cfg: EnvConfig) -> None:
     _num(cfg, "dt", 0.0, 10.0, lo_open=True)
     _num(cfg, "substeps", 1, 1000, integer=True)
     _num(cfg, "max_cycles", 1, 10**9, integer=True)
+    if cfg.dt / cfg.substeps > MAX_PLANT_STEP:
+        raise ValueError(
+            f"dt / substeps must be <= {MAX_PLANT_STEP} s for a stable plant integrator, got "
+            f"{cfg.dt} / {cfg.substeps}; raise substeps to at least {math.ceil(cfg.dt / MAX_PLANT_STEP)}"
+        )
     if not isinstance(cfg.scenario, str):
         raise TypeError(f"scenario must be a str, got {type(cfg.scenario).__name__}")
     if not isinstance(cfg.path, Path) and cfg.path not in PATH_NAMES:

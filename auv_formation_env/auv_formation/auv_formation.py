@@ -112,7 +112,7 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 | Argument | Default | Meaning (allowed) |
 |---|---|---|
 | `n_agents` | 3 | number of AUVs, 1-256 |
-| `dt`, `substeps` | 0.5 s, 1 | control period (0, 10] s; RK4 steps per period |
+| `dt`, `substeps` | 0.5 s, 1 | control period (0, 10] s; RK4 steps per period (dt / substeps <= 1 s) |
 | `max_cycles` | 1000 | truncation horizon (steps) |
 | `scenario` | "default" | preset: "default", "paper_circle", "paper_sinusoid", "paper_sinusoid_sin"; explicit keywords override it |
 | `path` | "circle" | "circle", "sinusoid", "sinusoid_sin", "line", "lemniscate" or a `core.paths.Path` |
