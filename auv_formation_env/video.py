@@ -47,8 +47,16 @@ class _GifWriter:
         if not self.frames:
             return
         first, rest = self.frames[0], self.frames[1:]
-        first.save(self.path, format="GIF", save_all=True, append_images=rest, duration=self.duration_ms,
-                   loop=0, optimize=False, disposal=1)
+        first.save(
+            self.path,
+            format="GIF",
+            save_all=True,
+            append_images=rest,
+            duration=self.duration_ms,
+            loop=0,
+            optimize=False,
+            disposal=1,
+        )
         self.frames = []
 
 
@@ -59,8 +67,16 @@ class _Mp4Writer:
         import imageio.v2 as imageio
 
         # macro_block_size=2: yuv420p needs even sizes; 2 keeps any even render_size as it is
-        self._writer = imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                          quality=8, pixelformat="yuv420p", macro_block_size=2)
+        self._writer = imageio.get_writer(
+            path,
+            format="FFMPEG",
+            mode="I",
+            fps=fps,
+            codec="libx264",
+            quality=8,
+            pixelformat="yuv420p",
+            macro_block_size=2,
+        )
 
     def append(self, frame: np.ndarray) -> None:
         self._writer.append_data(frame)
@@ -111,8 +127,9 @@ def record_episode(
     suffix = path.suffix.lower()
     if suffix not in ALLOWED_SUFFIXES:
         raise ValueError(f"unsupported video suffix {path.suffix!r} for {str(path)!r}; allowed: {ALLOWED_SUFFIXES}")
-    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
-                                  or max_steps < 0):
+    if max_steps is not None and (
+        isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 0
+    ):
         raise ValueError(f"max_steps must be a non-negative integer or None, got {max_steps!r}")
     if fps is None:
         fps = float(getattr(env, "metadata", {}).get("render_fps", 10) or 10)

@@ -123,6 +123,34 @@ def test_human_mode_headless_warns_and_returns_none():
     env.close()
 
 
+def test_human_mode_window_path(monkeypatch):
+    """The interactive branch, exercised on Agg by pretending the backend is interactive."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    monkeypatch.setattr(matplotlib, "get_backend", lambda: "tkagg")
+    was_interactive = plt.isinteractive()
+    env = auv_formation_v0.parallel_env(render_mode="human", render_fps=240)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env.reset(seed=0)
+            fig = env._renderer.fig
+            assert plt.fignum_exists(fig.number)
+            env.step(_zero(env))
+            assert env.render() is None
+            assert "t = 0.5 s" in env._renderer.title.get_text()
+            plt.close(fig)  # the user closes the window: the next frame opens a new one
+            assert env.render() is None
+            fig2 = env._renderer.fig
+            assert fig2 is not fig and plt.fignum_exists(fig2.number)
+        env.close()
+        assert not plt.fignum_exists(fig2.number)
+    finally:
+        plt.close("all")
+        plt.interactive(was_interactive)
+
+
 def test_pettingzoo_render_test():
     from pettingzoo.test import render_test
 
@@ -135,7 +163,7 @@ def test_pettingzoo_render_test():
 def _read_frames(path) -> np.ndarray:
     import imageio.v3 as iio
 
-    plugin = "pillow" if str(path).endswith(".gif") else "FFMPEG"
+    plugin = "pillow" if str(path).lower().endswith(".gif") else "FFMPEG"
     frames = iio.imread(path, index=None, plugin=plugin)
     return frames if plugin == "pillow" else np.stack(list(iio.imiter(path, plugin=plugin)))
 
@@ -206,3 +234,28 @@ def test_record_episode_rejects_aec_env(tmp_path):
     env = auv_formation_v0.env(render_mode="rgb_array")
     with pytest.raises(ValueError, match="parallel"):
         record_episode(env, path=tmp_path / "ep.gif")
+
+
+def test_rgb_array_does_not_touch_pyplot():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from auv_formation_env import auv_formation_v0\n"
+        "env = auv_formation_v0.parallel_env(render_mode='rgb_array', render_size=128)\n"
+        "env.reset(seed=0); env.render(); env.close()\n"
+        "assert 'matplotlib.pyplot' not in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_render_survives_non_finite_state():
+    env = auv_formation_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    env._out["eta"][0, 0, :] = np.nan
+    assert env.render().shape == (512, 512, 3)
+    env._out["eta"][0] = np.nan
+    env._out["eta_d"][0] = np.nan
+    assert env.render().shape == (512, 512, 3)
+    env.close()

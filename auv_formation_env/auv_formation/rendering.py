@@ -31,6 +31,7 @@ from matplotlib.colors import LinearSegmentedColormap, to_rgba_array
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon
+from matplotlib.ticker import MaxNLocator
 
 from ..core.comms import T_SEND
 from ..core.paths import Circle, Lemniscate
@@ -46,6 +47,7 @@ MARGIN_FRAC = 0.15  # margin around the fitted points, fraction of their extent 
 MIN_MARGIN = 8.0  # ... but at least this (m)
 MIN_HULL_FRAC = 0.035  # hull drawn at least this fraction of the view width long (N <= 10; less for more)
 PATH_SAMPLES = 600
+MAX_INDEX_LABELS = 8  # agent indices written next to the hulls up to this many agents
 MAX_FULL_LINKS = 16  # above this many agents only each receiver's nearest links are drawn
 LINK_FRESH, LINK_OLD = "#1a1a8c", "#c9b8e8"  # link colour at age 0 and at age 2 comm periods
 LINK_CMAP = LinearSegmentedColormap.from_list("auv_link_age", [LINK_FRESH, LINK_OLD])
@@ -114,9 +116,14 @@ class Renderer:
         self.ax = ax
         ax.set_facecolor(BG_COLOR)
         ax.tick_params(labelsize=7 * fs, length=2.5, pad=1.5)
+        ax.xaxis.set_major_locator(MaxNLocator(6, steps=[1, 2, 2.5, 5, 10]))
+        ax.yaxis.set_major_locator(MaxNLocator(6, steps=[1, 2, 2.5, 5, 10]))
         if not self.compact:
-            ax.set_xlabel("x [m]", fontsize=7, labelpad=1)
-            ax.set_ylabel("y [m]", fontsize=7, labelpad=1)
+            ax.set_xlabel("x [m]", fontsize=7)
+            ax.set_ylabel("y [m]", fontsize=7)
+            # fixed label positions: matplotlib then skips measuring the tick labels every frame
+            ax.xaxis.set_label_coords(0.5, -0.05)
+            ax.yaxis.set_label_coords(-0.085, 0.5)
         ax.grid(True, color="white", lw=0.8)
         ax.set_axisbelow(True)
         many = n > 16
@@ -126,21 +133,33 @@ class Renderer:
         self.errors = LineCollection([], colors=colors, linewidths=0.8, linestyles=":", zorder=3)
         ax.add_collection(self.errors)
         link_lw = 1.6 * min(1.0, math.sqrt(6.0 / n)) if n > 1 else 1.6
-        self.links = LineCollection([], cmap=LINK_CMAP, linewidths=max(link_lw, 0.7),
-                                    alpha=0.9 if n <= 6 else 0.65, zorder=4)
+        self.links = LineCollection(
+            [], cmap=LINK_CMAP, linewidths=max(link_lw, 0.7), alpha=0.9 if n <= 6 else 0.65, zorder=4
+        )
         self.links.set_clim(0.0, 1.0)
         ax.add_collection(self.links)
         ms = 7 if not many else 4
         self.slots = ax.scatter(np.zeros(n), np.zeros(n), s=ms**2, marker="x", c=colors, linewidths=1.5, zorder=5)
-        self.hulls = PolyCollection([], facecolors=colors, edgecolors="black", linewidths=0.6 if not many else 0.15,
-                                    zorder=6)
+        self.hulls = PolyCollection(
+            [], facecolors=colors, edgecolors="black", linewidths=0.6 if not many else 0.15, zorder=6
+        )
         ax.add_collection(self.hulls)
         (self.leader,) = ax.plot([], [], "*", color=LEADER_COLOR, ms=11, mec="white", mew=0.6, zorder=7)
         self.labels = []
-        if n <= 12:
+        if n <= MAX_INDEX_LABELS:
             for i in range(n):
-                txt = ax.text(0.0, 0.0, str(i), fontsize=7 * fs, color=colors[i], fontweight="bold", zorder=8,
-                              ha="center", va="center", clip_on=True)
+                txt = ax.text(
+                    0.0,
+                    0.0,
+                    str(i),
+                    fontsize=7 * fs,
+                    color=colors[i],
+                    fontweight="bold",
+                    zorder=8,
+                    ha="center",
+                    va="center",
+                    clip_on=True,
+                )
                 self.labels.append(txt)
         self.title = fig.text(0.5, 0.96, "", ha="center", va="center", fontsize=8.5 * fs)
         self.legend = None
@@ -162,20 +181,40 @@ class Renderer:
             Line2D([], [], color=LINK_OLD, lw=1.6),
         ]
         labels = [
-            "path", "virtual leader", "AUV hull", "desired slot", "trail", "error to slot",
-            "link, msg age 0 s", f"link, age {2 * period:g} s",
+            "path",
+            "virtual leader",
+            "AUV hull",
+            "desired slot",
+            "trail",
+            "error to slot",
+            "link, msg age 0 s",
+            f"link, age {2 * period:g} s",
         ]
         self.legend = self.fig.legend(
-            handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.028), ncol=4, fontsize=6.5,
-            frameon=False, handlelength=1.6, columnspacing=1.0, handletextpad=0.5, borderaxespad=0.0,
+            handles,
+            labels,
+            loc="lower center",
+            bbox_to_anchor=(0.5, 0.028),
+            ncol=4,
+            fontsize=6.5,
+            frameon=False,
+            handlelength=1.6,
+            columnspacing=1.0,
+            handletextpad=0.5,
+            borderaxespad=0.0,
         )
         self._hull_legend_text = self.legend.get_texts()[2]
         caption = "colours: one per agent;  a link runs from the receiver half-way to the sender"
         if self.n > MAX_FULL_LINKS:
             caption += f" (its {self._links_per_agent} nearest)"
         self.caption = self.fig.text(
-            0.5, 0.012, caption,
-            ha="center", va="bottom", fontsize=5.5, color="#555555",
+            0.5,
+            0.012,
+            caption,
+            ha="center",
+            va="bottom",
+            fontsize=5.5,
+            color="#555555",
         )
 
     def _comm_period(self) -> float:
@@ -206,7 +245,8 @@ class Renderer:
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         centre = 0.5 * (lo + hi)
         half = 0.5 * (hi - lo) + np.maximum(MARGIN_FRAC * (hi - lo).max(), MIN_MARGIN)
-        ratio = AX_RECT[3] / AX_RECT[2]  # the figure is square: axes height / width in pixels
+        rect = AX_RECT_COMPACT if self.compact else AX_RECT
+        ratio = rect[3] / rect[2]  # the figure is square: axes height / width in pixels
         hx = max(half[0], half[1] / ratio, MIN_HALF_SPAN)
         hy = hx * ratio
         return (centre[0] - hx, centre[0] + hx, centre[1] - hy, centre[1] + hy)

@@ -31,6 +31,7 @@ import math
 import operator
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["FORMATION_SHAPES", "formation_offsets"]
 
@@ -156,7 +157,7 @@ def _explicit(formation: object, n: int) -> np.ndarray:
     return arr if arr.shape[1] == 3 else _with_heading(arr)
 
 
-def formation_offsets(shape: str | np.ndarray, n_agents: int, spacing: float) -> np.ndarray:
+def formation_offsets(shape: str | npt.ArrayLike, n_agents: int, spacing: float) -> np.ndarray:
     """Designation vectors l_i (paper Eqs. 20-22) for ``n_agents`` agents, float64 shaped (N, 3).
 
     shape: a name in ``FORMATION_SHAPES`` (see the module docstring) or an explicit (N, 2) / (N, 3)

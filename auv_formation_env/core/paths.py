@@ -393,21 +393,17 @@ def _heading_from_complex(
     With q_j = conj(p') p^(j) = (p'.p^(j)) + i (p' x p^(j)) and w_j = q_j / |p'|^2:
     kappa = Im w_2 = (x'y'' - y'x'')/|p'|^2 and
     kappa' = Im(w_3 - w_2^2) = (x'y''' - y'x''')/|p'|^2 - 2 (x'y'' - y'x'')(x'x'' + y'y'')/|p'|^4.
-    psi_d = atan2(y', x') mapped from [-pi, pi] to (-pi, pi], written into psi_out if given.
-    Returns (psi_d (rad), kappa (rad per theta), kappa' (rad per theta^2), 1/|p'|^2); kappa and
-    kappa' are views into scratch arrays. Large temporaries are kept few (each one costs page faults
-    for big batches), hence the out= arguments.
+    psi_d = atan2(y', x') mapped from [-pi, pi] to (-pi, pi], written into psi_out if given; S must
+    not be () (out= needs arrays). Returns (psi_d (rad), kappa (rad per theta), kappa' (rad per
+    theta^2), 1/|p'|^2); kappa and kappa' are views into one scratch array. In-place operations keep
+    the number of large temporaries small: for big batches each one costs page faults.
     """
     d1 = zd[0]
-    q = np.empty_like(zd)
-    np.conjugate(d1, out=q[0])
-    np.multiply(zd[1:], q[0], out=q[1:])
-    inv_n2 = np.reciprocal(np.multiply(q[0], d1, out=q[0]).real)
+    q = np.conjugate(d1) * zd
+    inv_n2 = np.reciprocal(q[0].real)
     q[1:] *= inv_n2  # [w_2, w_3]; a real multiplier is much cheaper than a complex division
     kappa = q[1].imag
     kappa_prime = np.subtract(q[2], np.square(q[1]), out=q[0]).imag
-    if psi_out is None:
-        psi_out = np.empty(d1.shape)
     psi_d = np.arctan2(d1.imag, d1.real, out=psi_out)
     np.copyto(psi_d, PI, where=psi_d == -PI)  # x' < 0 with y' = -0 or tiny rounds to -pi
     return psi_d, kappa, kappa_prime, inv_n2
