@@ -69,7 +69,6 @@ class EnvConfig:
     consensus_eps: float = 0.5  # boundary layer of tanh(xi / eps)
     leader_access: str | tuple = "all"  # "all", "first", or N booleans a_i0
     theta_init: str = "steady"  # "steady" (spec §3.4) or "zero"
-    consensus_integrator: str = "exponential"  # "exponential" (stable at any dt) or "rk4" (sub-stepped)
     consensus_range: float = 50.0  # R of the paper's |theta_i - theta_j| < R rule (theta units)
     # acoustic channel ----------------------------------------------------------------------------
     comms: str = "acoustic"  # "acoustic" or "perfect"
@@ -214,7 +213,6 @@ def _validate(cfg: EnvConfig) -> None:
     _num(cfg, "consensus_eps", 0.0, 1e4, lo_open=True)
     _num(cfg, "consensus_range", 0.0, math.inf, lo_open=True)
     _choice(cfg, "theta_init", ("steady", "zero"))
-    _choice(cfg, "consensus_integrator", ("exponential", "rk4"))
     if isinstance(cfg.leader_access, str):
         _choice(cfg, "leader_access", ("all", "first"))
     elif len(cfg.leader_access) != cfg.n_agents:

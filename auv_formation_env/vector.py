@@ -79,15 +79,11 @@ class AUVFormationVectorEnv:
         infos["_final"] = done
         if done.any():
             infos["final_obs"] = out["obs"].copy()
-            infos["final_info"] = {k: np.array(v, copy=True) for k, v in infos.items() if k != "_final"}
-            out = self.sim.reset(mask=done)
-            merged = self._infos(out)
-            for k, v in merged.items():
-                if isinstance(v, np.ndarray) and v.shape[:1] == (self.num_envs,):
-                    infos[k] = np.where(_expand(done, v.ndim), v, infos[k])
-            obs = out["obs"]
-            # copies that did not end keep this step's observation
-            obs = np.where(done[:, None, None], obs, infos["final_obs"])
+            infos["final_info"] = {k: v for k, v in infos.items() if k != "_final"}
+            fresh = self._infos(self.sim.reset(mask=done))
+            infos = {**_merge(fresh, infos, done), "_final": done, "final_obs": infos["final_obs"],
+                     "final_info": infos["final_info"]}
+            obs = np.where(done[:, None, None], self.sim.out["obs"], infos["final_obs"])
         else:
             obs = out["obs"]
         return obs, rewards, term, trunc, infos
@@ -95,6 +91,8 @@ class AUVFormationVectorEnv:
     def _infos(self, out: dict[str, np.ndarray]) -> dict[str, Any]:
         infos: dict[str, Any] = {k: np.array(out[k], copy=True) for k in INFO_ARRAYS}
         infos["reward_terms"] = {k: np.array(v, copy=True) for k, v in out["terms"].items()}
+        infos["messages"] = self.sim.channel.messages(out["t"], self.config.message_timeout)
+        infos["formation_offset"] = self.sim.offsets.copy()
         infos["truth"] = {
             "payload_mass": out["truth_payload"].copy(),
             "current": out["truth_current"].copy(),
@@ -104,6 +102,19 @@ class AUVFormationVectorEnv:
 
     def close(self) -> None:
         """Nothing to release; present for API symmetry."""
+
+
+def _merge(fresh: dict, old: dict, done: np.ndarray) -> dict:
+    """Per-copy merge: copies in ``done`` take ``fresh`` (the new episode), the others keep ``old``."""
+    merged: dict[str, Any] = {}
+    for k, v in fresh.items():
+        if isinstance(v, dict):
+            merged[k] = _merge(v, old[k], done)
+        elif k == "formation_offset":
+            merged[k] = v
+        else:
+            merged[k] = np.where(_expand(done, v.ndim), v, old[k])
+    return merged
 
 
 def _expand(mask: np.ndarray, ndim: int) -> np.ndarray:

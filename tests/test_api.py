@@ -139,8 +139,10 @@ def test_registry_make():
     assert aec.agent_selection == "auv_0"
 
 
-@pytest.mark.parametrize("kw", [{}, CONFIGS["lossy_acoustic"] | CONFIGS["gauss_markov"] | {"payload_random_mass": 50.0}],
-                         ids=["default", "lossy_current_payload"])
+LOSSY_CURRENT_PAYLOAD = CONFIGS["lossy_acoustic"] | CONFIGS["gauss_markov"] | {"payload_random_mass": 50.0}
+
+
+@pytest.mark.parametrize("kw", [{}, LOSSY_CURRENT_PAYLOAD], ids=["default", "lossy_current_payload"])
 def test_pickle_roundtrip_steps_identically(kw):
     env = auv_formation_v0.parallel_env(max_cycles=50, **kw)
     env.reset(seed=3)

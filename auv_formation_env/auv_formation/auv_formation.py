@@ -155,7 +155,6 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from ..config import EnvConfig, make_config
-from ..core.comms import MSG_FIELDS, T_SEND
 from ..core.observation import OWN_DIM, observation_dim
 from ..core.sim import FormationSim
 
@@ -269,7 +268,10 @@ class AUVFormationParallelEnv(ParallelEnv):
         dim = self.config.action_dim
         rows = []
         for name in self.possible_agents:
-            a = np.asarray(actions[name], dtype=np.float64)
+            try:
+                a = np.asarray(actions[name], dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"action for {name} must be numeric, got {actions[name]!r}") from exc
             if a.shape != (dim,):
                 raise ValueError(f"action for {name} must have shape ({dim},), got {a.shape}")
             rows.append(a)
@@ -332,13 +334,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _messages(self) -> np.ndarray:
         """(N receiver, N sender, 10): valid, age, then the message fields (theta ... r)."""
-        ch = self._sim.channel
-        table = ch.table[:, 0]  # (F, N, N)
-        age = self._out["t"][0] - table[T_SEND]
-        valid = age <= self.config.message_timeout
-        fields = [i for i, f in enumerate(MSG_FIELDS) if f != "t_send"]
-        msg = np.concatenate([valid[None].astype(float), np.where(valid, age, np.inf)[None], table[fields]])
-        return np.moveaxis(msg, 0, -1)
+        return self._sim.channel.messages(self._out["t"], self.config.message_timeout)[0]
 
     def state(self) -> np.ndarray:
         out = self._out

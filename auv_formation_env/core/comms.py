@@ -155,6 +155,17 @@ class AcousticChannel:
         """(B, N, N) bool: a message from j is held by i and is at most ``timeout`` s old."""
         return (t[:, None, None] - self.table[T_SEND]) <= timeout
 
+    def messages(self, t: np.ndarray, timeout: float) -> np.ndarray:
+        """(B, N receiver, N sender, 10): valid flag, age (s; inf if none), then theta ... r of the last
+        message held from each sender (the ``infos["messages"]`` layout)."""
+        age = self.age(t)
+        valid = age <= timeout
+        out = np.empty(age.shape + (2 + T_SEND,))
+        out[..., 0] = valid
+        out[..., 1] = np.where(valid, age, np.inf)
+        out[..., 2:] = self.table[:T_SEND].transpose(1, 2, 3, 0)
+        return out
+
     def age(self, t: np.ndarray) -> np.ndarray:
         """(B, N, N) age (s) of the last message from each sender (inf if none)."""
         return t[:, None, None] - self.table[T_SEND]

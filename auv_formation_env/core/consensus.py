@@ -19,16 +19,12 @@ rejected: the rate carries the law's fast mode (time constant 1/(4 deg) s) and f
 diverged at dt = 0.5 s.
 
 The law is stiff: its Jacobian is as large as -(gamma + beta_c/eps) deg_i, i.e. -4 N for the paper's
-gains and a complete graph, so explicit RK4 needs (gamma + beta_c/eps) deg_max h < 2.785 (spec §3.4).
-Two integrators are offered:
-
-* ``"exponential"`` (default): exponential Rosenbrock-Euler (Hochbruck & Ostermann 2010), one
-  evaluation per control step, second order, unconditionally stable for this scalar-per-vehicle law
-  and exact on the steady solution (all rates equal), whatever dt and N;
-* ``"rk4"``: the spec's RK4, with :func:`consensus_substeps` sub-steps that keep
-  (gamma + beta_c/eps) deg_max h inside RK4's stability interval with margin.
-
-They agree to O(h^2) (tested); the default is ~10x cheaper at N = 3, dt = 0.5 s.
+gains and a complete graph, so explicit RK4 (the spec's integrator, §3.4) needs
+(gamma + beta_c/eps) deg_max h < 2.785. :func:`consensus_substeps` picks the number of RK4 sub-steps per
+control step that keeps this product inside the stability interval with a 10 % margin, for any dt and N.
+An exponential Rosenbrock-Euler step (one evaluation per control step) was tried and rejected: it
+linearises tanh at the step start, and from a large disagreement the saturated slope overshoots the
+boundary layer into a +-beta_c/gamma limit cycle (N = 10, dt = 1 s never converged; RK4 does).
 """
 
 from __future__ import annotations
@@ -48,7 +44,6 @@ __all__ = [
     "consensus_rate",
     "consensus_substeps",
     "integrate_consensus",
-    "integrate_consensus_exponential",
     "integrate_leader",
     "leader_speed_rate",
     "steady_lag",
@@ -107,35 +102,6 @@ def integrate_consensus(
         k4 = rate(th + h * k3, t0 + h)
         th = th + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
     return th
-
-
-def integrate_consensus_exponential(
-    theta: np.ndarray,
-    deg: np.ndarray,
-    p: np.ndarray,
-    q: np.ndarray,
-    dt: float,
-    gamma: float,
-    beta_c: float,
-    eps: float,
-) -> np.ndarray:
-    """Exponential Rosenbrock-Euler step of theta_i' = F = -g(xi), xi = deg theta - (p + q tau).
-
-    theta_1 = theta_0 + h phi_1(hJ) F_0 + h^2 phi_2(hJ) dF/dtau, with J = dF/dtheta = -deg g'(xi_0) <= 0
-    and dF/dtau = g'(xi_0) q; phi_1(z) = (e^z - 1)/z, phi_2(z) = (e^z - 1 - z)/z^2 (series near 0).
-    Shapes and meaning as in :func:`integrate_consensus`.
-    """
-    t = np.tanh((deg * theta - p) * (1.0 / eps))
-    xi = deg * theta - p
-    g = gamma * xi + beta_c * t
-    gp = gamma + (beta_c / eps) * (1.0 - t * t)
-    z = -dt * deg * gp
-    small = np.abs(z) < 1e-4
-    zs = np.where(small, 1.0, z)
-    em1 = np.expm1(zs)
-    phi1 = np.where(small, 1.0 + z * (0.5 + z / 6.0), em1 / zs)
-    phi2 = np.where(small, 0.5 + z * (1.0 / 6.0 + z / 24.0), (em1 - zs) / (zs * zs))
-    return theta + dt * (phi1 * -g) + (dt * dt) * (phi2 * (gp * q))
 
 
 def leader_speed_rate(path: Path, theta0: np.ndarray, speed: float) -> np.ndarray:

@@ -27,7 +27,6 @@ from .consensus import (
     consensus_rate,
     consensus_substeps,
     integrate_consensus,
-    integrate_consensus_exponential,
     integrate_leader,
     steady_lag,
 )
@@ -86,7 +85,7 @@ def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
 def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
     if cfg.comms == "perfect":
         return ChannelParams(
-            period=cfg.dt, comm_range=np.inf, distance_rule=False, sound_speed=cfg.sound_speed,
+            period=cfg.dt, comm_range=np.inf, distance_rule=False, sound_speed=np.inf,
             latency=0.0, loss_prob=0.0, loss_grows_with_distance=False, graph=graph, stagger=False,
         )
     return ChannelParams(
@@ -296,15 +295,10 @@ class FormationSim:
         a0 = cons["a0"]
         p = cons["s0"] + a0 * self.theta0[:, None]
         q = cons["s1"] + a0 * ((theta0_new - self.theta0) / c.dt)[:, None]
-        if c.consensus_integrator == "exponential":
-            theta_new = integrate_consensus_exponential(
-                self.theta, cons["deg"], p, q, c.dt, c.consensus_gamma, c.consensus_beta, c.consensus_eps
-            )
-        else:
-            theta_new = integrate_consensus(
-                self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus,
-                c.consensus_gamma, c.consensus_beta, c.consensus_eps,
-            )
+        theta_new = integrate_consensus(
+            self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus,
+            c.consensus_gamma, c.consensus_beta, c.consensus_eps,
+        )
         self.theta_rate_chord = (theta_new - self.theta) / c.dt
         self.theta = theta_new
         self.theta0 = theta0_new

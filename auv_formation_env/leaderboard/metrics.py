@@ -29,14 +29,18 @@ Definitions (documented choices):
     quadratic effort index; units "N^2 s"), mean over AUVs. ``work`` is the mechanical alternative
     ``sum_k |tau_k . nu_k| dt`` (J), mean over AUVs.
 ``chattering``
-    spec §6.3: ``mean_k |tau_{k+1} - tau_k| / dt`` over the differences in the second half of the steps
-    (Euclidean norm over X, Y, N), mean over AUVs.
+    spec §6.3: ``mean_k |tau_{k+1} - tau_k| / dt`` over the second half of the steps (L1 norm over X, Y,
+    N, i.e. the sum of the per-axis indices, as ``scripts/reproduce_paper.py``), mean over AUVs.
 ``saturation``
     fraction of (step, AUV) samples where any axis of the applied normalised action has ``|a| >= 0.999``.
 ``collision_steps``, ``collided``
     number of steps in which any AUV has its collision flag set, and whether there was any.
+``completion``
+    fraction of the horizon the episode ran (< 1 after a termination: collision, divergence).
 ``return``
-    sum over the steps of the env reward, mean over agents.
+    sum over the steps of the env reward, mean over agents. Caveat: every step's reward is <= 0, so an
+    episode that terminates early (e.g. diverges at once) can score a *better* return than one that
+    tracks badly for the whole horizon; read it beside ``completion``.
 """
 
 from __future__ import annotations
@@ -82,6 +86,7 @@ METRICS: dict[str, tuple[str, str, bool]] = {
     "work": ("work sum |tau.nu| dt", "J", True),
     "chattering": ("chattering", "N/s", True),
     "saturation": ("saturated fraction", "-", True),
+    "completion": ("fraction of the horizon run", "-", False),
     "collision_steps": ("collision steps", "-", True),
     "collided": ("collided", "-", True),
     "return": ("return", "-", False),
@@ -176,15 +181,16 @@ def control_work(tau: np.ndarray, nu: np.ndarray, dt: float) -> np.ndarray:
 
 
 def chattering_index(tau: np.ndarray, dt: float) -> np.ndarray:
-    """(N,) mean over the second half of ``|tau_{k+1} - tau_k| / dt`` (Euclidean norm), tau (K, N, 3).
+    """(N,) spec §6.3 chattering: mean of ``|tau_{k+1} - tau_k| / dt`` over the second half of the steps.
 
-    The K - 1 differences d_0 .. d_{K-2} are split at ``(K - 1) // 2``; fewer than 2 steps give 0.
+    tau (K, N, 3); the second half is ``tau[K // 2:]``; ``|.|`` is the L1 norm over X, Y, N (the sum of the
+    per-axis indices, as ``scripts/reproduce_paper.py`` reports it). Fewer than 2 samples there give 0.
     """
     tau = np.asarray(tau, dtype=float)
-    if tau.shape[0] < 2:
+    second = tau[tau.shape[0] // 2:]
+    if second.shape[0] < 2:
         return np.zeros(tau.shape[1] if tau.ndim > 1 else 1)
-    d = np.linalg.norm(np.diff(tau, axis=0), axis=-1) / float(dt)  # (K-1, N)
-    return d[(d.shape[0]) // 2:].mean(axis=0)
+    return np.abs(np.diff(second, axis=0)).sum(axis=-1).mean(axis=0) / float(dt)
 
 
 def saturation_fraction(action: np.ndarray, level: float = SATURATION_LEVEL) -> float:
@@ -244,6 +250,7 @@ def episode_metrics(
         "steps": steps,
         "t_end": t_end,
         "terminated": bool(terminated),
+        "completion": float(min(1.0, t_end / horizon)) if horizon > 0 else 1.0,
         "t_conv": float(np.mean(censored)),
         "t_conv_max": float(np.max(tc)) if np.all(np.isfinite(tc)) else None,
         "t_conv_per_auv": [float(x) if np.isfinite(x) else None for x in tc],

@@ -118,17 +118,40 @@ def _agents() -> tuple[Any | None, str | None]:
     return mod, None
 
 
-def baseline_names() -> list[str]:
-    """``controller:preset`` for every registered controller and preset (empty if baselines is missing)."""
+def _same_gains(a: Any, b: Any) -> bool:
+    if a is None or b is None:
+        return False
+    try:
+        return a.keys() == b.keys() and all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
+    except Exception:  # noqa: BLE001 - incomparable values: treat as different presets
+        return False
+
+
+def _baseline_presets() -> tuple[list[str], list[str]]:
+    """(listed, aliases): ``controller:preset`` names; a preset with the same gains as one already listed
+    for that controller (e.g. a controller without printed paper gains) is an alias, not listed."""
     mod, _ = _baselines()
     if mod is None:
-        return []
-    out = []
+        return [], []
+    out, aliases = [], []
     for name, cls in mod.REGISTRY.items():
-        presets = tuple(getattr(cls, "PRESETS", None) or DEFAULT_PRESETS)
+        table = getattr(cls, "PRESETS", None) or dict.fromkeys(DEFAULT_PRESETS)
+        presets = tuple(table)
         ordered = [p for p in DEFAULT_PRESETS if p in presets] + [p for p in presets if p not in DEFAULT_PRESETS]
-        out.extend(f"{name}:{p}" for p in ordered)
-    return out
+        kept: list[str] = []
+        for p in ordered:
+            same = [k for k in kept if _same_gains(table[k], table[p])]
+            if same:
+                aliases.append(f"{name}:{p} (same gains as {name}:{same[0]})")
+            else:
+                kept.append(p)
+                out.append(f"{name}:{p}")
+    return out, aliases
+
+
+def baseline_names() -> list[str]:
+    """``controller:preset`` for every registered controller and distinct preset (empty without baselines)."""
+    return _baseline_presets()[0]
 
 
 def agent_names() -> list[str]:
@@ -160,6 +183,9 @@ def skipped_sources() -> list[str]:
     _, why = _baselines()
     if why:
         out.append(why)
+    aliases = _baseline_presets()[1]
+    if aliases:
+        out.append("not listed, identical to another preset: " + ", ".join(aliases))
     mod, why = _agents()
     if why:
         out.append(why)

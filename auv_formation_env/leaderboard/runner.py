@@ -8,7 +8,8 @@ scenario's env keywords and horizon, so ``--quick`` and full runs can share an o
 
 Records: ``key``, ``policy``, ``scenario``, ``seed``, ``horizon``, ``fingerprint``, ``status`` (``ok``,
 ``skipped``: the policy cannot run the scenario, ``error``: it failed mid-episode), ``reason``,
-``metrics`` (see :mod:`.metrics`) and ``timing`` (``wall_time_s``, ``wall_time_per_step`` in ms).
+``metrics`` (see :mod:`.metrics`) and ``timing`` (``wall_time_s``, ``cpu_time_s`` of the episode loop,
+``wall_time_per_step`` in ms; policy + env step + bookkeeping).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ TRAJ_DIR = "trajectories"
 TRAJ_SAMPLES = 400
 _SERIES_KEYS = ("pos_error", "formation_error", "consensus_error")
 _STEP_KEYS = ("tau", "action", "nu", "collision")
+_EXTRA_KEYS = ("heading_error", "min_distance")  # with keep_series (reward re-scoring)
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,7 @@ def run_episode(
     try:
         if policy is None:
             policy = make_policy(policy_name, cfg)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         obs, infos = env.reset(seed=int(seed))
         reset = getattr(policy, "reset", None)
         if callable(reset):
@@ -114,8 +116,9 @@ def run_episode(
     except Exception as exc:  # noqa: BLE001 - any failure before the first step: unsupported here
         rec.update(status="skipped", reason=f"{type(exc).__name__}: {exc}"[:500])
         return rec, None
+    series_keys = _SERIES_KEYS + (_EXTRA_KEYS if keep_series else ())
     t_list = [float(infos[agents[0]]["t"])]
-    rows = {k: [v] for k, v in _stack_infos(infos, agents, _SERIES_KEYS).items()}
+    rows = {k: [v] for k, v in _stack_infos(infos, agents, series_keys).items()}
     eta = [_stack_infos(infos, agents, ("eta", "eta_d"))]
     step_rows: dict[str, list] = {k: [] for k in _STEP_KEYS + ("reward",)}
     terms: list[dict] = []
@@ -124,7 +127,7 @@ def run_episode(
         while True:
             obs, rew, term, trunc, infos = env.step(actions)
             t_list.append(float(infos[agents[0]]["t"]))
-            for k, v in _stack_infos(infos, agents, _SERIES_KEYS).items():
+            for k, v in _stack_infos(infos, agents, series_keys).items():
                 rows[k].append(v)
             for k, v in _stack_infos(infos, agents, _STEP_KEYS).items():
                 step_rows[k].append(v)
@@ -140,7 +143,7 @@ def run_episode(
         rec.update(status="error", reason=f"{type(exc).__name__}: {exc}"[:500])
         rec["traceback"] = traceback.format_exc(limit=3)[-2000:]
         return rec, None
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     series: dict[str, Any] = {"t": np.array(t_list), "horizon_s": scenario.horizon * cfg.dt}
     series.update({k: np.array(v, dtype=float) for k, v in rows.items()})
     series.update({k: np.array(v, dtype=float) for k, v in step_rows.items()})
@@ -150,7 +153,7 @@ def run_episode(
         series["reward_terms"] = terms
     rec["metrics"] = episode_metrics(series, cfg.dt, terminated=terminated, tol=tol)
     steps = max(rec["metrics"]["steps"], 1)
-    rec["timing"] = {"wall_time_s": wall, "wall_time_per_step": 1e3 * wall / steps}
+    rec["timing"] = {"wall_time_s": wall, "cpu_time_s": cpu, "wall_time_per_step": 1e3 * wall / steps}
     return rec, series
 
 
@@ -356,3 +359,145 @@ def run_tasks(
             if bar is not None:
                 bar.close()
     return [done[t.key] for t in tasks if t.key in done]
+
+
+# ---------------------------------------------------------------------------------------------------
+# the whole leaderboard and its command line
+
+DEFAULT_OUT = os.path.join("outputs", "leaderboard")
+
+
+def run_leaderboard(
+    policies: Sequence[str] | None = None,
+    scenarios: Sequence[str] | None = None,
+    *,
+    quick: bool = False,
+    seeds: int | None = None,
+    horizon_scale: float | None = None,
+    workers: int = 2,
+    out_dir: str = DEFAULT_OUT,
+    resume: bool = True,
+    primary: str = "rms_error",
+    plots: bool = True,
+    progress: bool = True,
+    max_episodes: int | None = None,
+    tol: float = DEFAULT_TOL,
+) -> dict:
+    """Run (or resume) the leaderboard and write ``leaderboard.md``, ``leaderboard.csv``, plots.
+
+    Returns the summary (see :func:`.report.summarize`) with ``markdown``, ``table`` (the ranking table
+    alone), ``paths``, ``records`` and ``elapsed_s`` added. Bad policy / scenario names raise before
+    anything runs.
+    """
+    from . import policies as pol
+    from .metrics import METRICS
+    from .report import summarize, summary_markdown, to_markdown, write_csv, write_plots
+    from .scenarios import resolve_scenarios
+
+    if primary not in METRICS:
+        raise ValueError(f"unknown primary metric {primary!r}; allowed: {', '.join(METRICS)}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    scen = resolve_scenarios(list(scenarios) if scenarios else None, quick=quick, n_seeds=seeds,
+                             horizon_scale=horizon_scale)
+    names = list(policies) if policies else pol.available_policies()
+    for name in names:
+        pol.check_policy(name)
+    names = list(dict.fromkeys(names))
+    skipped = pol.skipped_sources() if not policies else []
+    t0 = time.perf_counter()
+    tasks = make_tasks(names, scen)
+    records = run_tasks(tasks, out_dir, workers=workers, resume=resume, progress=progress, tol=tol,
+                        max_episodes=max_episodes)
+    elapsed = time.perf_counter() - t0
+    summary = summarize(records, scen, names, primary=primary, skipped_sources=skipped)
+    md = to_markdown(summary)
+    paths = {
+        "episodes": os.path.join(out_dir, EPISODES_FILE),
+        "markdown": os.path.join(out_dir, "leaderboard.md"),
+        "csv": os.path.join(out_dir, "leaderboard.csv"),
+    }
+    tmp = paths["markdown"] + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(md + "\n")
+    os.replace(tmp, paths["markdown"])
+    write_csv(summary, paths["csv"])
+    if plots:
+        paths["plots"] = write_plots(summary, out_dir, records)
+    summary.update(markdown=md, table=summary_markdown(summary), paths=paths, records=records, elapsed_s=elapsed,
+                   complete=len(records) == len(tasks))
+    return summary
+
+
+def _split(values: Sequence[str] | None) -> list[str] | None:
+    if not values:
+        return None
+    out = [v.strip() for item in values for v in item.split(",") if v.strip()]
+    return out or None
+
+
+def build_parser():
+    import argparse
+
+    from .metrics import METRICS
+
+    p = argparse.ArgumentParser(
+        prog="auv-formation leaderboard",
+        description="Run policies x scenarios x seeds of auv_formation_v0 and rank them on metrics computed from "
+        "the infos (not the shaped reward). Writes episodes.jsonl (resumable), leaderboard.md/.csv and plots.",
+    )
+    p.add_argument("--policies", "-p", action="append", metavar="NAMES",
+                   help="comma-separated policy names (default: every available one; see --list): zero, random, "
+                   "controller:preset, agent:name, path/to/model.zip, module:Class")
+    p.add_argument("--scenarios", "-s", action="append", metavar="NAMES",
+                   help="comma-separated scenario names (default: all, or the quick subset)")
+    p.add_argument("--quick", action="store_true",
+                   help="a small subset (4 scenarios, 2 seeds, horizons x 0.25), about a minute")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per scenario (default: the scenario's)")
+    p.add_argument("--horizon-scale", type=float, default=None, help="multiply every scenario horizon")
+    p.add_argument("--workers", "-j", type=int, default=2, help="parallel worker processes (default 2)")
+    p.add_argument("--out", "-o", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="skip episodes already in OUT/episodes.jsonl (default on)")
+    p.add_argument("--primary", default="rms_error", choices=list(METRICS), help="ranking metric")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--max-episodes", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--list", action="store_true", help="list the available policies and scenarios and exit")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``auv-formation leaderboard`` / ``python scripts/leaderboard.py``."""
+    from . import policies as pol
+    from .scenarios import SCENARIOS, scenario_table
+
+    args = build_parser().parse_args(argv)
+    if args.list:
+        print("Policies:")
+        for name in pol.available_policies():
+            print(f"  {name}")
+        for why in pol.skipped_sources():
+            print(f"  (skipped: {why})")
+        print("\nScenarios:\n" + scenario_table(SCENARIOS))
+        return 0
+    try:
+        summary = run_leaderboard(
+            _split(args.policies), _split(args.scenarios), quick=args.quick, seeds=args.seeds,
+            horizon_scale=args.horizon_scale, workers=args.workers, out_dir=args.out, resume=args.resume,
+            primary=args.primary, plots=not args.no_plots, progress=not args.no_progress,
+            max_episodes=args.max_episodes,
+        )
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(summary["table"])
+    n_skip = sum(1 for r in summary["records"] if r["status"] != "ok")
+    if n_skip:
+        print(f"{n_skip} episode(s) skipped or failed: see the 'Skipped' section of {summary['paths']['markdown']}")
+    cpu = sum(r.get("timing", {}).get("cpu_time_s", 0.0) or 0.0 for r in summary["records"])
+    print(f"\n{len(summary['records'])} episodes ({cpu:.0f} s of episode CPU time in all) in "
+          f"{summary['elapsed_s']:.1f} s; wrote "
+          + ", ".join(v for k, v in summary["paths"].items() if k != "plots")
+          + f" and {len(summary['paths'].get('plots', []))} plots")
+    return 0

@@ -1,0 +1,193 @@
+"""Batched env: copy b equals a single env seeded s + b, including across same-step auto-resets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from auv_formation_env import auv_formation_v0
+from auv_formation_env.vector import AUVFormationVectorEnv
+
+B = 3
+SEED = 40
+STOCHASTIC = {
+    "packet_loss": 0.3,
+    "packet_loss_model": "distance",
+    "current": "gauss_markov",
+    "payload_random_mass": 30.0,
+    "dt": 1.0,
+}
+# episodes end at different steps in different copies: tight divergence bound, random actions
+ENDS_AT_RANDOM = {**STOCHASTIC, "max_cycles": 20, "divergence_bound": 12.0, "init_pos_noise": 8.0}
+N_STEPS = 40
+
+
+def _singles(kw, seed=SEED, b=B):
+    envs = [auv_formation_v0.parallel_env(**kw) for _ in range(b)]
+    first = [env.reset(seed=seed + i) for i, env in enumerate(envs)]
+    return envs, first
+
+
+def _stack_obs(env, obs):
+    return np.stack([obs[a] for a in env.possible_agents])
+
+
+def _info_array(env, infos, key):
+    return np.stack([infos[a][key] for a in env.possible_agents])
+
+
+@pytest.mark.parametrize("kw", [STOCHASTIC | {"max_cycles": 15}, ENDS_AT_RANDOM, {"n_agents": 1, "max_cycles": 7},
+                                STOCHASTIC | {"action_mode": "thrust_yaw", "max_cycles": 9}],
+                         ids=["truncation", "random_ends", "n1", "thrust_yaw"])
+def test_copies_equal_single_envs_across_auto_resets(kw):
+    venv = AUVFormationVectorEnv(num_envs=B, **kw)
+    vobs, vinfos = venv.reset(seed=SEED)
+    envs, first = _singles(kw)
+    for b, env in enumerate(envs):
+        assert np.array_equal(vobs[b], _stack_obs(env, first[b][0]))
+    rng = np.random.default_rng(0)
+    n, a_dim = venv.n_agents, venv.config.action_dim
+    resets = np.zeros(B, int)
+    for step in range(N_STEPS):
+        actions = rng.uniform(-1.0, 1.0, (B, n, a_dim))
+        vobs, vrew, vterm, vtrunc, vinfos = venv.step(actions)
+        for b, env in enumerate(envs):
+            obs, rew, term, trunc, infos = env.step({a: actions[b, i] for i, a in enumerate(env.possible_agents)})
+            done = bool(vinfos["_final"][b])
+            assert done == (all(term.values()) or all(trunc.values())), f"step {step} copy {b}"
+            assert np.allclose(vrew[b], [rew[a] for a in env.possible_agents], rtol=0, atol=1e-12)
+            assert np.array_equal(vterm[b], [term[a] for a in env.possible_agents])
+            assert np.array_equal(vtrunc[b], [trunc[a] for a in env.possible_agents])
+            last_obs = _stack_obs(env, obs)
+            if done:
+                assert np.array_equal(vinfos["final_obs"][b], last_obs)
+                for key in ("eta", "nu", "theta", "n_heard"):
+                    assert np.allclose(vinfos["final_info"][key][b], _info_array(env, infos, key), rtol=0, atol=1e-12)
+                obs, infos = env.reset()  # the k-th auto-reset is the single env's k-th plain reset()
+                resets[b] += 1
+                last_obs = _stack_obs(env, obs)
+            assert np.allclose(vobs[b], last_obs, rtol=0, atol=1e-12), f"step {step} copy {b}"
+            for key in ("eta", "nu", "theta", "theta_dot", "n_heard", "tau"):
+                assert np.allclose(vinfos[key][b], _info_array(env, infos, key), rtol=0, atol=1e-12), key
+            if not done:  # after an auto-reset see test_truth_after_auto_reset_is_the_new_episodes
+                _assert_truth_equal(vinfos["truth"], b, env, infos)
+    assert np.all(resets >= 2)  # every copy crossed at least two auto-resets
+
+
+def _assert_truth_equal(vtruth, b, env, infos):
+    assert np.allclose(vtruth["current"][b], infos["auv_0"]["truth"]["current"], rtol=0, atol=1e-12)
+    assert np.array_equal(vtruth["payload_mass"][b], [infos[a]["truth"]["payload_mass"] for a in env.possible_agents])
+    assert vtruth["theta_leader"][b] == pytest.approx(infos["auv_0"]["truth"]["theta_leader"], rel=0, abs=1e-12)
+
+
+def test_truth_after_auto_reset_is_the_new_episodes():
+    kw = {**STOCHASTIC, "max_cycles": 2}
+    venv = AUVFormationVectorEnv(num_envs=2, **kw)
+    venv.reset(seed=SEED)
+    envs, _ = _singles(kw, b=2)
+    for _ in range(2):
+        _, _, _, _, vinfos = venv.step(np.zeros((2, 3, 3)))
+        finals = [env.step({a: np.zeros(3) for a in env.agents})[4] for env in envs]
+    assert vinfos["_final"].all()
+    for b, env in enumerate(envs):
+        assert isinstance(vinfos["final_info"]["truth"], dict)
+        _assert_truth_equal(vinfos["final_info"]["truth"], b, env, finals[b])
+        assert isinstance(vinfos["final_info"]["reward_terms"], dict)
+        _, infos = env.reset()
+        _assert_truth_equal(vinfos["truth"], b, env, infos)
+
+
+def test_random_ends_really_are_staggered():
+    """Guard for the fixture above: with ENDS_AT_RANDOM the copies do not all end on the same steps."""
+    venv = AUVFormationVectorEnv(num_envs=B, **ENDS_AT_RANDOM)
+    venv.reset(seed=SEED)
+    rng = np.random.default_rng(0)
+    finals = []
+    for _ in range(N_STEPS):
+        _, _, term, _, infos = venv.step(rng.uniform(-1, 1, (B, venv.n_agents, 3)))
+        finals.append(infos["_final"].copy())
+    finals = np.array(finals)
+    assert finals.any(axis=0).all()
+    assert any(row.any() and not row.all() for row in finals)  # some step ends only some copies
+
+
+def test_final_flags_only_on_finished_copies():
+    venv = AUVFormationVectorEnv(num_envs=2, max_cycles=3)
+    venv.reset(seed=0)
+    for k in range(3):
+        obs, _, _, trunc, infos = venv.step(np.zeros((2, 3, 3)))
+        assert infos["_final"].dtype == bool and infos["_final"].shape == (2,)
+        assert infos["_final"].tolist() == [k == 2] * 2
+        assert ("final_obs" in infos) == (k == 2)
+    assert trunc.all()
+    assert np.all(infos["t"] == 0.0)  # the reported infos are the new episodes'
+    assert np.all(infos["final_info"]["t"] == 3 * 0.5)
+    assert not np.array_equal(obs, infos["final_obs"])
+
+
+def test_list_of_seeds_and_unseeded_reset():
+    venv = AUVFormationVectorEnv(num_envs=2, **STOCHASTIC)
+    obs, _ = venv.reset(seed=[7, 3])
+    single = auv_formation_v0.parallel_env(**STOCHASTIC)
+    for b, s in enumerate((7, 3)):
+        o, _ = single.reset(seed=s)
+        assert np.array_equal(obs[b], _stack_obs(single, o))
+    obs2, _ = venv.reset()
+    single.reset(seed=3)
+    o, _ = single.reset()
+    assert np.array_equal(obs2[1], _stack_obs(single, o))
+
+
+@pytest.mark.parametrize(("n_agents", "mode", "obs_dim", "act_dim"), [(3, "force", 34, 3), (1, "force", 18, 3),
+                                                                     (5, "thrust_yaw", 42, 2)])
+def test_shapes_and_dtypes(n_agents, mode, obs_dim, act_dim):
+    b = 4
+    venv = AUVFormationVectorEnv(num_envs=b, n_agents=n_agents, action_mode=mode, max_cycles=2)
+    assert venv.num_envs == b and venv.n_agents == n_agents
+    assert venv.single_observation_space.shape == (obs_dim,) and venv.single_observation_space.dtype == np.float32
+    assert venv.single_action_space.shape == (act_dim,) and venv.single_action_space.dtype == np.float32
+    obs, infos = venv.reset(seed=0)
+    assert obs.shape == (b, n_agents, obs_dim) and obs.dtype == np.float32
+    for _ in range(2):
+        obs, rew, term, trunc, infos = venv.step(np.zeros((b, n_agents, act_dim)))
+        assert obs.shape == (b, n_agents, obs_dim) and obs.dtype == np.float32
+        assert rew.shape == (b, n_agents) and rew.dtype == np.float64
+        assert term.shape == trunc.shape == (b, n_agents) and term.dtype == trunc.dtype == np.bool_
+        assert infos["eta"].shape == infos["nu"].shape == infos["tau"].shape == (b, n_agents, 3)
+        assert infos["theta"].shape == infos["n_heard"].shape == (b, n_agents)
+        assert infos["truth"]["current"].shape == (b, 2)
+        assert set(infos["reward_terms"]) and all(v.shape == (b, n_agents) for v in infos["reward_terms"].values())
+        assert np.all(np.abs(obs) <= 10.0)
+    assert infos["final_obs"].shape == (b, n_agents, obs_dim) and infos["final_obs"].dtype == np.float32
+
+
+@pytest.mark.parametrize(
+    ("actions", "fragment"),
+    [(np.zeros((2, 3, 3)), "(3, 3, 3)"), (np.zeros((3, 3)), "(3, 3, 3)"), (np.zeros((3, 3, 2)), "(..., 3, 3)"),
+     (np.where(np.eye(3, dtype=bool)[None, :, :1], np.nan, 0.0) * np.ones((3, 3, 3)), "auv_0")],
+    ids=["batch", "ndim", "action_dim", "nan"],
+)
+def test_bad_actions_rejected_and_state_unchanged(actions, fragment):
+    venv, twin = AUVFormationVectorEnv(num_envs=3), AUVFormationVectorEnv(num_envs=3)
+    venv.reset(seed=1)
+    twin.reset(seed=1)
+    with pytest.raises(ValueError) as info:
+        venv.step(actions)
+    assert fragment in str(info.value)
+    good = np.random.default_rng(0).uniform(-1, 1, (3, 3, 3))
+    a, b = venv.step(good), twin.step(good)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+@pytest.mark.parametrize("kw", [{"num_envs": 0}, {"num_envs": -2}, {"num_envs": 1.5}, {"render_mode": "rgb_array"},
+                                {"n_agent": 3}])
+def test_bad_construction(kw):
+    with pytest.raises((ValueError, TypeError)):
+        AUVFormationVectorEnv(**kw)
+
+
+@pytest.mark.parametrize("seed", [-1, [1, 2], [1, -2, 3]])
+def test_bad_seed(seed):
+    venv = AUVFormationVectorEnv(num_envs=3)
+    with pytest.raises(ValueError, match="seed"):
+        venv.reset(seed=seed)
