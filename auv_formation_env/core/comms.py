@@ -96,8 +96,11 @@ class AcousticChannel:
         t: np.ndarray,
         keys: np.ndarray,
         step: np.ndarray,
+        dist: np.ndarray | None = None,
     ) -> None:
         """Send ``msg`` (N_FIELDS - 1, B, N) from every vehicle in ``fire`` (B, N) at copy times ``t``.
+
+        ``dist`` (B, N, N): the vehicles' centre distances if the caller has them (else computed from msg).
 
         Only the firing (copy, sender) pairs are touched; the loss draw of pair (i, j) in copy b at step k
         is keyed by (b's episode key, k, sender j, receiver i), so it does not depend on the batch.
@@ -106,8 +109,9 @@ class AcousticChannel:
         if bf.size == 0:
             return
         p, n, d = self.p, self.N, self.D
-        xs, ys = msg[2][bf], msg[3][bf]  # (nf, N): every vehicle of the sender's copy
-        dist = np.hypot(xs - msg[2][bf, jf][:, None], ys - msg[3][bf, jf][:, None])  # (nf, receiver), m
+        if dist is None:
+            dist = np.hypot(msg[2][:, :, None] - msg[2][:, None, :], msg[3][:, :, None] - msg[3][:, None, :])
+        dist = dist[bf, :, jf]  # (nf, receiver), m
         ok = self._graph[:, jf].T.copy()
         if p.distance_rule and np.isfinite(p.comm_range):
             ok &= dist < p.comm_range

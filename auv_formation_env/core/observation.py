@@ -45,7 +45,8 @@ def build_observation(
     eta_d: np.ndarray,
     eta_d_dot: np.ndarray,
     eta_d_ddot: np.ndarray,
-    heading_error: np.ndarray,
+    sin_heading_error: np.ndarray,
+    cos_heading_error: np.ndarray,
     xi: np.ndarray,
     theta_dot: np.ndarray,
     prev_action: np.ndarray,
@@ -65,8 +66,8 @@ def build_observation(
     c = np.cos(x[2])
     s = np.sin(x[2])
     _body_rows(feat[0:2], c, s, x[0] - eta_d[..., 0], x[1] - eta_d[..., 1], 1.0 / POS_SCALE)
-    np.sin(heading_error, out=feat[2])
-    np.cos(heading_error, out=feat[3])
+    feat[2] = sin_heading_error
+    feat[3] = cos_heading_error
     np.divide(x[3:6], _VEL_COL, out=feat[4:7])
     _body_rows(feat[7:9], c, s, eta_d_dot[..., 0], eta_d_dot[..., 1], 1.0 / VEL_SCALE[0], 1.0 / VEL_SCALE[1])
     np.multiply(eta_d_dot[..., 2], 1.0 / VEL_SCALE[2], out=feat[9])
@@ -116,14 +117,12 @@ def _neighbor_features(
     dist2[:, _diag(n), _diag(n)] = np.inf  # never observe yourself
     order = np.argsort(dist2, axis=-1, kind="stable")[..., :k]  # (B, N, K)
     flat = (order + (np.arange(bsz * n) * n).reshape(bsz, n, 1)).transpose(2, 0, 1)  # (K, B, N)
-    src = np.stack([valid, dx, dy, table[4], table[5], table[6], age]).reshape(7, -1)
-    ok_f, pdx_e, pdy_e, psi_j, uj, vj, age_k = src[:, flat]  # each (K, B, N)
+    src = np.stack([valid, dx, dy, np.cos(table[4]), np.sin(table[4]), table[5], table[6], age]).reshape(8, -1)
+    ok_f, pdx_e, pdy_e, cj, sj, uj, vj, age_k = np.take(src, flat, axis=1)  # each (K, B, N)
     feats = out.reshape((k, PER_NEIGHBOR) + c.shape).swapaxes(0, 1)  # (8, K, B, N) view
     _body_rows(feats[0:2], c, s, pdx_e, pdy_e, 1.0 / NB_POS_SCALE)
-    dpsi = psi_j - x[2]
-    np.sin(dpsi, out=feats[2])
-    np.cos(dpsi, out=feats[3])
-    cj, sj = np.cos(psi_j), np.sin(psi_j)
+    np.subtract(sj * c, cj * s, out=feats[2])  # sin(psi_j - psi_i)
+    np.add(cj * c, sj * s, out=feats[3])  # cos(psi_j - psi_i)
     vxe = cj * uj - sj * vj - (c * x[3] - s * x[4])  # earth-frame relative velocity (m/s)
     vye = sj * uj + cj * vj - (s * x[3] + c * x[4])
     _body_rows(feats[4:6], c, s, vxe, vye, 1.0 / NB_VEL_SCALE)

@@ -32,11 +32,13 @@ def reward_costs(
     collision: np.ndarray,
     tracking_scale: float,
     formation_scale: float,
+    cos_heading_error: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """Named costs, each (B, N) in [0, 1]."""
+    """Named costs, each (B, N) in [0, 1]; ``cos_heading_error`` may be passed if already computed."""
+    che = np.cos(heading_error) if cos_heading_error is None else cos_heading_error
     return {
         "tracking": pos_error / (pos_error + tracking_scale),
-        "heading": 0.5 * (1.0 - np.cos(heading_error)),
+        "heading": 0.5 * (1.0 - che),
         "formation": formation_error / (formation_error + formation_scale),
         "effort": (action * action).sum(axis=-1) * (1.0 / action.shape[-1]),
         "rate": np.square(action - prev_action).sum(axis=-1) * (0.25 / action.shape[-1]),

@@ -115,6 +115,7 @@ class FormationSim:
         self.graph = comm_graph_matrix(cfg)
         self.access = leader_access_vector(cfg)
         self.access_f = self.access.astype(float)
+        self._diag = np.arange(self.N)
         self.channel = AcousticChannel(channel_params(cfg, self.graph), self.B, self.N)
         self.n_sub_consensus = consensus_substeps(
             self.N, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps
@@ -332,7 +333,8 @@ class FormationSim:
         ch = self.channel
         fire = ch.due_senders(self.t)
         msg = np.concatenate([self.theta[None], self.theta_rate_chord[None], self.x])
-        ch.broadcast(fire, msg, self.t, self.keys, self.step_count)
+        dist = self._true_distances()
+        ch.broadcast(fire, msg, self.t, self.keys, self.step_count, dist=dist)
         n_heard = ch.deliver(self.t)
         cons = self._consensus_state()
         self._cons = cons
@@ -344,16 +346,17 @@ class FormationSim:
         ey = x[1] - eta_d[..., 1]
         pos_error = np.hypot(ex, ey)
         heading_error = wrap_angle(x[2] - eta_d[..., 2])
+        che = np.cos(heading_error)
         formation_error = _formation_error(ex, ey)
-        min_dist = _pairwise_distance(x[0], x[1]).min(axis=2) if self.N > 1 else np.full((self.B, 1), np.inf)
+        min_dist = np.sqrt(self._dist2.min(axis=2)) if self.N > 1 else np.full((self.B, 1), np.inf)
         collision = min_dist < c.safety_radius
         obs = build_observation(
-            x, eta_d, eta_d_dot, eta_d_ddot, heading_error, cons["xi"], cons["theta_dot"],
+            x, eta_d, eta_d_dot, eta_d_ddot, np.sin(heading_error), che, cons["xi"], cons["theta_dot"],
             self.action, ch.table, cons["valid"], cons["age"], c.n_neighbors_observed,
         )
         costs = reward_costs(
             pos_error, heading_error, formation_error, self.action, self.prev_action, collision,
-            c.tracking_scale, c.formation_scale,
+            c.tracking_scale, c.formation_scale, cos_heading_error=che,
         )
         raw = {
             "pos_error": pos_error, "heading_error": heading_error, "formation_error": formation_error,
@@ -396,6 +399,16 @@ class FormationSim:
             else np.zeros((self.B, 2)),
             "truth_theta0": self.theta0,
         }
+
+    def _true_distances(self) -> np.ndarray:
+        """(B, N, N) centre distances (m); also keeps their squares with +inf on the diagonal."""
+        dx = self.x[0][..., :, None] - self.x[0][..., None, :]
+        dy = self.x[1][..., :, None] - self.x[1][..., None, :]
+        d2 = dx * dx + dy * dy
+        dist = np.sqrt(d2)
+        d2[:, self._diag, self._diag] = np.inf
+        self._dist2 = d2
+        return dist
 
     def _nominal_rate(self, theta: np.ndarray) -> np.ndarray | float:
         """U_0 / |p'(theta)| (1/s): the leader's law evaluated anywhere on the path (Eq. 79)."""

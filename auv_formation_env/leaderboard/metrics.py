@@ -228,7 +228,8 @@ def episode_metrics(
     """All metrics of one episode from its stacked ``infos`` series (see the module docstring).
 
     ``series`` keys: ``t`` (T,), ``pos_error``, ``formation_error``, ``consensus_error`` (T, N);
-    ``tau``, ``action``, ``nu`` (K, N, 3); ``collision``, ``reward`` (K, N). Returns JSON-friendly values:
+    ``tau``, ``action``, ``nu`` (K, N, 3); ``collision``, ``reward`` (K, N); optional ``horizon_s`` and
+    ``horizon_steps`` (default: the episode's own length). Returns JSON-friendly values:
     scalars for the fleet, lists per AUV (``t_conv_per_auv`` with None for never).
     """
     t = np.asarray(series["t"], dtype=float)
@@ -250,7 +251,7 @@ def episode_metrics(
         "steps": steps,
         "t_end": t_end,
         "terminated": bool(terminated),
-        "completion": float(min(1.0, t_end / horizon)) if horizon > 0 else 1.0,
+        "completion": _completion(steps, series.get("horizon_steps"), t_end, horizon),
         "t_conv": float(np.mean(censored)),
         "t_conv_max": float(np.max(tc)) if np.all(np.isfinite(tc)) else None,
         "t_conv_per_auv": [float(x) if np.isfinite(x) else None for x in tc],
@@ -269,6 +270,12 @@ def episode_metrics(
         "collided": bool(coll > 0),
         "return": episode_return(series["reward"]),
     }
+
+
+def _completion(steps: int, horizon_steps: int | None, t_end: float, horizon_s: float) -> float:
+    if horizon_steps:
+        return float(min(1.0, steps / horizon_steps))
+    return float(min(1.0, round(t_end / horizon_s, 6))) if horizon_s > 0 else 1.0
 
 
 def _finite_or_none(x: float) -> float | None:

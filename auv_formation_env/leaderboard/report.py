@@ -192,7 +192,8 @@ def write_csv(summary: dict, path: str) -> None:
 
 def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int = 3) -> list[str]:
     """Per scenario: metric bars with CI (``bars_<scenario>.png``) and the x-y trajectories of the ``top``
-    policies on the first seed (``traj_<scenario>.png``). Returns the written paths."""
+    ranked policies whose first-seed episode ran its full horizon (``traj_<scenario>.png``). Returns the
+    written paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -233,7 +234,8 @@ def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int =
 
         best = []
         for p in pols:
-            recs = sorted((r for r in records if r["scenario"] == s and r["policy"] == p and r["status"] == "ok"),
+            recs = sorted((r for r in records if r["scenario"] == s and r["policy"] == p and r["status"] == "ok"
+                           and (r["metrics"].get("completion") or 0.0) >= 1.0),  # no diverged / crashed runs
                           key=lambda r: r["seed"])
             if recs and os.path.exists(trajectory_path(out_dir, recs[0]["key"])):
                 best.append((p, recs[0]))

@@ -3,8 +3,9 @@
 Each finished episode becomes one JSON record appended to ``episodes.jsonl`` (one line, then flush and
 fsync) by the parent process only, so an interrupted run keeps every finished episode and a resumed run
 (``resume=True``) skips the keys already in the file. A half-written last line (killed mid-write) is
-dropped on the next start. The key is ``scenario|policy|seed|fingerprint``: the fingerprint hashes the
-scenario's env keywords and horizon, so ``--quick`` and full runs can share an output folder.
+dropped on the next start. The key is ``scenario|policy|seed|fingerprint|v<RECORD_VERSION>``: the
+fingerprint hashes the scenario's env keywords and horizon, so ``--quick`` and full runs can share an
+output folder, and the version invalidates records of older metric definitions.
 
 Records: ``key``, ``policy``, ``scenario``, ``seed``, ``horizon``, ``fingerprint``, ``status`` (``ok``,
 ``skipped``: the policy cannot run the scenario, ``error``: it failed mid-episode), ``reason``,
@@ -34,6 +35,7 @@ from .scenarios import Scenario
 __all__ = ["EPISODES_FILE", "Task", "load_records", "make_tasks", "record_key", "run_episode", "run_tasks"]
 
 EPISODES_FILE = "episodes.jsonl"
+RECORD_VERSION = 1  # bump when a metric definition changes: older records are then not resumed
 TRAJ_DIR = "trajectories"
 TRAJ_SAMPLES = 400
 _SERIES_KEYS = ("pos_error", "formation_error", "consensus_error")
@@ -54,7 +56,7 @@ class Task:
 
 
 def record_key(scenario: Scenario, policy: str, seed: int) -> str:
-    return f"{scenario.name}|{policy}|{int(seed)}|{scenario.fingerprint()}"
+    return f"{scenario.name}|{policy}|{int(seed)}|{scenario.fingerprint()}|v{RECORD_VERSION}"
 
 
 def make_tasks(policies: Sequence[str], scenarios: Sequence[Scenario]) -> list[Task]:
@@ -144,7 +146,8 @@ def run_episode(
         rec["traceback"] = traceback.format_exc(limit=3)[-2000:]
         return rec, None
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    series: dict[str, Any] = {"t": np.array(t_list), "horizon_s": scenario.horizon * cfg.dt}
+    series: dict[str, Any] = {"t": np.array(t_list), "horizon_s": scenario.horizon * cfg.dt,
+                              "horizon_steps": scenario.horizon}
     series.update({k: np.array(v, dtype=float) for k, v in rows.items()})
     series.update({k: np.array(v, dtype=float) for k, v in step_rows.items()})
     series["eta"] = np.array([e["eta"] for e in eta])
@@ -178,8 +181,8 @@ def _save_trajectory(out_dir: str, key: str, series: dict) -> None:
     path = os.path.join(folder, safe_name(key) + ".npz")
     tmp = path + f".tmp{os.getpid()}.npz"
     np.savez_compressed(
-        tmp, t=series["t"][idx], xy=series["eta"][idx, :, :2].astype(np.float32),
-        xy_d=series["eta_d"][idx, :, :2].astype(np.float32), pos_error=series["pos_error"][idx].astype(np.float32),
+        tmp, t=series["t"][idx], xy=series["eta"][idx, :, :2], xy_d=series["eta_d"][idx, :, :2],
+        pos_error=series["pos_error"][idx],
     )
     os.replace(tmp, path)
 
