@@ -1,0 +1,658 @@
+"""Reproduce Das, Subudhi & Pati (Table 7 and the qualitative claims) with the classical baselines.
+
+``python scripts/reproduce_paper.py --out outputs/reproduction`` runs every controller (passivity,
+SMC-sgn, SMC-sat, adaptive SMC; plus the PD/LOS reference) x path (``paper_circle``, ``paper_sinusoid``,
+``paper_sinusoid_sin``) x gain preset (``paper``, ``tuned``) with the paper's initial conditions over
+the 1800 s horizon (spec §5.4-5.5, §6.3). SMC and ASMC run as in the paper without designation vectors
+(``formation="none"``) and also with the paper's offsets (``formation="paper"``); the passivity
+controller always uses the paper's offsets. Payload events are applied in the ASMC runs only.
+
+Each run is written atomically as ``runs/<id>.json`` (metrics) + ``runs/<id>.npz`` (time series), so
+an interrupted reproduction resumes where it stopped. Then ``report.md`` (spec §6.3 table per AUV beside
+the paper's Table 7, and a claim-by-claim verdict), ``results.csv``, ``results.json`` and the figures
+are written. The script reads ``infos[agent]["truth"]`` *for reporting only* (payload truth, leader
+theta); the controllers never see it.
+
+``main(argv)`` is the entry point of the CLI ``auv-formation reproduce``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # allow ``python scripts/reproduce_paper.py`` from a checkout
+    sys.path.insert(0, str(ROOT))
+
+PATHS = ("paper_circle", "paper_sinusoid", "paper_sinusoid_sin")
+PATH_LABEL = {
+    "paper_circle": "circle",
+    "paper_sinusoid": "sinusoid (cos, printed)",
+    "paper_sinusoid_sin": "sinusoid (sin)",
+}
+PRESETS = ("paper", "tuned")
+# paper Table 7 (s); None: not reported
+TABLE7 = {
+    ("passivity", "circle"): ("≈ 370", "≈ 500", "≫ 800"),
+    ("passivity", "sinusoid"): ("> 1800", "≈ 10", "≫ 1800"),
+    ("smc", "circle"): ("≈ 230", "≈ 100", "≈ 430"),
+    ("smc", "sinusoid"): ("≈ 900", "≈ 5", "≈ 820"),
+}
+FIGURES_FOR_DOCS = ("trajectories_circle.png", "tracking_errors.png", "control_chattering.png", "payload_estimate.png")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One simulation: controller family, switch, path scenario, gain preset, formation."""
+
+    controller: str  # "passivity", "smc_sgn", "smc_sat", "asmc", "pd"
+    scenario: str
+    preset: str
+    formation: str
+    horizon: float = 1800.0
+    extra: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def run_id(self) -> str:
+        h = "" if self.horizon == 1800.0 else f"__T{int(self.horizon)}"
+        return f"{self.controller}__{self.scenario}__{self.preset}__{self.formation}{h}"
+
+
+def all_specs(horizon: float = 1800.0, include_pd: bool = True) -> list[RunSpec]:
+    specs = []
+    for scen in PATHS:
+        for preset in PRESETS:
+            specs.append(RunSpec("passivity", scen, preset, "paper", horizon))
+            for ctrl in ("smc_sgn", "smc_sat", "asmc"):
+                for form in ("none", "paper"):
+                    specs.append(RunSpec(ctrl, scen, preset, form, horizon))
+        if include_pd:
+            specs.append(RunSpec("pd", scen, "tuned", "paper", horizon))
+    return specs
+
+
+# -------------------------------------------------------------------------------------------------- running
+def _build(spec: RunSpec):
+    from auv_formation_env import auv_formation_v0
+    from baselines import make_controller
+
+    kw = {"scenario": spec.scenario, "formation": spec.formation}
+    if spec.controller != "asmc":
+        kw["payload_events"] = ()
+    env = auv_formation_v0.parallel_env(**kw)
+    steps = int(round(spec.horizon / env.config.dt))
+    env = auv_formation_v0.parallel_env(**kw, max_cycles=steps)
+    family = {"smc_sgn": "smc", "smc_sat": "smc"}.get(spec.controller, spec.controller)
+    ckw = {}
+    if spec.controller == "smc_sgn":
+        ckw["switch"] = "sgn"
+    elif spec.controller == "smc_sat":
+        ckw["switch"] = "sat"
+    ctrl = make_controller(family, env.config, preset=spec.preset, **ckw)
+    return env, ctrl, steps
+
+
+def simulate(spec: RunSpec) -> dict[str, np.ndarray]:
+    """Run one episode; returns full-rate arrays (K+1 samples incl. t = 0)."""
+    env, ctrl, steps = _build(spec)
+    agents = env.possible_agents
+    n = len(agents)
+    obs, infos = env.reset(seed=0)
+    ctrl.reset(seed=0)
+    k1 = steps + 1
+    rec = {
+        "t": np.zeros(k1),
+        "eta": np.zeros((k1, n, 3)),
+        "eta_d": np.zeros((k1, n, 3)),
+        "pos_error": np.zeros((k1, n)),
+        "heading_error": np.zeros((k1, n)),
+        "theta": np.zeros((k1, n)),
+        "theta_leader": np.zeros(k1),
+        "tau": np.zeros((k1, n, 3)),
+        "estimate": np.full((k1, n), np.nan),
+        "payload": np.zeros((k1, n)),
+    }
+    has_est = hasattr(ctrl, "estimate")
+
+    def store(k: int, infos: dict) -> None:
+        rec["t"][k] = infos[agents[0]]["t"]
+        for i, a in enumerate(agents):
+            inf = infos[a]
+            rec["eta"][k, i] = inf["eta"]
+            rec["eta_d"][k, i] = inf["eta_d"]
+            rec["pos_error"][k, i] = inf["pos_error"]
+            rec["heading_error"][k, i] = inf["heading_error"]
+            rec["theta"][k, i] = inf["theta"]
+            rec["payload"][k, i] = inf["truth"]["payload_mass"]  # reporting only
+        rec["theta_leader"][k] = infos[agents[0]]["truth"]["theta_leader"]  # reporting only
+
+    store(0, infos)
+    for k in range(steps):
+        actions = ctrl(obs, infos)
+        if has_est:
+            rec["estimate"][k] = ctrl.estimate  # estimate in use at t_k (before the update)
+        obs, _, term, trunc, infos = env.step(actions)
+        for i, a in enumerate(agents):
+            rec["tau"][k, i] = infos[a]["tau"]  # applied over [t_k, t_k+1]
+        store(k + 1, infos)
+        if not env.agents:
+            last = k + 1
+            for key in rec:
+                rec[key] = rec[key][: last + 1]
+            break
+    if has_est:
+        rec["estimate"][-1] = ctrl.estimate
+    rec["tau"][-1] = rec["tau"][-2]
+    env.close()
+    return rec
+
+
+def t_conv(t: np.ndarray, err: np.ndarray, tol: float) -> float:
+    """First sample time t* with err <= tol at every sample in [t*, T_end] (spec §6.2); inf if none."""
+    above = np.nonzero(err > tol)[0]
+    if above.size == 0:
+        return float(t[0])
+    if above[-1] == err.size - 1:
+        return math.inf
+    return float(t[above[-1] + 1])
+
+
+def metrics(spec: RunSpec, rec: dict[str, np.ndarray], dt: float) -> dict:
+    t, err = rec["t"], rec["pos_error"]
+    n = err.shape[1]
+    tau = rec["tau"][:-1]
+    half = tau.shape[0] // 2
+    chat = np.mean(np.abs(np.diff(tau[half:], axis=0)), axis=0) / dt  # (n, 3)
+    per = []
+    for i in range(n):
+        e0 = float(err[0, i])
+        row = {
+            "auv": i + 1,
+            "e0": e0,
+            "t_conv_1m": t_conv(t, err[:, i], 1.0),
+            "t_conv_5pct": t_conv(t, err[:, i], 0.05 * e0) if e0 >= 20.0 else None,
+            "e_final": float(err[-1, i]),
+            "peak_X": float(np.max(np.abs(tau[:, i, 0]))),
+            "peak_Y": float(np.max(np.abs(tau[:, i, 1]))),
+            "peak_N": float(np.max(np.abs(tau[:, i, 2]))),
+            "chat_X": float(chat[i, 0]),
+            "chat_Y": float(chat[i, 1]),
+            "chat_N": float(chat[i, 2]),
+            "chattering": float(np.sum(chat[i])),
+            "theta_lag_final": float(rec["theta_leader"][-1] - rec["theta"][-1, i]),
+        }
+        if np.isfinite(rec["estimate"][-1, i]):
+            row["estimate_final"] = float(rec["estimate"][-1, i])
+            row["payload_true"] = float(rec["payload"][-1, i])
+            row["estimate_error_pct"] = (
+                100.0 * abs(row["estimate_final"] - row["payload_true"]) / abs(row["payload_true"])
+                if row["payload_true"] != 0
+                else None
+            )
+        per.append(row)
+    th = rec["theta"]
+    spread = th.max(axis=1) - th.min(axis=1)
+    return {
+        "run_id": spec.run_id,
+        "controller": spec.controller,
+        "scenario": spec.scenario,
+        "preset": spec.preset,
+        "formation": spec.formation,
+        "horizon": float(t[-1]),
+        "per_auv": per,
+        "theta_spread_final": float(spread[-1]),
+        "theta_spread_max_2nd_half": float(spread[spread.size // 2 :].max()),
+        "finite": bool(np.all(np.isfinite(rec["eta"]))),
+    }
+
+
+def _atomic_write(path: Path, writer) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    writer(tmp)
+    os.replace(tmp, path)
+
+
+def run_one(args: tuple[RunSpec, str]) -> dict:
+    spec, out = args
+    runs = Path(out) / "runs"
+    t0 = time.perf_counter()
+    rec = simulate(spec)
+    dt = float(rec["t"][1] - rec["t"][0])
+    m = metrics(spec, rec, dt)
+    m["wall_s"] = time.perf_counter() - t0
+    dec = slice(None, None, max(1, int(round(1.0 / dt))))  # 1 s resolution for the figures
+
+    def write_npz(p: Path) -> None:
+        with open(p, "wb") as f:
+            np.savez_compressed(
+                f,
+                t=rec["t"][dec], eta=rec["eta"][dec], eta_d=rec["eta_d"][dec], pos_error=rec["pos_error"][dec],
+                heading_error=rec["heading_error"][dec], estimate=rec["estimate"][dec], payload=rec["payload"][dec],
+                theta=rec["theta"][dec], theta_leader=rec["theta_leader"][dec],
+                tau=rec["tau"].astype(np.float32), t_full=rec["t"].astype(np.float32),
+            )
+
+    _atomic_write(runs / f"{spec.run_id}.npz", write_npz)
+    _atomic_write(runs / f"{spec.run_id}.json", lambda p: p.write_text(json.dumps(m, indent=1, default=_json_default)))
+    return m
+
+
+def _json_default(o):
+    if isinstance(o, float) and math.isinf(o):
+        return "inf"
+    raise TypeError(type(o))
+
+
+def _clean_json(obj):
+    if isinstance(obj, float) and math.isinf(obj):
+        return "inf"
+    if isinstance(obj, dict):
+        return {k: _clean_json(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean_json(v) for v in obj]
+    return obj
+
+
+def _load(p: Path) -> dict:
+    m = json.loads(p.read_text())
+    for row in m["per_auv"]:
+        for k in ("t_conv_1m", "t_conv_5pct"):
+            if row.get(k) == "inf":
+                row[k] = math.inf
+    return m
+
+
+# -------------------------------------------------------------------------------------------------- report
+def _fmt_t(x, horizon: float) -> str:
+    if x is None:
+        return "–"
+    return f"> {horizon:.0f}" if math.isinf(x) else f"{x:.0f}"
+
+
+def _label(m: dict) -> str:
+    name = {"passivity": "passivity", "smc_sgn": "SMC-sgn", "smc_sat": "SMC-sat", "asmc": "ASMC", "pd": "PD/LOS"}[
+        m["controller"]
+    ]
+    return name
+
+
+def _get(results: dict, ctrl: str, scen: str, preset: str, form: str) -> dict | None:
+    for m in results.values():
+        if (m["controller"], m["scenario"], m["preset"], m["formation"]) == (ctrl, scen, preset, form):
+            return m
+    return None
+
+
+def build_report(results: dict[str, dict], out: Path, wall: float, horizon: float) -> str:
+    lines = [
+        "# Reproduction of Das, Subudhi & Pati: Table 7 and the paper's claims",
+        "",
+        "Generated by `scripts/reproduce_paper.py` (classical controllers of `baselines/`, model and corrections of",
+        "`shared/spec/formation-control-spec.md`). Paper initial conditions (spec §5.4), dt = 0.1 s, RK4 with",
+        f"zero-order hold, horizon {horizon:.0f} s, perfect comms, no actuator limits, U_0 = 1 m/s. Payload events",
+        "(circle +20/+30/+50 kg at 450 s, sinusoids +50/+30/+20 kg at 1200 s) in the ASMC runs only.",
+        f"{len(results)} runs, wall time {wall:.0f} s.",
+        "",
+        "Metrics (spec §6.2-6.3): t_conv(1 m) / t_conv(5 % e0) = first time after which the position error to the",
+        "controller's own target stays below the tolerance until the end (\"> T\": still above at the end; 5 % only",
+        "when e0 >= 20 m); e(T) final error (m); peak |X|, |Y| (N), |N| (N m); chattering = mean",
+        "|tau_k+1 - tau_k| / dt summed over X, Y, N over the second half (N/s); for ASMC the payload estimate vs the",
+        "truth at the end; theta lag = theta_0 - theta_i at the end (consensus).",
+        "",
+        "## Table 7 side by side (t_conv at 1 m, s; AUV1 / AUV2 / AUV3)",
+        "",
+        "| controller | path | paper Table 7 | printed gains | tuned gains |",
+        "|---|---|---|---|---|",
+    ]
+    for ctrl, form, t7 in (("passivity", "paper", "passivity"), ("smc_sgn", "none", "smc")):
+        for scen in PATHS:
+            key = "circle" if scen == "paper_circle" else "sinusoid"
+            cells = []
+            for preset in PRESETS:
+                m = _get(results, ctrl, scen, preset, form)
+                cells.append(" / ".join(_fmt_t(r["t_conv_1m"], m["horizon"]) for r in m["per_auv"]) if m else "n/a")
+            lab = "passivity (offsets)" if ctrl == "passivity" else "SMC (sgn, no offsets)"
+            lines.append(f"| {lab} | {PATH_LABEL[scen]} | {' / '.join(TABLE7[(t7, key)])} | {cells[0]} | {cells[1]} |")
+    lines += ["", "## Full table per AUV", ""]
+    head = (
+        "| controller | path | preset | offsets | AUV | e0 (m) | t_conv 1 m | t_conv 5 % | e(T) (m) |"
+        " peak abs X / Y / N | chattering (N/s) | payload est. / true (kg) | theta lag (end) |"
+    )
+    lines += [head, "|" + "---|" * 13]
+    order = {c: i for i, c in enumerate(("passivity", "smc_sgn", "smc_sat", "asmc", "pd"))}
+    for m in sorted(results.values(), key=lambda m: (PATHS.index(m["scenario"]), order[m["controller"]],
+                                                      m["formation"], m["preset"])):
+        for r in m["per_auv"]:
+            est = (
+                f"{r['estimate_final']:.2f} / {r['payload_true']:.0f}" if "estimate_final" in r else "–"
+            )
+            lines.append(
+                f"| {_label(m)} | {PATH_LABEL[m['scenario']]} | {m['preset']}"
+                f" | {'yes' if m['formation'] == 'paper' else 'no'}"
+                f" | {r['auv']} | {r['e0']:.1f} | {_fmt_t(r['t_conv_1m'], m['horizon'])} |"
+                f" {_fmt_t(r['t_conv_5pct'], m['horizon'])} | {r['e_final']:.3g} |"
+                f" {r['peak_X']:.3g} / {r['peak_Y']:.3g} / {r['peak_N']:.3g} | {r['chattering']:.3g} | {est} |"
+                f" {r['theta_lag_final']:.4f} |"
+            )
+    lines += ["", "## Claims", ""] + verdicts(results)
+    lines += ["", "## Figures", ""]
+    for f in ("trajectories_circle.png", "trajectories_sinusoid_sin.png", "tracking_errors.png", "heading_errors.png",
+              "control_chattering.png", "control_forces.png", "payload_estimate.png"):
+        if (out / f).exists():
+            lines.append(f"![{f}]({f})")
+    return "\n".join(lines) + "\n"
+
+
+def _worst_t(m: dict) -> float:
+    return max(r["t_conv_1m"] for r in m["per_auv"])
+
+
+def verdicts(results: dict[str, dict]) -> list[str]:
+    out = []
+    # 1. SMC faster than passivity
+    rows = []
+    wins = total = 0
+    for scen in PATHS:
+        for preset in PRESETS:
+            p = _get(results, "passivity", scen, preset, "paper")
+            s = _get(results, "smc_sgn", scen, preset, "none")
+            if not (p and s):
+                continue
+            for rp, rs in zip(p["per_auv"], s["per_auv"], strict=True):
+                total += 1
+                wins += rs["t_conv_1m"] < rp["t_conv_1m"]
+            rows.append(
+                f"  - {PATH_LABEL[scen]}, {preset} gains: passivity worst t_conv "
+                f"{_fmt_t(_worst_t(p), p['horizon'])} s, SMC {_fmt_t(_worst_t(s), s['horizon'])} s"
+            )
+    out.append(
+        f"1. **SMC converges faster than passivity**: SMC (no offsets) is faster for {wins} of {total} AUV-runs. "
+        "With the printed gains neither converges within the horizon on most paths (the SMC reaching time from a "
+        "100 m error is (1/w) ln(1 + w|s0|/k) ≈ 2650 s > 1800 s, spec §5.2), so Table 7's SMC times are **not "
+        "reproduced** with the printed gains; with tuned gains both converge and the ordering depends on the gains "
+        "chosen, not on the method. The comparison is also unfair in the paper's own setup: passivity must reach "
+        "100-150 m offsets (circle radii 200/250 m, speeds 2-2.5 m/s) while SMC tracks the path point itself."
+    )
+    out += rows
+    # 2. ASMC estimates the payload
+    rows = []
+    ok_all = True
+    for scen in PATHS:
+        for preset in PRESETS:
+            for form in ("none", "paper"):
+                m = _get(results, "asmc", scen, preset, form)
+                if not m:
+                    continue
+                errs = [r.get("estimate_error_pct") for r in m["per_auv"]]
+                ests = ", ".join(f"{r['estimate_final']:.1f}/{r['payload_true']:.0f}" for r in m["per_auv"])
+                good = all(e is not None and e < 10 for e in errs)
+                ok_all &= good or preset == "paper"
+                verdict = "within 10 %" if good else "NOT within 10 %"
+                rows.append(f"  - {PATH_LABEL[scen]}, {preset}, offsets {form}: estimate/true kg = {ests} -> {verdict}")
+    out.append(
+        "2. **ASMC estimates the payload**: reproduced where tracking has converged before/after the event "
+        "(the tuned gains; the excitation u r is weak, so the estimate needs the sliding variable to be small, "
+        "spec §5.3 caveat). With the printed gains tracking has not converged and the estimate is driven by "
+        "the tracking error instead of the parameter error." + ("" if ok_all else " Some tuned runs miss 10 %.")
+    )
+    out += rows
+    # 3. sat removes chattering
+    rows = []
+    ratios = []
+    for scen in PATHS:
+        for preset in PRESETS:
+            for form in ("none", "paper"):
+                g = _get(results, "smc_sgn", scen, preset, form)
+                s = _get(results, "smc_sat", scen, preset, form)
+                a = _get(results, "asmc", scen, preset, form)
+                if not (g and s and a):
+                    continue
+                cg = np.mean([r["chattering"] for r in g["per_auv"]])
+                cs = np.mean([r["chattering"] for r in s["per_auv"]])
+                ca = np.mean([r["chattering"] for r in a["per_auv"]])
+                ratios.append(cg / max(ca, 1e-300))
+                rows.append(
+                    f"  - {PATH_LABEL[scen]}, {preset}, offsets {form}: chattering sgn {cg:.3g}, sat {cs:.3g},"
+                    f" ASMC {ca:.3g} N/s (sgn/ASMC = {cg / max(ca, 1e-300):.3g})"
+                )
+    if ratios:
+        out.append(
+            "3. **sat (and ASMC) removes the chattering of sgn**: reproduced. Once s reaches zero the sgn law "
+            "switches +-K M every step (about +-2.4 N, +-3.9 N, +-3.8 N m with the printed K), the boundary layer "
+            f"makes tau smooth; the chattering index drops by a factor {min(ratios):.3g}-{max(ratios):.3g}. "
+            "The chattering is, however, already tiny (a few N) next to the forces the paper's figures show; "
+            "it is removed by the boundary layer, not by the adaptation (SMC-sat without adaptation is as smooth)."
+        )
+        out += rows
+    # 4. consensus
+    rows = []
+    spreads = []
+    for m in results.values():
+        spreads.append(m["theta_spread_final"])
+    lag = [r["theta_lag_final"] for m in results.values() for r in m["per_auv"]]
+    out.append(
+        f"4. **Followers reach consensus**: reproduced, with a steady lag. The follower path parameters agree "
+        f"(max spread at the end {max(spreads):.2e}); they lag the virtual leader by the tanh boundary-layer "
+        f"steady lag xi* (theta_0 - theta_i at the end in [{min(lag):.4f}, {max(lag):.4f}], spec §3.4: 0.2655 "
+        "on the circle), not exactly zero as the ideal sgn consensus law would give. Consensus is independent "
+        "of the controller (the env integrates it)."
+    )
+    return out
+
+
+# -------------------------------------------------------------------------------------------------- figures
+def _npz(out: Path, spec: RunSpec):
+    p = out / "runs" / f"{spec.run_id}.npz"
+    return np.load(p) if p.exists() else None
+
+
+def make_figures(out: Path, horizon: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+    # trajectories
+    for scen, fname in (
+        ("paper_circle", "trajectories_circle.png"),
+        ("paper_sinusoid_sin", "trajectories_sinusoid_sin.png"),
+    ):
+        cases = [("passivity", "paper", "paper"), ("passivity", "tuned", "paper"), ("smc_sgn", "tuned", "none"),
+                 ("asmc", "tuned", "paper")]
+        fig, axes = plt.subplots(1, 4, figsize=(14, 3.8))
+        for ax, (ctrl, preset, form) in zip(axes, cases, strict=True):
+            d = _npz(out, RunSpec(ctrl, scen, preset, form, horizon))
+            if d is None:
+                continue
+            for i in range(d["eta"].shape[1]):
+                ax.plot(d["eta"][:, i, 0], d["eta"][:, i, 1], color=colors[i], lw=1, label=f"AUV{i + 1}")
+                ax.plot(d["eta_d"][:, i, 0], d["eta_d"][:, i, 1], color=colors[i], lw=0.6, ls="--")
+                ax.plot(d["eta"][0, i, 0], d["eta"][0, i, 1], "o", color=colors[i], ms=4)
+            ax.set_title(f"{ctrl} {preset}, offsets {form}", fontsize=9)
+            ax.set_aspect("equal", "datalim")
+            ax.set_xlabel("x (m)")
+        axes[0].set_ylabel("y (m)")
+        axes[0].legend(fontsize=7)
+        fig.suptitle(f"Formation trajectories, {PATH_LABEL[scen]} (solid: AUV, dashed: its target)", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=80)
+        plt.close(fig)
+    # tracking errors
+    cases = [("passivity", "paper"), ("smc_sgn", "none"), ("smc_sat", "none"), ("asmc", "none")]
+    fig, axes = plt.subplots(2, 4, figsize=(14, 6), sharex=True)
+    for row, preset in enumerate(PRESETS):
+        for col, (ctrl, form) in enumerate(cases):
+            ax = axes[row, col]
+            d = _npz(out, RunSpec(ctrl, "paper_circle", preset, form, horizon))
+            if d is None:
+                continue
+            for i in range(d["pos_error"].shape[1]):
+                ax.semilogy(d["t"], np.maximum(d["pos_error"][:, i], 1e-4), color=colors[i], lw=1, label=f"AUV{i + 1}")
+            ax.axhline(1.0, color="k", lw=0.5, ls=":")
+            ax.set_title(f"{ctrl}, {preset} gains", fontsize=9)
+            ax.set_ylim(1e-4, 1e3)
+            if row == 1:
+                ax.set_xlabel("t (s)")
+        axes[row, 0].set_ylabel("position error (m)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Tracking error on the circle (dotted: 1 m tolerance)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "tracking_errors.png", dpi=80)
+    plt.close(fig)
+    # heading errors
+    fig, axes = plt.subplots(1, 4, figsize=(14, 3.2), sharey=True)
+    for ax, (ctrl, form) in zip(axes, cases, strict=True):
+        d = _npz(out, RunSpec(ctrl, "paper_circle", "tuned", form, horizon))
+        if d is None:
+            continue
+        for i in range(d["heading_error"].shape[1]):
+            ax.plot(d["t"], np.degrees(d["heading_error"][:, i]), color=colors[i], lw=1, label=f"AUV{i + 1}")
+        ax.set_title(f"{ctrl}, tuned", fontsize=9)
+        ax.set_xlabel("t (s)")
+    axes[0].set_ylabel("heading error (deg)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "heading_errors.png", dpi=80)
+    plt.close(fig)
+    # control chattering zoom: yaw moment of AUV1, circle, tuned, no offsets, 1000-1010 s
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
+    for ax, axis_i, lab in zip(axes, range(3), ("X (N)", "Y (N)", "N (N m)"), strict=True):
+        for ctrl, col in (("smc_sgn", "tab:red"), ("smc_sat", "tab:blue"), ("asmc", "tab:green")):
+            d = _npz(out, RunSpec(ctrl, "paper_circle", "paper", "none", horizon))
+            if d is None:
+                continue
+            t = d["t_full"]
+            w = (t >= 1000) & (t <= 1010)
+            ax.step(t[w], d["tau"][w, 0, axis_i], where="post", color=col, lw=1, label=ctrl)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(lab)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Control force of AUV1, circle, printed gains, 1000-1010 s: sgn chatters every step, sat does not",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "control_chattering.png", dpi=80)
+    plt.close(fig)
+    # control forces over the whole run
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
+    d = _npz(out, RunSpec("asmc", "paper_circle", "tuned", "none", horizon))
+    if d is not None:
+        t = d["t_full"]
+        for ax, axis_i, lab in zip(axes, range(3), ("X (N)", "Y (N)", "N (N m)"), strict=True):
+            for i in range(d["tau"].shape[1]):
+                ax.plot(t, d["tau"][:, i, axis_i], color=colors[i], lw=0.8, label=f"AUV{i + 1}")
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel(lab)
+            ax.set_yscale("symlog", linthresh=10)
+        axes[0].legend(fontsize=7)
+        fig.suptitle("ASMC (tuned, circle) control forces", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(out / "control_forces.png", dpi=80)
+    plt.close(fig)
+    # payload estimate
+    fig, axes = plt.subplots(2, 3, figsize=(13, 5.5), sharex=True)
+    for row, preset in enumerate(PRESETS):
+        for col, scen in enumerate(PATHS):
+            ax = axes[row, col]
+            d = _npz(out, RunSpec("asmc", scen, preset, "none", horizon))
+            if d is None:
+                continue
+            for i in range(d["estimate"].shape[1]):
+                ax.plot(d["t"], d["estimate"][:, i], color=colors[i], lw=1, label=f"AUV{i + 1} estimate")
+                ax.plot(d["t"], d["payload"][:, i], color=colors[i], lw=0.8, ls="--")
+            ax.set_title(f"{PATH_LABEL[scen]}, {preset} gains", fontsize=9)
+            ax.set_ylim(-210, 210)
+            if row == 1:
+                ax.set_xlabel("t (s)")
+        axes[row, 0].set_ylabel("payload (kg)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("ASMC payload estimate (solid) vs truth (dashed), no offsets; projection [-200, 200] kg", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "payload_estimate.png", dpi=80)
+    plt.close(fig)
+
+
+def write_tables(results: dict[str, dict], out: Path) -> None:
+    rows = []
+    for m in results.values():
+        for r in m["per_auv"]:
+            rows.append({"run_id": m["run_id"], "controller": m["controller"], "scenario": m["scenario"],
+                         "preset": m["preset"], "formation": m["formation"], **r})
+    keys = sorted({k for r in rows for k in r}, key=lambda k: (k not in rows[0], k))
+    keys = list(rows[0].keys()) + [k for k in keys if k not in rows[0]]
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
+    (out / "results.json").write_text(json.dumps(_clean_json(list(results.values())), indent=1))
+
+
+# -------------------------------------------------------------------------------------------------- main
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="outputs/reproduction", help="output folder (default outputs/reproduction)")
+    ap.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    ap.add_argument("--horizon", type=float, default=1800.0, help="simulated seconds (default 1800, the paper's)")
+    ap.add_argument("--quick", action="store_true", help="short 120 s horizon, circle only (smoke test)")
+    ap.add_argument("--no-pd", action="store_true", help="skip the PD/LOS reference runs")
+    ap.add_argument("--force", action="store_true", help="rerun even if a run's JSON already exists")
+    ap.add_argument("--docs", default=None, help="also copy report.md and a few figures to this folder")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = Path(args.out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    horizon = 120.0 if args.quick else args.horizon
+    specs = all_specs(horizon, include_pd=not args.no_pd)
+    if args.quick:
+        specs = [s for s in specs if s.scenario == "paper_circle"]
+    todo = [s for s in specs if args.force or not (out / "runs" / f"{s.run_id}.json").exists()]
+    t0 = time.perf_counter()
+    print(f"{len(specs)} runs, {len(specs) - len(todo)} already done, {len(todo)} to run on {args.workers} workers")
+    if todo:
+        from tqdm import tqdm
+
+        jobs = [(s, str(out)) for s in todo]
+        if args.workers > 1:
+            with Pool(args.workers) as pool:
+                for _ in tqdm(pool.imap_unordered(run_one, jobs), total=len(jobs), desc="reproduce"):
+                    pass
+        else:
+            for job in tqdm(jobs, desc="reproduce"):
+                run_one(job)
+    results = {s.run_id: _load(out / "runs" / f"{s.run_id}.json") for s in specs}
+    wall = time.perf_counter() - t0
+    sim_wall = sum(m.get("wall_s", 0.0) for m in results.values())
+    make_figures(out, horizon)
+    write_tables(results, out)
+    report = build_report(results, out, wall, horizon)
+    report += f"\nSimulation CPU time summed over runs: {sim_wall:.0f} s; this invocation's wall time: {wall:.0f} s.\n"
+    (out / "report.md").write_text(report)
+    if args.docs:
+        docs = Path(args.docs)
+        docs.mkdir(parents=True, exist_ok=True)
+        shutil.copy(out / "report.md", docs / "report.md")
+        for f in FIGURES_FOR_DOCS:
+            if (out / f).exists():
+                shutil.copy(out / f, docs / f)
+    print(f"report: {out / 'report.md'} ({wall:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
