@@ -237,7 +237,7 @@ def check_policy(name: str) -> str:
         if name not in names:
             mod, why = _agents()
             extra = f" ({why})" if why else ""
-            raise ValueError(f"unknown agent {b!r}{extra}; shipped agents: {', '.join(names) or 'none'}")
+            raise ValueError(f"unknown agent {a!r}{extra}; shipped agents: {', '.join(names) or 'none'}")
         return kind
     if kind == "checkpoint":
         _check_checkpoint(a)

@@ -17,6 +17,10 @@ cores):
   shortened horizon, the sinusoid's (1200 s) do not: payload changes are covered by ``payload_step``.
 
 ``--quick`` runs :data:`QUICK_SCENARIOS` with 2 seeds and horizons scaled by :data:`QUICK_HORIZON_SCALE`.
+
+Measured on the project's 2-core machine (shared with other jobs, load 2-6), 2 workers: the full default
+(11 policies x 9 scenarios = 407 episodes, 265 s of episode CPU time) took 5-7 min wall; ``--quick``
+(77 episodes) about 30 s.
 """
 
 from __future__ import annotations
