@@ -1,12 +1,13 @@
 # Two commands for a fresh machine:
-#   make demo   # builds .venv, installs everything, runs the main job
+#   make demo   # builds .venv, installs everything, runs the main job: the default leaderboard
 #   make test   # builds .venv, installs everything, runs ruff and the test suite
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
+CLI := $(VENV)/bin/auv-formation
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint benchmark reproduce leaderboard clean
+.PHONY: demo test lint benchmark reproduce leaderboard-quick clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,14 +16,20 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/auv-formation demo
+	$(CLI) leaderboard
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q -n 2
 
+leaderboard-quick: $(STAMP)
+	$(CLI) leaderboard --quick
+
 benchmark: $(STAMP)
-	$(PY) scripts/benchmark.py
+	$(CLI) benchmark
+
+reproduce: $(STAMP)
+	$(CLI) reproduce
 
 clean:
 	rm -rf $(VENV) build *.egg-info
