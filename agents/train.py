@@ -66,7 +66,9 @@ class TrainConfig:
     batch_size: int = 1024  # PPO minibatch / SAC, TD3 batch
     n_epochs: int = 5  # PPO epochs per rollout
     ent_coef: float = 0.0  # PPO entropy bonus
-    log_std_init: float = -0.5  # PPO/SAC initial log std of the Gaussian policy (residual: -1.5)
+    log_std_init: float = -0.5  # PPO/SAC initial log std of the Gaussian policy (plain RL)
+    residual_log_std_init: float = -1.5  # the same for residual RL: small exploration around the base
+    critic_warmup: int = 0  # PPO: agent-env transitions at the start during which only the value net learns
     buffer_size: int = 300_000  # SAC / TD3 replay buffer
     learning_starts: int = 10_000  # SAC / TD3
     gradient_steps: int = 4  # SAC / TD3 gradient steps per vector step
@@ -289,7 +291,30 @@ def _callbacks(cfg: TrainConfig, run_dir: Path, meta: dict[str, Any], eval_confi
                 save_model(self.model, run_dir / "checkpoints" / f"step_{n}.zip", {**meta, "steps": int(n)})
             return True
 
+    class CriticWarmup(BaseCallback):
+        """PPO: freeze the actor for the first ``critic_warmup`` steps so the value net learns the base
+        controller's returns before policy-gradient steps (a random critic pushes the residual off ~0)."""
+
+        def _actor_params(self):
+            pol = self.model.policy
+            return [*pol.action_net.parameters(), *pol.mlp_extractor.policy_net.parameters(), pol.log_std]
+
+        def _set(self, trainable: bool) -> None:
+            for p in self._actor_params():
+                p.requires_grad_(trainable)
+
+        def _on_training_start(self) -> None:
+            self._set(self.model.num_timesteps >= cfg.critic_warmup)
+
+        def _on_rollout_end(self) -> None:  # PPO trains right after this
+            self._set(self.model.num_timesteps >= cfg.critic_warmup)
+
+        def _on_step(self) -> bool:
+            return True
+
     cbs = [Stats(), Evaluator()]
+    if cfg.critic_warmup > 0 and cfg.algo == "ppo":
+        cbs.insert(0, CriticWarmup())
     if cfg.progress_bar:
         cbs.insert(0, TqdmBar())
     return cbs
@@ -307,7 +332,7 @@ def _build_model(cfg: TrainConfig, env: Any, tb_dir: Path):
 
     cls = algo_class(cfg.algo)
     arch = cfg.arch()
-    log_std = -1.5 if cfg.residual else cfg.log_std_init
+    log_std = cfg.residual_log_std_init if cfg.residual else cfg.log_std_init
     common = {"learning_rate": cfg.learning_rate, "gamma": cfg.gamma, "seed": cfg.seed, "device": "cpu",
               "tensorboard_log": str(tb_dir), "verbose": cfg.verbose}
     if cfg.algo == "ppo":

@@ -21,9 +21,10 @@ policy observes ``[obs, clip(base, -1, 1)]`` (``D + A`` entries). The per-copy d
 batched arrays: ``observations = {agent: obs (D,)}`` and ``infos[agent]`` holds the PettingZoo env's
 documented keys ``eta, nu, eta_d, eta_d_dot, eta_d_ddot, theta, theta_dot, theta_ddot, tau, action,
 pos_error, heading_error, formation_error, consensus_error, n_heard, collision, min_distance, t,
-reward_terms, truth`` plus ``formation_offset`` (3,) and ``messages`` (N, 10), which the vector env
-does not export and are computed here from ``venv.sim`` (formation offsets, acoustic channel table),
-exactly as the PettingZoo env does.
+reward_terms, truth, formation_offset`` (3,) and ``messages`` (N, 10). ``messages`` and
+``formation_offset`` are taken from the vector env's infos (``final_info`` for a finished episode's last
+state); with an older vector env that does not export them they are computed here from ``venv.sim``
+(acoustic channel table, formation offsets), exactly as the PettingZoo env does.
 """
 
 from __future__ import annotations
@@ -65,12 +66,13 @@ def copy_dicts(
 ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
     """PettingZoo-style ``(observations, infos)`` dicts of copy ``b`` from batched vector-env outputs.
 
-    ``messages`` (B, N, N, 10) defaults to :func:`batched_messages` of the vector env's current state, which
-    is the state ``obs``/``infos`` describe when they come from the latest ``reset``/``step``.
+    ``messages`` (B, N, N, 10) defaults to ``infos["messages"]``, else to :func:`batched_messages` of the
+    vector env's current state (the state ``obs``/``infos`` describe when they come from the latest
+    ``reset``/``step``).
     """
     if messages is None:
-        messages = batched_messages(venv)
-    offsets = venv.sim.offsets
+        messages = infos["messages"] if "messages" in infos else batched_messages(venv)
+    offsets = np.asarray(infos["formation_offset"]) if "formation_offset" in infos else venv.sim.offsets
     terms = _unwrap(infos["reward_terms"])
     truth = _unwrap(infos["truth"])
     observations, out = {}, {}
@@ -156,7 +158,7 @@ class AUVFormationSB3VecEnv(VecEnv):
         self._reset_options()
         self.last_infos = infos
         if self.residual:
-            messages = batched_messages(self.venv)
+            messages = _messages_of(self.venv, infos)
             for b, ctrl in enumerate(self.controllers):
                 ctrl.reset(None if seeds[b] is None else int(seeds[b]))
                 self._base[b] = self._base_action(ctrl, obs, infos, b, messages)
@@ -194,11 +196,11 @@ class AUVFormationSB3VecEnv(VecEnv):
             for row, p, f in zip(zip(*cols, strict=True), pos, form, strict=True)
         ]
         if self.residual:
-            messages = batched_messages(self.venv)
+            messages = _messages_of(self.venv, infos)
             final_base = None
             if final.any():
                 final_base = np.zeros_like(self._base)
-                final_msgs = self._final_messages
+                final_msgs = _messages_of(self.venv, infos["final_info"])
                 for b in np.flatnonzero(final):
                     ctrl = self.controllers[b]
                     final_base[b] = self._base_action(ctrl, infos["final_obs"], infos["final_info"], b, final_msgs)
@@ -216,14 +218,6 @@ class AUVFormationSB3VecEnv(VecEnv):
         return self._policy_obs(obs), rew.reshape(-1).astype(np.float32), done, info_list
 
     # ------------------------------------------------------------------ helpers
-    @property
-    def _final_messages(self) -> np.ndarray:
-        # The channel of a finished copy is cleared by the auto-reset, so the final step's messages are
-        # gone; the vector env would have to export them. Until then the reset channel (no valid message)
-        # stands in: controllers see "nothing heard" at the terminal state, which only affects the
-        # base action appended to the *terminal* observation (used for bootstrapping, never applied).
-        return batched_messages(self.venv)
-
     def _base_action(self, ctrl: Any, obs: np.ndarray, infos: dict, b: int, messages: np.ndarray) -> np.ndarray:
         o, inf = copy_dicts(self.venv, obs, infos, b, messages)
         act = ctrl(o, inf)
@@ -275,6 +269,14 @@ class AUVFormationSB3VecEnv(VecEnv):
         if isinstance(indices, (int, np.integer)):
             return [int(indices)]
         return indices
+
+
+def _messages_of(venv: AUVFormationVectorEnv, infos: dict[str, Any]) -> np.ndarray:
+    """(B, N, N, 10) messages of ``infos``. An older vector env exported none: then the channel's current table
+    stands in, which for a finished copy is already the reset one (no valid message at its terminal state)."""
+    if "messages" in infos:
+        return np.asarray(infos["messages"])
+    return batched_messages(venv)
 
 
 def _unwrap(value: Any) -> Any:

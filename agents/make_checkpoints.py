@@ -1,0 +1,127 @@
+"""Produce a shipped checkpoint: train, copy the best model into ``agents/checkpoints/``, write its card.
+
+``python -m agents.make_checkpoints NAME [train flags...]`` runs ``agents.train`` with the flags, copies the
+run's ``best.zip`` (best on the training evaluation seeds 10000-10009) to ``agents/checkpoints/NAME.zip``
+and its ``curve.png`` to ``NAME.png``, and writes ``NAME.json``: the command, steps, wall time, machine and
+the evaluation on 10 *held-out* fixed seeds (:data:`CARD_SEEDS`) of the checkpoint vs zero action, uniform
+random action and the base / reference controller, on the evaluation scenario (its default horizon).
+``python -m agents.make_checkpoints --card NAME`` only re-evaluates an existing checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+
+from . import CHECKPOINT_DIR
+
+CARD_SEEDS = tuple(range(20_000, 20_010))
+
+
+def _baseline_names() -> tuple[str, ...]:
+    try:
+        import baselines
+
+        return tuple(baselines.REGISTRY)
+    except (ImportError, AttributeError):
+        return ()
+
+
+def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | None = None) -> dict:
+    """Evaluate checkpoint ``name`` on :data:`CARD_SEEDS` against zero, random and ``compare`` (default: every
+    baseline controller) and write ``NAME.json`` (keeping the keys of ``extra`` and of an existing card)."""
+    import torch
+
+    from .evaluate import evaluate_model, evaluate_named
+    from .policy import env_config_from_meta, load_model
+    from .train import machine_description
+
+    torch.set_num_threads(1)
+    path = CHECKPOINT_DIR / f"{name}.zip"
+    model, meta = load_model(path)
+    config = env_config_from_meta(meta)
+    res = meta.get("residual")
+    t0 = time.perf_counter()
+    ev = {"checkpoint": evaluate_model(model, config, CARD_SEEDS, base=res and res["base"],
+                                       residual_scale=res["scale"] if res else 0.3)}
+    compare = _baseline_names() if compare is None else compare
+    names = ["zero", "random"] + sorted({*compare, *([res["base"]] if res else [])})
+    for other in names:
+        try:
+            ev[other] = evaluate_named(other, config, CARD_SEEDS)
+        except (ImportError, ValueError) as exc:
+            ev[other] = {"error": str(exc)}
+    card_path = CHECKPOINT_DIR / f"{name}.json"
+    card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    card.update(extra or {})
+    card.update({
+        "name": name,
+        "file": path.name,
+        "size_bytes": path.stat().st_size,
+        "algo": meta["algo"],
+        "env": meta.get("env"),
+        "train_env": meta.get("train_env"),
+        "residual": res,
+        "net_arch": meta.get("net_arch"),
+        "steps": meta.get("steps"),
+        "evaluation": {
+            "seeds": list(CARD_SEEDS),
+            "metric": "mean over the 10 seeds of the episode return (sum over steps of the agents' mean "
+                      "reward), deterministic policy, evaluation scenario at its own horizon",
+            "mean_return": {k: (round(v["mean_return"], 2) if "mean_return" in v else None) for k, v in ev.items()},
+            "std_return": {k: (round(v["std_return"], 2) if "std_return" in v else None) for k, v in ev.items()},
+            "returns_per_seed": {k: v.get("returns") for k, v in ev.items()},
+            "mean_pos_error_m": {k: round(v.get("mean_pos_error_m", float("nan")), 3) for k, v in ev.items()},
+            "terminated_fraction": {k: v.get("terminated_fraction") for k, v in ev.items()},
+            "reward_terms": {k: {t: round(x, 2) for t, x in v.get("reward_terms", {}).items()} for k, v in ev.items()},
+            "eval_wall_s": round(time.perf_counter() - t0, 1),
+            "machine": machine_description(1),
+        },
+    })
+    card_path.write_text(json.dumps(card, indent=1))
+    return card
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "--card":
+        card = write_card(argv[1])
+        print(json.dumps(card["evaluation"]["mean_return"], indent=1))
+        return 0
+    name, flags = argv[0], argv[1:]
+    from .train import machine_description, parse_args, train
+
+    cfg = parse_args(flags)
+    result = train(cfg)
+    src = result.best_path or result.final_path
+    CHECKPOINT_DIR.mkdir(exist_ok=True)
+    shutil.copyfile(src, CHECKPOINT_DIR / f"{name}.zip")
+    if (result.run_dir / "curve.png").exists():
+        shutil.copyfile(result.run_dir / "curve.png", CHECKPOINT_DIR / f"{name}.png")
+    summary = json.loads((result.run_dir / "summary.json").read_text())
+    base_eval = summary["baseline_eval"]
+    extra = {
+        "command": "python -m agents.train " + " ".join(flags),
+        "produced_by": "python -m agents.make_checkpoints " + " ".join(argv),
+        "total_steps": result.steps,
+        "interrupted": result.interrupted,
+        "selected": "best.zip (best mean return on the training evaluation seeds 10000-10009)"
+        if result.best_path else "final.zip",
+        "train_wall_s": round(result.wall_s, 1),
+        "train_steps_per_s": summary["steps_per_s"],
+        "machine": machine_description(cfg.threads),
+        "training_evaluations": [
+            {"timesteps": h["timesteps"], "mean_return": round(h["mean_return"], 2)} for h in result.evaluations
+        ],
+        "training_baseline": {"name": cfg.eval_baseline,
+                              "mean_return": base_eval and round(base_eval["mean_return"], 2)},
+    }
+    card = write_card(name, extra)
+    print(json.dumps(card["evaluation"]["mean_return"], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
