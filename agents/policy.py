@@ -17,6 +17,7 @@ import numpy as np
 
 from auv_formation_env.config import EnvConfig, make_config
 from auv_formation_env.core.observation import observation_dim
+from auv_formation_env.policy import FleetPolicy
 
 __all__ = ["ALGOS", "META_NAME", "SB3Policy", "algo_class", "load_model", "read_meta", "save_model"]
 
@@ -88,7 +89,19 @@ def env_config_from_meta(meta: dict[str, Any]) -> EnvConfig:
     return make_config(**meta.get("env", {}))
 
 
-class SB3Policy:
+def _check_action_units(name: str, trained: EnvConfig, target: EnvConfig) -> None:
+    """A normalised action means tau = a * tau_max (or -tau_min): refuse a config where that unit differs
+    (e.g. the paper presets' 1e6 N "unlimited" scale), since the policy would command other forces."""
+    got, want = np.stack(target.tau_scale()), np.stack(trained.tau_scale())
+    if not np.allclose(got, want):
+        raise ValueError(
+            f"model {name!r} was trained with action units tau_max={want[0].tolist()}, -tau_min={want[1].tolist()} "
+            f"(N, N, N m); this config gives {got[0].tolist()}, {got[1].tolist()} "
+            f"(actuator_limits={target.actuator_limits}); an action would mean a different force"
+        )
+
+
+class SB3Policy(FleetPolicy):
     """A trained SB3 model with the classical baselines' interface.
 
     ``reset(seed)``; ``policy(observations, infos) -> {agent: action}`` for a PettingZoo parallel env;
@@ -117,6 +130,7 @@ class SB3Policy:
                 f"{want} and {c.action_dim} (n_agents={c.n_agents}, n_neighbors={c.n_neighbors}, "
                 f"action_mode={c.action_mode!r})"
             )
+        _check_action_units(self.name, env_config_from_meta(meta), c)
         self.base = None
         if residual:
             import baselines
@@ -127,41 +141,19 @@ class SB3Policy:
         if self.base is not None:
             self.base.reset(seed)
 
-    def _act(self, obs: np.ndarray, observations: dict | None, infos: dict | None, deterministic: bool) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float32).reshape(len(self.agents), -1)
+    def act(self, observation: np.ndarray | None, infos: dict | None, deterministic: bool = True) -> np.ndarray:
+        """Actions (N, A) from the stacked observations (N, D); residual models also read ``infos``."""
+        if observation is None:
+            raise ValueError(f"policy {self.name!r} needs the observations")
+        obs = np.asarray(observation, dtype=np.float32).reshape(len(self.agents), -1)
         if self.base is None:
             a, _ = self.model.predict(obs, deterministic=deterministic)
             return np.clip(a, -1.0, 1.0).astype(np.float32)
         if not infos:
             raise ValueError(f"residual policy {self.name!r} needs the env's infos dict (info=infos)")
-        if observations is None:
-            observations = {ag: obs[i] for i, ag in enumerate(self.agents)}
-        base_actions = self.base(observations, infos)
-        base = np.clip(np.stack([np.asarray(base_actions[ag], np.float64) for ag in self.agents]), -1.0, 1.0)
+        base = np.clip(self.base.act(None, infos).astype(np.float64), -1.0, 1.0)
         a, _ = self.model.predict(np.concatenate([obs, base], axis=1).astype(np.float32), deterministic=deterministic)
         return np.clip(base + self.residual_scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
-
-    def __call__(self, observations: dict[str, np.ndarray], infos: dict | None = None) -> dict[str, np.ndarray]:
-        missing = [ag for ag in self.agents if ag not in observations]
-        if missing:
-            raise ValueError(f"observations lack agent(s) {missing}")
-        obs = np.stack([np.asarray(observations[ag]) for ag in self.agents])
-        a = self._act(obs, observations, infos, deterministic=True)
-        return {ag: a[i] for i, ag in enumerate(self.agents)}
-
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-        info: dict | None = None,
-    ) -> tuple[Any, Any]:
-        if episode_start is not None and np.any(episode_start):
-            self.reset()
-        if isinstance(observation, dict):
-            return self(observation, info), state
-        return self._act(np.asarray(observation), None, info, deterministic), state
 
     def __repr__(self) -> str:
         base = f", residual over {self.base_name!r} x {self.residual_scale}" if self.base_name else ""

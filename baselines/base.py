@@ -38,6 +38,7 @@ from auv_formation_env.core.formation import formation_offsets
 from auv_formation_env.core.paths import wrap_angle
 from auv_formation_env.core.sim import build_path, comm_graph_matrix, leader_access_vector
 from auv_formation_env.core.vehicle import coriolis_matrix, damping_matrix, mass_diagonal
+from auv_formation_env.policy import FleetPolicy
 
 __all__ = ["BaseController", "FleetState", "rotation", "sat", "smooth_sat"]
 
@@ -97,7 +98,7 @@ class FleetState:
         self.eta_err_dot = np.einsum("nij,nj->ni", self.R, self.nu) - self.eta_d_dot
 
 
-class BaseController:
+class BaseController(FleetPolicy):
     """Base class: public config, gain presets, the tau -> action map and the PettingZoo / SB3 interfaces.
 
     Parameters
@@ -178,12 +179,15 @@ class BaseController:
             raise ValueError(f"{type(self).__name__}: infos lacks agent(s) {missing}")
         return self.agents
 
-    def act(self, infos: dict) -> np.ndarray:
-        """Actions (N, A) from the infos dict of a parallel env (the per-agent documented fields)."""
+    def act(self, observation: np.ndarray | None, infos: dict | None, deterministic: bool = True) -> np.ndarray:
+        """Actions (N, A) from the infos dict of a parallel env (the per-agent documented fields).
+
+        ``observation`` is not used: the normalised observation does not carry eta, nu, eta_d exactly.
+        """
         if infos is None or not isinstance(infos, dict) or not infos:
             raise ValueError(
                 f"{type(self).__name__} is a classical controller: it needs the env's infos dict "
-                "(eta, nu, eta_d, ... per agent); pass info=infos"
+                "(eta, nu, eta_d, ... per agent); pass info=infos to predict()"
             )
         st = FleetState(infos, self._agents_of(infos))
         tau = np.asarray(self.compute_tau(st), dtype=float)
@@ -191,34 +195,10 @@ class BaseController:
         self.last_state = st
         return self.tau_to_action(tau).astype(self.action_dtype)
 
-    def __call__(self, observations: dict | None, infos: dict) -> dict[str, np.ndarray]:
-        """PettingZoo parallel API: ``{agent: action}`` (float32 by default) for every agent in ``infos``."""
-        a = self.act(infos)
+    def __call__(self, observations: dict | None, infos: dict | None = None) -> dict[str, np.ndarray]:
+        """PettingZoo parallel API: ``{agent: action}`` (float32 by default); only ``infos`` is read."""
+        a = self.act(None, infos)
         return {ag: a[i] for i, ag in enumerate(self.agents)}
-
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-        info: dict | None = None,
-    ) -> tuple[Any, Any]:
-        """SB3-style ``(actions, state)``. ``observation``: (N, D) array or dict; ``info``: the infos dict.
-
-        Returns a dict if ``observation`` is a dict, else an (N, A) array. ``info`` is required.
-        """
-        if info is None:
-            raise ValueError(
-                f"{type(self).__name__}.predict needs info=infos (the env's per-agent infos dict): a classical "
-                "controller uses eta, nu, eta_d, ... which the normalised observation does not carry exactly"
-            )
-        if episode_start is not None and np.any(episode_start):
-            self.reset()
-        a = self.act(info)
-        if isinstance(observation, dict):
-            return {ag: a[i] for i, ag in enumerate(self.agents)}, state
-        return a, state
 
     # ------------------------------------------------------------------ neighbours
     def neighbour_errors(self, st: FleetState, timeout: float | None = None) -> tuple[np.ndarray, np.ndarray]:

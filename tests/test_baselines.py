@@ -187,8 +187,8 @@ def test_i10_frozen_asmc_equals_smc_sat():
     vp = env.config.vehicle
     dm = np.array([20.0, 30.0, 50.0])
     for _ in range(50):
-        a2.act(infos)
-        s2.act(infos)
+        a2.act(None, infos)
+        s2.act(None, infos)
         nu = a2.last_state.nu
         acc_a = (a2.last_tau - np.einsum("nij,nj->ni", coriolis_matrix(vp, nu, dm) + damping_matrix(vp, nu),
                                          nu)) / mass_diagonal(vp, dm)
