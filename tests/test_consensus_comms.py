@@ -413,3 +413,27 @@ def test_neighbour_observation_is_built_from_the_stale_message():
         assert abs(nb[0] - true_body[0]) + abs(nb[1] - true_body[1]) > 1e-3  # not the privileged truth
         compared += 1
     assert compared > 10
+
+
+# ---------------------------------------------------------------------------------------------- feed-forward
+@pytest.mark.parametrize(("scenario", "rel_tol"), [("paper_circle", 1e-9), ("paper_sinusoid_sin", 0.02)])
+def test_theta_ddot_feedforward_matches_the_motion(scenario, rel_tol):
+    """The reported theta_ddot (the controllers' feed-forward) is the second derivative of the motion.
+
+    With perfect comms the neighbours' rates are those of the same exchange (the spec's coupled law);
+    using the nominal path rate for them instead was 25 % off on the sinusoid, and the rate from before
+    the exchange 7-14 % off; what remains (about 1 %) is the O(dt) hold of the neighbours within a step.
+    """
+    cfg = make_config(scenario=scenario, formation="none", payload_events=())
+    sim = FormationSim(cfg, 1)
+    sim.reset(seeds=np.array([0]))
+    theta_dot, theta_ddot = [], []
+    for _ in range(1600):
+        out = sim.step(np.zeros((1, 3, 3)))
+        theta_dot.append(out["theta_dot"][0, 0])
+        theta_ddot.append(out["theta_ddot"][0, 0])
+    td, tdd = np.array(theta_dot), np.array(theta_ddot)
+    fd = (td[2:] - td[:-2]) / (2 * cfg.dt)
+    window = slice(1000, 1590)
+    scale = max(np.abs(fd[window]).max(), 1e-12)
+    assert np.abs(tdd[1:-1][window] - fd[window]).max() <= rel_tol * scale + 1e-10

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..config import EnvConfig
 from . import rng
-from .comms import AcousticChannel, ChannelParams
+from .comms import T_SEND, AcousticChannel, ChannelParams
 from .consensus import (
     CONSTANT_SPEED_PATHS,
     consensus_accel,
@@ -136,7 +136,6 @@ class FormationSim:
         b, n = self.B, self.N
         self.x = np.zeros((6, b, n))
         self.theta = np.zeros((b, n))
-        self.theta_rate_chord = np.zeros((b, n))
         self.theta0 = np.zeros(b)
         self.t = np.zeros(b)
         self.step_count = np.zeros(b, dtype=np.int64)
@@ -187,7 +186,6 @@ class FormationSim:
         self.step_count[m] = 0
         self.theta0[m] = 0.0
         self.theta[m] = self._initial_theta()
-        self.theta_rate_chord[m] = leader_rate(self.path, np.zeros(1), self.cfg.leader_speed)[0]
         self._init_payload(m, keys)
         if self.current_model.active:
             mean, w = self.current_model.initial(keys)
@@ -300,7 +298,6 @@ class FormationSim:
             self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus,
             c.consensus_gamma, c.consensus_beta, c.consensus_eps,
         )
-        self.theta_rate_chord = (theta_new - self.theta) / c.dt
         self.theta = theta_new
         self.theta0 = theta0_new
 
@@ -332,11 +329,15 @@ class FormationSim:
         c = self.cfg
         ch = self.channel
         fire = ch.due_senders(self.t)
-        msg = np.concatenate([self.theta[None], self.theta_rate_chord[None], self.x])
         dist = self._true_distances()
-        ch.broadcast(fire, msg, self.t, self.keys, self.step_count, dist=dist)
+        if fire.any():
+            # a message carries the sender's instantaneous consensus rate, from what it has heard so far
+            sender_rate = self._consensus_state()["theta_dot"]
+            msg = np.concatenate([self.theta[None], sender_rate[None], self.x])
+            ch.broadcast(fire, msg, self.t, self.keys, self.step_count, dist=dist)
         n_heard = ch.deliver(self.t)
         cons = self._consensus_state()
+        cons["theta_ddot"] = self._feedforward(cons)
         self._cons = cons
         eta_d, eta_d_dot, eta_d_ddot = reference(
             self.path, self.theta, cons["theta_dot"], cons["theta_ddot"], self.offsets
@@ -417,7 +418,7 @@ class FormationSim:
         return leader_rate(self.path, theta, self.cfg.leader_speed)[0]
 
     def _consensus_state(self) -> dict[str, np.ndarray]:
-        """Neighbour sums from received messages, xi_i, theta_dot_i, theta_ddot_i (spec §3.3)."""
+        """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16)."""
         c = self.cfg
         ch = self.channel
         age = ch.age(self.t)
@@ -434,17 +435,34 @@ class FormationSim:
             a0 = a0 * (np.abs(th - self.theta0[:, None]) < c.consensus_range)
         w = valid.astype(float)
         s0 = (w * theta_hat).sum(axis=2)
-        s1 = (w * rate_hat).sum(axis=2)
+        s1 = (w * rate_hat).sum(axis=2)  # rate of s0 along the extrapolation (for the integrator)
         deg = w.sum(axis=2) + a0
         xi = deg * th - s0 - a0 * self.theta0[:, None]
         theta_dot = consensus_rate(xi, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
-        theta0_dot = self._nominal_rate(self.theta0)
-        xi_dot = deg * theta_dot - s1 - a0 * (theta0_dot[:, None] if np.ndim(theta0_dot) else theta0_dot)
-        theta_ddot = consensus_accel(xi, xi_dot, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
         return {
-            "valid": valid, "age": age, "a0": a0, "s0": s0, "s1": s1, "deg": deg, "xi": xi,
-            "theta_dot": theta_dot, "theta_ddot": theta_ddot,
+            "valid": valid, "age": age, "w": w, "a0": a0, "s0": s0, "s1": s1, "deg": deg, "xi": xi,
+            "theta_dot": theta_dot,
         }
+
+    def _feedforward(self, cons: dict[str, np.ndarray]) -> np.ndarray:
+        """theta_ddot_i = -(gamma + beta_c g'(xi)) xi_dot with the neighbours' rates from their messages.
+
+        The nominal path rate misses the neighbours' lag dynamics (theta_ddot was 25 % off on the
+        sinusoid with it). A message delivered in the step it was sent (zero delay, e.g. perfect comms)
+        carries the sender's rate after this same exchange, as in the spec's coupled law; a delayed one
+        carries the rate the sender had when it sent it.
+        """
+        c = self.cfg
+        ch = self.channel
+        same_step = cons["valid"] & (ch.table[T_SEND] == self.t[:, None, None])
+        if same_step.any():
+            ch.table[1] = np.where(same_step, cons["theta_dot"][:, None, :], ch.table[1])
+        rates_heard = (cons["w"] * np.where(cons["valid"], ch.table[1], 0.0)).sum(axis=2)
+        theta0_dot = self._nominal_rate(self.theta0)
+        a0 = cons["a0"]
+        leader = a0 * (theta0_dot[:, None] if np.ndim(theta0_dot) else theta0_dot)
+        xi_dot = cons["deg"] * cons["theta_dot"] - rates_heard - leader
+        return consensus_accel(cons["xi"], xi_dot, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
 
 
 def _pairwise_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
