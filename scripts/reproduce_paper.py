@@ -486,10 +486,7 @@ def make_figures(out: Path, horizon: float) -> None:
             ax.set_xlabel("x (m)")
         axes[0].set_ylabel("y (m)")
         axes[0].legend(fontsize=7)
-        fig.suptitle(f"Formation trajectories, {PATH_LABEL[scen]} (solid: AUV, dashed: its target)", fontsize=10)
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=80)
-        plt.close(fig)
+        _save_figure(fig, out / fname, f"Formation trajectories, {PATH_LABEL[scen]} (solid: AUV, dashed: its target)")
     # tracking errors
     cases = [("passivity", "paper"), ("smc_sgn", "none"), ("smc_sat", "none"), ("asmc", "none")]
     fig, axes = plt.subplots(2, 4, figsize=(14, 6), sharex=True)
@@ -508,10 +505,7 @@ def make_figures(out: Path, horizon: float) -> None:
                 ax.set_xlabel("t (s)")
         axes[row, 0].set_ylabel("position error (m)")
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle("Tracking error on the circle (dotted: 1 m tolerance)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / "tracking_errors.png", dpi=80)
-    plt.close(fig)
+    _save_figure(fig, out / "tracking_errors.png", "Tracking error on the circle (dotted: 1 m tolerance)")
     # heading errors
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.2), sharey=True)
     for ax, (ctrl, form) in zip(axes, cases, strict=True):
@@ -524,9 +518,7 @@ def make_figures(out: Path, horizon: float) -> None:
         ax.set_xlabel("t (s)")
     axes[0].set_ylabel("heading error (deg)")
     axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "heading_errors.png", dpi=80)
-    plt.close(fig)
+    _save_figure(fig, out / "heading_errors.png", "Heading error on the circle, tuned gains")
     # control chattering zoom: yaw moment of AUV1, circle, tuned, no offsets, 1000-1010 s
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
     for ax, axis_i, lab in zip(axes, range(3), ("X (N)", "Y (N)", "N (N m)"), strict=True):
@@ -540,11 +532,10 @@ def make_figures(out: Path, horizon: float) -> None:
         ax.set_xlabel("t (s)")
         ax.set_ylabel(lab)
     axes[0].legend(fontsize=7)
-    fig.suptitle("Control force of AUV1, circle, printed gains, 1000-1010 s: sgn chatters every step, sat does not",
-                 fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / "control_chattering.png", dpi=80)
-    plt.close(fig)
+    _save_figure(
+        fig, out / "control_chattering.png",
+        "Control force of AUV1, circle, printed gains, 1000-1010 s: sgn chatters every step, sat does not",
+    )
     # control forces over the whole run
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
     d = _npz(out, RunSpec("asmc", "paper_circle", "tuned", "none", horizon))
@@ -557,10 +548,9 @@ def make_figures(out: Path, horizon: float) -> None:
             ax.set_ylabel(lab)
             ax.set_yscale("symlog", linthresh=10)
         axes[0].legend(fontsize=7)
-        fig.suptitle("ASMC (tuned, circle) control forces", fontsize=10)
-        fig.tight_layout()
-        fig.savefig(out / "control_forces.png", dpi=80)
-    plt.close(fig)
+        _save_figure(fig, out / "control_forces.png", "ASMC (tuned, circle) control forces")
+    else:
+        plt.close(fig)
     # payload estimate
     fig, axes = plt.subplots(2, 3, figsize=(13, 5.5), sharex=True)
     for row, preset in enumerate(PRESETS):
@@ -578,9 +568,20 @@ def make_figures(out: Path, horizon: float) -> None:
                 ax.set_xlabel("t (s)")
         axes[row, 0].set_ylabel("payload (kg)")
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle("ASMC payload estimate (solid) vs truth (dashed), no offsets; projection [-200, 200] kg", fontsize=10)
+    _save_figure(
+        fig, out / "payload_estimate.png",
+        "ASMC payload estimate (solid) vs truth (dashed), no offsets; projection [-200, 200] kg",
+    )
+
+
+
+def _save_figure(fig, path: Path, title: str) -> None:
+    """Title, lay out, write (80 dpi) and release a figure."""
+    import matplotlib.pyplot as plt
+
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "payload_estimate.png", dpi=80)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 

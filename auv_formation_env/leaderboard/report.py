@@ -225,12 +225,8 @@ def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int =
                 ax.set_xscale("log")
             ax.set_title(f"{m} ({METRICS[m][1]})", fontsize=9)
             ax.tick_params(axis="x", labelsize=7)
-        fig.suptitle(f"{s}: mean over seeds, 95 % bootstrap CI", fontsize=10)
-        fig.tight_layout()
-        path = os.path.join(plot_dir, f"bars_{s}.png")
-        fig.savefig(path, dpi=80)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save_figure(fig, os.path.join(plot_dir, f"bars_{s}.png"),
+                                    f"{s}: mean over seeds, 95 % bootstrap CI"))
 
         best = []
         for p in pols:
@@ -254,10 +250,17 @@ def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int =
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_title(f"{p} (seed {rec['seed']})", fontsize=9)
             ax.tick_params(labelsize=7)
-        fig.suptitle(f"{s}: trajectories of the top {len(best)} (dashed: slots)", fontsize=10)
-        fig.tight_layout()
-        path = os.path.join(plot_dir, f"traj_{s}.png")
-        fig.savefig(path, dpi=80)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save_figure(fig, os.path.join(plot_dir, f"traj_{s}.png"),
+                                    f"{s}: trajectories of the top {len(best)} (dashed: slots)"))
     return written
+
+
+def _save_figure(fig, path: str, title: str) -> str:
+    """Title, lay out, write (80 dpi) and release a figure; returns its path."""
+    import matplotlib.pyplot as plt
+
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
