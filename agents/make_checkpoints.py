@@ -84,13 +84,27 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
     return card
 
 
+USAGE = "usage: python -m agents.make_checkpoints NAME [agents.train flags ...] | --card NAME"
+
+
+def _check_name(name: str) -> str:
+    if not name.isidentifier():
+        raise SystemExit(f"checkpoint NAME must be an identifier (letters, digits, _), got {name!r}\n{USAGE}")
+    return name
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "--card":
-        card = write_card(argv[1])
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__ + "\n" + USAGE)
+        return 0 if argv else 2
+    if argv[0] == "--card":
+        if len(argv) != 2:
+            raise SystemExit(USAGE)
+        card = write_card(_check_name(argv[1]))
         print(json.dumps(card["evaluation"]["mean_return"], indent=1))
         return 0
-    name, flags = argv[0], argv[1:]
+    name, flags = _check_name(argv[0]), argv[1:]
     from .train import machine_description, parse_args, train
 
     cfg = parse_args(flags)
