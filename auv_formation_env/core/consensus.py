@@ -47,6 +47,7 @@ __all__ = [
     "integrate_leader",
     "leader_speed_rate",
     "steady_lag",
+    "target_rate",
 ]
 
 RK4_STABILITY_LIMIT = 2.785  # |lambda h| on the negative real axis
@@ -88,20 +89,29 @@ def integrate_consensus(
     """
     h = dt / n_sub
     th = theta
-    inv_eps = 1.0 / eps
-
-    def rate(th_: np.ndarray, tau: float) -> np.ndarray:
-        xi = deg * th_ - (p + q * tau)
-        return -gamma * xi - beta_c * np.tanh(xi * inv_eps)
-
     for k in range(n_sub):
         t0 = k * h
-        k1 = rate(th, t0)
-        k2 = rate(th + (0.5 * h) * k1, t0 + 0.5 * h)
-        k3 = rate(th + (0.5 * h) * k2, t0 + 0.5 * h)
-        k4 = rate(th + h * k3, t0 + h)
+        k1 = target_rate(th, deg, p, q, t0, gamma, beta_c, eps)
+        k2 = target_rate(th + (0.5 * h) * k1, deg, p, q, t0 + 0.5 * h, gamma, beta_c, eps)
+        k3 = target_rate(th + (0.5 * h) * k2, deg, p, q, t0 + 0.5 * h, gamma, beta_c, eps)
+        k4 = target_rate(th + h * k3, deg, p, q, t0 + h, gamma, beta_c, eps)
         th = th + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
     return th
+
+
+def target_rate(
+    theta: np.ndarray,
+    deg: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    tau: float,
+    gamma: float,
+    beta_c: float,
+    eps: float,
+) -> np.ndarray:
+    """theta_i' = F(deg_i theta_i - (p_i + q_i tau)) at time tau into the step (Eq. 16, boundary layer)."""
+    xi = deg * theta - (p + q * tau)
+    return -gamma * xi - beta_c * np.tanh(xi * (1.0 / eps))
 
 
 def leader_speed_rate(path: Path, theta0: np.ndarray, speed: float) -> np.ndarray:

@@ -29,6 +29,7 @@ from .consensus import (
     integrate_consensus,
     integrate_leader,
     steady_lag,
+    target_rate,
 )
 from .current import CurrentModel
 from .formation import formation_offsets
@@ -137,6 +138,7 @@ class FormationSim:
         self.x = np.zeros((6, b, n))
         self.theta = np.zeros((b, n))
         self.theta0 = np.zeros(b)
+        self.sender_rate = np.zeros((b, n))  # consensus rate each vehicle would broadcast now (1/s)
         self.t = np.zeros(b)
         self.step_count = np.zeros(b, dtype=np.int64)
         self.seeds = np.zeros(b, dtype=np.uint64)
@@ -196,6 +198,7 @@ class FormationSim:
         self.prev_action[m] = 0.0
         self.tau[:, m] = 0.0
         self.channel.reset(m, self.t)
+        self.sender_rate = np.where(m[:, None], self._consensus_state()["theta_dot"], self.sender_rate)
         self._observe()
         return self.out
 
@@ -294,10 +297,10 @@ class FormationSim:
         a0 = cons["a0"]
         p = cons["s0"] + a0 * self.theta0[:, None]
         q = cons["s1"] + a0 * ((theta0_new - self.theta0) / c.dt)[:, None]
-        theta_new = integrate_consensus(
-            self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus,
-            c.consensus_gamma, c.consensus_beta, c.consensus_eps,
-        )
+        gains = (c.consensus_gamma, c.consensus_beta, c.consensus_eps)
+        theta_new = integrate_consensus(self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus, *gains)
+        # what each vehicle will broadcast: its rate at the end of the step, from what it has heard so far
+        self.sender_rate = target_rate(theta_new, cons["deg"], p, q, c.dt, *gains)
         self.theta = theta_new
         self.theta0 = theta0_new
 
@@ -332,8 +335,7 @@ class FormationSim:
         dist = self._true_distances()
         if fire.any():
             # a message carries the sender's instantaneous consensus rate, from what it has heard so far
-            sender_rate = self._consensus_state()["theta_dot"]
-            msg = np.concatenate([self.theta[None], sender_rate[None], self.x])
+            msg = np.concatenate([self.theta[None], self.sender_rate[None], self.x])
             ch.broadcast(fire, msg, self.t, self.keys, self.step_count, dist=dist)
         n_heard = ch.deliver(self.t)
         cons = self._consensus_state()
