@@ -110,7 +110,9 @@ class AcousticChannel:
             return
         p, n, d = self.p, self.N, self.D
         if dist is None:
-            dist = np.hypot(msg[2][:, :, None] - msg[2][:, None, :], msg[3][:, :, None] - msg[3][:, None, :])
+            dx = msg[2][:, :, None] - msg[2][:, None, :]
+            dy = msg[3][:, :, None] - msg[3][:, None, :]
+            dist = np.sqrt(dx * dx + dy * dy)
         dist = dist[bf, :, jf]  # (nf, receiver), m
         ok = self._graph[:, jf].T.copy()
         if p.distance_rule and np.isfinite(p.comm_range):

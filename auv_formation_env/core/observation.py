@@ -112,8 +112,7 @@ def _neighbor_features(
     bsz, n = x.shape[1], x.shape[2]
     dx = table[2] - x[0][..., None]  # (B, receiver, sender), m
     dy = table[3] - x[1][..., None]
-    dist2 = dx * dx + dy * dy
-    dist2[~valid] = 1e200
+    dist2 = np.where(valid, dx * dx + dy * dy, 1e200)
     dist2[:, _diag(n), _diag(n)] = np.inf  # never observe yourself
     order = np.argsort(dist2, axis=-1, kind="stable")[..., :k]  # (B, N, K)
     flat = (order + (np.arange(bsz * n) * n).reshape(bsz, n, 1)).transpose(2, 0, 1)  # (K, B, N)

@@ -20,6 +20,8 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from .arrays import sum_last
+
 __all__ = ["reward_costs", "total_reward"]
 
 
@@ -40,8 +42,8 @@ def reward_costs(
         "tracking": pos_error / (pos_error + tracking_scale),
         "heading": 0.5 * (1.0 - che),
         "formation": formation_error / (formation_error + formation_scale),
-        "effort": (action * action).sum(axis=-1) * (1.0 / action.shape[-1]),
-        "rate": np.square(action - prev_action).sum(axis=-1) * (0.25 / action.shape[-1]),
+        "effort": sum_last(action * action) * (1.0 / action.shape[-1]),
+        "rate": sum_last(np.square(action - prev_action)) * (0.25 / action.shape[-1]),
         "collision": collision.astype(float),
     }
 

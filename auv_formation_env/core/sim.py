@@ -20,6 +20,7 @@ import numpy as np
 
 from ..config import EnvConfig
 from . import rng
+from .arrays import max_last, min_last, sum_last
 from .comms import T_SEND, AcousticChannel, ChannelParams
 from .consensus import (
     CONSTANT_SPEED_PATHS,
@@ -347,11 +348,11 @@ class FormationSim:
         x = self.x
         ex = x[0] - eta_d[..., 0]
         ey = x[1] - eta_d[..., 1]
-        pos_error = np.hypot(ex, ey)
+        pos_error = np.sqrt(ex * ex + ey * ey)  # (np.hypot is ~9x slower here)
         heading_error = wrap_angle(x[2] - eta_d[..., 2])
         che = np.cos(heading_error)
         formation_error = _formation_error(ex, ey)
-        min_dist = np.sqrt(self._dist2.min(axis=2)) if self.N > 1 else np.full((self.B, 1), np.inf)
+        min_dist = np.sqrt(min_last(self._dist2)) if self.N > 1 else np.full((self.B, 1), np.inf)
         collision = min_dist < c.safety_radius
         obs = build_observation(
             x, eta_d, eta_d_dot, eta_d_ddot, np.sin(heading_error), che, cons["xi"], cons["theta_dot"],
@@ -366,9 +367,9 @@ class FormationSim:
             "min_distance": min_dist, "action": self.action, "prev_action": self.prev_action,
         }
         reward, terms = total_reward(costs, self.weights, c.reward_fn, raw)
-        finite = np.all(np.isfinite(x), axis=(0, 2))
-        diverged = np.any(pos_error > c.divergence_bound, axis=1)
-        collided = np.any(collision, axis=1)
+        finite = np.isfinite(sum_last(x.sum(axis=0)))  # a NaN or inf anywhere in a copy's state propagates
+        diverged = max_last(pos_error) > c.divergence_bound
+        collided = min_last(min_dist) < c.safety_radius
         terminated = ~finite | diverged | (collided & c.terminate_on_collision)
         self.out = {
             "obs": obs,
@@ -436,9 +437,9 @@ class FormationSim:
             valid = valid & (np.abs(th[..., None] - theta_hat) < c.consensus_range)
             a0 = a0 * (np.abs(th - self.theta0[:, None]) < c.consensus_range)
         w = valid.astype(float)
-        s0 = (w * theta_hat).sum(axis=2)
-        s1 = (w * rate_hat).sum(axis=2)  # rate of s0 along the extrapolation (for the integrator)
-        deg = w.sum(axis=2) + a0
+        s0 = sum_last(w * theta_hat)
+        s1 = sum_last(w * rate_hat)  # rate of s0 along the extrapolation (for the integrator)
+        deg = sum_last(w) + a0
         xi = deg * th - s0 - a0 * self.theta0[:, None]
         theta_dot = consensus_rate(xi, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
         return {
@@ -459,7 +460,7 @@ class FormationSim:
         same_step = cons["valid"] & (ch.table[T_SEND] == self.t[:, None, None])
         if same_step.any():
             ch.table[1] = np.where(same_step, cons["theta_dot"][:, None, :], ch.table[1])
-        rates_heard = (cons["w"] * np.where(cons["valid"], ch.table[1], 0.0)).sum(axis=2)
+        rates_heard = sum_last(cons["w"] * np.where(cons["valid"], ch.table[1], 0.0))
         theta0_dot = self._nominal_rate(self.theta0)
         a0 = cons["a0"]
         leader = a0 * (theta0_dot[:, None] if np.ndim(theta0_dot) else theta0_dot)
@@ -469,7 +470,9 @@ class FormationSim:
 
 def _pairwise_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """(B, N, N) centre distances with +inf on the diagonal."""
-    d = np.hypot(x[..., :, None] - x[..., None, :], y[..., :, None] - y[..., None, :])
+    dx = x[..., :, None] - x[..., None, :]
+    dy = y[..., :, None] - y[..., None, :]
+    d = np.sqrt(dx * dx + dy * dy)
     n = x.shape[-1]
     d[..., np.arange(n), np.arange(n)] = np.inf
     return d
@@ -480,5 +483,7 @@ def _formation_error(ex: np.ndarray, ey: np.ndarray) -> np.ndarray:
     n = ex.shape[-1]
     if n < 2:
         return np.zeros_like(ex)
-    d = np.hypot(ex[..., :, None] - ex[..., None, :], ey[..., :, None] - ey[..., None, :])
-    return d.sum(axis=2) / (n - 1)
+    dx = ex[..., :, None] - ex[..., None, :]
+    dy = ey[..., :, None] - ey[..., None, :]
+    d = np.sqrt(dx * dx + dy * dy)
+    return sum_last(d) / (n - 1)
