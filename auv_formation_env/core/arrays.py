@@ -1,4 +1,5 @@
-"""Reductions over a short last axis (the agents axis), which NumPy's ``reduce`` handles slowly.
+"""Small array helpers of the core: pairwise planar distances, and reductions over a short last axis
+(the agents axis), which NumPy's ``reduce`` handles slowly.
 
 ``a.sum(axis=-1)`` on a (1024, 3, 3) array costs ~35 us, mostly per-row overhead; adding the N slices
 costs ~10 us for N = 3. Above ``_UNROLL`` the plain reduction is used.
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["max_last", "min_last", "sum_last"]
+__all__ = ["max_last", "min_last", "pairwise_sq_dist", "sum_last"]
 
 _UNROLL = 8
 
@@ -36,3 +37,13 @@ def min_last(a: np.ndarray) -> np.ndarray:
 def max_last(a: np.ndarray) -> np.ndarray:
     """Maximum over the last axis (NaN propagates)."""
     return _fold(a, np.maximum, "max")
+
+
+def pairwise_sq_dist(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Squared planar distances (..., N, N) between the points (x, y), each (..., N).
+
+    Callers take ``np.sqrt`` themselves where they need distances (``np.hypot`` is ~9x slower).
+    """
+    dx = x[..., :, None] - x[..., None, :]
+    dy = y[..., :, None] - y[..., None, :]
+    return dx * dx + dy * dy

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import rng
+from .arrays import pairwise_sq_dist
 
 __all__ = ["MSG_FIELDS", "AcousticChannel", "ChannelParams"]
 
@@ -110,9 +111,7 @@ class AcousticChannel:
             return
         p, n, d = self.p, self.N, self.D
         if dist is None:
-            dx = msg[2][:, :, None] - msg[2][:, None, :]
-            dy = msg[3][:, :, None] - msg[3][:, None, :]
-            dist = np.sqrt(dx * dx + dy * dy)
+            dist = np.sqrt(pairwise_sq_dist(msg[2], msg[3]))
         dist = dist[bf, :, jf]  # (nf, receiver), m
         ok = self._graph[:, jf].T.copy()
         if p.distance_rule and np.isfinite(p.comm_range):

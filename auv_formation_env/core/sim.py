@@ -20,7 +20,7 @@ import numpy as np
 
 from ..config import EnvConfig
 from . import rng
-from .arrays import max_last, min_last, sum_last
+from .arrays import max_last, min_last, pairwise_sq_dist, sum_last
 from .comms import T_SEND, AcousticChannel, ChannelParams
 from .consensus import (
     CONSTANT_SPEED_PATHS,
@@ -270,8 +270,9 @@ class FormationSim:
     def _too_close(self, pos: np.ndarray) -> np.ndarray:
         if self.N < 2 or self.cfg.safety_radius <= 0:
             return np.zeros(pos.shape[1], dtype=bool)
-        d = _pairwise_distance(pos[0], pos[1])
-        return np.any(d < 2.0 * self.cfg.safety_radius, axis=(1, 2))
+        d2 = pairwise_sq_dist(pos[0], pos[1])
+        d2[:, self._diag, self._diag] = np.inf
+        return np.any(d2 < (2.0 * self.cfg.safety_radius) ** 2, axis=(1, 2))
 
     # ================================================================== step
     def step(self, action: np.ndarray) -> dict[str, np.ndarray]:
@@ -406,9 +407,7 @@ class FormationSim:
 
     def _true_distances(self) -> np.ndarray:
         """(B, N, N) centre distances (m); also keeps their squares with +inf on the diagonal."""
-        dx = self.x[0][..., :, None] - self.x[0][..., None, :]
-        dy = self.x[1][..., :, None] - self.x[1][..., None, :]
-        d2 = dx * dx + dy * dy
+        d2 = pairwise_sq_dist(self.x[0], self.x[1])
         dist = np.sqrt(d2)
         d2[:, self._diag, self._diag] = np.inf
         self._dist2 = d2
@@ -468,22 +467,9 @@ class FormationSim:
         return consensus_accel(cons["xi"], xi_dot, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
 
 
-def _pairwise_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(B, N, N) centre distances with +inf on the diagonal."""
-    dx = x[..., :, None] - x[..., None, :]
-    dy = y[..., :, None] - y[..., None, :]
-    d = np.sqrt(dx * dx + dy * dy)
-    n = x.shape[-1]
-    d[..., np.arange(n), np.arange(n)] = np.inf
-    return d
-
-
 def _formation_error(ex: np.ndarray, ey: np.ndarray) -> np.ndarray:
     """mean_j |e_i - e_j| with e = p - p_d: how far the relative positions are from the slots (m)."""
     n = ex.shape[-1]
     if n < 2:
         return np.zeros_like(ex)
-    dx = ex[..., :, None] - ex[..., None, :]
-    dy = ey[..., :, None] - ey[..., None, :]
-    d = np.sqrt(dx * dx + dy * dy)
-    return sum_last(d) / (n - 1)
+    return sum_last(np.sqrt(pairwise_sq_dist(ex, ey))) / (n - 1)
