@@ -1,7 +1,11 @@
 """Train SB3 agents (PPO, SAC, TD3) on the AUV formation env with parameter sharing across agents.
 
 CLI: ``auv-formation train --algo ppo --copies 16 --total-steps 300000`` (or ``python -m agents.train``).
-Every option is a field of :class:`TrainConfig`; ``--help`` lists them.
+Every option is a field of :class:`TrainConfig`; ``--help`` lists them. ``--scenario`` is an env preset
+(``auv_formation_env.config.SCENARIOS``: default, paper_circle, ...) or a leaderboard scenario
+(``auv_formation_env.leaderboard.scenarios``: lossy_acoustics, fleet_wedge_10, ...), which trains on that
+scenario's env keywords and evaluates on its horizon; a name in both is the env preset. A mistake in the
+flags (a misspelt name, a folder that cannot be written) ends with one line on stderr and exit status 2.
 
 A run writes to ``<out>/<scenario>_<algo>[_res-<base>]_s<seed>_<YYYYmmdd-HHMMSS>/``:
 
@@ -35,7 +39,23 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TrainConfig", "TrainResult", "main", "parse_args", "train"]
+from auv_formation_env.errors import (
+    ArgumentParser,
+    UserError,
+    as_user_error,
+    check_choice,
+    check_readable_file,
+    check_writable_dir,
+    run_cli,
+)
+
+__all__ = ["TrainConfig", "TrainResult", "check_args", "main", "parse_args", "scenario_env_kwargs", "train"]
+
+# TrainConfig fields that must be >= 1 / >= 0 (integers)
+_POSITIVE = ("copies", "total_steps", "eval_episodes", "threads", "n_steps", "batch_size", "n_epochs",
+             "buffer_size", "gradient_steps")
+_NON_NEGATIVE = ("eval_freq", "checkpoint_freq", "critic_warmup", "learning_starts", "verbose")
+_SPECIAL_BASELINES = ("zero", "random", "none")  # eval_baseline values that are not controllers
 
 
 @dataclass
@@ -43,8 +63,8 @@ class TrainConfig:
     """Options of one training run (CLI flags are the field names with dashes: ``--total-steps``)."""
 
     algo: str = "ppo"  # "ppo", "sac" or "td3"
-    scenario: str = "default"  # env scenario preset (auv_formation_env.config.SCENARIOS)
-    n_agents: int = 3  # AUVs per fleet
+    scenario: str = "default"  # env preset (default, paper_circle, ...) or leaderboard scenario (lossy_acoustics, ...)
+    n_agents: int | None = None  # AUVs per fleet; None: the scenario's (3 for the env presets)
     copies: int = 16  # fleet copies simulated together; SB3 sees copies * n_agents sub-envs
     seed: int = 0  # seeds the env copies and the algorithm
     total_steps: int = 300_000  # agent-env transitions (SB3 timesteps, over all sub-envs)
@@ -77,36 +97,81 @@ class TrainConfig:
     verbose: int = 0
 
     def __post_init__(self) -> None:
+        """Cheap checks of every field (``UserError``, a ``ValueError``, naming the flag)."""
         from .policy import ALGOS
 
-        self.algo = self.algo.lower()
-        if self.algo not in ALGOS:
-            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        self.algo = check_choice("--algo", str(self.algo).lower(), ALGOS)
+        check_choice("--scenario", self.scenario, training_scenarios())
         if self.residual in ("", "none", "None"):
             self.residual = None
-        for name in ("n_agents", "copies", "total_steps", "eval_episodes", "threads"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in _POSITIVE + (("n_agents",) if self.n_agents is not None else ()):
+            _check_int(name, getattr(self, name), 1)
+        for name in _NON_NEGATIVE:
+            _check_int(name, getattr(self, name), 0)
+        if self.max_cycles is not None:
+            _check_int("max_cycles", self.max_cycles, 1)
+        for name, high in (("learning_rate", None), ("gamma", 1.0), ("residual_scale", None)):
+            _check_positive(name, getattr(self, name), high)
         self.arch()  # validates net_arch
 
     def arch(self) -> list[int]:
         try:
             sizes = [int(x) for x in str(self.net_arch).split(",") if x.strip()]
         except ValueError as exc:
-            raise ValueError(f"net_arch must be comma-separated integers like '64,64', got {self.net_arch!r}") from exc
+            raise UserError(f"--net-arch must be comma-separated integers like '64,64', got {self.net_arch!r}") from exc
         if not sizes or min(sizes) < 1:
-            raise ValueError(f"net_arch needs at least one positive layer size, got {self.net_arch!r}")
+            raise UserError(f"--net-arch needs at least one positive layer size, got {self.net_arch!r}")
         return sizes
 
     def env_kwargs(self, training: bool) -> dict[str, Any]:
-        kw: dict[str, Any] = {"scenario": self.scenario, "n_agents": self.n_agents}
+        """``parallel_env`` keywords of the training (``training=True``) or the evaluation env."""
+        kw, horizon = scenario_env_kwargs(self.scenario)
+        if self.n_agents is not None:
+            kw["n_agents"] = int(self.n_agents)
         if training and self.max_cycles:
             kw["max_cycles"] = int(self.max_cycles)
+        elif horizon is not None:
+            kw["max_cycles"] = horizon
         return kw
 
     def default_run_name(self) -> str:
         res = f"_res-{self.residual}" if self.residual else ""
         return f"{self.scenario}_{self.algo}{res}_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise UserError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")
+
+
+def _check_positive(name: str, value: Any, high: float | None = None) -> None:
+    ok = isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0
+    if not ok or (high is not None and value > high):
+        bound = f"in (0, {high:g}]" if high is not None else "> 0"
+        raise UserError(f"--{name.replace('_', '-')} must be a number {bound}, got {value!r}")
+
+
+def training_scenarios() -> list[str]:
+    """Names ``--scenario`` accepts: the env presets, then the leaderboard scenarios not among them."""
+    from auv_formation_env.config import SCENARIOS as PRESETS
+    from auv_formation_env.leaderboard.scenarios import SCENARIOS as SUITE
+
+    return [*PRESETS, *(name for name in SUITE if name not in PRESETS)]
+
+
+def scenario_env_kwargs(name: str) -> tuple[dict[str, Any], int | None]:
+    """(env keywords, horizon in steps or None) of a training scenario name.
+
+    An env preset is ``{"scenario": name}`` with the preset's own horizon (None); a leaderboard scenario
+    is its ``env_kwargs`` and its ``horizon``, so a policy trains and evaluates on the leaderboard's env.
+    """
+    from auv_formation_env.config import SCENARIOS as PRESETS
+    from auv_formation_env.leaderboard.scenarios import get_scenario
+
+    if name in PRESETS:
+        return {"scenario": name}, None
+    scen = get_scenario(check_choice("--scenario", name, training_scenarios()))
+    return scen.env_kwargs, int(scen.horizon)
 
 
 @dataclass
@@ -139,9 +204,12 @@ def _bool(value: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected a boolean, got {value!r}")
 
 
-def parse_args(argv: list[str] | None = None) -> TrainConfig:
-    """Parse command-line flags into a :class:`TrainConfig` (one flag per field)."""
-    parser = argparse.ArgumentParser(
+_OPTIONAL_INTS = ("n_agents", "max_cycles")  # None-default fields that take an integer
+
+
+def build_parser() -> ArgumentParser:
+    """The ``auv-formation train`` parser: one flag per :class:`TrainConfig` field."""
+    parser = ArgumentParser(
         prog="auv-formation train", description="Train an SB3 agent on auv_formation_v0 (parameter sharing)."
     )
     defaults = TrainConfig()
@@ -150,11 +218,50 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         default = getattr(defaults, f.name)
         kind = {int: int, float: float, bool: _bool, str: str}.get(type(default))
         if default is None:
-            kind = _int_or_none if f.name == "max_cycles" else _str_or_none
+            kind = _int_or_none if f.name in _OPTIONAL_INTS else _str_or_none
         flag = "--" + f.name.replace("_", "-")
-        parser.add_argument(flag, type=kind, default=default, help=f"{comments.get(f.name, '')} (default {default})")
-    ns = parser.parse_args(argv)
+        text = f"{comments.get(f.name, '')} (default {default})".replace("%", "%%")
+        parser.add_argument(flag, type=kind, default=default, help=text)
+    return parser
+
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+    """Parse command-line flags into a :class:`TrainConfig` (``UserError`` for a bad flag or value)."""
+    ns = build_parser().parse_args(argv)
     return TrainConfig(**vars(ns))
+
+
+def check_args(cfg: TrainConfig) -> None:
+    """What a run needs before any work starts (``UserError`` otherwise): the env keywords validate, the
+    residual base and evaluation baseline exist, ``--resume`` is a file and ``--out`` can be written."""
+    from auv_formation_env.config import make_config
+
+    for training in (True, False):
+        with as_user_error(f"--scenario {cfg.scenario}"):
+            make_config(**cfg.env_kwargs(training=training))
+    controllers = _controller_names()
+    if cfg.residual is not None:
+        check_choice("--residual", cfg.residual, controllers)
+        check_choice("--base-preset", cfg.base_preset, _presets(cfg.residual))
+    if cfg.eval_baseline:
+        check_choice("--eval-baseline", cfg.eval_baseline, [*controllers, *_SPECIAL_BASELINES])
+    if cfg.resume:
+        check_readable_file("--resume", cfg.resume)
+    check_writable_dir("--out", cfg.out)
+
+
+def _controller_names() -> list[str]:
+    try:
+        from baselines import REGISTRY
+    except ImportError:  # pragma: no cover - baselines ship with the package
+        return []
+    return list(REGISTRY)
+
+
+def _presets(controller: str) -> list[str]:
+    from baselines import REGISTRY
+
+    return list(REGISTRY[controller].PRESETS)
 
 
 def _field_comments() -> dict[str, str]:
@@ -505,8 +612,14 @@ def plot_curve(run_dir: Path, curve: list[dict], history: list[dict], baseline: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``auv-formation train``: returns 0, or 130 when interrupted (model saved)."""
+    """Entry point of ``auv-formation train``: returns 0, 130 when interrupted (model saved), or 2 with one
+    line on stderr for a mistake in the flags."""
+    return run_cli("auv-formation train", _main, argv)
+
+
+def _main(argv: list[str]) -> int:
     cfg = parse_args(argv)
+    check_args(cfg)
     result = train(cfg)
     last = result.evaluations[-1] if result.evaluations else None
     print(f"[train] {result.steps} steps in {result.wall_s:.0f} s -> {result.run_dir}")

@@ -1,8 +1,8 @@
 """What does the reward reward? Per-term breakdown of the env reward over one episode, and re-scoring.
 
-    python scripts/reward_report.py --policy smc:tuned --scenario payload_step
-    python scripts/reward_report.py --policy zero --weights tracking=2,effort=0.1
-    python scripts/reward_report.py --policy pd:tuned --reward-fn mymodule:my_reward --out report.json
+    auv-formation reward-report --policy smc:tuned --scenario payload_step
+    auv-formation reward-report --policy zero --weights tracking=2,effort=0.1
+    auv-formation reward-report --policy pd:tuned --reward-fn mymodule:my_reward --out report.json
 
 One episode of ``--policy`` (any leaderboard policy name) on ``--scenario`` (a leaderboard scenario) and
 ``--seed``. For every reward term (``tracking``, ``heading``, ``formation``, ``effort``, ``rate``,
@@ -18,12 +18,12 @@ recomputed from the documented infos (``pos_error``, ``heading_error``, ``format
 
 The reward never changes the trajectory (policies do not observe it), so re-scoring one recorded
 episode is exact. Prints a table and writes JSON (``--out``, default
-``outputs/reward_report/<policy>_<scenario>_<seed>.json``).
+``outputs/reward_report/<policy>_<scenario>_<seed>.json``). A mistake in the flags (an unknown policy,
+scenario or term, an output path that cannot be written) ends with one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import json
 import os
@@ -39,9 +39,20 @@ if _ROOT not in sys.path:  # run from a checkout: find baselines/ and agents/ be
 
 from auv_formation_env.config import REWARD_TERMS, EnvConfig  # noqa: E402
 from auv_formation_env.core.reward import reward_costs  # noqa: E402
-from auv_formation_env.leaderboard.policies import check_policy  # noqa: E402
+from auv_formation_env.errors import (  # noqa: E402
+    ArgumentParser,
+    UserError,
+    as_user_error,
+    check_choice,
+    check_writable_dir,
+    did_you_mean,
+    run_cli,
+)
+from auv_formation_env.leaderboard.policies import available_policies, check_policy  # noqa: E402
 from auv_formation_env.leaderboard.runner import run_episode, safe_name  # noqa: E402
-from auv_formation_env.leaderboard.scenarios import get_scenario  # noqa: E402
+from auv_formation_env.leaderboard.scenarios import SCENARIOS, get_scenario  # noqa: E402
+
+PROG = "auv-formation reward-report"
 
 __all__ = ["costs_from_series", "main", "parse_weights", "reward_report", "rescore"]
 
@@ -58,8 +69,7 @@ def parse_weights(text: str | None) -> dict[str, float]:
         if "=" not in item:
             raise ValueError(f"--weights entries must be name=value, got {item!r}")
         name, value = (s.strip() for s in item.split("=", 1))
-        if name not in REWARD_TERMS:
-            raise ValueError(f"unknown reward term {name!r}; allowed: {', '.join(REWARD_TERMS)}")
+        check_choice("--weights: reward term", name, REWARD_TERMS)
         try:
             w = float(value)
         except ValueError:
@@ -211,8 +221,17 @@ def format_table(rep: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="reward_report", description=__doc__.split("\n", 1)[0])
+def check_policy_name(name: str) -> str:
+    """``name`` if the leaderboard can run it; else a ``UserError`` with the closest policy name."""
+    try:
+        check_policy(name)
+    except ValueError as exc:
+        raise UserError(f"--policy: {exc}{did_you_mean(name, available_policies())}") from exc
+    return name
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n", 1)[0])
     p.add_argument("--policy", "-p", default="pd:tuned", help="a leaderboard policy name (default pd:tuned)")
     p.add_argument("--scenario", "-s", default="payload_step", help="a leaderboard scenario (default payload_step)")
     p.add_argument("--seed", type=int, default=None, help="reset seed (default: the scenario's first)")
@@ -220,18 +239,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--weights", default=None, help="alternative weights, e.g. tracking=2,effort=0.1")
     p.add_argument("--reward-fn", default=None, help="user reward module:function, fn(terms) -> (steps, agents)")
     p.add_argument("--out", "-o", default=None, help="JSON output path")
-    args = p.parse_args(argv)
-    try:
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``auv-formation reward-report``: 0, or 2 with one line on stderr for a user error."""
+    return run_cli(PROG, _main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    check_choice("--scenario", args.scenario, SCENARIOS)
+    check_policy_name(args.policy)
+    if args.horizon is not None and args.horizon < 1:
+        raise UserError(f"--horizon must be >= 1 step, got {args.horizon}")
+    with as_user_error("--weights"):
         weights = parse_weights(args.weights)
+    with as_user_error("--reward-fn"):
         fn = load_reward_fn(args.reward_fn) if args.reward_fn else None
-        rep = reward_report(args.policy, args.scenario, args.seed, args.horizon, weights, fn)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(format_table(rep))
+    seed = get_scenario(args.scenario).seeds[0] if args.seed is None else args.seed
     out = args.out or os.path.join(
-        "outputs", "reward_report", safe_name(f"{args.policy}_{args.scenario}_{rep['seed']}") + ".json"
+        "outputs", "reward_report", safe_name(f"{args.policy}_{args.scenario}_{seed}") + ".json"
     )
+    check_writable_dir("--out folder", os.path.dirname(os.path.abspath(out)))
+    with as_user_error():  # e.g. a policy that cannot run the scenario, a reward_fn of the wrong shape
+        rep = reward_report(args.policy, args.scenario, seed, args.horizon, weights, fn)
+    print(format_table(rep))
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     tmp = out + ".tmp"
     with open(tmp, "w", encoding="utf-8") as fh:
