@@ -9,9 +9,10 @@ controller always uses the paper's offsets. Payload events are applied in the AS
 
 Each run is written atomically as ``runs/<id>.json`` (metrics) + ``runs/<id>.npz`` (time series), so
 an interrupted reproduction resumes where it stopped. Then ``report.md`` (spec §6.3 table per AUV beside
-the paper's Table 7, and a claim-by-claim verdict), ``results.csv``, ``results.json`` and the figures
-are written. The script reads ``infos[agent]["truth"]`` *for reporting only* (payload truth, leader
-theta); the controllers never see it.
+the paper's Table 7, and a claim-by-claim verdict), ``verdicts.json``, ``results.csv``, ``results.json``
+and the figures are written. Each verdict is computed from the numbers by a stated criterion (printed
+beside it; see :func:`all_verdicts`), so it flips when the numbers do. The script reads
+``infos[agent]["truth"]`` *for reporting only* (payload truth, leader theta); the controllers never see it.
 
 ``main(argv)`` is the entry point of the CLI ``auv-formation reproduce``.
 """
@@ -26,6 +27,7 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing import Pool
 from pathlib import Path
@@ -35,6 +37,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # allow ``python scripts/reproduce_paper.py`` from a checkout
     sys.path.insert(0, str(ROOT))
+
+from auv_formation_env.errors import ArgumentParser, UserError, check_writable_dir, run_cli  # noqa: E402
 
 PATHS = ("paper_circle", "paper_sinusoid", "paper_sinusoid_sin")
 PATH_LABEL = {
@@ -346,7 +350,7 @@ def build_report(results: dict[str, dict], out: Path, wall: float, horizon: floa
                 f" {r['peak_X']:.3g} / {r['peak_Y']:.3g} / {r['peak_N']:.3g} | {r['chattering']:.3g} | {est} |"
                 f" {r['theta_lag_final']:.4f} |"
             )
-    lines += ["", "## Claims", ""] + verdicts(results)
+    lines += ["", "## Claims", ""] + verdicts(results, horizon)
     lines += ["", "## Figures", ""]
     for f in ("trajectories_circle.png", "trajectories_sinusoid_sin.png", "tracking_errors.png", "heading_errors.png",
               "control_chattering.png", "control_forces.png", "payload_estimate.png"):
@@ -355,101 +359,210 @@ def build_report(results: dict[str, dict], out: Path, wall: float, horizon: floa
     return "\n".join(lines) + "\n"
 
 
-def _worst_t(m: dict) -> float:
-    return max(r["t_conv_1m"] for r in m["per_auv"])
+# -------------------------------------------------------------------------------------------------- verdicts
+# Each claim's verdict is a function of the numbers with a stated criterion (printed beside the verdict).
+SMC_FASTER_PATH_FRACTION = 2 / 3  # SMC must be faster on at least this fraction of the paths (2 of 3)
+PAYLOAD_TOLERANCE = 0.10  # |estimate - truth| <= 10 % of |truth| for every AUV
+CHATTERING_MIN_RATIO = 100.0  # chattering(sgn) / chattering(sat or ASMC) in every case
+CONSENSUS_LAG_SPEC = 0.2655  # steady lag xi* on the circle (spec §3.4, U_0 = 1)
+CONSENSUS_LAG_TOLERANCE = 0.05  # relative
+CONSENSUS_SPREAD_MAX = 1e-3  # final max - min of the followers' theta_i
+GAINS_LABEL = {"paper": "printed gains", "tuned": "tuned gains"}
 
 
-def verdicts(results: dict[str, dict]) -> list[str]:
-    out = []
-    # 1. SMC faster than passivity
-    rows = []
-    wins = total = 0
-    for scen in PATHS:
-        for preset in PRESETS:
-            p = _get(results, "passivity", scen, preset, "paper")
-            s = _get(results, "smc_sgn", scen, preset, "none")
-            if not (p and s):
-                continue
-            for rp, rs in zip(p["per_auv"], s["per_auv"], strict=True):
-                total += 1
-                wins += rs["t_conv_1m"] < rp["t_conv_1m"]
-            rows.append(
-                f"  - {PATH_LABEL[scen]}, {preset} gains: passivity worst t_conv "
-                f"{_fmt_t(_worst_t(p), p['horizon'])} s, SMC {_fmt_t(_worst_t(s), s['horizon'])} s"
-            )
-    out.append(
-        f"1. **SMC converges faster than passivity**: SMC (no offsets) is faster for {wins} of {total} AUV-runs. "
-        "With the printed gains neither converges within the horizon on most paths (the SMC reaching time from a "
-        "100 m error is (1/w) ln(1 + w|s0|/k) ≈ 2650 s > 1800 s, spec §5.2), so Table 7's SMC times are **not "
-        "reproduced** with the printed gains; with tuned gains both converge and the ordering depends on the gains "
-        "chosen, not on the method. The comparison is also unfair in the paper's own setup: passivity must reach "
-        "100-150 m offsets (circle radii 200/250 m, speeds 2-2.5 m/s) while SMC tracks the path point itself."
+@dataclass(frozen=True)
+class Verdict:
+    """One claim judged by a stated criterion on computed numbers."""
+
+    claim: str
+    criterion: str
+    reproduced: bool | None  # None: no runs to judge it on
+    measured: str  # the numbers the criterion was applied to, in one sentence
+    details: tuple[str, ...] = ()
+    context: str = ""  # discussion that does not decide the verdict
+
+    @property
+    def word(self) -> str:
+        return {True: "reproduced", False: "not reproduced", None: "not evaluated (no runs)"}[self.reproduced]
+
+    def to_json(self) -> dict:
+        return {"claim": self.claim, "criterion": self.criterion, "reproduced": self.reproduced,
+                "verdict": self.word, "measured": self.measured}
+
+
+def format_verdict(number: int, v: Verdict) -> list[str]:
+    """Markdown: the claim, the verdict word, its criterion, what was measured, then the detail rows."""
+    lines = [f"{number}. **{v.claim}**: **{v.word}**. Criterion: {v.criterion}. Measured: {v.measured}"
+             + (f" {v.context}" if v.context else "")]
+    return lines + [f"  - {d}" for d in v.details]
+
+
+def _median(values: Sequence[float]) -> float:
+    return float(np.median(np.asarray(values, dtype=float))) if len(values) else math.nan
+
+
+def verdict_smc_faster(times: Mapping[str, tuple[Sequence[float], Sequence[float]]], gains: str,
+                       horizon: float = 1800.0) -> Verdict:
+    """``times``: path label -> (passivity t_conv(1 m) per AUV, SMC-sgn t_conv per AUV), inf = never."""
+    n = len(times)
+    need = math.ceil(SMC_FASTER_PATH_FRACTION * n - 1e-9)
+    faster, details = [], []
+    for path, (t_pass, t_smc) in times.items():
+        mp, ms = _median(t_pass), _median(t_smc)
+        faster.append(ms < mp)
+        details.append(f"{path}: median t_conv passivity {_fmt_t(mp, horizon)} s, SMC {_fmt_t(ms, horizon)} s"
+                       f" -> {'SMC faster' if ms < mp else 'SMC not faster'}")
+    return Verdict(
+        claim=f"SMC converges faster than passivity ({GAINS_LABEL.get(gains, gains)})",
+        criterion=(f"reproduced iff the median over the AUVs of t_conv(1 m) of SMC-sgn (no offsets) is below "
+                   f"passivity's on >= {need} of {n} paths"),
+        reproduced=(sum(faster) >= need) if n else None,
+        measured=f"SMC faster on {sum(faster)} of {n} paths.",
+        details=tuple(details),
     )
-    out += rows
-    # 2. ASMC estimates the payload
-    rows = []
-    ok_all = True
-    for scen in PATHS:
-        for preset in PRESETS:
-            for form in ("none", "paper"):
-                m = _get(results, "asmc", scen, preset, form)
-                if not m:
-                    continue
-                errs = [r.get("estimate_error_pct") for r in m["per_auv"]]
-                ests = ", ".join(f"{r['estimate_final']:.1f}/{r['payload_true']:.0f}" for r in m["per_auv"])
-                good = all(e is not None and e < 10 for e in errs)
-                ok_all &= good or preset == "paper"
-                verdict = "within 10 %" if good else "NOT within 10 %"
-                rows.append(f"  - {PATH_LABEL[scen]}, {preset}, offsets {form}: estimate/true kg = {ests} -> {verdict}")
-    out.append(
-        "2. **ASMC estimates the payload**: reproduced where tracking has converged before/after the event "
-        "(the tuned gains; the excitation u r is weak, so the estimate needs the sliding variable to be small, "
-        "spec §5.3 caveat). With the printed gains tracking has not converged and the estimate is driven by "
-        "the tracking error instead of the parameter error." + ("" if ok_all else " Some tuned runs miss 10 %.")
+
+
+def _within(estimate: float, truth: float, tol: float) -> bool:
+    return bool(np.isfinite(estimate)) and abs(estimate - truth) <= tol * abs(truth)
+
+
+def verdict_payload(estimates: Mapping[str, Sequence[tuple[float, float]]], gains: str,
+                    extra: Mapping[str, Sequence[tuple[float, float]]] | None = None) -> Verdict:
+    """``estimates``: run label -> (final estimate, true payload) per AUV (kg), the runs judged;
+    ``extra``: runs reported beside them (the offsets variant) that do not decide the verdict."""
+    pct = f"{PAYLOAD_TOLERANCE:.0%}".replace("%", " %")
+
+    def row(label: str, pairs: Sequence[tuple[float, float]], judged: bool) -> str:
+        ok = all(_within(e, t, PAYLOAD_TOLERANCE) for e, t in pairs)
+        ests = ", ".join(f"{e:.1f}/{t:.0f}" for e, t in pairs)
+        tag = "" if judged else " (not part of the criterion)"
+        return f"{label}: estimate/true kg = {ests} -> {'within' if ok else 'NOT within'} {pct}{tag}"
+
+    pairs = [p for ps in estimates.values() for p in ps]
+    hits = sum(_within(e, t, PAYLOAD_TOLERANCE) for e, t in pairs)
+    details = [row(k, v, True) for k, v in estimates.items()] + [row(k, v, False) for k, v in (extra or {}).items()]
+    return Verdict(
+        claim=f"ASMC estimates the payload ({GAINS_LABEL.get(gains, gains)})",
+        criterion=f"reproduced iff every AUV's final estimate is within {pct} of the true payload in the paper's "
+                  "setup (ASMC without offsets, every path)",
+        reproduced=(hits == len(pairs)) if pairs else None,
+        measured=f"{hits} of {len(pairs)} final estimates within {pct}.",
+        details=tuple(details),
+        context="(The excitation u r is weak, so the estimate needs the sliding variable to be small, spec §5.3 "
+                "caveat: where tracking has not converged the estimate follows the tracking error.)",
     )
-    out += rows
-    # 3. sat removes chattering
-    rows = []
-    ratios = []
-    for scen in PATHS:
-        for preset in PRESETS:
-            for form in ("none", "paper"):
-                g = _get(results, "smc_sgn", scen, preset, form)
-                s = _get(results, "smc_sat", scen, preset, form)
-                a = _get(results, "asmc", scen, preset, form)
-                if not (g and s and a):
-                    continue
-                cg = np.mean([r["chattering"] for r in g["per_auv"]])
-                cs = np.mean([r["chattering"] for r in s["per_auv"]])
-                ca = np.mean([r["chattering"] for r in a["per_auv"]])
-                ratios.append(cg / max(ca, 1e-300))
-                rows.append(
-                    f"  - {PATH_LABEL[scen]}, {preset}, offsets {form}: chattering sgn {cg:.3g}, sat {cs:.3g},"
-                    f" ASMC {ca:.3g} N/s (sgn/ASMC = {cg / max(ca, 1e-300):.3g})"
-                )
-    if ratios:
-        out.append(
-            "3. **sat (and ASMC) removes the chattering of sgn**: reproduced. Once s reaches zero the sgn law "
-            "switches +-K M every step (about +-2.4 N, +-3.9 N, +-3.8 N m with the printed K), the boundary layer "
-            f"makes tau smooth; the chattering index drops by a factor {min(ratios):.3g}-{max(ratios):.3g}. "
-            "The chattering is, however, already tiny (a few N) next to the forces the paper's figures show; "
-            "it is removed by the boundary layer, not by the adaptation (SMC-sat without adaptation is as smooth)."
-        )
-        out += rows
-    # 4. consensus
-    rows = []
-    spreads = []
-    for m in results.values():
-        spreads.append(m["theta_spread_final"])
-    lag = [r["theta_lag_final"] for m in results.values() for r in m["per_auv"]]
-    out.append(
-        f"4. **Followers reach consensus**: reproduced, with a steady lag. The follower path parameters agree "
-        f"(max spread at the end {max(spreads):.2e}); they lag the virtual leader by the tanh boundary-layer "
-        f"steady lag xi* (theta_0 - theta_i at the end in [{min(lag):.4f}, {max(lag):.4f}], spec §3.4: 0.2655 "
-        "on the circle), not exactly zero as the ideal sgn consensus law would give. Consensus is independent "
-        "of the controller (the env integrates it)."
+
+
+def verdict_chattering(cases: Mapping[str, tuple[float, float, float]]) -> Verdict:
+    """``cases``: run label -> mean chattering index (N/s) of (SMC-sgn, SMC-sat, ASMC)."""
+    ratios, details = [], []
+    for label, (sgn, sat, asmc) in cases.items():
+        r_sat, r_asmc = sgn / max(sat, 1e-300), sgn / max(asmc, 1e-300)
+        ratios += [r_sat, r_asmc]
+        details.append(f"{label}: chattering sgn {sgn:.3g}, sat {sat:.3g}, ASMC {asmc:.3g} N/s "
+                       f"(sgn/sat = {r_sat:.3g}, sgn/ASMC = {r_asmc:.3g})")
+    measured = (f"sgn/sat and sgn/ASMC ratios between {min(ratios):.3g} and {max(ratios):.3g} over {len(cases)} "
+                "cases." if ratios else "no cases.")
+    return Verdict(
+        claim="sat (and ASMC) removes the chattering of sgn",
+        criterion=f"reproduced iff chattering(sgn) / chattering(sat) and chattering(sgn) / chattering(ASMC) are "
+                  f">= {CHATTERING_MIN_RATIO:g} in every path x gains x offsets case",
+        reproduced=(min(ratios) >= CHATTERING_MIN_RATIO) if ratios else None,
+        measured=measured,
+        details=tuple(details),
+        context="(Once s reaches zero the sgn law switches +-K M every step; SMC-sat has no adaptation, so "
+                "comparing its column with ASMC's shows whether the boundary layer or the adaptation smooths tau.)",
     )
+
+
+def verdict_consensus(circle_lags: Sequence[float], spreads: Sequence[float]) -> Verdict:
+    """``circle_lags``: final theta_0 - theta_i of every AUV of every circle run; ``spreads``: final
+    max - min of the followers' theta_i of every run."""
+    tol = CONSENSUS_LAG_TOLERANCE * CONSENSUS_LAG_SPEC
+    lag_ok = bool(len(circle_lags)) and all(abs(x - CONSENSUS_LAG_SPEC) <= tol for x in circle_lags)
+    spread_ok = bool(len(spreads)) and max(spreads) <= CONSENSUS_SPREAD_MAX
+    measured = (f"circle lags in [{min(circle_lags):.4f}, {max(circle_lags):.4f}] over {len(circle_lags)} AUV-runs, "
+                f"max final spread {max(spreads):.2e}." if len(circle_lags) and len(spreads) else "no circle runs.")
+    return Verdict(
+        claim="Followers reach consensus (with the tanh boundary layer's steady lag)",
+        criterion=(f"reproduced iff on the circle every final lag theta_0 - theta_i is within "
+                   f"{CONSENSUS_LAG_TOLERANCE:.0%} of the spec's xi* = {CONSENSUS_LAG_SPEC} (spec §3.4) and in every "
+                   f"run the followers' final spread is <= {CONSENSUS_SPREAD_MAX:g}").replace("%", " %"),
+        reproduced=(lag_ok and spread_ok) if len(circle_lags) and len(spreads) else None,
+        measured=measured,
+        context="(The ideal sgn consensus law would give zero lag; consensus does not depend on the controller: "
+                "the env integrates it.)",
+    )
+
+
+def _t_conv_1m(m: dict) -> list[float]:
+    return [r["t_conv_1m"] for r in m["per_auv"]]
+
+
+def _chattering_mean(m: dict) -> float:
+    return float(np.mean([r["chattering"] for r in m["per_auv"]]))
+
+
+def _estimates(m: dict) -> list[tuple[float, float]]:
+    return [(r["estimate_final"], r["payload_true"]) for r in m["per_auv"] if "estimate_final" in r]
+
+
+def smc_passivity_times(results: dict[str, dict], preset: str) -> dict[str, tuple[list[float], list[float]]]:
+    """Path label -> (passivity, SMC-sgn without offsets) t_conv(1 m) per AUV, for one gain preset."""
+    out = {}
+    for scen in PATHS:
+        p, s = _get(results, "passivity", scen, preset, "paper"), _get(results, "smc_sgn", scen, preset, "none")
+        if p and s:
+            out[PATH_LABEL[scen]] = (_t_conv_1m(p), _t_conv_1m(s))
     return out
+
+
+def payload_estimates(results: dict[str, dict], preset: str, form: str) -> dict[str, list[tuple[float, float]]]:
+    """Run label -> (final estimate, truth) per AUV of the ASMC runs of one preset and formation."""
+    out = {}
+    for scen in PATHS:
+        m = _get(results, "asmc", scen, preset, form)
+        if m and _estimates(m):
+            out[f"{PATH_LABEL[scen]}, offsets {form}"] = _estimates(m)
+    return out
+
+
+def chattering_cases(results: dict[str, dict]) -> dict[str, tuple[float, float, float]]:
+    """Run label -> mean chattering of (SMC-sgn, SMC-sat, ASMC) for every path x preset x formation."""
+    out = {}
+    for scen in PATHS:
+        for preset in PRESETS:
+            for form in ("none", "paper"):
+                runs = [_get(results, c, scen, preset, form) for c in ("smc_sgn", "smc_sat", "asmc")]
+                if all(runs):
+                    out[f"{PATH_LABEL[scen]}, {preset}, offsets {form}"] = tuple(_chattering_mean(m) for m in runs)
+    return out
+
+
+def all_verdicts(results: dict[str, dict], horizon: float = 1800.0) -> list[Verdict]:
+    """The claims, in report order, judged on the runs in ``results``."""
+    out = [verdict_smc_faster(smc_passivity_times(results, p), p, horizon) for p in PRESETS]
+    out += [verdict_payload(payload_estimates(results, p, "none"), p, payload_estimates(results, p, "paper"))
+            for p in PRESETS]
+    out.append(verdict_chattering(chattering_cases(results)))
+    lags = [r["theta_lag_final"] for m in results.values() if m["scenario"] == "paper_circle" for r in m["per_auv"]]
+    out.append(verdict_consensus(lags, [m["theta_spread_final"] for m in results.values()]))
+    return out
+
+
+def verdicts(results: dict[str, dict], horizon: float = 1800.0) -> list[str]:
+    """The report's claims section: numbered verdicts with their criteria, then the fixed context."""
+    lines = []
+    for i, v in enumerate(all_verdicts(results, horizon), start=1):
+        lines += format_verdict(i, v)
+    lines += [
+        "",
+        "Context (not part of any criterion): with the printed gains the SMC reaching time from a 100 m error is "
+        "(1/w) ln(1 + w|s0|/k) ≈ 2650 s > 1800 s (spec §5.2). The paper's comparison is also uneven: passivity "
+        "must reach 100-150 m offsets (circle radii 200/250 m, speeds 2-2.5 m/s) while SMC tracks the path point "
+        "itself.",
+    ]
+    return lines
 
 
 # -------------------------------------------------------------------------------------------------- figures
@@ -602,8 +715,12 @@ def write_tables(results: dict[str, dict], out: Path) -> None:
 
 
 # -------------------------------------------------------------------------------------------------- main
-def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+PROG = "auv-formation reproduce"
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The flags, checked (``UserError``: one line, exit 2) before any run starts."""
+    ap = ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="outputs/reproduction", help="output folder (default outputs/reproduction)")
     ap.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     ap.add_argument("--horizon", type=float, default=1800.0, help="simulated seconds (default 1800, the paper's)")
@@ -611,10 +728,23 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--no-pd", action="store_true", help="skip the PD/LOS reference runs")
     ap.add_argument("--force", action="store_true", help="rerun even if a run's JSON already exists")
     ap.add_argument("--docs", default=None, help="also copy report.md and a few figures to this folder")
-    return ap.parse_args(argv)
+    args = ap.parse_args(argv)
+    if args.workers < 1:
+        raise UserError(f"--workers must be >= 1, got {args.workers}")
+    if not (math.isfinite(args.horizon) and args.horizon > 0):
+        raise UserError(f"--horizon must be a positive number of seconds, got {args.horizon}")
+    check_writable_dir("--out", args.out)
+    if args.docs:
+        check_writable_dir("--docs", args.docs)
+    return args
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``auv-formation reproduce``: 0, or 2 with one line on stderr for a user error."""
+    return run_cli(PROG, _main, argv)
+
+
+def _main(argv: list[str]) -> int:
     args = parse_args(argv)
     out = Path(args.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -644,6 +774,7 @@ def main(argv=None) -> int:
     report = build_report(results, out, wall, horizon)
     report += f"\nSimulation CPU time summed over runs: {sim_wall:.0f} s; this invocation's wall time: {wall:.0f} s.\n"
     (out / "report.md").write_text(report)
+    (out / "verdicts.json").write_text(json.dumps([v.to_json() for v in all_verdicts(results, horizon)], indent=1))
     if args.docs:
         docs = Path(args.docs)
         docs.mkdir(parents=True, exist_ok=True)
