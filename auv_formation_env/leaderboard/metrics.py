@@ -15,6 +15,8 @@ Definitions (documented choices):
     per AUV, the first sample time t* with ``err(t) <= tol`` for *every* later sample (tol = 1 m);
     ``inf`` ("> T_end", never) if the last sample is above tol. An episode that *terminated* before its
     horizon (collision, divergence, non-finite state) counts as never converged for every AUV.
+``conv_frac``
+    fraction of the AUVs with a finite t_conv (within tol from some sample on, to the end).
 ``rms_error``, ``iae``
     RMS (m) and integral of the absolute error (m s, rectangle rule ``sum |e| dt``) of the position error
     over the *evaluation window* of each AUV: the samples from its t_conv to the end for converged AUVs,
@@ -41,6 +43,9 @@ Definitions (documented choices):
     sum over the steps of the env reward, mean over agents. Caveat: every step's reward is <= 0, so an
     episode that terminates early (e.g. diverges at once) can score a *better* return than one that
     tracks badly for the whole horizon; read it beside ``completion``.
+``wall_time_per_step``
+    wall-clock time per control step of the episode loop (ms: policy + env step + bookkeeping), from the
+    record's ``timing``; it depends on the machine and its load, not only on the policy.
 """
 
 from __future__ import annotations

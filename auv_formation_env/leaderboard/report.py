@@ -1,4 +1,5 @@
-"""Leaderboard outputs from the episode records: summary, Markdown, CSV and PNG plots."""
+"""Leaderboard outputs from the episode records: summary, Markdown, CSV, PNG plots and the static page
+(``leaderboard.html``, written by :mod:`.html` after the plots)."""
 
 from __future__ import annotations
 
@@ -13,15 +14,16 @@ import numpy as np
 from .metrics import METRICS, aggregate, mean_rank, rank_table
 from .scenarios import Scenario
 
-__all__ = ["TABLE_METRICS", "summarize", "to_markdown", "write_csv", "write_plots"]
+__all__ = ["TABLE_METRICS", "axis_scale", "clear_plots", "summarize", "to_markdown", "write_csv", "write_plots"]
 
 #: columns of the per-scenario tables
 TABLE_METRICS = (
     "rms_error", "t_conv", "conv_frac", "final_error", "formation_error", "consensus_error", "energy",
     "chattering", "saturation", "collision_steps", "completion", "return", "wall_time_per_step",
 )
+#: panels of the bar plots (completion beside return: an early termination can make a return look good)
 BAR_METRICS = ("rms_error", "t_conv", "final_error", "formation_error", "energy", "chattering", "saturation",
-               "return")
+               "completion", "return")
 
 
 def summarize(
@@ -189,78 +191,208 @@ def write_csv(summary: dict, path: str) -> None:
 # ---------------------------------------------------------------------------------------------------
 # plots
 
+#: plot files the report owns (removed before each write, so no stale plot survives a smaller run)
+PLOT_PATTERNS = ("bars_*.png", "traj_*.png")
+PLOT_DIR = "plots"
+EARLY_COLOR, FULL_COLOR = "tab:red", "tab:blue"
+DECADES_FOR_LOG = 2.0  # nonzero magnitudes spanning more than this many decades get a log / symlog axis
+FRACTION_METRICS = ("completion", "conv_frac", "saturation")  # in [0, 1]: always a linear 0..1 axis
 
-def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int = 3) -> list[str]:
-    """Per scenario: metric bars with CI (``bars_<scenario>.png``) and the x-y trajectories of the ``top``
-    ranked policies whose first-seed episode ran its full horizon (``traj_<scenario>.png``). Returns the
-    written paths."""
+
+def axis_scale(values: Sequence[float]) -> tuple[str, float | None]:
+    """The x scale of a bar panel: ``("empty" | "zero" | "linear" | "log" | "symlog", linthresh)``.
+
+    Finite values only. All non-finite: ``empty``; all zero: ``zero``; nonzero magnitudes within
+    ``DECADES_FOR_LOG`` decades: ``linear``; wider and none negative: ``log`` (a zero then has no bar; the
+    panel writes its value); wider with negative values: ``symlog`` with the smallest nonzero magnitude as
+    the linear threshold.
+    """
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "empty", None
+    mag = np.abs(v[v != 0])
+    if mag.size == 0:
+        return "zero", None
+    if np.log10(mag.max() / mag.min()) <= DECADES_FOR_LOG:
+        return "linear", None
+    if np.all(v >= 0):
+        return "log", None
+    return "symlog", float(mag.min())
+
+
+def clear_plots(out_dir: str) -> list[str]:
+    """Remove the plot files this report writes (``plots/bars_*.png``, ``plots/traj_*.png``); returns them."""
+    import glob
+
+    removed = []
+    for pattern in PLOT_PATTERNS:
+        for path in glob.glob(os.path.join(out_dir, PLOT_DIR, pattern)):
+            os.remove(path)
+            removed.append(path)
+    return removed
+
+
+def ranked_ok_policies(summary: dict, scenario: str) -> list[str]:
+    """Policies with at least one finished episode in ``scenario``, best rank first."""
+    row = summary["cells"][scenario]
+    ranks = summary["ranks"][scenario]
+    return [p for p in sorted(summary["policies"], key=lambda p: ranks[p]) if row[p]["status"] == "ok"]
+
+
+def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int = 3, page: bool = True) -> list[str]:
+    """Per scenario: metric bars with CI (``plots/bars_<scenario>.png``) and the x-y trajectories of the
+    ``top`` ranked policies whose first-seed episode ran its full horizon (``plots/traj_<scenario>.png``).
+
+    Earlier plot files are removed first. With ``page`` the static page ``leaderboard.html`` (see
+    :mod:`.html`) is written too. Returns the written PNG paths.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from .runner import trajectory_path
-
-    plot_dir = os.path.join(out_dir, "plots")
-    os.makedirs(plot_dir, exist_ok=True)
+    os.makedirs(os.path.join(out_dir, PLOT_DIR), exist_ok=True)
+    clear_plots(out_dir)
     written = []
     for s in summary["scenarios"]:
-        row = summary["cells"][s]
-        pols = [p for p in sorted(summary["policies"], key=lambda p, s=s: summary["ranks"][s][p])
-                if row[p]["status"] == "ok"]
+        pols = ranked_ok_policies(summary, s)
         if not pols:
             continue
-        fig, axes = plt.subplots(2, 4, figsize=(16, 2.0 + 0.35 * len(pols) * 2), squeeze=False)
-        for ax, m in zip(axes.ravel(), BAR_METRICS, strict=False):
-            means = np.array([row[p]["agg"][m]["mean"] for p in pols], dtype=float)
-            lo = np.array([row[p]["agg"][m]["low"] for p in pols], dtype=float)
-            hi = np.array([row[p]["agg"][m]["high"] for p in pols], dtype=float)
-            y = np.arange(len(pols))
-            err = np.vstack([np.nan_to_num(means - lo), np.nan_to_num(hi - means)])
-            ax.barh(y, np.nan_to_num(means), xerr=np.abs(err), color="tab:blue", alpha=0.7, capsize=2)
-            ax.set_yticks(y, pols, fontsize=7)
-            ax.invert_yaxis()
-            positive = means[np.isfinite(means)]
-            if positive.size and np.all(positive > 0) and positive.max() / max(positive.min(), 1e-12) > 1e3:
-                ax.set_xscale("log")
-            ax.set_title(f"{m} ({METRICS[m][1]})", fontsize=9)
-            ax.tick_params(axis="x", labelsize=7)
-        written.append(_save_figure(fig, os.path.join(plot_dir, f"bars_{s}.png"),
-                                    f"{s}: mean over seeds, 95 % bootstrap CI"))
+        written.append(_bar_figure(summary, s, pols, os.path.join(out_dir, PLOT_DIR, f"bars_{s}.png")))
+        best = _top_full_runs(records, out_dir, s, pols, top)
+        if best:
+            written.append(_trajectory_figure(s, best, out_dir, os.path.join(out_dir, PLOT_DIR, f"traj_{s}.png")))
+    if page:
+        from .html import write_page
 
-        best = []
-        for p in pols:
-            recs = sorted((r for r in records if r["scenario"] == s and r["policy"] == p and r["status"] == "ok"
-                           and (r["metrics"].get("completion") or 0.0) >= 1.0),  # no diverged / crashed runs
-                          key=lambda r: r["seed"])
-            if recs and os.path.exists(trajectory_path(out_dir, recs[0]["key"])):
-                best.append((p, recs[0]))
-            if len(best) == top:
-                break
-        if not best:
-            continue
-        fig, axes = plt.subplots(1, len(best), figsize=(4.2 * len(best), 4.2), squeeze=False)
-        for ax, (p, rec) in zip(axes[0], best, strict=True):
-            with np.load(trajectory_path(out_dir, rec["key"])) as z:
-                xy, xy_d = z["xy"], z["xy_d"]
-            for i in range(xy.shape[1]):
-                ax.plot(xy_d[:, i, 0], xy_d[:, i, 1], "--", lw=0.8, color="0.6")
-                ax.plot(xy[:, i, 0], xy[:, i, 1], lw=1.0)
-                ax.plot(xy[0, i, 0], xy[0, i, 1], "o", ms=3, color="k")
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_title(f"{p} (seed {rec['seed']})", fontsize=9)
-            ax.tick_params(labelsize=7)
-        written.append(_save_figure(fig, os.path.join(plot_dir, f"traj_{s}.png"),
-                                    f"{s}: trajectories of the top {len(best)} (dashed: slots)"))
+        write_page(summary, out_dir, records, plots=written)
     return written
 
 
-def _save_figure(fig, path: str, title: str) -> str:
-    """Title, lay out, write (80 dpi) and release a figure; returns its path."""
+def _bar_figure(summary: dict, scenario: str, pols: list[str], path: str) -> str:
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    row = summary["cells"][scenario]
+    early = [(row[p]["agg"].get("completion", {}).get("mean", 1.0) or 0.0) < 1.0 for p in pols]
+    ncol = 3
+    nrow = math.ceil(len(BAR_METRICS) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(15, 0.9 + nrow * (0.75 + 0.26 * len(pols))), squeeze=False)
+    for ax, m in zip(axes.ravel(), BAR_METRICS, strict=False):
+        _bar_panel(ax, m, [row[p]["agg"].get(m) for p in pols], pols, early)
+    for ax in axes.ravel()[len(BAR_METRICS):]:
+        ax.set_visible(False)
+    skipped = [p for p in summary["policies"] if p not in pols]
+    handles = [Patch(color=FULL_COLOR, alpha=0.75, label="ran the full horizon"),
+               Patch(facecolor=EARLY_COLOR, alpha=0.75, hatch="//", label="terminated early (completion < 1)")]
+    fig.legend(handles=handles, loc="lower center", ncol=2, fontsize=9, frameon=False)
+    note = f"; not run here: {', '.join(skipped)}" if skipped else ""
+    fig.suptitle(f"{scenario}: mean over seeds with 95 % bootstrap CI, best rank on top{note}", fontsize=10)
+    fig.tight_layout(rect=(0, 0.035, 1, 0.97))
+    return _save(fig, path)
+
+
+def _bar_panel(ax, metric: str, aggs: list[dict | None], pols: list[str], early: list[bool]) -> None:
+    """One metric's horizontal bars (value written at each bar end); a scale from :func:`axis_scale`."""
+    label, unit, lower = METRICS[metric]
+    means = np.array([a["mean"] if a and a["n"] else np.nan for a in aggs], dtype=float)
+    lo = np.array([a["low"] if a and a["n"] else np.nan for a in aggs], dtype=float)
+    hi = np.array([a["high"] if a and a["n"] else np.nan for a in aggs], dtype=float)
+    y = np.arange(len(pols))
+    better = "lower" if lower else "higher"
+    ax.set_title(f"{metric} [{unit}] ({better} is better)", fontsize=9)
+    ax.set_yticks(y, pols, fontsize=7)
+    ax.set_ylim(len(pols) - 0.5, -0.5)
+    scale, linthresh = axis_scale(means)
+    if metric in FRACTION_METRICS and scale not in ("empty", "zero"):
+        scale = "linear"
+    if scale in ("empty", "zero"):
+        ax.text(0.5, 0.5, "no data" if scale == "empty" else "0 for every policy", transform=ax.transAxes,
+                ha="center", va="center", fontsize=9, color="0.4")
+        ax.set_xticks([])
+        return
+    colors = [EARLY_COLOR if e else FULL_COLOR for e in early]
+    vals = np.nan_to_num(means)
+    bars = ax.barh(y, vals, color=colors, alpha=0.75)
+    for bar, e in zip(bars, early, strict=True):
+        if e:
+            bar.set_hatch("//")
+    ok = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+    if ok.any():
+        err = np.vstack([np.clip(vals - lo, 0, None), np.clip(hi - vals, 0, None)])[:, ok]
+        ax.errorbar(vals[ok], y[ok], xerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
+    if scale == "log":
+        ax.set_xscale("log")
+        ax.set_xlim(left=np.nanmin(means[means > 0]) / 3.0)
+    elif scale == "symlog":
+        ax.set_xscale("symlog", linthresh=linthresh)
+    elif metric in FRACTION_METRICS:
+        ax.set_xlim(0.0, 1.0)
+    for yi, v in zip(y, means, strict=True):
+        ax.annotate(_fmt(v) if np.isfinite(v) else "n/a", (0.995, yi), xycoords=("axes fraction", "data"),
+                    ha="right", va="center", fontsize=6.5, color="0.15",
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.7})
+    ax.tick_params(axis="x", labelsize=7)
+    ax.grid(axis="x", alpha=0.3)
+    if scale != "linear":
+        ax.set_xlabel(f"{scale} scale", fontsize=7, color="0.4")
+
+
+def _top_full_runs(records: Sequence[dict], out_dir: str, scenario: str, pols: list[str], top: int) -> list:
+    """(policy, record) of the first ``top`` policies whose first finished full-horizon episode saved a
+    trajectory (diverged / crashed runs are left out)."""
+    from .runner import trajectory_path
+
+    best = []
+    for p in pols:
+        recs = sorted((r for r in records if r["scenario"] == scenario and r["policy"] == p and r["status"] == "ok"
+                       and (r["metrics"].get("completion") or 0.0) >= 1.0), key=lambda r: r["seed"])
+        if recs and os.path.exists(trajectory_path(out_dir, recs[0]["key"])):
+            best.append((p, recs[0]))
+        if len(best) == top:
+            break
+    return best
+
+
+def _trajectory_figure(scenario: str, runs: list, out_dir: str, path: str) -> str:
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    from .runner import trajectory_path
+
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 5.0), squeeze=False)
+    n_auv = 0
+    for ax, (p, rec) in zip(axes[0], runs, strict=True):
+        with np.load(trajectory_path(out_dir, rec["key"])) as z:
+            xy, xy_d = z["xy"], z["xy_d"]
+        n_auv = max(n_auv, xy.shape[1])
+        for i in range(xy.shape[1]):
+            color = f"C{i % 10}"
+            ax.plot(xy_d[:, i, 0], xy_d[:, i, 1], "--", lw=0.8, color=color, alpha=0.5)
+            ax.plot(xy[:, i, 0], xy[:, i, 1], lw=1.1, color=color)
+            ax.plot(xy[0, i, 0], xy[0, i, 1], "o", ms=3.5, color=color, mec="k", mew=0.5)
+            ax.plot(xy[-1, i, 0], xy[-1, i, 1], "s", ms=3.5, color=color, mec="k", mew=0.5)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x [m]", fontsize=8)
+        ax.set_ylabel("y [m]", fontsize=8)
+        rms = rec["metrics"].get("rms_error")
+        ax.set_title(f"{p} (seed {rec['seed']}, RMS error {_fmt(rms)} m)", fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    handles = [Line2D([], [], color=f"C{i % 10}", lw=1.1, label=f"AUV {i}") for i in range(min(n_auv, 10))]
+    handles += [Line2D([], [], color="0.4", ls="--", lw=0.8, label="desired slot"),
+                Line2D([], [], color="0.4", ls="", marker="o", mec="k", ms=4, label="start"),
+                Line2D([], [], color="0.4", ls="", marker="s", mec="k", ms=4, label="end")]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 8), fontsize=8, frameon=False)
+    fig.suptitle(f"{scenario}: x-y trajectories of the top {len(runs)} policies (first seed)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.96))
+    return _save(fig, path)
+
+
+def _save(fig, path: str, dpi: int = 80) -> str:
+    """Write (``dpi``) and release a figure; returns its path."""
     import matplotlib.pyplot as plt
 
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
