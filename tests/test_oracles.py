@@ -322,7 +322,13 @@ def test_payload_inertia_surge_and_yaw_response() -> None:
 # ================================================================== 5. consensus from theta_init="zero"
 CONS = {"gamma": 1.0, "beta": 1.5, "eps": 0.5, "radius": 100.0, "wavelength": 625.0, "speed": 1.0}
 CONS_DT = 0.1
+LEADER_RATE = CONS["speed"] / (CONS["radius"] * 2.0 * math.pi / CONS["wavelength"])  # U_0 / |p'| (Eq. 79)
 CONS_SECONDS = 60.0  # the slowest mode of the ring/chain decays below 1e-8 by then
+
+
+def access_vector(leader_access: str, n: int) -> np.ndarray:
+    """a_i0: every follower, or only the first, hears the virtual leader."""
+    return np.ones(n) if leader_access == "all" else (np.arange(n) == 0).astype(float)
 
 
 def graph_matrix(kind: str, n: int) -> np.ndarray:
@@ -335,12 +341,12 @@ def graph_matrix(kind: str, n: int) -> np.ndarray:
     return a
 
 
-def eq16_solution(adj: np.ndarray, access: np.ndarray, leader_rate: float, t: np.ndarray) -> np.ndarray:
+def eq16_solution(adj: np.ndarray, access: np.ndarray, t: np.ndarray) -> np.ndarray:
     """theta_i(t) (T, N) of Eq. 16 with tanh(xi/eps), from theta = 0, solved by SciPy (rtol 1e-11)."""
     lap = np.diag(adj.sum(1)) - adj + np.diag(access)
 
     def rhs(time: float, theta: np.ndarray) -> np.ndarray:
-        xi = lap @ theta - access * leader_rate * time
+        xi = lap @ theta - access * LEADER_RATE * time
         return -CONS["gamma"] * xi - CONS["beta"] * np.tanh(xi / CONS["eps"])
 
     sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(len(adj)), t_eval=t, method="DOP853", rtol=1e-11, atol=1e-12)
@@ -348,16 +354,19 @@ def eq16_solution(adj: np.ndarray, access: np.ndarray, leader_rate: float, t: np
     return sol.y.T
 
 
-def consensus_run(graph: str, n: int, leader_access: str, dt: float) -> dict[str, np.ndarray]:
-    """60 s of the fleet's path parameters on the circle, perfect comms, theta_init="zero"."""
-    steps = int(round(CONS_SECONDS / dt))
+def consensus_run(
+    graph: str, n: int, leader_access: str, dt: float, seconds: float = CONS_SECONDS, **comms: object
+) -> dict[str, np.ndarray]:
+    """The fleet's path parameters on the circle from theta_init="zero"; perfect comms unless ``comms``."""
+    steps = int(round(seconds / dt))
+    comms = comms or {"comms": "perfect"}
     env = auv_formation_v0.parallel_env(
         n_agents=n, dt=dt, max_cycles=steps + 1, path="circle", path_scale=CONS["radius"],
-        path_wavelength=CONS["wavelength"], leader_speed=CONS["speed"], comms="perfect", comm_graph=graph,
+        path_wavelength=CONS["wavelength"], leader_speed=CONS["speed"], comm_graph=graph,
         leader_access=leader_access, theta_init="zero", consensus_gamma=CONS["gamma"],
         consensus_beta=CONS["beta"], consensus_eps=CONS["eps"], formation="none", terminate_on_collision=False,
         divergence_bound=1e9, init_eta=tuple((0.0, 10.0 * i, 0.0) for i in range(n)),
-        init_nu=((0.0, 0.0, 0.0),) * n,
+        init_nu=((0.0, 0.0, 0.0),) * n, **comms,
     )
     return record(env, zeros_for(env), steps, ("theta", "theta_dot", "consensus_error"))
 
@@ -369,21 +378,19 @@ CASES = [("chain", 3, "first"), ("ring", 5, "first"), ("ring", 4, "all")]
 def test_consensus_converges_from_zero(graph: str, n: int, leader_access: str) -> None:
     rec = consensus_run(graph, n, leader_access, CONS_DT)
     t = rec["t"]
-    leader_rate = CONS["speed"] / (CONS["radius"] * 2.0 * math.pi / CONS["wavelength"])  # U_0 / |p'| (Eq. 79)
-    xi_star = brentq(lambda x: CONS["gamma"] * x + CONS["beta"] * math.tanh(x / CONS["eps"]) - leader_rate, 0, 5)
+    xi_star = brentq(lambda x: CONS["gamma"] * x + CONS["beta"] * math.tanh(x / CONS["eps"]) - LEADER_RATE, 0, 5)
     assert round(xi_star, 4) == 0.2655  # spec §3.4 value
-    adj = graph_matrix(graph, n)
-    access = np.ones(n) if leader_access == "all" else (np.arange(n) == 0).astype(float)
+    adj, access = graph_matrix(graph, n), access_vector(leader_access, n)
     lags = xi_star * np.linalg.solve(np.diag(adj.sum(1)) - adj + np.diag(access), np.ones(n))
     if graph == "chain":
         assert np.allclose(lags / xi_star, [3.0, 5.0, 6.0])  # spec I8: lags grow along the chain 0-1-2-3
 
-    assert np.allclose(rec["theta_leader"], leader_rate * t, rtol=1e-12, atol=1e-12), "leader not at U_0/|p'|"
+    assert np.allclose(rec["theta_leader"], LEADER_RATE * t, rtol=1e-12, atol=1e-12), "leader not at U_0/|p'|"
     assert np.all(rec["theta"][0] == 0.0), "theta_init='zero' must start every follower at theta = 0"
     assert np.allclose(rec["consensus_error"][-1], -xi_star, rtol=0, atol=1e-7), "xi_i -> -xi*"
-    assert np.allclose(rec["theta_dot"][-1], leader_rate, rtol=0, atol=1e-7), "rates -> the leader's"
+    assert np.allclose(rec["theta_dot"][-1], LEADER_RATE, rtol=0, atol=1e-7), "rates -> the leader's"
     assert np.allclose(rec["theta"][-1] - rec["theta_leader"][-1], -lags, rtol=0, atol=1e-7), "steady lags"
-    ode = eq16_solution(adj, access, leader_rate, t)
+    ode = eq16_solution(adj, access, t)
     assert np.isclose(np.ptp(rec["theta"][-1]), np.ptp(ode[-1]), rtol=0, atol=1e-7), "final theta spread"
     assert np.allclose(rec["theta"][-1], ode[-1], rtol=0, atol=1e-7), "final thetas differ from Eq. 16"
 
@@ -392,12 +399,22 @@ def test_consensus_converges_from_zero(graph: str, n: int, leader_access: str) -
 def test_consensus_transient_converges_to_eq16_as_dt_shrinks(graph: str, n: int, leader_access: str) -> None:
     """Neighbours are extrapolated between messages, so the transient departs from Eq. 16 by O(dt): halving
     dt must halve the largest departure (first order), i.e. the discrete law is consistent with Eq. 16."""
-    leader_rate = CONS["speed"] / (CONS["radius"] * 2.0 * math.pi / CONS["wavelength"])
-    adj = graph_matrix(graph, n)
-    access = np.ones(n) if leader_access == "all" else (np.arange(n) == 0).astype(float)
+    adj, access = graph_matrix(graph, n), access_vector(leader_access, n)
     gaps = []
     for dt in (CONS_DT, CONS_DT / 2):
         rec = consensus_run(graph, n, leader_access, dt)
-        gaps.append(np.abs(rec["theta"] - eq16_solution(adj, access, leader_rate, rec["t"])).max())
+        gaps.append(np.abs(rec["theta"] - eq16_solution(adj, access, rec["t"])).max())
     assert 1.6 < gaps[0] / gaps[1] < 2.5, f"departure from Eq. 16 {gaps[0]:.3g} -> {gaps[1]:.3g}: not O(dt)"
     assert gaps[0] < 3.0 * CONS_DT, f"departure {gaps[0]:.3g} is larger than the O(dt) hold error allows"
+
+
+@pytest.mark.parametrize(("graph", "n", "leader_access"), [CASES[0], CASES[2]])
+def test_consensus_steady_state_survives_acoustic_delay(graph: str, n: int, leader_access: str) -> None:
+    """Lossless acoustic channel (staggered 1 s broadcasts, ~0.1 s delay): the neighbours' messages are
+    stale, but on the circle the steady state of Eq. 16 is the same, so the fleet must reach it."""
+    rec = consensus_run(graph, n, leader_access, CONS_DT, seconds=150.0, comms="acoustic", packet_loss=0.0)
+    assert rec["messages"][-1, :, :, 1][np.isfinite(rec["messages"][-1, :, :, 1])].max() > 0.5, "stale messages"
+    adj, access = graph_matrix(graph, n), access_vector(leader_access, n)
+    ode = eq16_solution(adj, access, rec["t"])
+    assert np.allclose(rec["theta"][-1], ode[-1], rtol=0, atol=1e-5), "steady thetas differ from Eq. 16"
+    assert np.allclose(rec["theta_dot"][-1], LEADER_RATE, rtol=0, atol=1e-5), "rates -> the leader's"
