@@ -1,12 +1,27 @@
-"""Simulation throughput of auv_formation_v0 against PettingZoo MPE2's simple_spread, in the same run.
+"""Simulation throughput of auv_formation_v0 against MPE2 and VMAS, measured in the same run.
 
-    python scripts/benchmark.py                 # env stepping (parallel API and batched core)
-    python scripts/benchmark.py --train         # SB3 PPO timesteps/s: our adapter vs mpe2 + SuperSuit
+    auv-formation benchmark [--repeats R] [--steps S] [--quick] [--out PATH]
+    auv-formation benchmark --train ...        SB3 PPO timesteps/s and where the time goes (benchmark_train.py)
 
-For each case the step loop is timed ``--repeats`` times (median reported) with pre-drawn random actions
-(``terminate_on_collision=False`` for ours, since MPE2 never terminates; an episode that still ends inside
-the timed window is reset, and the reset counts). Prints a table and writes JSON (``--out``). Torch is not used
-here; numpy's BLAS threads are limited to 1 so both peers get the same single core.
+Rows (one run, one machine; the median of R timed loops of S steps each, after a warm-up loop, with
+pre-drawn random actions; the load average is printed at the start and the end):
+
+* parallel PettingZoo API: ours at N = 3 and 10 vs mpe2 ``simple_spread_v4`` (mpe2 >= 1.2) or
+  ``simple_spread_v3`` (mpe2 1.1), continuous actions, at the same N;
+* batched: ``AUVFormationVectorEnv(num_envs=B)`` at N = 3 vs VMAS ``simple_spread`` and ``navigation``
+  (CPU, torch 1 thread, N = 3) at B = 1024 and 4096;
+* the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
+  difference is the PettingZoo layer (action stacking, per-agent dicts, infos);
+* start-up, each in a fresh subprocess: ``import auv_formation_env``, and import + first construction +
+  reset + first step with an empty numba cache (cold, ``NUMBA_CACHE_DIR`` set to a new folder) and again
+  with that cache filled (warm); min(R, 3) pairs.
+
+Ours runs the default scenario (acoustic comms, actuator limits) with ``terminate_on_collision=False`` and
+no time limit, since MPE2 and VMAS never end an episode here either (an episode that still ends inside a
+timed loop is reset, and the reset counts). A peer that is not installed, or fails, is never dropped: its
+row says ``missing: <reason>`` and a line goes to stderr. Ratios are ours / peer per agent-step
+(agent-steps/s over agent-steps/s). Markdown goes to stdout, JSON to ``--out`` (written atomically).
+``--quick`` runs tiny sizes (B = 16 and 64, a few steps, one repeat) to check that everything runs.
 """
 
 from __future__ import annotations
@@ -14,147 +29,410 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
+import subprocess
 import sys
-import time
+import tempfile
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+if __package__ in (None, ""):  # run as a file: python scripts/benchmark.py
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 import numpy as np  # noqa: E402
 
-STEPS_PARALLEL = 400
-# Default scenario (acoustic comms, actuator limits), but random actions must not end episodes inside the
-# timed window: MPE2 has no termination either. Collisions are still detected and reported.
-THROUGHPUT_KW = {"max_cycles": 10**9, "terminate_on_collision": False, "divergence_bound": 1e9}
-STEPS_BATCHED = {1: 400, 64: 200, 1024: 40, 4096: 12}
+from scripts import _bench  # noqa: E402
+from scripts._bench import Peer, PeerMissing  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = Path("outputs/benchmark/benchmark.json")
+# Default scenario, but random actions must not end episodes inside the timed window (the peers never do).
+THROUGHPUT_KW: dict[str, Any] = {"max_cycles": 10**9, "terminate_on_collision": False, "divergence_bound": 1e9}
+VMAS_SCENARIOS = ("simple_spread", "navigation")
+BATCHED_AGENTS = 3
+SPLIT_AGENTS = 3
+ACTION_POOL = 64  # pre-drawn random actions cycled through by the parallel-API loops
+# targets of issue 9 (ratios ours / peer per agent-step; the absolute one as ours / 3M agent-steps/s)
+PARALLEL_TARGETS = {3: 4.0, 10: 8.0}
+BATCHED_VS_VMAS_TARGETS = {4096: 1.0}
+BATCHED_ABSOLUTE_TARGET = {1024: 3e6}
 
 
-def _time_loop(step, n_steps: int, repeats: int) -> float:
-    """Median seconds per step over ``repeats`` timed loops of ``n_steps`` (after one warm-up loop)."""
-    step(min(n_steps, 20))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        step(n_steps)
-        times.append((time.perf_counter() - t0) / n_steps)
-    return statistics.median(times)
+@dataclass(frozen=True)
+class Plan:
+    """What one run measures."""
+
+    parallel_agents: tuple[int, ...]
+    batches: tuple[int, ...]
+    repeats: int
+    parallel_steps: int
+    batched_steps: int | None  # None: 40960 // B (at least 3), about 0.2 s per loop for ours
+    startup_repeats: int
+    startup_specs: tuple[dict[str, Any], ...]
+    quick: bool
+
+    def steps_for_batch(self, batch: int) -> int:
+        return self.batched_steps if self.batched_steps is not None else max(3, 40960 // batch)
 
 
-def _parallel_case(make_env, n_agents: int, repeats: int) -> dict:
-    env = make_env()
+def make_plan(repeats: int | None, steps: int | None, quick: bool) -> Plan:
+    """The full plan, or with ``quick`` tiny batches and loops; ``repeats``/``steps`` override either."""
+    reps = repeats if repeats is not None else (1 if quick else 5)
+    batches = (16, 64) if quick else (1024, 4096)
+    specs: list[dict[str, Any]] = [{"kind": "parallel", "n_agents": 3}]
+    if not quick:  # the batched kernels may compile separately: their cold start is a row of its own
+        specs.append({"kind": "vector", "n_agents": BATCHED_AGENTS, "batch": 1024})
+    return Plan(
+        parallel_agents=(3, 10),
+        batches=batches,
+        repeats=reps,
+        parallel_steps=steps if steps is not None else (5 if quick else 400),
+        batched_steps=steps if steps is not None else (3 if quick else None),
+        startup_repeats=min(reps, 3),
+        startup_specs=tuple(specs),
+        quick=quick,
+    )
+
+
+# ------------------------------------------------------------------------------------------ parallel API
+
+
+def _parallel_rates(env: Any, n_agents: int, steps: int, repeats: int) -> dict[str, Any]:
+    """Time ``env.step`` of a PettingZoo parallel env under pre-drawn uniform random actions."""
     env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    spaces = {a: env.action_space(a) for a in env.agents}
-    pool = [
-        {a: rng.uniform(s.low, s.high).astype(s.dtype) for a, s in spaces.items()} for _ in range(64)
-    ]
+    pool = _action_pool(env)
 
     def run(n: int) -> None:
         for k in range(n):
-            if not env.agents:  # an episode that ended (e.g. a collision under random actions) restarts
+            if not env.agents:  # an episode that ended inside the loop restarts (the reset counts)
                 env.reset()
-            env.step(pool[k % 64])
+            env.step(pool[k % ACTION_POOL])
 
-    sec = _time_loop(run, STEPS_PARALLEL, repeats)
-    return {"steps_per_s": 1.0 / sec, "agent_steps_per_s": n_agents / sec, "us_per_agent_step": 1e6 * sec / n_agents}
+    return _bench.rates(_bench.time_loop(run, steps, repeats), n_agents)
 
 
-def bench_ours_parallel(n_agents: int, repeats: int) -> dict:
+def _action_pool(env: Any) -> list[dict[str, np.ndarray]]:
+    rng = np.random.default_rng(0)
+    spaces = {a: env.action_space(a) for a in env.agents}
+    return [{a: rng.uniform(s.low, s.high).astype(s.dtype) for a, s in spaces.items()} for _ in range(ACTION_POOL)]
+
+
+def bench_ours_parallel(n_agents: int, plan: Plan) -> dict[str, Any]:
     from auv_formation_env import auv_formation_v0
 
-    make = lambda: auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)  # noqa: E731
-    return _parallel_case(make, n_agents, repeats)
+    env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)
+    return _parallel_rates(env, n_agents, plan.parallel_steps, plan.repeats)
 
 
-def bench_mpe2(n_agents: int, repeats: int) -> dict | None:
-    try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
-        return None
-    make = lambda: simple_spread_v3.parallel_env(N=n_agents, continuous_actions=True, max_cycles=10**9)  # noqa: E731
-    return _parallel_case(make, n_agents, repeats)
+def bench_mpe2(peer: Peer, n_agents: int, plan: Plan) -> dict[str, Any]:
+    env = peer.module.parallel_env(N=n_agents, continuous_actions=True, max_cycles=10**9)
+    if len(env.possible_agents) != n_agents:
+        raise ValueError(f"N={n_agents} gave {len(env.possible_agents)} agents")
+    return _parallel_rates(env, n_agents, plan.parallel_steps, plan.repeats)
 
 
-def bench_batched(n_batch: int, n_agents: int, repeats: int) -> dict:
+# ------------------------------------------------------------------------------------------ batched
+
+
+def bench_ours_batched(batch: int, plan: Plan) -> dict[str, Any]:
     from auv_formation_env.vector import AUVFormationVectorEnv
 
-    venv = AUVFormationVectorEnv(num_envs=n_batch, n_agents=n_agents, **THROUGHPUT_KW)
+    venv = AUVFormationVectorEnv(num_envs=batch, n_agents=BATCHED_AGENTS, **THROUGHPUT_KW)
     venv.reset(seed=0)
+    space = venv.single_action_space
     rng = np.random.default_rng(0)
-    pool = rng.uniform(-1, 1, (4, n_batch, n_agents, 3)).astype(np.float32)
+    pool = rng.uniform(space.low, space.high, (4, batch, BATCHED_AGENTS, *space.shape))
 
     def run(n: int) -> None:
         for k in range(n):
             venv.step(pool[k % 4])
 
-    sec = _time_loop(run, STEPS_BATCHED.get(n_batch, 20), repeats)
+    return _bench.rates(_bench.time_loop(run, plan.steps_for_batch(batch), plan.repeats), batch * BATCHED_AGENTS)
+
+
+def bench_vmas(peer: Peer, scenario: str, batch: int, plan: Plan) -> dict[str, Any]:
+    env = peer.module.make_env(scenario, num_envs=batch, device="cpu", continuous_actions=True, seed=0,
+                               n_agents=BATCHED_AGENTS)
+    if env.n_agents != BATCHED_AGENTS:
+        raise ValueError(f"n_agents={BATCHED_AGENTS} gave {env.n_agents} agents")
+    env.reset()
+    pool = [[env.get_random_action(agent) for agent in env.agents] for _ in range(4)]
+
+    def run(n: int) -> None:
+        for k in range(n):
+            env.step(pool[k % 4])
+
+    return _bench.rates(_bench.time_loop(run, plan.steps_for_batch(batch), plan.repeats), batch * BATCHED_AGENTS)
+
+
+# ------------------------------------------------------------------------------------------ step split
+
+
+def bench_split(plan: Plan) -> dict[str, Any]:
+    """``env._sim.step`` alone vs the whole ``env.step`` at N = 3, interleaved repeat by repeat."""
+    from auv_formation_env import auv_formation_v0
+
+    case = f"auv_formation_v0 step split N={SPLIT_AGENTS}"
+    meta = {"group": "split", "side": "ours", "n_agents": SPLIT_AGENTS}
+    env = auv_formation_v0.parallel_env(n_agents=SPLIT_AGENTS, **THROUGHPUT_KW)
+    sim = getattr(env, "_sim", None)
+    if not callable(getattr(sim, "step", None)):
+        return _bench.missing_row(case, "the env has no _sim.step(actions): split not measured", **meta)
+    env.reset(seed=0)
+    pool = _action_pool(env)
+    arrays = [np.stack([a[name] for name in env.possible_agents]).astype(np.float64)[None] for a in pool]
+
+    def core(n: int) -> None:
+        for k in range(n):
+            sim.step(arrays[k % ACTION_POOL])
+
+    def full(n: int) -> None:
+        for k in range(n):
+            if not env.agents:
+                env.reset()
+            env.step(pool[k % ACTION_POOL])
+
+    core_s, full_s = _bench.time_loops([core, full], plan.parallel_steps, plan.repeats)
+    core_us, full_us = 1e6 * statistics.median(core_s), 1e6 * statistics.median(full_s)
     return {
-        "steps_per_s": 1.0 / sec,
-        "agent_steps_per_s": n_batch * n_agents / sec,
-        "us_per_agent_step": 1e6 * sec / (n_batch * n_agents),
+        "case": case, **meta, **_bench.rates(full_s, SPLIT_AGENTS),
+        "core_us_per_step": core_us, "full_us_per_step": full_us, "layer_us_per_step": full_us - core_us,
+        "layer_share": (full_us - core_us) / full_us,
+        "repeats_core_us_per_step": [1e6 * s for s in core_s], "repeats_full_us_per_step": [1e6 * s for s in full_s],
     }
 
 
-def run_env_benchmark(repeats: int) -> dict:
-    rows = []
-    for n in (3, 10):
-        rows.append({"case": f"auv_formation_v0 parallel N={n}", **bench_ours_parallel(n, repeats)})
-        peer = bench_mpe2(n, repeats)
-        if peer is not None:
-            rows.append({"case": f"mpe2 simple_spread_v3 parallel N={n}", **peer})
-    for b in (1, 64, 1024, 4096):
-        rows.append({"case": f"auv_formation_v0 batched B={b} N=3", **bench_batched(b, 3, repeats)})
-    by_case = {r["case"]: r for r in rows}
-    ratios = {}
-    for n in (3, 10):
-        ours = by_case.get(f"auv_formation_v0 parallel N={n}")
-        peer = by_case.get(f"mpe2 simple_spread_v3 parallel N={n}")
-        if ours and peer:
-            ratios[f"parallel N={n}: ours / mpe2 agent-steps/s"] = ours["agent_steps_per_s"] / peer["agent_steps_per_s"]
-    return {"rows": rows, "ratios": ratios}
+# ------------------------------------------------------------------------------------------ start-up
 
 
-def _machine() -> dict:
-    return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
-            "numpy": np.__version__}
+def run_probe(spec: dict[str, Any], cache_dir: Path) -> dict[str, Any]:
+    """Run :func:`scripts._bench.startup_probe` in a fresh interpreter with ``NUMBA_CACHE_DIR=cache_dir``."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "scripts._bench", "probe", json.dumps(spec)]
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"start-up probe {spec} failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def print_table(result: dict) -> None:
-    print(f"{'case':<42} {'steps/s':>12} {'agent-steps/s':>15} {'us/agent-step':>14}")
-    for r in result["rows"]:
-        rate, agent_rate, cost = r["steps_per_s"], r["agent_steps_per_s"], r["us_per_agent_step"]
-        print(f"{r['case']:<42} {rate:>12.0f} {agent_rate:>15.0f} {cost:>14.2f}")
-    for k, v in result["ratios"].items():
-        print(f"{k}: {v:.2f}x")
+def _spec_label(spec: dict[str, Any]) -> str:
+    if spec["kind"] == "parallel":
+        return f"parallel N={spec['n_agents']}"
+    return f"vector B={spec['batch']} N={spec['n_agents']}"
+
+
+def bench_startup(plan: Plan) -> list[dict[str, Any]]:
+    """Cold (empty numba cache) and warm (cache filled by the cold run) start-ups, plus the import time."""
+    probes: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for _ in range(plan.startup_repeats):
+        for spec in plan.startup_specs:
+            with tempfile.TemporaryDirectory(prefix="auv-numba-cache-") as cache:
+                for start in ("cold", "warm"):
+                    probes.setdefault((start, _spec_label(spec)), []).append(run_probe(spec, Path(cache)))
+    warm_imports = [p["import_s"] for (start, _), runs in probes.items() if start == "warm" for p in runs]
+    rows = [{"case": "import auv_formation_env (fresh process)", "group": "startup", "side": "ours",
+             "start": "warm", "seconds": statistics.median(warm_imports), "repeats_s": warm_imports}]
+    for (start, label), runs in probes.items():
+        cache_note = "empty numba cache" if start == "cold" else "numba cache filled"
+        rows.append({
+            "case": f"{start} start {label}: import + construct + reset + first step ({cache_note})",
+            "group": "startup", "side": "ours", "start": start,
+            "seconds": statistics.median(p["total_s"] for p in runs),
+            "import_s": statistics.median(p["import_s"] for p in runs),
+            "first_step_s": statistics.median(p["first_step_s"] for p in runs),
+            "repeats_s": [p["total_s"] for p in runs], "numba_loaded": any(p["numba"] for p in runs),
+        })
+    return rows
+
+
+# ------------------------------------------------------------------------------------------ the run
+
+
+def throughput_rows(plan: Plan, mpe2: Peer | PeerMissing, vmas: Peer | PeerMissing) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    for n in plan.parallel_agents:
+        meta = {"group": "parallel", "n_agents": n}
+        rows.append({"case": f"auv_formation_v0 parallel N={n}", **meta, "side": "ours",
+                     "impl": "auv_formation_v0", **bench_ours_parallel(n, plan)})
+        rows.append(_bench.peer_row(f"mpe2 simple_spread parallel N={n}", mpe2,
+                                    lambda p, n=n: bench_mpe2(p, n, plan), **meta, side="mpe2",
+                                    scenario="simple_spread"))
+    for b in plan.batches:
+        meta = {"group": "batched", "n_agents": BATCHED_AGENTS, "batch": b}
+        rows.append({"case": f"auv_formation_v0 batched B={b} N={BATCHED_AGENTS}", **meta, "side": "ours",
+                     "impl": "auv_formation_v0 AUVFormationVectorEnv", **bench_ours_batched(b, plan)})
+        for scenario in VMAS_SCENARIOS:
+            rows.append(_bench.peer_row(f"vmas {scenario} B={b} N={BATCHED_AGENTS} (CPU)", vmas,
+                                        lambda p, s=scenario, b=b: bench_vmas(p, s, b, plan), **meta, side="vmas",
+                                        scenario=scenario))
+    return rows
+
+
+def _find(rows: Sequence[dict[str, Any]], **meta: Any) -> dict[str, Any] | None:
+    return next((r for r in rows if all(r.get(k) == v for k, v in meta.items())), None)
+
+
+def _ratio(label: str, ours: dict | None, peer: dict | None, target: float | None) -> dict[str, Any]:
+    """ours / peer agent-steps/s, or the reason why one side is missing."""
+    entry: dict[str, Any] = {"comparison": label, "target": target}
+    for row in (ours, peer):
+        if row is None:
+            entry["missing"] = "a row of this comparison was not measured"
+            return entry
+        if "missing" in row:
+            entry["missing"] = f"{row['case']}: {row['missing']}"
+            return entry
+    entry["ratio"] = ours["agent_steps_per_s"] / peer["agent_steps_per_s"]
+    entry["meets_target"] = None if target is None else bool(entry["ratio"] >= target)
+    return entry
+
+
+def ratios(rows: Sequence[dict[str, Any]], plan: Plan) -> list[dict[str, Any]]:
+    out = []
+    for n in plan.parallel_agents:
+        ours, peer = _find(rows, group="parallel", side="ours", n_agents=n), _find(rows, group="parallel",
+                                                                                    side="mpe2", n_agents=n)
+        out.append(_ratio(f"parallel N={n}: ours / mpe2 simple_spread", ours, peer, PARALLEL_TARGETS.get(n)))
+    for b in plan.batches:
+        ours = _find(rows, group="batched", side="ours", batch=b)
+        for scenario in VMAS_SCENARIOS:
+            peer = _find(rows, group="batched", side="vmas", scenario=scenario, batch=b)
+            target = BATCHED_VS_VMAS_TARGETS.get(b) if scenario == "simple_spread" else None
+            out.append(_ratio(f"batched B={b} N={BATCHED_AGENTS}: ours / vmas {scenario}", ours, peer, target))
+        if b in BATCHED_ABSOLUTE_TARGET:
+            goal = BATCHED_ABSOLUTE_TARGET[b]
+            goal_row = {"case": f"{goal / 1e6:g}M agent-steps/s", "agent_steps_per_s": goal}
+            out.append(_ratio(f"batched B={b} N={BATCHED_AGENTS}: ours / {goal_row['case']}", ours, goal_row, 1.0))
+    return out
+
+
+def run_benchmark(plan: Plan) -> dict[str, Any]:
+    load_start = _bench.machine_load()
+    mpe2, vmas = _bench.load_peer(_bench.load_mpe2_spread), _bench.load_peer(_bench.load_vmas)
+    rows = throughput_rows(plan, mpe2, vmas)
+    rows.append(bench_split(plan))
+    rows += bench_startup(plan)
+    return {
+        "machine": _bench.machine_info("numpy", "numba", "torch", "mpe2", "vmas", "pettingzoo"),
+        "load": {"start": load_start, "end": _bench.machine_load()},
+        "plan": asdict(plan),
+        "peers": dict(_peer_summary(p) for p in (mpe2, vmas)),
+        "rows": rows,
+        "ratios": ratios(rows, plan),
+    }
+
+
+def _peer_summary(peer: Peer | PeerMissing) -> tuple[str, str]:
+    if isinstance(peer, PeerMissing):
+        return peer.peer, f"missing: {peer.reason}"
+    return peer.name, peer.label
+
+
+# ------------------------------------------------------------------------------------------ report
+
+
+def _note(row: dict[str, Any]) -> str:
+    return f"**missing: {row['missing']}**" if "missing" in row else row.get("impl", "")
+
+
+def _throughput_line(row: dict[str, Any]) -> list[str]:
+    return [row["case"], _bench.fmt(row.get("agent_steps_per_s")), _bench.fmt(row.get("us_per_agent_step"), 2),
+            _note(row)]
+
+
+def _split_lines(row: dict[str, Any]) -> list[list[str]]:
+    if "missing" in row:
+        return [["not measured", "-", "-", "-", _note(row)]]
+    n = row["n_agents"]
+    parts = [("simulator core `env._sim.step`", row["core_us_per_step"]),
+             ("PettingZoo layer (`env.step` - core)", row["layer_us_per_step"]),
+             ("whole `env.step`", row["full_us_per_step"])]
+    return [[f"{name}, N={n}", _bench.fmt(us, 1), _bench.fmt(us / n, 2), f"{100 * us / row['full_us_per_step']:.0f} %",
+             ""] for name, us in parts]
+
+
+def _startup_line(row: dict[str, Any]) -> list[str]:
+    note = _note(row)
+    if "numba_loaded" in row:
+        note = "numba loaded" if row["numba_loaded"] else "numba not loaded by the env"
+    return [row["case"], _bench.fmt(row.get("seconds"), 3), _bench.fmt(row.get("import_s"), 3),
+            _bench.fmt(row.get("first_step_s"), 3), note]
+
+
+def _ratio_line(entry: dict[str, Any]) -> list[str]:
+    target = "-" if entry["target"] is None else f">= {entry['target']:g}x"
+    if "missing" in entry:
+        return [entry["comparison"], "-", target, f"**missing: {entry['missing']}**"]
+    met = {True: "yes", False: "no", None: ""}[entry["meets_target"]]
+    return [entry["comparison"], f"{entry['ratio']:.2f}x", target, met]
+
+
+def markdown_report(result: dict[str, Any]) -> str:
+    plan, rows = result["plan"], result["rows"]
+    group = {g: [r for r in rows if r["group"] == g] for g in ("parallel", "batched", "split", "startup")}
+    m = result["machine"]
+    steps = plan["parallel_steps"], plan["batched_steps"] or "40960 // B"
+    parts = [
+        "## auv-formation benchmark" + (" (--quick: tiny sizes, not for quoting)" if plan["quick"] else ""),
+        "",
+        f"- machine: {m['platform']}, Python {m['python']}, {m['cpus']} CPUs; numpy {m['numpy']}, numba "
+        f"{m['numba']}, torch {m['torch']}, pettingzoo {m['pettingzoo']}",
+        f"- peers: {'; '.join(f'{k}: {v}' for k, v in result['peers'].items())}",
+        f"- median of {plan['repeats']} repeats; {steps[0]} steps per parallel-API loop, {steps[1]} per batched loop",
+        f"- machine load at start: {_bench.format_load(result['load']['start'])}",
+        f"- machine load at end: {_bench.format_load(result['load']['end'])}",
+        "",
+        _bench.markdown_table(["case", "agent-steps/s", "µs / agent-step", "implementation"],
+                              [_throughput_line(r) for r in group["parallel"] + group["batched"]], "lrrl"),
+        "",
+        _bench.markdown_table([" / ".join(r["case"] for r in group["split"]), "µs / step", "µs / agent-step", "share",
+                               "note"],
+                              [line for r in group["split"] for line in _split_lines(r)], "lrrrl"),
+        "",
+        _bench.markdown_table(["start-up (fresh subprocess, median)", "total s", "import s", "first env + step s",
+                               "note"], [_startup_line(r) for r in group["startup"]], "lrrrl"),
+        "",
+        _bench.markdown_table(["ratio per agent-step", "ours / peer", "target", "met"],
+                              [_ratio_line(e) for e in result["ratios"]], "lrrl"),
+    ]
+    return "\n".join(parts)
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+
+def build_parser() -> _bench.BenchParser:
+    parser = _bench.BenchParser(prog="auv-formation benchmark", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=_bench.positive_int, default=None,
+                        help="timed loops per case, median reported (default 5; 1 with --quick)")
+    parser.add_argument("--steps", type=_bench.positive_int, default=None,
+                        help="steps per timed loop, every case (default: 400 parallel-API, 40960 // B batched)")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes: check that every row runs")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON output (default {DEFAULT_OUT})")
+    parser.add_argument("--train", action="store_true",
+                        help="SB3 PPO training throughput instead (see auv-formation benchmark --train --help)")
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=5, help="timed loops per case (median reported)")
-    parser.add_argument("--out", type=Path, default=Path("outputs/benchmark.json"), help="JSON output path")
-    parser.add_argument("--train", action="store_true", help="benchmark SB3 PPO training throughput instead")
-    args, rest = parser.parse_known_args(argv)
-    if args.repeats < 1:
-        parser.error("--repeats must be >= 1")
-    if args.train:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--train" in argv:
         from scripts.benchmark_train import main as train_main
 
-        return train_main(rest)
-    if rest:
-        parser.error(f"unrecognised arguments: {' '.join(rest)}")
-    result = {"machine": _machine(), **run_env_benchmark(args.repeats)}
-    print_table(result)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, args.out)
-    print(f"wrote {args.out}")
+        return train_main([a for a in argv if a != "--train"])
+    args = build_parser().parse_args(argv)
+    result = run_benchmark(make_plan(args.repeats, args.steps, args.quick))
+    print(markdown_report(result))
+    _bench.write_json_atomic(args.out, result)
+    print(f"\nwrote {args.out}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     raise SystemExit(main())

@@ -1,0 +1,264 @@
+"""Smoke tests of the benchmark scripts (``auv-formation benchmark [--train]``), run in-process at tiny sizes.
+
+No timing assertions: every row must either carry finite positive measurements or say why it is missing,
+and a peer that cannot be imported must give a loud ``missing`` row and a stderr line, never silence.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import re
+import sys
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from scripts import _bench, benchmark, benchmark_train
+
+QUICK_BATCHES = (16, 64)
+THROUGHPUT_FIELDS = ("steps_per_s", "agent_steps_per_s", "us_per_agent_step")
+MPE2_MODULES = ("mpe2", "mpe2.simple_spread_v4", "mpe2.simple_spread_v3")
+
+
+def _run(main: Any, argv: list[str]) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def _block_imports(monkeypatch: pytest.MonkeyPatch, *modules: str) -> None:
+    """Make ``import <module>`` raise ImportError (as if the package were not installed)."""
+    for name in modules:
+        monkeypatch.setitem(sys.modules, name, None)
+
+
+def _positive_finite(row: dict[str, Any], keys: tuple[str, ...]) -> None:
+    for key in keys:
+        value = row[key]
+        assert isinstance(value, float | int) and math.isfinite(value) and value > 0, (row["case"], key, value)
+
+
+def _check_row(row: dict[str, Any], keys: tuple[str, ...]) -> None:
+    """Either a non-empty ``missing`` reason and no measurements, or finite positive ``keys``."""
+    if "missing" in row:
+        assert isinstance(row["missing"], str) and row["missing"].strip(), row
+        assert not any(k in row for k in keys), row
+    else:
+        _positive_finite(row, keys)
+
+
+def _rows(result: dict[str, Any], group: str) -> list[dict[str, Any]]:
+    return [r for r in result["rows"] if r["group"] == group]
+
+
+@pytest.fixture(scope="module")
+def env_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], str, str, Path]:
+    out = tmp_path_factory.mktemp("bench") / "nested" / "benchmark.json"
+    code, stdout, stderr = _run(benchmark.main, ["--quick", "--repeats", "1", "--steps", "3", "--out", str(out)])
+    assert code == 0
+    return json.loads(out.read_text()), stdout, stderr, out
+
+
+@pytest.fixture(scope="module")
+def train_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], str]:
+    out = tmp_path_factory.mktemp("bench_train") / "train.json"
+    code, stdout, _ = _run(benchmark.main, ["--train", "--quick", "--out", str(out)])
+    assert code == 0
+    return json.loads(out.read_text()), stdout
+
+
+# ------------------------------------------------------------------------------------------ env benchmark
+
+
+def test_env_benchmark_has_every_row(env_run) -> None:
+    result, _, _, _ = env_run
+    parallel = {(r["side"], r["n_agents"]) for r in _rows(result, "parallel")}
+    assert parallel == {("ours", 3), ("mpe2", 3), ("ours", 10), ("mpe2", 10)}
+    batched = {(r["side"], r.get("scenario"), r["batch"]) for r in _rows(result, "batched")}
+    expected = {(side, scenario, b) for b in QUICK_BATCHES
+                for side, scenario in (("ours", None), ("vmas", "simple_spread"), ("vmas", "navigation"))}
+    assert batched == expected
+    assert [r["n_agents"] for r in _rows(result, "split")] == [3]
+    startup = _rows(result, "startup")
+    assert [r["case"].split(" (")[0] for r in startup][0] == "import auv_formation_env"
+    assert sorted(r["start"] for r in startup[1:]) == ["cold", "warm"]
+    assert len(result["rows"]) == 4 + 6 + 1 + 3
+
+
+def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
+    result, _, _, _ = env_run
+    for row in _rows(result, "parallel") + _rows(result, "batched"):
+        _check_row(row, THROUGHPUT_FIELDS)
+        if "missing" not in row:
+            agents = row["n_agents"] * row.get("batch", 1)
+            assert row["agent_steps_per_s"] == pytest.approx(agents * row["steps_per_s"])
+            assert row["us_per_agent_step"] == pytest.approx(1e6 / row["agent_steps_per_s"])
+            assert len(row["repeats_us_per_agent_step"]) == result["plan"]["repeats"]
+    for row in _rows(result, "split"):
+        _check_row(row, ("core_us_per_step", "full_us_per_step", *THROUGHPUT_FIELDS))
+        if "missing" not in row:
+            assert row["layer_us_per_step"] == pytest.approx(row["full_us_per_step"] - row["core_us_per_step"])
+    for row in _rows(result, "startup"):
+        _check_row(row, ("seconds",))
+    for row in _rows(result, "startup")[1:]:
+        assert row["seconds"] >= row["first_step_s"] > 0 and row["import_s"] > 0
+
+
+def test_env_benchmark_records_which_peer_versions_ran(env_run) -> None:
+    result, stdout, _, _ = env_run
+    for row in _rows(result, "parallel"):
+        if row["side"] == "mpe2" and "missing" not in row:
+            assert re.search(r"mpe2 \S+ simple_spread_v[34]$", row["impl"]), row["impl"]
+            assert row["impl"] in stdout
+    for row in _rows(result, "batched"):
+        if row["side"] == "vmas" and "missing" not in row:
+            assert row["impl"].startswith("vmas ") and "1 thread" in row["impl"]
+    assert set(result["peers"]) == {"mpe2", "vmas"}
+
+
+def test_env_benchmark_ratios_and_markdown(env_run) -> None:
+    result, stdout, _, out = env_run
+    assert len(result["ratios"]) == 2 + 2 * len(QUICK_BATCHES)  # no B=1024/4096 targets at the quick sizes
+    for entry in result["ratios"]:
+        if "missing" not in entry:
+            _positive_finite(entry, ("ratio",))
+    ours3 = benchmark._find(result["rows"], group="parallel", side="ours", n_agents=3)
+    mpe3 = benchmark._find(result["rows"], group="parallel", side="mpe2", n_agents=3)
+    if "missing" not in mpe3:
+        assert result["ratios"][0]["ratio"] == pytest.approx(ours3["agent_steps_per_s"] / mpe3["agent_steps_per_s"])
+        assert result["ratios"][0]["target"] == 4.0
+    for row in result["rows"]:
+        assert row["case"] in stdout
+    for when in ("start", "end"):
+        load = result["load"][when]
+        assert len(load["loadavg"]) == 3 and load["cpus"] == result["machine"]["cpus"]
+        assert f"machine load at {when}: {_bench.format_load(load)}" in stdout
+    assert len(re.findall(r"^\| --- \|", stdout, flags=re.M)) == 4  # throughput, split, start-up, ratio tables
+    assert [p.name for p in out.parent.iterdir()] == ["benchmark.json"]  # no temporary file left behind
+
+
+def test_missing_peers_are_loud_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    _block_imports(monkeypatch, *MPE2_MODULES, "vmas")
+    out = tmp_path / "b.json"
+    code, stdout, stderr = _run(benchmark.main, ["--quick", "--steps", "2", "--out", str(out)])
+    assert code == 0
+    result = json.loads(out.read_text())
+    peers = [r for r in result["rows"] if r["side"] in ("mpe2", "vmas")]
+    assert len(peers) == 2 + 2 * len(QUICK_BATCHES)
+    for row in peers:
+        if row["side"] == "mpe2":  # both versions were tried, and the reason says how to get one
+            assert "import mpe2.simple_spread_v4 failed" in row["missing"] and "simple_spread_v3" in row["missing"]
+        else:
+            assert "import vmas failed" in row["missing"]
+        assert f"MISSING {row['case']}: {row['missing']}" in stderr
+        assert f"**missing: {row['missing']}**" in stdout
+        assert not any(k in row for k in THROUGHPUT_FIELDS)
+    assert stderr.count("MISSING") == len(peers)
+    assert result["peers"]["mpe2"].startswith("missing: ") and result["peers"]["vmas"].startswith("missing: ")
+    assert all("missing" in e and "ratio" not in e for e in result["ratios"])
+    for row in result["rows"]:
+        if row["side"] == "ours" and row["group"] in ("parallel", "batched"):
+            _positive_finite(row, THROUGHPUT_FIELDS)  # our rows still run
+
+
+def test_mpe2_1_1_falls_back_to_simple_spread_v3(monkeypatch: pytest.MonkeyPatch) -> None:
+    v4 = _bench.load_mpe2_spread().module
+    _block_imports(monkeypatch, "mpe2.simple_spread_v4")
+    monkeypatch.setitem(sys.modules, "mpe2.simple_spread_v3", v4)  # stands in for mpe2 1.1's module
+    peer = _bench.load_mpe2_spread()
+    assert peer.module is v4 and peer.label.endswith(" simple_spread_v3")
+
+
+def test_broken_peer_run_is_a_missing_row(capsys: pytest.CaptureFixture[str]) -> None:
+    peer = _bench.Peer("demo", "demo 1.0", None)
+
+    def fails(_: _bench.Peer) -> dict[str, Any]:
+        raise TypeError("parallel_env() got an unexpected keyword argument 'N'")
+
+    row = _bench.peer_row("demo case", peer, fails, group="parallel")
+    assert row["missing"] == "demo 1.0 failed (TypeError: parallel_env() got an unexpected keyword argument 'N')"
+    assert row["group"] == "parallel" and "MISSING demo case" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------ train benchmark
+
+
+def test_train_benchmark_rows_and_breakdown(train_run) -> None:
+    result, stdout = train_run
+    rows = {r["case"]: r for r in result["rows"]}
+    assert set(rows) == {benchmark_train.OURS_CASE, benchmark_train.PEER_CASE}
+    plan = result["plan"]
+    for row in rows.values():
+        _check_row(row, ("timesteps_per_s", "wall_s", "env_s", "train_s", "env_timesteps_per_s"))
+        if "missing" in row:
+            continue
+        assert row["agent_envs"] == 3 * plan["copies"] and row["timesteps"] >= plan["steps"]
+        assert row["policy_s"] > 0 and row["other_s"] >= 0
+        assert sum(row[k] for k in benchmark_train.PHASES) == pytest.approx(row["wall_s"])
+        assert row["case"] in stdout and row["impl"] in stdout
+    peer = rows[benchmark_train.PEER_CASE]
+    if "missing" not in peer:
+        assert re.search(r"simple_spread_v[34] \+ SuperSuit ", peer["impl"])
+        ratio = rows[benchmark_train.OURS_CASE]["timesteps_per_s"] / peer["timesteps_per_s"]
+        assert result["ratios"][0]["ratio"] == pytest.approx(ratio)
+    assert "machine load at start" in stdout and "machine load at end" in stdout
+
+
+def test_train_benchmark_missing_mpe2_is_loud(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    _block_imports(monkeypatch, *MPE2_MODULES)
+    out = tmp_path / "t.json"
+    code, stdout, stderr = _run(benchmark_train.main, ["--quick", "--steps", "192", "--out", str(out)])
+    assert code == 0
+    rows = {r["case"]: r for r in json.loads(out.read_text())["rows"]}
+    missing = rows[benchmark_train.PEER_CASE]["missing"]
+    assert "import mpe2.simple_spread_v4 failed" in missing and "install mpe2" in missing
+    assert f"MISSING {benchmark_train.PEER_CASE}: {missing}" in stderr
+    assert f"**missing: {missing}**" in stdout
+    _positive_finite(rows[benchmark_train.OURS_CASE], ("timesteps_per_s",))
+    assert "missing" in json.loads(out.read_text())["ratios"][0]
+
+
+def test_train_defaults_follow_the_recommended_ppo_settings() -> None:
+    from agents.train import TrainConfig
+
+    cfg = {f.name: f.default for f in fields(TrainConfig)}
+    plan = benchmark_train.make_plan(None, None, None, 0, quick=False)
+    assert (plan.ppo.n_steps, plan.ppo.batch_size, plan.ppo.n_epochs) == (cfg["n_steps"], cfg["batch_size"],
+                                                                          cfg["n_epochs"])
+    assert plan.copies == 16 and plan.steps == 8 * cfg["n_steps"] * 3 * 16
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+
+@pytest.mark.parametrize(("argv", "prog"), [(["--help"], "auv-formation benchmark"),
+                                            (["--train", "--help"], "auv-formation benchmark --train")])
+def test_help_shows_the_cli_program_name(argv: list[str], prog: str) -> None:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exc:
+        benchmark.main(argv)
+    assert exc.value.code == 0
+    assert out.getvalue().startswith(f"usage: {prog} [-h]")
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--repeats", "0"], "argument --repeats: must be an integer >= 1, got '0'"),
+    (["--steps", "ten"], "argument --steps: must be an integer >= 1, got 'ten'"),
+    (["--repets", "3"], "did you mean --repeats (not --repets)?"),
+    (["--train", "--copies", "-2"], "argument --copies: must be an integer >= 1, got '-2'"),
+    (["--train", "--seed", "x"], "argument --seed: must be an integer >= 0, got 'x'"),
+    (["--train", "--quik"], "did you mean --quick (not --quik)?"),
+])
+def test_bad_flags_exit_2_with_one_line(argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        benchmark.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    prog = "auv-formation benchmark --train" if "--train" in argv else "auv-formation benchmark"
+    assert err.count("\n") == 1 and err.startswith(f"{prog}: error: ") and needle in err
