@@ -21,7 +21,8 @@ no time limit, since MPE2 and VMAS never end an episode here either (an episode 
 timed loop is reset, and the reset counts). A peer that is not installed, or fails, is never dropped: its
 row says ``missing: <reason>`` and a line goes to stderr. Ratios are ours / peer per agent-step
 (agent-steps/s over agent-steps/s). Markdown goes to stdout, JSON to ``--out`` (written atomically).
-``--quick`` runs tiny sizes (B = 16 and 64, a few steps, one repeat) to check that everything runs.
+``--quick`` runs tiny sizes (B = 16 and 64, a few steps, one repeat, the start-up of the parallel env
+only) to check that everything runs.
 """
 
 from __future__ import annotations
