@@ -259,3 +259,64 @@ def test_render_survives_non_finite_state():
     env._out["eta_d"][0] = np.nan
     assert env.render().shape == (512, 512, 3)
     env.close()
+
+
+# --------------------------------------------------------------------------------------------- camera
+def _view_and_path(camera: str, **kwargs):
+    env = auv_formation_v0.parallel_env(render_mode="rgb_array", **kwargs)
+    env.reset(seed=0)
+    env.render()
+    r = env._renderer
+    r.camera = camera
+    frame = env.render()
+    x, y = r.path_line.get_data()
+    view = (*r.ax.get_xlim(), *r.ax.get_ylim())
+    env.close()
+    return frame, view, np.asarray(x), np.asarray(y)
+
+
+def _inside(view, x, y) -> np.ndarray:
+    x0, x1, y0, y1 = view
+    return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+
+
+def test_default_camera_keeps_the_whole_closed_path_in_view():
+    from auv_formation_env.auv_formation.rendering import DEFAULT_CAMERA
+
+    assert DEFAULT_CAMERA == "path"
+    _, view, x, y = _view_and_path("path", path="circle")
+    assert _inside(view, x, y).all()
+    _, fleet_view, x, y = _view_and_path("fleet", path="circle")
+    assert not _inside(fleet_view, x, y).all()  # the close-up crops the lap
+    assert fleet_view[1] - fleet_view[0] < view[1] - view[0]
+
+
+def test_path_camera_shows_path_ahead_of_the_leader_on_open_paths():
+    frame, view, x, y = _view_and_path("path", path="line", n_agents=5)
+    assert frame.shape == (512, 512, 3)
+    inside = _inside(view, x, y)
+    assert inside.sum() > 10 and np.ptp(x[inside]) >= 60.0  # at least the 60 m ahead + 20 m behind stretch
+
+
+def test_bad_camera_names_the_allowed_and_the_closest():
+    env = auv_formation_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()
+    with pytest.raises(ValueError, match=r"camera must be one of 'path', 'fleet', got 'fleat'; did you mean 'fleet'"):
+        env._renderer.camera = "fleat"
+    env.close()
+
+
+def test_links_are_drawn_in_full_between_vehicles():
+    env = auv_formation_v0.parallel_env(render_mode="rgb_array", comms="perfect")
+    env.reset(seed=0)
+    for _ in range(4):
+        env.step(_zero(env))
+    env.render()
+    pos = np.asarray(env._out["eta"][0, :, :2], dtype=float)
+    segs = env._renderer.links.get_segments()
+    assert segs, "no link drawn under perfect comms"
+    for seg in segs:  # both ends on a vehicle: no half lines ending in open water
+        for end in seg:
+            assert np.min(np.hypot(*(pos - end).T)) < 1e-6
+    env.close()

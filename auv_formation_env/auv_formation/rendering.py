@@ -8,11 +8,16 @@ One frame shows, in the horizontal plane (x right, y up, metres; heading psi fro
   enlarged when the view is wide (the legend then says by how much),
 * each vehicle's desired slot eta_d (x marker) and a dotted line from the vehicle to it,
 * the recent trail of each vehicle,
-* the active acoustic links: a line from vehicle i half-way towards j whenever i holds a message from j
-  younger than 2 comm periods, coloured by the message age (an asymmetric link shows as a half line),
+* the active acoustic links: a full line between vehicles i and j whenever one of them holds a message
+  from the other younger than 2 comm periods, coloured by the younger message's age; solid when both
+  directions are heard, dashed when only one is (the legend says so),
 * a title with the time, the mean position error and the step.
 
-The view follows the formation: it fits the vehicles, slots and leader with a margin, at equal aspect.
+The camera (``camera=`` of :class:`Renderer`, else the config's ``render_camera`` if it has one, else
+:data:`DEFAULT_CAMERA`) is one of :data:`CAMERAS`: ``"path"`` (default) fits the vehicles, slots and
+leader *and* the reference path (the whole lap of a closed path, else a stretch of it around the leader)
+so the path never leaves the view; ``"fleet"`` fits only the vehicles, slots and leader (a close-up of
+the formation). Either way the margin is at least ``MIN_MARGIN`` and the aspect is equal.
 ``rgb_array`` draws on an off-screen Agg canvas (``matplotlib.figure.Figure``; pyplot is not touched);
 ``human`` shows the frame in a pyplot window, or warns once and draws nothing when no interactive
 backend is available. The figure and its artists are built once and updated in place each frame.
@@ -36,7 +41,7 @@ from matplotlib.ticker import MaxNLocator
 from ..core.comms import T_SEND
 from ..core.paths import Circle, Lemniscate
 
-__all__ = ["Renderer", "agent_colors"]
+__all__ = ["CAMERAS", "DEFAULT_CAMERA", "Renderer", "agent_colors", "check_camera"]
 
 FIG_INCHES = 5.12  # the layout is fixed in inches; dpi = render_size / FIG_INCHES scales it to the frame
 AX_RECT = (0.115, 0.165, 0.855, 0.755)  # left, bottom, width, height (figure fraction)
@@ -55,6 +60,21 @@ PATH_COLOR = "#8a8a8a"
 LEADER_COLOR = "black"
 PROXY_COLOR = "#6f6f6f"  # legend entries of per-agent artists (their colour differs per agent)
 BG_COLOR = "#f4f8fb"
+CAMERAS = ("path", "fleet")
+DEFAULT_CAMERA = "path"
+PATH_AHEAD, PATH_BEHIND = 60.0, 20.0  # m of an open path kept in the "path" view ahead of / behind the leader
+ONE_WAY_DASH = (0, (3.0, 2.0))
+
+
+def check_camera(camera: str) -> str:
+    """``camera`` if it is one of :data:`CAMERAS`; else a ValueError naming the allowed and the closest."""
+    if camera in CAMERAS:
+        return camera
+    import difflib
+
+    close = difflib.get_close_matches(str(camera), CAMERAS, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise ValueError(f"camera must be one of {', '.join(map(repr, CAMERAS))}, got {camera!r}{hint}")
 
 
 def agent_colors(n: int) -> np.ndarray:
@@ -73,12 +93,13 @@ def hull_outline(length: float) -> np.ndarray:
 class Renderer:
     """Draws the state of ``env`` (an ``AUVFormationParallelEnv``) on a reusable matplotlib figure."""
 
-    def __init__(self, env: Any, mode: str) -> None:
+    def __init__(self, env: Any, mode: str, camera: str | None = None) -> None:
         if mode not in ("human", "rgb_array"):
             raise ValueError(f"render mode must be 'human' or 'rgb_array', got {mode!r}")
         self.env = env
         self.mode = mode
         cfg = env.config
+        self.camera = camera if camera is not None else (getattr(cfg, "render_camera", None) or DEFAULT_CAMERA)
         self.size = int(cfg.render_size)
         self.fps = int(cfg.render_fps)
         self.n = int(cfg.n_agents)
@@ -104,6 +125,15 @@ class Renderer:
             self.fig = Figure(figsize=(FIG_INCHES, FIG_INCHES), dpi=self.size / FIG_INCHES)
             self.canvas = FigureCanvasAgg(self.fig)
             self._build()
+
+    @property
+    def camera(self) -> str:
+        """The camera, one of :data:`CAMERAS` (settable; checked)."""
+        return self._camera
+
+    @camera.setter
+    def camera(self, value: str) -> None:
+        self._camera = check_camera(value)
 
     # ------------------------------------------------------------------ figure
     def _build(self) -> None:
@@ -179,6 +209,7 @@ class Renderer:
             Line2D([], [], color=PROXY_COLOR, lw=0.8, ls=":"),
             Line2D([], [], color=LINK_FRESH, lw=1.6),
             Line2D([], [], color=LINK_OLD, lw=1.6),
+            Line2D([], [], color=LINK_FRESH, lw=1.6, ls=ONE_WAY_DASH),
         ]
         labels = [
             "path",
@@ -189,13 +220,14 @@ class Renderer:
             "error to slot",
             "link, msg age 0 s",
             f"link, age {2 * period:g} s",
+            "one-way link",
         ]
         self.legend = self.fig.legend(
             handles,
             labels,
             loc="lower center",
             bbox_to_anchor=(0.5, 0.028),
-            ncol=4,
+            ncol=5,
             fontsize=6.5,
             frameon=False,
             handlelength=1.6,
@@ -204,7 +236,7 @@ class Renderer:
             borderaxespad=0.0,
         )
         self._hull_legend_text = self.legend.get_texts()[2]
-        caption = "colours: one per agent;  a link runs from the receiver half-way to the sender"
+        caption = "colours: one per agent;  link: a message heard in the last 2 comm periods (dashed: one way only)"
         if self.n > MAX_FULL_LINKS:
             caption += f" (its {self._links_per_agent} nearest)"
         self.caption = self.fig.text(
@@ -237,6 +269,19 @@ class Renderer:
         ts = np.linspace(th.min() - window, th.max() + window, PATH_SAMPLES)
         return path.derivatives(ts)[0]
 
+    def _path_in_view(self, theta0: float) -> np.ndarray:
+        """Points of the path the "path" camera keeps in view: a closed path's lap, else the stretch from
+        ``PATH_BEHIND`` m behind to ``PATH_AHEAD`` m ahead of the leader."""
+        path = self.env._sim.path
+        if self._closed:
+            return self._path_points(np.array([theta0]), MIN_HALF_SPAN)
+        if not math.isfinite(theta0):
+            return np.empty((0, 2))
+        speed = float(np.hypot(*path.derivatives(np.array([theta0]))[1][0]))
+        speed = max(speed, 1e-3)
+        ts = np.linspace(theta0 - PATH_BEHIND / speed, theta0 + PATH_AHEAD / speed, 41)
+        return path.derivatives(ts)[0]
+
     def _view(self, pts: np.ndarray) -> tuple[float, float, float, float]:
         """Square-in-pixels limits (x0, x1, y0, y1) fitting ``pts`` (M, 2) with a margin."""
         pts = pts[np.all(np.isfinite(pts), axis=1)]
@@ -251,8 +296,9 @@ class Renderer:
         hy = hx * ratio
         return (centre[0] - hx, centre[0] + hx, centre[1] - hy, centre[1] + hy)
 
-    def _link_segments(self, pos: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Half-segments receiver -> midpoint for every message younger than 2 periods, and their ages."""
+    def _link_segments(self, pos: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Full segments between every pair with a message younger than 2 periods in either direction, the
+        younger message's age (fraction of 2 periods) and whether the pair hears each other both ways."""
         table = self.env._sim.channel.table[:, 0]  # (F, receiver, sender)
         age = t - table[T_SEND]
         limit = 2.0 * self._comm_period()
@@ -266,11 +312,13 @@ class Renderer:
             keep = np.zeros_like(ok)
             np.put_along_axis(keep, nearest, True, axis=1)
             ok &= keep
-        i, j = np.nonzero(ok)
+        any_way = ok | ok.T
+        i, j = np.nonzero(np.triu(any_way, 1))
         if i.size == 0:
-            return np.empty((0, 2, 2)), np.empty(0)
-        seg = np.stack([pos[i], 0.5 * (pos[i] + pos[j])], axis=1)
-        return seg, age[i, j] / limit
+            return np.empty((0, 2, 2)), np.empty(0), np.empty(0, dtype=bool)
+        seg = np.stack([pos[i], pos[j]], axis=1)
+        youngest = np.minimum(np.where(ok, age, np.inf)[i, j], np.where(ok.T, age.T, np.inf)[i, j])
+        return seg, youngest / limit, ok[i, j] & ok[j, i]
 
     # ------------------------------------------------------------------ draw
     def _update(self) -> None:
@@ -284,7 +332,10 @@ class Renderer:
         theta0 = float(sim.theta0[0])
         leader = sim.path.derivatives(np.array([theta0]))[0][0]
 
-        x0, x1, y0, y1 = self._view(np.concatenate([pos, eta_d[:, :2], leader[None]]))
+        fit = [pos, eta_d[:, :2], leader[None]]
+        if self._camera == "path":
+            fit.append(self._path_in_view(theta0))
+        x0, x1, y0, y1 = self._view(np.concatenate(fit))
         self.ax.set_xlim(x0, x1)
         self.ax.set_ylim(y0, y1)
         half_span = 0.5 * (x1 - x0)
@@ -316,9 +367,10 @@ class Renderer:
         for i, txt in enumerate(self.labels):
             txt.set_position((pos[i, 0], pos[i, 1] + offset))
 
-        seg, age = self._link_segments(pos, t)
+        seg, age, both = self._link_segments(pos, t)
         self.links.set_segments(list(seg))
         self.links.set_array(age)
+        self.links.set_linestyles(["solid" if b else ONE_WAY_DASH for b in both] or ["solid"])
 
         err = np.asarray(out["pos_error"][0], dtype=float)
         mean_err = float(np.mean(err)) if np.all(np.isfinite(err)) else math.nan
