@@ -1,11 +1,19 @@
 """Run policies x scenarios x seeds, one episode per task, in parallel processes, resumably.
 
-Each finished episode becomes one JSON record appended to ``episodes.jsonl`` (one line, then flush and
-fsync) by the parent process only, so an interrupted run keeps every finished episode and a resumed run
-(``resume=True``) skips the keys already in the file. A half-written last line (killed mid-write) is
-dropped on the next start. The key is ``scenario|policy|seed|fingerprint|v<RECORD_VERSION>``: the
-fingerprint hashes the scenario's env keywords and horizon, so ``--quick`` and full runs can share an
-output folder, and the version invalidates records of older metric definitions.
+Each finished episode becomes one JSON record appended to ``episodes.jsonl`` (one line in one ``write``,
+then fsync) by the parent process (the driver) only, so an interrupted run keeps every finished episode
+and a resumed run (``resume=True``) skips the keys already in the file. The key is
+``scenario|policy|seed|fingerprint|v<RECORD_VERSION>``: the fingerprint hashes the scenario's env keywords
+and horizon by content (stable across processes), so ``--quick`` and full runs can share an output folder,
+and the version invalidates records of older metric definitions.
+
+Crash safety. On resume every damaged line (invalid UTF-8, truncated or invalid JSON, a field given twice,
+missing or wrong-typed fields, a key that does not match its fields, a second record of the same key) is
+dropped with an :class:`EpisodeFileWarning` naming the file and line, and its episode is rerun; the file is
+then rewritten atomically (temporary file, fsync, ``os.replace``) with the usable lines, the dropped ones
+kept in ``episodes.jsonl.rejected``. Workers die with the driver whatever kills it (SIGKILL included: the
+Linux parent-death signal, and a thread in each worker watching its parent on every OS); Ctrl-C and SIGTERM
+stop the workers and keep what is finished. One run at a time per output folder (a lock file).
 
 Records: ``key``, ``policy``, ``scenario``, ``seed``, ``horizon``, ``fingerprint``, ``status`` (``ok``,
 ``skipped``: the policy cannot run the scenario, ``error``: it failed mid-episode), ``reason``,
@@ -16,13 +24,18 @@ Records: ``key``, ``policy``, ``scenario``, ``seed``, ``horizon``, ``fingerprint
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import json
+import math
 import multiprocessing as mp
 import os
+import signal
 import sys
+import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,7 +45,22 @@ from .metrics import DEFAULT_TOL, episode_metrics
 from .policies import make_policy
 from .scenarios import Scenario
 
-__all__ = ["EPISODES_FILE", "Task", "load_records", "make_tasks", "record_key", "run_episode", "run_tasks"]
+__all__ = [
+    "EPISODES_FILE",
+    "EpisodeFileWarning",
+    "EpisodeWriter",
+    "LeaderboardBusyError",
+    "LeaderboardTerminated",
+    "Task",
+    "WorkerCrashed",
+    "load_records",
+    "make_tasks",
+    "record_key",
+    "record_problems",
+    "run_episode",
+    "run_tasks",
+    "scan_episode_file",
+]
 
 EPISODES_FILE = "episodes.jsonl"
 RECORD_VERSION = 1  # bump when a metric definition changes: older records are then not resumed
@@ -200,13 +228,63 @@ def trajectory_path(out_dir: str, key: str) -> str:
 
 
 _POLICY_CACHE: dict[tuple, Any] = {}
+_USE_PDEATHSIG = True  # Linux: the kernel kills a worker when the driver dies; the watch thread is the fallback
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_PARENT_POLL_S = 0.2
 
 
-def _init_worker(sys_path: list[str]) -> None:
+def _init_worker(sys_path: list[str], parent_pid: int, use_pdeathsig: bool = True) -> None:
     for p in reversed(sys_path):
         if p not in sys.path:
             sys.path.insert(0, p)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the driver stops us
+    _die_with_parent(parent_pid, use_pdeathsig)
+
+
+def _set_parent_death_signal() -> bool:
+    """Linux: have the kernel SIGKILL this process when its parent dies (``prctl(PR_SET_PDEATHSIG)``)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _parent_alive(parent_pid: int) -> bool:
+    """POSIX: a dead parent's children are re-parented, so ``getppid`` changes (elsewhere: unknown, True)."""
+    return os.name != "posix" or os.getppid() == parent_pid
+
+
+def _die_with_parent(parent_pid: int, use_pdeathsig: bool = True) -> None:
+    """Make sure no worker outlives the driver, whatever ends the driver (SIGKILL included): the Linux
+    parent-death signal where available, and on every OS a daemon thread that exits the process as soon
+    as the parent is gone."""
+    if use_pdeathsig:
+        _set_parent_death_signal()
+    if not _parent_alive(parent_pid):  # the driver died before the death signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="leaderboard-parent-watch", daemon=True).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Wait on the parent's multiprocessing sentinel (ready when the parent dies, any OS), then exit; on
+    POSIX, also poll ``getppid`` (in case the sentinel is closed while the parent lives on)."""
+    import multiprocessing.connection
+
+    sentinel = getattr(mp.parent_process(), "sentinel", None)
+    if sentinel is not None:
+        with contextlib.suppress(OSError, ValueError):
+            multiprocessing.connection.wait([sentinel])
+            if os.name != "posix" or not _parent_alive(parent_pid):
+                os._exit(1)
+    while _parent_alive(parent_pid):
+        time.sleep(_PARENT_POLL_S)
+    os._exit(1)
 
 
 def _one_thread() -> None:
@@ -242,40 +320,296 @@ def _run_task(task: Task, out_dir: str | None, tol: float) -> dict:
 # the episode file
 
 
-def load_records(path: str, repair: bool = False) -> list[dict]:
-    """Records of ``episodes.jsonl``; a truncated / unparsable line is skipped (and removed if ``repair``)."""
-    if not os.path.exists(path):
-        return []
-    with open(path, encoding="utf-8") as fh:
-        text = fh.read()
-    records, good_lines, bad = [], [], 0
-    for line in text.splitlines():
-        if not line.strip():
+class EpisodeFileWarning(UserWarning):
+    """A damaged line of ``episodes.jsonl`` was dropped on load (its episode is rerun by a resumed run)."""
+
+
+class LeaderboardBusyError(ValueError):
+    """Another leaderboard run holds the output folder's lock."""
+
+
+STATUSES = ("ok", "skipped", "error")
+REJECTED_SUFFIX = ".rejected"  # damaged lines removed by a repair are kept in episodes.jsonl.rejected
+_MAX_LINE_WARNINGS = 20  # one warning per dropped line up to this many, then one summary warning
+_BASE_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "key": str, "policy": str, "scenario": str, "seed": int, "horizon": int, "fingerprint": str, "status": str,
+    "reason": str,
+}
+_TIMING_FIELDS = ("wall_time_s", "cpu_time_s", "wall_time_per_step")
+
+
+class _Damaged(ValueError):
+    """Why one line of the episode file cannot be used (the text of a dropped-line warning)."""
+
+
+def _reject_constant(name: str) -> Any:
+    raise _Damaged(f"non-standard JSON constant {name} (records are strict JSON)")
+
+
+def _unique_members(pairs: list[tuple[str, Any]]) -> dict:
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise _Damaged(f"field {k!r} appears twice in the record")
+        out[k] = v
+    return out
+
+
+def _is_number(x: Any, allow_none: bool = True) -> bool:
+    if x is None:
+        return allow_none
+    return isinstance(x, (int, float)) and (isinstance(x, bool) or math.isfinite(x))
+
+
+def _metric_value_ok(x: Any) -> bool:
+    """A metric is a finite number, a bool, None (not finite) or a list of those (per-AUV values)."""
+    if isinstance(x, list):
+        return all(_is_number(v) for v in x)
+    return _is_number(x)
+
+
+def _required_metrics() -> tuple[str, ...]:
+    from .metrics import METRICS
+
+    return ("steps",) + tuple(m for m in METRICS if m not in _TIMING_FIELDS)
+
+
+def _type_name(t: type | tuple[type, ...]) -> str:
+    return t.__name__ if isinstance(t, type) else " or ".join(x.__name__ for x in t)
+
+
+def _base_problems(rec: dict) -> list[str]:
+    problems = []
+    for name, kind in _BASE_FIELDS.items():
+        if name not in rec:
+            problems.append(f"no {name!r} field")
+        elif not isinstance(rec[name], kind) or (kind is int and isinstance(rec[name], bool)):
+            problems.append(f"{name!r} must be {_type_name(kind)}, got {type(rec[name]).__name__} {rec[name]!r:.40}")
+    if problems:
+        return problems
+    if rec["status"] not in STATUSES:
+        problems.append(f"'status' must be one of {', '.join(STATUSES)}, got {rec['status']!r:.40}")
+    stem = f"{rec['scenario']}|{rec['policy']}|{rec['seed']}|{rec['fingerprint']}|v"
+    if not rec["key"].startswith(stem):
+        problems.append(f"'key' {rec['key']!r:.80} does not match its scenario, policy, seed and fingerprint")
+    return problems
+
+
+def _result_problems(rec: dict) -> list[str]:
+    """The metrics and timing of an ``ok`` record of the current version (what the report reads)."""
+    metrics, timing = rec.get("metrics"), rec.get("timing")
+    if not isinstance(metrics, dict):
+        got = "" if metrics is None else f", got {type(metrics).__name__}"
+        return [f"an 'ok' record needs a 'metrics' object{got}"]
+    problems = []
+    missing = [m for m in _required_metrics() if m not in metrics]
+    if missing:
+        problems.append(f"'metrics' lacks {', '.join(missing)}")
+    bad = [k for k, v in metrics.items() if not _metric_value_ok(v)]
+    if bad:
+        problems.append(f"'metrics' values must be numbers, booleans or null: bad {', '.join(map(repr, bad))}")
+    if not isinstance(timing, dict) or any(k not in timing or not _is_number(timing[k]) for k in _TIMING_FIELDS):
+        problems.append(f"an 'ok' record needs a 'timing' object with numbers {', '.join(_TIMING_FIELDS)}")
+    return problems
+
+
+def record_problems(rec: Any) -> list[str]:
+    """Why ``rec`` (one parsed line) is not a usable episode record; empty if it is.
+
+    Every record needs the fields of :data:`_BASE_FIELDS` with their types, a status of
+    :data:`STATUSES` and a key made of its own fields. An ``ok`` record of the current
+    :data:`RECORD_VERSION` also needs every metric (numbers, booleans, null) and its timing. Records of
+    other versions are kept as they are (they are never resumed).
+    """
+    if not isinstance(rec, dict):
+        return [f"not a JSON object (a {type(rec).__name__})"]
+    problems = _base_problems(rec)
+    if problems:
+        return problems
+    if rec["status"] == "ok" and rec["key"].endswith(f"|v{RECORD_VERSION}"):
+        return _result_problems(rec)
+    return []
+
+
+def _parse_line(raw: bytes, last: bool) -> dict:
+    """The record on one line (``_Damaged`` says why it cannot be used)."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise _Damaged(f"invalid UTF-8 at byte {exc.start + 1}") from None
+    try:
+        rec = json.loads(text, object_pairs_hook=_unique_members, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        if last:
+            raise _Damaged("truncated last line (the run was stopped while writing it)") from None
+        raise _Damaged(f"invalid or truncated JSON ({exc.msg} at column {exc.colno})") from None
+    problems = record_problems(rec)
+    if problems:
+        raise _Damaged("; ".join(problems))
+    return rec
+
+
+@dataclass
+class EpisodeFileScan:
+    """What :func:`scan_episode_file` found: the usable records (first of each key), the raw lines that
+    hold them, and the dropped lines as ``(line number, reason, raw bytes)``."""
+
+    path: str
+    records: list[dict]
+    good_lines: list[bytes]
+    dropped: list[tuple[int, str, bytes]]
+    clean: bool  # nothing dropped, no blank line, ends with a newline: no rewrite needed
+
+
+def scan_episode_file(path: str) -> EpisodeFileScan:
+    """Read ``episodes.jsonl`` as bytes and sort its lines into usable records and damaged lines (bad
+    UTF-8, invalid or truncated JSON, a repeated field, missing or wrong-typed fields, a duplicate key)."""
+    if os.path.isdir(path):
+        raise ValueError(f"the episode file {path!r} is a folder; remove it or choose another output folder")
+    with open(path, "rb") as fh:
+        data = fh.read()
+    lines = data.split(b"\n")
+    if lines and lines[-1] == b"":
+        lines.pop()
+    records, good, dropped, first_line = [], [], [], {}
+    blank = False
+    for i, raw in enumerate(lines):
+        if not raw.strip():
+            blank = True
             continue
         try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            bad += 1
+            rec = _parse_line(raw, last=(i == len(lines) - 1 and not data.endswith(b"\n")))
+        except _Damaged as exc:
+            dropped.append((i + 1, str(exc), raw))
             continue
-        if isinstance(rec, dict) and "key" in rec:
-            records.append(rec)
-            good_lines.append(line)
-        else:
-            bad += 1
-    if repair and (bad or (text and not text.endswith("\n"))):
-        tmp = path + ".tmp"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write("".join(line + "\n" for line in good_lines))
+        if rec["key"] in first_line:
+            dropped.append((i + 1, f"duplicate of line {first_line[rec['key']]} (same episode {rec['key']!r}); "
+                                   "kept that one", raw))
+            continue
+        first_line[rec["key"]] = i + 1
+        records.append(rec)
+        good.append(raw)
+    clean = not dropped and not blank and (not data or data.endswith(b"\n"))
+    return EpisodeFileScan(path, records, good, dropped, clean)
+
+
+def _warn_dropped(scan: EpisodeFileScan, repaired: bool) -> None:
+    where = f"; moved to {scan.path + REJECTED_SUFFIX}" if repaired else ""
+    for lineno, reason, _ in scan.dropped[:_MAX_LINE_WARNINGS]:
+        rerun = "" if reason.startswith("duplicate") else "; its episode is not counted and a resumed run reruns it"
+        warnings.warn(f"{scan.path}:{lineno}: dropped a damaged record: {reason}{rerun}{where}",
+                      EpisodeFileWarning, stacklevel=3)
+    rest = scan.dropped[_MAX_LINE_WARNINGS:]
+    if rest:
+        numbers = ", ".join(str(n) for n, _, _ in rest[:20]) + (", ..." if len(rest) > 20 else "")
+        warnings.warn(f"{scan.path}: dropped {len(rest)} more damaged line(s) (lines {numbers}); their episodes "
+                      f"are rerun{where}", EpisodeFileWarning, stacklevel=3)
+
+
+def _fsync_dir(folder: str) -> None:
+    if os.name != "posix":
+        return
+    fd = os.open(folder or ".", os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_atomically(path: str, data: bytes) -> None:
+    """Replace ``path`` by ``data``: a temporary file in the same folder, fsync, ``os.replace``."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    return records
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    _fsync_dir(os.path.dirname(path))
 
 
-def _append(fh, rec: dict) -> None:
-    fh.write(json.dumps(rec, allow_nan=False, default=_json_default) + "\n")
-    fh.flush()
-    os.fsync(fh.fileno())
+def _repair(scan: EpisodeFileScan) -> None:
+    """Keep the dropped lines in ``<file>.rejected`` and rewrite the file with the usable ones only."""
+    if scan.dropped:
+        with open(scan.path + REJECTED_SUFFIX, "ab") as fh:
+            fh.write(b"".join(raw + b"\n" for _, _, raw in scan.dropped))
+            fh.flush()
+            os.fsync(fh.fileno())
+    _write_atomically(scan.path, b"".join(line + b"\n" for line in scan.good_lines))
+
+
+def load_records(path: str, repair: bool = False) -> list[dict]:
+    """The usable records of ``episodes.jsonl`` (none if it does not exist), one per key (the first).
+
+    Every damaged line (see :func:`scan_episode_file`) is dropped with an :class:`EpisodeFileWarning`
+    naming the file, the line number and what is wrong. With ``repair`` a file that needed it is
+    rewritten atomically with the usable lines only, the dropped ones appended to ``<file>.rejected``.
+    """
+    if not os.path.exists(path):
+        return []
+    scan = scan_episode_file(path)
+    fix = repair and not scan.clean
+    if fix:
+        _repair(scan)
+    _warn_dropped(scan, repaired=fix)
+    return scan.records
+
+
+class EpisodeWriter:
+    """Appends records to the episode file, one line per record in a single ``write`` (``O_APPEND``),
+    then fsync: a crash leaves at most one torn last line, which the next load drops."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_BINARY", 0)
+        self.fd = os.open(path, flags, 0o644)
+
+    def append(self, rec: dict) -> None:
+        data = (json.dumps(rec, allow_nan=False, default=_json_default) + "\n").encode("utf-8")
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self.fd, view):]
+        os.fsync(self.fd)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@contextlib.contextmanager
+def _folder_lock(out_dir: str) -> Iterator[None]:
+    """One run at a time per output folder (POSIX ``flock``, released by the OS even after SIGKILL)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    path = os.path.join(out_dir, EPISODES_FILE + ".lock")
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "?"
+            raise LeaderboardBusyError(
+                f"another leaderboard run (pid {holder}) is writing to {out_dir!r}; wait for it to finish or "
+                "choose another output folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)
 
 
 def _json_default(x: Any) -> Any:
@@ -297,6 +631,106 @@ def _sanitize(x: Any) -> Any:
     return x
 
 
+def _remove_stale_temporaries(out_dir: str) -> None:
+    """Trajectory files half-written by a worker that was killed (``<name>.tmp<pid>.npz``)."""
+    folder = os.path.join(out_dir, TRAJ_DIR)
+    if os.path.isdir(folder):
+        for name in os.listdir(folder):
+            if ".tmp" in name and name.endswith(".npz"):
+                with contextlib.suppress(OSError):
+                    os.remove(os.path.join(folder, name))
+
+
+# ---------------------------------------------------------------------------------------------------
+# the driver: signals, the worker pool
+
+
+class LeaderboardTerminated(SystemExit):
+    """Raised in the driver by SIGTERM / SIGHUP: the run stops cleanly (workers stopped, every finished
+    episode kept in the file); uncaught, the process exits with status 128 + the signal number."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(128 + signum)
+        self.signum = signum
+
+
+class WorkerCrashed(RuntimeError):
+    """A worker process died while running an episode (killed, out of memory, crashed)."""
+
+
+@contextlib.contextmanager
+def _termination_signals() -> Iterator[None]:
+    """Within the block, SIGTERM and SIGHUP raise :class:`LeaderboardTerminated` in the driver (if they
+    have their default action and this is the main thread), so the ``finally`` clauses stop the workers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+
+    def handler(signum: int, frame: Any) -> None:
+        raise LeaderboardTerminated(signum)
+
+    for name in ("SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
+            previous[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _stop_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the workers now (terminate, then kill what is left)."""
+    stop = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # the pool's own list before that
+    pool.shutdown(wait=False, cancel_futures=True)
+    if callable(stop):
+        with contextlib.suppress(Exception):
+            stop()
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(timeout=5.0)
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=1.0)
+
+
+def _run_pool(todo: Sequence[Task], out_dir: str, tol: float, workers: int, finish: Callable[[dict], None]) -> None:
+    """Run ``todo`` on ``workers`` spawned processes, ``finish(record)`` in this process as each ends; on any
+    exception (Ctrl-C, SIGTERM, a failed write) the workers are stopped before it propagates."""
+    ctx = mp.get_context("spawn")  # torch-safe; workers import what they need
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                  initargs=(list(sys.path), os.getpid(), _USE_PDEATHSIG))
+    n_done = 0
+    try:
+        futures = [pool.submit(_run_task, t, out_dir, tol) for t in todo]
+        for fut in cf.as_completed(futures):
+            finish(fut.result())
+            n_done += 1
+    except cf.process.BrokenProcessPool as exc:
+        _stop_workers(pool)
+        raise WorkerCrashed(
+            f"a leaderboard worker process died while running an episode (killed, out of memory or crashed) "
+            f"after {n_done} of {len(todo)} new episodes; the finished ones are kept: rerun to resume"
+        ) from exc
+    except BaseException:
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _pending(tasks: Sequence[Task], done: dict[str, dict], max_episodes: int | None) -> list[Task]:
+    """The tasks not in ``done``, each key once, long episodes first (load balance), at most ``max_episodes``."""
+    seen: set[str] = set(done)
+    todo = [t for t in tasks if not (t.key in seen or seen.add(t.key))]
+    todo.sort(key=lambda t: -t.scenario.horizon * t.scenario.config().n_agents)
+    return todo if max_episodes is None else todo[: max(0, int(max_episodes))]
+
+
 def run_tasks(
     tasks: Sequence[Task],
     out_dir: str,
@@ -310,57 +744,46 @@ def run_tasks(
     """Run the tasks not yet in ``out_dir/episodes.jsonl`` and return the records of *all* ``tasks``.
 
     ``workers`` <= 1 runs in this process. ``max_episodes`` stops after that many new episodes (used to
-    simulate an interrupted run). Without ``resume`` the file is started afresh.
+    simulate an interrupted run). Without ``resume`` the file is started afresh (the old one is kept as
+    ``episodes.jsonl.bak``). Crash safety: only this process writes records; damaged lines of the file
+    are dropped with an :class:`EpisodeFileWarning` and their episodes rerun (see :func:`load_records`);
+    Ctrl-C, SIGTERM or any error stops the workers before it propagates, and a worker never outlives
+    this process, even after SIGKILL. One run at a time may use ``out_dir`` (:class:`LeaderboardBusyError`).
     """
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, EPISODES_FILE)
-    if not resume and os.path.exists(path):
-        os.replace(path, path + ".bak")
-    done = {r["key"]: r for r in load_records(path, repair=True)}
-    todo = [t for t in tasks if t.key not in done]
-    seen: set[str] = set()
-    todo = [t for t in todo if not (t.key in seen or seen.add(t.key))]
-    # long episodes first for load balance
-    todo.sort(key=lambda t: -t.scenario.horizon * t.scenario.config().n_agents)
-    if max_episodes is not None:
-        todo = todo[: max(0, int(max_episodes))]
-    bar = None
-    if progress and todo:
-        from tqdm.auto import tqdm
+    with _folder_lock(out_dir), _termination_signals():
+        if not resume and os.path.exists(path):
+            os.replace(path, path + ".bak")
+        done = {r["key"]: r for r in load_records(path, repair=True)}
+        _remove_stale_temporaries(out_dir)
+        todo = _pending(tasks, done, max_episodes)
+        bar = None
+        if progress and todo:
+            from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(todo), desc="leaderboard", unit="ep", dynamic_ncols=True)
-    with open(path, "a", encoding="utf-8") as fh:
+            bar = tqdm(total=len(todo), desc="leaderboard", unit="ep", dynamic_ncols=True)
+        with EpisodeWriter(path) as writer:
 
-        def finish(rec: dict) -> None:
-            rec = _sanitize(rec)
-            _append(fh, rec)
-            done[rec["key"]] = rec
-            if on_record is not None:
-                on_record(rec)
-            if bar is not None:
-                bar.set_postfix_str(f"{rec['scenario']} {rec['policy']}", refresh=False)
-                bar.update(1)
+            def finish(rec: dict) -> None:
+                rec = _sanitize(rec)
+                writer.append(rec)
+                done[rec["key"]] = rec
+                if on_record is not None:
+                    on_record(rec)
+                if bar is not None:
+                    bar.set_postfix_str(f"{rec['scenario']} {rec['policy']}", refresh=False)
+                    bar.update(1)
 
-        try:
-            if workers <= 1 or len(todo) <= 1:
-                for t in todo:
-                    finish(_run_task(t, out_dir, tol))
-            else:
-                ctx = mp.get_context("spawn")  # torch-safe; workers import what they need
-                with cf.ProcessPoolExecutor(
-                    max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(list(sys.path),)
-                ) as pool:
-                    futures = [pool.submit(_run_task, t, out_dir, tol) for t in todo]
-                    try:
-                        for fut in cf.as_completed(futures):
-                            finish(fut.result())
-                    except BaseException:
-                        for f in futures:
-                            f.cancel()
-                        raise
-        finally:
-            if bar is not None:
-                bar.close()
+            try:
+                if workers <= 1 or len(todo) <= 1:
+                    for t in todo:
+                        finish(_run_task(t, out_dir, tol))
+                else:
+                    _run_pool(todo, out_dir, tol, workers, finish)
+            finally:
+                if bar is not None:
+                    bar.close()
     return [done[t.key] for t in tasks if t.key in done]
 
 
@@ -432,6 +855,24 @@ def run_leaderboard(
     return summary
 
 
+@contextlib.contextmanager
+def _episode_warnings_on_stderr() -> Iterator[None]:
+    """Show each :class:`EpisodeFileWarning` as one ``warning: <file>:<line>: ...`` line on stderr."""
+    previous = warnings.showwarning
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int, file: Any = None,
+             line: str | None = None) -> None:
+        if issubclass(category, EpisodeFileWarning):
+            print(f"warning: {message}", file=sys.stderr)
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", EpisodeFileWarning)
+        warnings.showwarning = show
+        yield
+
+
 def _split(values: Sequence[str] | None) -> list[str] | None:
     if not values:
         return None
@@ -484,16 +925,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"  (skipped: {why})")
         print("\nScenarios:\n" + scenario_table(SCENARIOS))
         return 0
+    episodes = os.path.join(args.out, EPISODES_FILE)
     try:
-        summary = run_leaderboard(
-            _split(args.policies), _split(args.scenarios), quick=args.quick, seeds=args.seeds,
-            horizon_scale=args.horizon_scale, workers=args.workers, out_dir=args.out, resume=args.resume,
-            primary=args.primary, plots=not args.no_plots, progress=not args.no_progress,
-            max_episodes=args.max_episodes,
-        )
+        with _episode_warnings_on_stderr():
+            summary = run_leaderboard(
+                _split(args.policies), _split(args.scenarios), quick=args.quick, seeds=args.seeds,
+                horizon_scale=args.horizon_scale, workers=args.workers, out_dir=args.out, resume=args.resume,
+                primary=args.primary, plots=not args.no_plots, progress=not args.no_progress,
+                max_episodes=args.max_episodes,
+            )
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except WorkerCrashed as exc:
+        print(f"error: {exc} (episodes in {episodes})", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, LeaderboardTerminated) as exc:
+        why = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"stopped by signal {exc.signum}"
+        print(f"\n{why}: every finished episode is kept in {episodes}; run the same command again to resume",
+              file=sys.stderr)
+        return 130 if isinstance(exc, KeyboardInterrupt) else int(exc.code)
     print(summary["table"])
     n_skip = sum(1 for r in summary["records"] if r["status"] != "ok")
     if n_skip:

@@ -25,11 +25,18 @@ Measured on the project's 2-core machine (shared with other jobs, load 2-6), 2 w
 
 from __future__ import annotations
 
+import dataclasses
+import enum
+import functools
 import hashlib
+import inspect
 import json
 import math
+import re
+import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import PurePath
 from typing import Any
 
 from ..config import EnvConfig, make_config
@@ -40,6 +47,7 @@ __all__ = [
     "QUICK_SEEDS",
     "SCENARIOS",
     "Scenario",
+    "canonical",
     "get_scenario",
     "resolve_scenarios",
 ]
@@ -89,9 +97,192 @@ class Scenario:
         )
 
     def fingerprint(self) -> str:
-        """Short hash of everything that defines an episode but the seed (env kwargs and horizon)."""
-        blob = json.dumps([sorted(self.env_items, key=lambda kv: kv[0]), self.horizon], default=repr)
+        """Short hash of everything that defines an episode but the seed (env kwargs and horizon).
+
+        Stable across processes and runs: values are hashed by content (see :func:`canonical`), never by
+        ``repr`` with a memory address, so a resumed run in a fresh process finds its records again. Plain
+        keywords (numbers, strings, tuples) hash exactly as JSON, as they always did.
+        """
+        items = sorted(self.env_items, key=lambda kv: str(kv[0]))
+        blob = json.dumps(canonical([items, self.horizon]), allow_nan=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
+
+
+# ---------------------------------------------------------------------------------------------------
+# content hashing for the fingerprint
+
+_ADDRESS = re.compile(r" at 0x[0-9a-fA-F]+")
+_CYCLE = "<cycle>"
+
+
+def canonical(x: Any) -> Any:
+    """A JSON-able form of ``x`` that depends on its content only (same in every process and run).
+
+    JSON scalars and lists stay as they are (tuples become lists); mappings and sets are sorted;
+    dataclasses (e.g. an ``EnvConfig``) and plain objects are taken field by field with their class's
+    ``module:qualname``; NumPy arrays by dtype, shape and a digest of their bytes; functions, methods,
+    ``functools.partial`` and classes by ``module:qualname`` plus their source (or, without a source
+    file, their code object), default arguments and closure values, so two callables with the same
+    name but different code or captured parameters differ. No memory address enters the result.
+    """
+    return _canonical(x, frozenset())
+
+
+def _canonical(x: Any, path: frozenset[int]) -> Any:
+    if x is None or isinstance(x, (bool, int, str)):
+        return x if type(x) in (bool, int, str) or x is None else _scalar(x)
+    if isinstance(x, float):
+        return float(x)
+    if id(x) in path:
+        return _CYCLE
+    path = path | {id(x)}
+    for kind, fn in _CANONICAL_RULES:
+        if isinstance(x, kind):
+            return fn(x, path)
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        fields = {f.name: _canonical(getattr(x, f.name), path) for f in dataclasses.fields(x)}
+        return {"__dataclass__": _qualified_name(type(x)), "fields": fields}
+    if callable(x) and hasattr(x, "__code__"):
+        return _callable_form(x, path)
+    if isinstance(x, type):
+        return _class_form(x)
+    return _object_form(x, path)
+
+
+def _scalar(x: Any) -> Any:
+    """bool / int / str subclasses (IntEnum, NumPy bools are handled elsewhere) by their plain value."""
+    for base in (bool, int, str):
+        if isinstance(x, base):
+            return base(x)
+    return x
+
+
+def _sorted_json(values: list) -> list:
+    return sorted(values, key=lambda v: json.dumps(v, sort_keys=True))
+
+
+def _mapping_form(x: Mapping, path: frozenset[int]) -> Any:
+    if all(isinstance(k, str) for k in x):
+        return {k: _canonical(x[k], path) for k in sorted(x)}
+    return {"__mapping__": _sorted_json([[_canonical(k, path), _canonical(v, path)] for k, v in x.items()])}
+
+
+def _array_form(x: Any, path: frozenset[int]) -> Any:
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        return _canonical(x.item(), path)
+    if x.dtype.hasobject:
+        return {"__ndarray__": "object", "shape": list(x.shape), "data": _canonical(x.tolist(), path)}
+    data = np.ascontiguousarray(x)
+    return {"__ndarray__": data.dtype.str, "shape": list(x.shape), "sha1": hashlib.sha1(data.tobytes()).hexdigest()}
+
+
+def _qualified_name(obj: Any) -> str:
+    module = getattr(obj, "__module__", None) or type(obj).__module__
+    name = getattr(obj, "__qualname__", None) or getattr(obj, "__name__", None) or type(obj).__qualname__
+    return f"{module}:{name}"
+
+
+def _source_form(obj: Any) -> str | None:
+    try:
+        return inspect.getsource(obj)
+    except (OSError, TypeError):
+        return None
+
+
+def _code_form(code: types.CodeType, path: frozenset[int]) -> Any:
+    consts = [_code_form(c, path) if isinstance(c, types.CodeType) else _canonical(c, path) for c in code.co_consts]
+    return {"bytecode": code.co_code.hex(), "consts": consts, "names": list(code.co_names),
+            "varnames": list(code.co_varnames)}
+
+
+def _callable_form(fn: Any, path: frozenset[int]) -> Any:
+    """A Python function or lambda: name, source (code object without one), defaults and closure."""
+    source = _source_form(fn)
+    cells = fn.__closure__ or ()
+    closure = {}
+    for name, cell in zip(fn.__code__.co_freevars, cells, strict=False):
+        try:
+            closure[name] = _canonical(cell.cell_contents, path)
+        except ValueError:  # an empty cell
+            closure[name] = None
+    return {
+        "__callable__": _qualified_name(fn),
+        "source": source if source is not None else _code_form(fn.__code__, path),
+        "defaults": _canonical(fn.__defaults__ or (), path),
+        "kwdefaults": _canonical(fn.__kwdefaults__ or {}, path),
+        "closure": closure,
+    }
+
+
+def _class_form(cls: type) -> Any:
+    return {"__class__": _qualified_name(cls), "source": _source_form(cls)}
+
+
+def _method_form(m: types.MethodType, path: frozenset[int]) -> Any:
+    return {"__method__": _canonical(m.__func__, path), "self": _canonical(m.__self__, path)}
+
+
+def _partial_form(p: functools.partial, path: frozenset[int]) -> Any:
+    return {"__partial__": _canonical(p.func, path), "args": _canonical(p.args, path),
+            "keywords": _canonical(p.keywords, path)}
+
+
+def _object_form(x: Any, path: frozenset[int]) -> Any:
+    """Any other object: its class (with source) and its attributes (``__dict__`` and ``__slots__``); an
+    object without attributes (a builtin function, a ufunc, ...) by name, or by its repr without addresses."""
+    state = dict(getattr(x, "__dict__", None) or {})
+    for slot in _slot_names(type(x)):
+        if slot not in state and hasattr(x, slot):
+            state[slot] = getattr(x, slot)
+    if state:
+        return {"__object__": _class_form(type(x)), "state": _canonical(state, path)}
+    if isinstance(x, (types.BuiltinFunctionType, types.BuiltinMethodType)) or hasattr(x, "__qualname__"):
+        return {"__builtin__": _qualified_name(x)}
+    return {"__object__": _class_form(type(x)), "repr": _ADDRESS.sub("", repr(x))}
+
+
+def _slot_names(cls: type) -> list[str]:
+    names = []
+    for klass in cls.__mro__:
+        slots = klass.__dict__.get("__slots__", ())
+        names += [slots] if isinstance(slots, str) else [n for n in slots if n not in ("__dict__", "__weakref__")]
+    return names
+
+
+def _sequence_form(x: Any, path: frozenset[int]) -> Any:
+    return [_canonical(v, path) for v in x]
+
+
+def _set_form(x: Any, path: frozenset[int]) -> Any:
+    return {"__set__": _sorted_json([_canonical(v, path) for v in x])}
+
+
+def _enum_form(x: enum.Enum, path: frozenset[int]) -> Any:
+    return {"__enum__": _qualified_name(type(x)), "name": x.name}
+
+
+def _import_numpy_types() -> tuple[type, ...]:
+    try:
+        import numpy as np
+    except ImportError:  # pragma: no cover - NumPy is a dependency
+        return ()
+    return (np.ndarray, np.generic)
+
+
+_CANONICAL_RULES: tuple[tuple[Any, Any], ...] = (
+    (enum.Enum, _enum_form),
+    (_import_numpy_types(), _array_form),
+    (Mapping, _mapping_form),
+    ((list, tuple), _sequence_form),
+    ((set, frozenset), _set_form),
+    (PurePath, lambda x, path: {"__path__": str(x)}),
+    ((bytes, bytearray), lambda x, path: {"__bytes__": hashlib.sha1(bytes(x)).hexdigest()}),
+    (complex, lambda x, path: {"__complex__": [x.real, x.imag]}),
+    (types.MethodType, _method_form),
+    (functools.partial, _partial_form),
+)
 
 
 def _scenario(
