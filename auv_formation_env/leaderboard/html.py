@@ -13,8 +13,9 @@ provenance (git commit, package versions, seeds, wall time).
 
 The page state lives in the URL hash, ``#sort=<column>&dir=<asc|desc>&scenario=<name>`` (column:
 ``policy``, ``mean_rank`` or a scenario name): the JavaScript applies the hash on load and on
-``hashchange``, and a click on a header or a change of the switcher only writes the hash, so a link
-reproduces a view and clicks and links run the same code.
+``hashchange``; a click on a header or a change of the switcher writes the hash and applies what it
+wrote through the same ``apply(parseHash())``, so a link reproduces a view and clicks and links run the
+same code. :func:`headless_chromium` runs Debian's ``chromium`` on a page (DOM dump or screenshot).
 """
 
 from __future__ import annotations
@@ -27,8 +28,11 @@ import math
 import os
 import platform
 import re
+import shutil
 import subprocess
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,7 +40,8 @@ import numpy as np
 from . import metrics as _metrics
 from .metrics import METRICS, bootstrap_ci
 
-__all__ = ["PAGE_FILE", "metric_definitions", "provenance", "render_page", "write_page"]
+__all__ = ["CHROMIUM_NAMES", "PAGE_FILE", "find_chromium", "headless_chromium", "metric_definitions", "provenance",
+           "render_page", "write_page"]
 
 PAGE_FILE = "leaderboard.html"
 VERSION_PACKAGES = ("auv-formation-env", "numpy", "numba", "torch", "stable-baselines3", "gymnasium", "pettingzoo",
@@ -438,9 +443,11 @@ JS = r"""
     return st;
   }
 
+  // a click or a switch writes the state into the hash (a link then reproduces the view) and applies it
   function writeHash(st) {
     var h = "#sort=" + encodeURIComponent(st.sort) + "&dir=" + st.dir + "&scenario=" + encodeURIComponent(st.scenario);
-    if (location.hash !== h) { location.hash = h; } else { apply(st); }
+    history.replaceState(null, "", h);
+    apply(parseHash());
   }
 
   // sort key of a policy for a column; null sorts last whatever the direction
@@ -569,3 +576,49 @@ def write_page(summary: dict, out_dir: str, records: Sequence[dict], plots: Sequ
         fh.write(text)
     os.replace(tmp, path)
     return path
+
+
+# ---------------------------------------------------------------------------------------------------
+# a headless browser on the page (the browser test and scripts/screenshot_leaderboard.py)
+
+CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--hide-scrollbars")
+
+
+def find_chromium() -> str | None:
+    """Path of a Chromium / Chrome executable on PATH (Debian: ``apt-get install -y chromium``), or None."""
+    for name in CHROMIUM_NAMES:
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def headless_chromium(page: str | os.PathLike, fragment: str = "", *, screenshot: str | os.PathLike | None = None,
+                      window: tuple[int, int] = (1280, 1600), timeout: float = 120.0) -> str:
+    """Load ``page`` (a local file) in headless Chromium, ``#fragment`` appended; returns the DOM after the
+    page's scripts ran (``--dump-dom``), or, with ``screenshot``, writes that PNG and returns "".
+
+    Raises FileNotFoundError when no browser is installed or the page does not exist, RuntimeError when
+    the browser fails (its stderr tail in the message).
+    """
+    exe = find_chromium()
+    if exe is None:
+        raise FileNotFoundError(f"no Chromium found (looked for {', '.join(CHROMIUM_NAMES)} on PATH); "
+                                "on Debian: apt-get install -y chromium")
+    path = Path(page).resolve()
+    if not path.is_file():
+        raise FileNotFoundError(f"page not found: {path}")
+    url = path.as_uri() + (f"#{fragment.lstrip('#')}" if fragment else "")
+    with tempfile.TemporaryDirectory(prefix="auv-chromium-") as profile:
+        cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}"]
+        if screenshot is not None:
+            cmd += [f"--screenshot={Path(screenshot).resolve()}", f"--window-size={window[0]},{window[1]}"]
+        else:
+            cmd += ["--dump-dom"]
+        proc = subprocess.run([*cmd, url], capture_output=True, text=True, timeout=timeout)
+    if proc.returncode != 0 or (screenshot is not None and not Path(screenshot).is_file()):
+        raise RuntimeError(f"{exe} failed (exit {proc.returncode}) on {url}: {proc.stderr[-1500:]}")
+    return "" if screenshot is not None else proc.stdout
