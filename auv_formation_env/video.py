@@ -98,6 +98,18 @@ def _check_env(env: Any) -> None:
         raise ValueError(f"record_episode needs an env created with render_mode='rgb_array', got render_mode={mode!r}")
 
 
+def _set_camera(env: Any, camera: str | None) -> None:
+    """Point the env's renderer (built by a first render if needed) at ``camera``; None leaves it."""
+    if camera is None:
+        return
+    if getattr(env, "_renderer", None) is None:
+        env.render()
+    renderer = getattr(env, "_renderer", None)
+    if renderer is None or not hasattr(renderer, "camera"):
+        raise ValueError(f"camera={camera!r} needs an auv_formation_v0 env; {type(env).__name__} has no camera")
+    renderer.camera = camera
+
+
 def _frame(env: Any) -> np.ndarray:
     frame = env.render()
     if not isinstance(frame, np.ndarray) or frame.ndim != 3 or frame.shape[2] not in (3, 4):
@@ -112,6 +124,7 @@ def record_episode(
     max_steps: int | None = None,
     fps: float | None = None,
     seed: int | None = None,
+    camera: str | None = None,
 ) -> Path:
     """Run one episode of the parallel ``env`` and write its frames to ``path``; returns the Path.
 
@@ -120,7 +133,9 @@ def record_episode(
     ``path``: ".gif" or ".mp4" (case-insensitive; else ``ValueError``); parent folders are created.
     ``max_steps``: stop after this many steps even if the episode goes on (None: until it ends).
     ``fps``: frames per second of the file (None: ``env.metadata["render_fps"]``, else 10).
-    ``seed``: passed to ``env.reset``. The file holds 1 + (number of steps taken) frames: the reset
+    ``seed``: passed to ``env.reset``. ``camera``: the renderer's camera, one of
+    :data:`~auv_formation_env.auv_formation.rendering.CAMERAS` (None: the env's default, which keeps the
+    path in view). The file holds 1 + (number of steps taken) frames: the reset
     state, then the state after each step.
     """
     path = Path(path)
@@ -137,9 +152,14 @@ def record_episode(
         raise ValueError(f"fps must be a positive number, got {fps!r}")
     if policy is not None and not callable(policy):
         raise ValueError(f"policy must be callable as policy(observations, infos) or None, got {policy!r}")
+    if camera is not None:
+        from .auv_formation.rendering import check_camera
+
+        check_camera(camera)
     _check_env(env)
 
     observations, infos = env.reset(seed=seed)
+    _set_camera(env, camera)
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = _GifWriter(path, fps) if suffix == ".gif" else _Mp4Writer(path, fps)
     try:

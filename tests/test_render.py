@@ -320,3 +320,13 @@ def test_links_are_drawn_in_full_between_vehicles():
         for end in seg:
             assert np.min(np.hypot(*(pos - end).T)) < 1e-6
     env.close()
+
+
+def test_record_episode_camera(tmp_path):
+    env = auv_formation_v0.parallel_env(render_mode="rgb_array", max_cycles=3, render_size=128)
+    with pytest.raises(ValueError, match="did you mean 'path'"):
+        record_episode(env, path=tmp_path / "bad.gif", camera="paht")
+    assert not (tmp_path / "bad.gif").exists()
+    out = record_episode(env, path=tmp_path / "fleet.gif", seed=0, camera="fleet")
+    assert env._renderer.camera == "fleet" and _read_frames(out).shape[0] == 4
+    env.close()
