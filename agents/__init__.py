@@ -17,9 +17,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CHECKPOINT_DIR", "available", "load"]
+__all__ = ["CHECKPOINT_DIR", "CheckpointError", "CheckpointNotFoundError", "available", "load"]
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+
+
+def __getattr__(name: str) -> Any:
+    """``agents.CheckpointError`` and ``agents.CheckpointNotFoundError`` without importing the env at
+    ``import agents`` (they live in :mod:`agents.policy`)."""
+    if name in ("CheckpointError", "CheckpointNotFoundError"):
+        from . import policy
+
+        return getattr(policy, name)
+    raise AttributeError(f"module 'agents' has no attribute {name!r}")
 
 
 def available() -> list[str]:
@@ -27,28 +37,54 @@ def available() -> list[str]:
     return sorted(p.stem for p in CHECKPOINT_DIR.glob("*.zip"))
 
 
+def _is_path(name_or_path: str | Path) -> bool:
+    if isinstance(name_or_path, Path):
+        return True
+    return name_or_path.endswith(".zip") or any(sep in name_or_path for sep in ("/", "\\"))
+
+
+def _resolve(name_or_path: Any) -> tuple[Path, str]:
+    """``(path, name)`` of a shipped checkpoint name or a path; clear errors for anything else."""
+    from .policy import CheckpointError, did_you_mean
+
+    if not isinstance(name_or_path, (str, Path)):
+        raise TypeError(f"load() takes a checkpoint name (one of {available()}) or a path to a .zip, got "
+                        f"{type(name_or_path).__name__} {name_or_path!r:.60}")
+    if _is_path(name_or_path):
+        return Path(name_or_path), Path(name_or_path).stem
+    path = CHECKPOINT_DIR / f"{name_or_path}.zip"
+    if not path.is_file():
+        shipped = available()
+        raise CheckpointError(f"unknown checkpoint {name_or_path!r}; shipped: {', '.join(shipped) or 'none'}"
+                              f"{did_you_mean(name_or_path, shipped)} (or pass the path of a .zip)")
+    return path, name_or_path
+
+
 def load(name_or_path: str | Path, config: Any = None):
     """A trained policy from a shipped checkpoint name or a ``.zip`` path.
 
     ``config``: the :class:`~auv_formation_env.config.EnvConfig` the policy will act in (``env.config``);
     None uses the one the checkpoint was trained for. Its observation / action sizes must match the
-    model's (``n_agents``, ``n_neighbors``, ``action_mode``). Raises ``ValueError`` for an unknown name,
-    a corrupt file or a mismatching config and ``FileNotFoundError`` for a missing path.
-    """
-    from .policy import SB3Policy, load_model
+    model's (``n_agents``, ``n_neighbors``, ``action_mode``).
 
-    if isinstance(name_or_path, Path) or (
-        isinstance(name_or_path, str) and (name_or_path.endswith(".zip") or "/" in name_or_path or "\\" in name_or_path)
-    ):
-        path, name = Path(name_or_path), Path(name_or_path).stem
-        if not path.is_file():
-            raise FileNotFoundError(f"no model file at {str(path)!r}")
-    elif isinstance(name_or_path, str):
-        name = name_or_path
-        path = CHECKPOINT_DIR / f"{name}.zip"
-        if not path.is_file():
-            raise ValueError(f"unknown checkpoint {name!r}; shipped: {available()} (or pass a path to a .zip)")
-    else:
-        raise TypeError(f"load() takes a checkpoint name or a path, got {type(name_or_path).__name__}")
+    Errors: :class:`CheckpointError` (a ``ValueError``) names the file and what is wrong: an unknown name
+    (with the closest shipped one), a corrupt, truncated or foreign file ("not a valid SB3 checkpoint"),
+    invalid metadata (the key, the allowed values, the closest spelling), an algorithm that does not match
+    the saved model, or a config the model cannot act in; :class:`CheckpointNotFoundError` (also a
+    ``FileNotFoundError``) a missing file; ``TypeError`` a name or config of the wrong type. Nothing is
+    returned half-built: the policy exists only once every check has passed.
+    """
+    from auv_formation_env.config import EnvConfig
+
+    from .policy import CheckpointError, SB3Policy, load_model
+
+    path, name = _resolve(name_or_path)
+    if config is not None and not isinstance(config, EnvConfig):
+        raise TypeError(f"config must be an EnvConfig (env.config) or None, got {type(config).__name__}")
     model, meta = load_model(path)
-    return SB3Policy(model, meta, config=config, name=name)
+    try:
+        return SB3Policy(model, meta, config=config, name=name)
+    except CheckpointError:
+        raise
+    except ValueError as exc:
+        raise CheckpointError(f"{str(path)!r}: {exc}") from exc
