@@ -80,11 +80,10 @@ def load_mpe2_spread() -> Peer:
 
 
 def load_vmas() -> Peer:
-    """VMAS on CPU, with torch limited to one thread (the same single core our env gets)."""
+    """VMAS on CPU (the benchmark limits torch to one thread before each VMAS case)."""
     module = _import("vmas")
     torch = _import("torch")
-    torch.set_num_threads(1)
-    return Peer("vmas", f"vmas {_dist_version('vmas')} (CPU, torch {torch.__version__}, 1 thread)", module)
+    return Peer("vmas", f"vmas {_dist_version('vmas')} (CPU, torch {torch.__version__})", module)
 
 
 def load_supersuit() -> Peer:
@@ -143,13 +142,15 @@ def time_loops(steps: Sequence[Callable[[int], None]], n_steps: int, repeats: in
 
 
 def rates(seconds_per_step: Sequence[float], agents_per_step: int) -> dict[str, Any]:
-    """Throughput fields of a row from per-repeat seconds per step (medians, and every repeat's cost)."""
+    """Throughput fields of a row from per-repeat seconds per step (medians, and every repeat's cost), and
+    the thread counts just after the timed loops."""
     sec = statistics.median(seconds_per_step)
     return {
         "steps_per_s": 1.0 / sec,
         "agent_steps_per_s": agents_per_step / sec,
         "us_per_agent_step": 1e6 * sec / agents_per_step,
         "repeats_us_per_agent_step": [1e6 * s / agents_per_step for s in seconds_per_step],
+        "threads": thread_counts(),
     }
 
 
@@ -164,6 +165,20 @@ def machine_load() -> dict[str, Any]:
 def format_load(load: dict[str, Any]) -> str:
     one, five, fifteen = load["loadavg"]
     return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min) on {load['cpus']} CPUs"
+
+
+def thread_counts() -> dict[str, int | None]:
+    """Threads numba (our compiled core's ``prange`` pool) and torch (VMAS, SB3) may use now; None: not loaded.
+
+    Both may sit on the same OpenMP runtime, so one can change the other's count: read it after the work.
+    """
+    numba, torch = sys.modules.get("numba"), sys.modules.get("torch")
+    return {"numba": numba.get_num_threads() if numba else None, "torch": torch.get_num_threads() if torch else None}
+
+
+def format_threads(threads: dict[str, int | None]) -> str:
+    """``torch threads: 1, numba threads: 2`` for the libraries that are loaded."""
+    return ", ".join(f"{name} threads: {n}" for name, n in threads.items() if n is not None)
 
 
 def machine_info(*dists: str) -> dict[str, Any]:

@@ -9,7 +9,8 @@ pre-drawn random actions; the load average is printed at the start and the end):
 * parallel PettingZoo API: ours at N = 3 and 10 vs mpe2 ``simple_spread_v4`` (mpe2 >= 1.2) or
   ``simple_spread_v3`` (mpe2 1.1), continuous actions, at the same N;
 * batched: ``AUVFormationVectorEnv(num_envs=B)`` at N = 3 vs VMAS ``simple_spread`` and ``navigation``
-  (CPU, torch 1 thread, N = 3) at B = 1024 and 4096;
+  (CPU, torch 1 thread, N = 3) at B = 1024 and 4096; each row records the numba / torch thread counts
+  (ours runs numba's default pool);
 * the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
   difference is the PettingZoo layer (action stacking, per-agent dicts, infos);
 * start-up, each in a fresh subprocess: ``import auv_formation_env``, and import + first construction +
@@ -157,6 +158,9 @@ def bench_ours_batched(batch: int, plan: Plan) -> dict[str, Any]:
 
 
 def bench_vmas(peer: Peer, scenario: str, batch: int, plan: Plan) -> dict[str, Any]:
+    import torch
+
+    torch.set_num_threads(1)  # here, not once: numba's OpenMP pool can change torch's count in between
     env = peer.module.make_env(scenario, num_envs=batch, device="cpu", continuous_actions=True, seed=0,
                                n_agents=BATCHED_AGENTS)
     if env.n_agents != BATCHED_AGENTS:
@@ -338,7 +342,13 @@ def _peer_summary(peer: Peer | PeerMissing) -> tuple[str, str]:
 
 
 def _note(row: dict[str, Any]) -> str:
-    return f"**missing: {row['missing']}**" if "missing" in row else row.get("impl", "")
+    if "missing" in row:
+        return f"**missing: {row['missing']}**"
+    threads = row.get("threads", {})
+    pool = {"vmas": "torch", "ours": "numba"}.get(row.get("side", ""))
+    if row.get("group") == "batched" and threads.get(pool) is not None:
+        return f"{row['impl']}; {pool} threads: {threads[pool]}"
+    return row.get("impl", "")
 
 
 def _throughput_line(row: dict[str, Any]) -> list[str]:

@@ -170,7 +170,8 @@ def time_ppo(make_env: Callable[[int, int], Any], plan: TrainPlan, seed: int) ->
     steps = int(model.num_timesteps)
     return {"timesteps": steps, "agent_envs": int(env.num_envs), "wall_s": wall, "timesteps_per_s": steps / wall,
             "env_s": totals["env"], "policy_s": totals["rollout"] - totals["env"], "train_s": totals["train"],
-            "other_s": wall - totals["rollout"] - totals["train"], "env_timesteps_per_s": steps / totals["env"]}
+            "other_s": wall - totals["rollout"] - totals["train"], "env_timesteps_per_s": steps / totals["env"],
+            "threads": _bench.thread_counts()}
 
 
 def warm_up(plan: TrainPlan) -> None:
@@ -187,6 +188,7 @@ def summarise(case: str, impl: str, runs: list[dict[str, Any]]) -> dict[str, Any
     for key in ("wall_s", "timesteps_per_s", "env_timesteps_per_s", *PHASES):
         row[key] = statistics.median(r[key] for r in runs)
     row["repeats_timesteps_per_s"] = [r["timesteps_per_s"] for r in runs]
+    row["threads"] = runs[-1]["threads"]  # read after the run (numba's OpenMP pool can change torch's count)
     return row
 
 
@@ -243,7 +245,8 @@ def _row_line(row: dict[str, Any]) -> list[str]:
         return [row["case"], "-", "-", *["-"] * len(PHASES), f"**missing: {row['missing']}**"]
     wall = row["wall_s"]
     split = [f"{row[k]:.2f} s ({100 * row[k] / wall:.0f} %)" for k in PHASES]
-    return [row["case"], str(row["agent_envs"]), _bench.fmt(row["timesteps_per_s"]), *split, row["impl"]]
+    impl = f"{row['impl']}; {_bench.format_threads(row['threads'])}"
+    return [row["case"], str(row["agent_envs"]), _bench.fmt(row["timesteps_per_s"]), *split, impl]
 
 
 def markdown_report(result: dict[str, Any]) -> str:

@@ -118,7 +118,7 @@ def test_env_benchmark_records_which_peer_versions_ran(env_run) -> None:
             assert row["impl"] in stdout
     for row in _rows(result, "batched"):
         if row["side"] == "vmas" and "missing" not in row:
-            assert row["impl"].startswith("vmas ") and "1 thread" in row["impl"]
+            assert row["impl"].startswith("vmas ") and row["threads"]["torch"] == 1  # read after its timed loops
     assert set(result["peers"]) == {"mpe2", "vmas"}
 
 
