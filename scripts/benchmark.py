@@ -217,7 +217,7 @@ def bench_split(plan: Plan) -> dict[str, Any]:
 
 def run_probe(spec: dict[str, Any], cache_dir: Path) -> dict[str, Any]:
     """Run :func:`scripts._bench.startup_probe` in a fresh interpreter with ``NUMBA_CACHE_DIR=cache_dir``."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
     cmd = [sys.executable, "-m", "scripts._bench", "probe", json.dumps(spec)]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900, check=False)
     if proc.returncode != 0:

@@ -145,6 +145,8 @@ def test_env_benchmark_ratios_and_markdown(env_run) -> None:
 
 def test_missing_peers_are_loud_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     _block_imports(monkeypatch, *MPE2_MODULES, "vmas")
+    # the start-up rows (a cold numba compile in a subprocess) are the env_run fixture's; not needed here
+    monkeypatch.setattr(benchmark, "bench_startup", lambda plan: [])
     out = tmp_path / "b.json"
     code, stdout, stderr = _run(benchmark.main, ["--quick", "--steps", "2", "--out", str(out)])
     assert code == 0
