@@ -3,13 +3,22 @@
 Every keyword of ``auv_formation_v0.env()/parallel_env()/raw_env()`` and of the batched
 ``vector.AUVFormationVectorEnv`` is a field of :class:`EnvConfig`. :func:`make_config` applies a scenario
 preset first and the explicit keywords on top; an unknown keyword raises ``TypeError`` listing the
-allowed ones, and a value of the wrong type or out of range raises ``TypeError``/``ValueError`` naming
-the field and its allowed range.
+allowed ones (closest spellings first), and a value of the wrong type or out of range raises
+``TypeError``/``ValueError`` naming the field and its allowed values; a misspelt name (``path="circel"``)
+gets the closest valid spellings.
+
+Beyond types and ranges the validator checks what the model can represent (see ``_validate``): the total
+mass stays positive through every payload event; the consensus sub-steps per control step and the
+acoustic channel's message buffers stay bounded; the plant's RK4 step is stable for the configured speeds,
+currents and payloads (:func:`max_stable_plant_step`); every accepted configuration gives finite
+observations from ``reset``. A rejected call changes nothing (the config is frozen).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import inspect
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -17,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from .core.consensus import consensus_substeps
+from .core.formation import FORMATION_SHAPES
 from .core.paths import PATH_NAMES, Path
 from .core.vehicle import VehicleParams
 
@@ -25,7 +36,14 @@ __all__ = [
     "REWARD_TERMS",
     "SCENARIOS",
     "EnvConfig",
+    "channel_buffer_bytes",
+    "consensus_substep_count",
     "make_config",
+    "max_stable_plant_step",
+    "message_buffer_depth",
+    "payload_mass_range",
+    "plant_fastest_mode",
+    "speed_envelope",
 ]
 
 ACTION_MODES = ("force", "thrust_yaw")
@@ -38,10 +56,34 @@ DEFAULT_REWARD_WEIGHTS = {
     "rate": 0.05,
     "collision": 5.0,
 }
-UNLIMITED_TAU = 1.0e6  # N (N m): action scale when actuator_limits=False ("effectively unlimited")
-# Largest plant RK4 step (s). The fastest open-loop mode of the Table-6 vehicle is the yaw damping,
-# |N_ur| u / m33 = 1.1 1/s at 3 m/s; RK4 is stable for |lambda h| < 2.78, so 1 s keeps a 2.5x margin.
-MAX_PLANT_STEP = 1.0
+UNLIMITED_TAU = 1.0e6  # N (N m): action scale when actuator_limits=False ("effectively unlimited"); max |tau|
+RENDER_MODES = ("human", "rgb_array")
+MAX_AGENTS = 256
+MAX_SUBSTEPS = 1000
+MAX_SPEED = 10.0  # m/s: leader, initial and relative speeds (an AUV's terminal speed is 2.66 m/s)
+MAX_YAW_RATE = 5.0  # rad/s, initial yaw rate
+MIN_CONSENSUS_EPS = 1e-9  # theta units: keeps 1 / consensus_eps finite (the sub-step bound usually binds first)
+MAX_CONSENSUS_SUBSTEPS = 10_000  # consensus RK4 sub-steps per control step
+MIN_COMM_PERIOD = 1e-3  # s: an acoustic modem sends at most ~1000 packets/s (and the schedule stays finite)
+MAX_MESSAGE_TIMEOUT = 1.0e6  # s: finite, or messages never received (age inf) would count as valid
+MAX_PAYLOAD_MASS = 1.0e4  # kg, per event and for payload_random_mass
+MAX_PAYLOAD_EVENTS = 1000
+MAX_WEIGHT = 1.0e6  # largest reward weight
+# Acoustic channel buffers (core/comms.py): per (receiver, sender) pair and slot, 9 message fields and an
+# arrival time, float64; the buffer is sized for BUFFER_RANGE_WHEN_UNLIMITED when comm_range is inf.
+CHANNEL_BYTES_PER_SLOT = 10 * 8
+BUFFER_RANGE_WHEN_UNLIMITED = 5000.0  # m
+MAX_CHANNEL_BUFFER_BYTES = 64 * 2**20  # per env copy (a vector env holds num_envs of them)
+# Plant integrator (see max_stable_plant_step): RK4 is stable inside the left half-disc |lambda h| <= 2.6;
+# PLANT_MARGIN keeps the fastest linearised mode a safety factor inside it. MAX_PLANT_STEP caps h anyway.
+RK4_DISC_RADIUS = 2.6
+PLANT_MARGIN = 0.8
+MAX_PLANT_STEP = 1.0  # s
+# Relative speed envelope with actuator_limits=False (surge m/s, sway m/s, yaw rad/s), where the actuators
+# could reach 168 m/s: the paper presets' SMC / ASMC / passivity baselines (paper and tuned gains, 600 s)
+# peak at 3.6 m/s, 5.5 m/s and 0.50 rad/s; the caps add a margin. A controller that drives the vehicle
+# faster than this with unlimited forces is outside the validated envelope.
+UNLIMITED_SPEED_CAP = (6.0, 6.0, 0.6)
 
 
 @dataclass(frozen=True)
@@ -121,6 +163,10 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         _validate(self)
+        for f in dataclasses.fields(self):  # NumPy scalars -> Python (stable repr, JSON, hashing)
+            value = getattr(self, f.name)
+            if isinstance(value, np.generic):
+                object.__setattr__(self, f.name, value.item())
 
     # derived --------------------------------------------------------------------------------------
     @property
@@ -148,153 +194,646 @@ class EnvConfig:
 
 # ---------------------------------------------------------------------------------------------------
 # Validation
+#
+# Every error names the field, says what is allowed (type and range) and shows what it got; a misspelt
+# name gets the closest valid spellings. Types are strict: booleans are ``bool`` (or NumPy bool),
+# integers are integers (not 3.0, not True), real numbers are int/float (NumPy scalars included, not
+# bool, not str), names are str.
+
+_REAL_TYPES = (int, float, np.integer, np.floating)
+_INT_TYPES = (int, np.integer)
+_BOOL_TYPES = (bool, np.bool_)
 
 
-def _num(cfg: EnvConfig, name: str, lo: float, hi: float, *, lo_open: bool = False, integer: bool = False):
-    value = getattr(cfg, name)
-    kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
-    if isinstance(value, bool) or not isinstance(value, kinds):
-        want = "an integer" if integer else "a real number"
-        raise TypeError(f"{name} must be {want}, got {type(value).__name__} {value!r}")
-    bad = (value <= lo if lo_open else value < lo) or value > hi or (not integer and math.isnan(value))
-    if bad:
-        left = "(" if lo_open else "["
-        raise ValueError(f"{name} must be in {left}{lo}, {hi}], got {value!r}")
+def _got(value: object) -> str:
+    text = repr(value)
+    if len(text) > 120:
+        text = text[:117] + "..."
+    return f"{type(value).__name__} {text}"
 
 
-def _choice(cfg: EnvConfig, name: str, allowed: tuple) -> None:
-    value = getattr(cfg, name)
+def _suggest(value: object, allowed: tuple[str, ...] | list[str]) -> str:
+    """' (did you mean 'x'?)' for a misspelt name, '' when nothing is close."""
+    if not isinstance(value, str):
+        return ""
+    lower = {a.lower(): a for a in allowed}
+    key = value.strip().lower()
+    close = difflib.get_close_matches(key, list(lower), n=3, cutoff=0.6)
+    if not close and key:  # a truncation ("rgb" for "rgb_array") is a near miss too
+        close = [a for a in lower if a.startswith(key) or key.startswith(a)][:3]
+    if not close:
+        return ""
+    return " (did you mean " + " or ".join(repr(lower[c]) for c in close) + "?)"
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, _REAL_TYPES) and not isinstance(value, _BOOL_TYPES)
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, _INT_TYPES) and not isinstance(value, _BOOL_TYPES)
+
+
+def _interval(lo: float, hi: float, lo_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo}, {hi}]"
+
+
+def check_real(name: str, value: object, lo: float, hi: float, *, lo_open: bool = False, unit: str = "") -> None:
+    """A real number in [lo, hi] (or (lo, hi]); NaN, bool and str are rejected."""
+    where = _interval(lo, hi, lo_open) + (f" {unit}" if unit else "")
+    if not _is_real(value):
+        raise TypeError(f"{name} must be a real number in {where}, got {_got(value)}")
+    v = float(value)
+    if math.isnan(v) or (v <= lo if lo_open else v < lo) or v > hi:
+        raise ValueError(f"{name} must be in {where}, got {value!r}")
+
+
+def check_int(name: str, value: object, lo: int, hi: int) -> None:
+    """An integer (int or NumPy integer, not bool, not 3.0) in [lo, hi]."""
+    if not _is_int(value):
+        raise TypeError(f"{name} must be an integer in [{lo}, {hi}], got {_got(value)}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+
+
+def check_bool(name: str, value: object) -> None:
+    """A bool or NumPy bool (truthy strings and ints are rejected)."""
+    if not isinstance(value, _BOOL_TYPES):
+        raise TypeError(f"{name} must be a bool (True or False), got {_got(value)}")
+
+
+def check_name(name: str, value: object, allowed: tuple[str, ...], alternative: str = "") -> None:
+    """One of the names in ``allowed``; a misspelling gets the closest valid spellings."""
+    what = f"one of {allowed}" + (f" {alternative}" if alternative else "")
+    if not isinstance(value, str):
+        raise TypeError(f"{name} must be {what}, got {_got(value)}")
     if value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
-
-
-def _vector3(cfg: EnvConfig, name: str, sign: int) -> None:
-    value = getattr(cfg, name)
-    arr = np.asarray(value, dtype=float) if _is_seq(value) else None
-    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be 3 finite numbers (X N, Y N, N N m), got {value!r}")
-    if np.any(arr * sign <= 0):
-        side = "> 0" if sign > 0 else "< 0"
-        raise ValueError(f"{name} entries must all be {side}, got {value!r}")
+        raise ValueError(f"{name} must be {what}, got {value!r}{_suggest(value, allowed)}")
 
 
 def _is_seq(value: object) -> bool:
     return isinstance(value, (tuple, list, np.ndarray))
 
 
-def _fleet_array(cfg: EnvConfig, name: str, cols: int) -> None:
-    value = getattr(cfg, name)
-    if value is None:
-        return
-    arr = np.asarray(value, dtype=float) if _is_seq(value) else None
-    if arr is None or arr.shape != (cfg.n_agents, cols) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be a finite array of shape ({cfg.n_agents}, {cols}), got {value!r}")
+def check_real_array(
+    name: str, value: object, shapes: tuple[tuple[int, ...], ...], bounds: tuple, what: str
+) -> np.ndarray:
+    """A finite real array of one of ``shapes``; column j within +- bounds[j]. Returns it as float64.
+
+    ``what`` describes the allowed value for the message, e.g. "an array of shape (3, 3) as (x m, y m, psi rad)".
+    """
+    try:
+        arr = np.asarray(value) if _is_seq(value) else None
+    except ValueError:  # ragged nesting
+        arr = None
+    if arr is None or arr.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must be {what} (real numbers, not str or bool), got {_got(value)}")
+    if arr.shape not in shapes:
+        raise ValueError(f"{name} must be {what}, got shape {arr.shape}: {value!r}")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be {what} (finite numbers), got {value!r}")
+    limit = np.asarray(bounds[: arr.shape[-1]], dtype=float)
+    if np.any(np.abs(arr) > limit):
+        raise ValueError(f"{name} must be {what} with |column j| <= {tuple(limit.tolist())}, got {value!r}")
+    return arr
 
 
 def _validate(cfg: EnvConfig) -> None:
-    _num(cfg, "n_agents", 1, 256, integer=True)
-    _num(cfg, "dt", 0.0, 10.0, lo_open=True)
-    _num(cfg, "substeps", 1, 1000, integer=True)
-    _num(cfg, "max_cycles", 1, 10**9, integer=True)
-    if cfg.dt / cfg.substeps > MAX_PLANT_STEP:
-        raise ValueError(
-            f"dt / substeps must be <= {MAX_PLANT_STEP} s for a stable plant integrator, got "
-            f"{cfg.dt} / {cfg.substeps}; raise substeps to at least {math.ceil(cfg.dt / MAX_PLANT_STEP)}"
-        )
-    if not isinstance(cfg.scenario, str):
-        raise TypeError(f"scenario must be a str, got {type(cfg.scenario).__name__}")
-    if not isinstance(cfg.path, Path) and cfg.path not in PATH_NAMES:
-        raise ValueError(f"path must be one of {PATH_NAMES} or a core.paths.Path, got {cfg.path!r}")
-    for name in ("path_scale", "path_wavelength", "leader_speed", "formation_spacing"):
-        _num(cfg, name, 0.0, 1e7, lo_open=True)
-    _num(cfg, "line_heading", -1e3, 1e3)
-    for name in ("consensus_gamma", "consensus_beta"):
-        _num(cfg, name, 0.0, 1e4)
-    _num(cfg, "consensus_eps", 0.0, 1e4, lo_open=True)
-    _num(cfg, "consensus_range", 0.0, math.inf, lo_open=True)
-    _choice(cfg, "theta_init", ("steady", "zero"))
-    if isinstance(cfg.leader_access, str):
-        _choice(cfg, "leader_access", ("all", "first"))
-    elif len(cfg.leader_access) != cfg.n_agents:
-        raise ValueError(f"leader_access must be 'all', 'first' or {cfg.n_agents} booleans")
-    _choice(cfg, "comms", ("acoustic", "perfect"))
-    _num(cfg, "comm_period", 0.0, 1e4, lo_open=True)
-    _num(cfg, "comm_range", 0.0, math.inf, lo_open=True)
-    _choice(cfg, "comm_range_rule", ("distance", "theta"))
-    _num(cfg, "sound_speed", 0.0, 1e5, lo_open=True)
-    _num(cfg, "modem_latency", 0.0, 1e3)
-    _num(cfg, "packet_loss", 0.0, 0.999999)
-    _choice(cfg, "packet_loss_model", ("constant", "distance"))
-    _num(cfg, "message_timeout", 0.0, math.inf, lo_open=True)
-    if isinstance(cfg.comm_graph, str):
-        _choice(cfg, "comm_graph", ("complete", "ring", "chain"))
+    """Field by field (types and ranges), then the checks that combine fields (physics and resources)."""
+    for check in (_check_fleet_and_time, _check_path, _check_formation, _check_consensus, _check_comms,
+                  _check_vehicle, _check_current, _check_payload, _check_initial_state, _check_reward,
+                  _check_render):
+        check(cfg)
+    _check_consensus_cost(cfg)
+    _check_channel_buffer(cfg)
+    _check_plant_step(cfg)
+
+
+def _check_fleet_and_time(cfg: EnvConfig) -> None:
+    check_int("n_agents", cfg.n_agents, 1, MAX_AGENTS)
+    check_real("dt", cfg.dt, 0.0, 10.0, lo_open=True, unit="s")
+    check_int("substeps", cfg.substeps, 1, MAX_SUBSTEPS)
+    check_int("max_cycles", cfg.max_cycles, 1, 10**9)
+    check_name("scenario", cfg.scenario, tuple(SCENARIOS))
+
+
+def _check_path(cfg: EnvConfig) -> None:
+    if not isinstance(cfg.path, Path):
+        check_name("path", cfg.path, PATH_NAMES, "or a core.paths.Path instance")
+    check_real("path_scale", cfg.path_scale, 1e-3, 1e7, unit="m")
+    check_real("path_wavelength", cfg.path_wavelength, 1e-3, 1e7, unit="theta units")
+    check_real("line_heading", cfg.line_heading, -1e3, 1e3, unit="rad")
+    check_real("leader_speed", cfg.leader_speed, 0.0, MAX_SPEED, lo_open=True, unit="m/s")
+
+
+def _check_formation(cfg: EnvConfig) -> None:
+    n = cfg.n_agents
+    if isinstance(cfg.formation, str):
+        check_name("formation", cfg.formation, FORMATION_SHAPES, f"or an array of shape ({n}, 2) or ({n}, 3)")
     else:
-        g = np.asarray(cfg.comm_graph)
-        if g.shape != (cfg.n_agents, cfg.n_agents) or not np.all(np.isin(g, (0, 1))):
-            raise ValueError(f"comm_graph matrix must be {cfg.n_agents} x {cfg.n_agents} with 0/1 entries")
+        check_real_array("formation", cfg.formation, ((n, 2), (n, 3)), (1e7, 1e7, 1e3),
+                         f"one of {FORMATION_SHAPES} or an array of shape ({n}, 2) or ({n}, 3) as "
+                         "[l_x m, l_y m(, l_psi rad)]")
+    check_real("formation_spacing", cfg.formation_spacing, 0.0, 1e7, lo_open=True, unit="m")
+
+
+def _check_consensus(cfg: EnvConfig) -> None:
+    check_real("consensus_gamma", cfg.consensus_gamma, 0.0, 1e4, unit="1/s")
+    check_real("consensus_beta", cfg.consensus_beta, 0.0, 1e4, unit="theta units/s")
+    check_real("consensus_eps", cfg.consensus_eps, MIN_CONSENSUS_EPS, 1e4, unit="theta units")
+    check_real("consensus_range", cfg.consensus_range, 0.0, math.inf, lo_open=True, unit="theta units")
+    check_name("theta_init", cfg.theta_init, ("steady", "zero"))
+    if cfg.consensus_gamma == 0 and cfg.consensus_beta == 0:
+        raise ValueError("consensus_gamma and consensus_beta must not both be 0 (the path parameters would never "
+                         "move): set consensus_gamma > 0 (linear gain) and/or consensus_beta > 0 (switching gain)")
+    if cfg.consensus_gamma == 0:
+        rate = _max_leader_rate(cfg)
+        if rate is not None and cfg.consensus_beta <= rate:
+            raise ValueError(
+                f"with consensus_gamma = 0 the followers' rate is bounded by consensus_beta = {cfg.consensus_beta}, "
+                f"below the leader's path rate leader_speed / |p'| = {rate:.6g} 1/s: they would fall behind "
+                f"forever (and theta_init='steady' has no solution); raise consensus_beta above {rate:.6g} or set "
+                "consensus_gamma > 0"
+            )
+    _check_leader_access(cfg)
+
+
+def _max_leader_rate(cfg: EnvConfig) -> float | None:
+    """Largest nominal leader rate U_0 / |p'(theta)| (1/s) of a named path; None for a Path instance."""
+    if isinstance(cfg.path, Path) or not isinstance(cfg.path, str):
+        return None
+    k = 2.0 * math.pi / cfg.path_wavelength
+    min_speed = {  # min over theta of |p'(theta)| (core/paths.py)
+        "circle": cfg.path_scale * k,
+        "sinusoid": 1.0,
+        "sinusoid_sin": 1.0,
+        "line": 1.0,
+        "lemniscate": cfg.path_scale * k * _LEMNISCATE_MIN_SPEED,
+    }[cfg.path]
+    return cfg.leader_speed / min_speed
+
+
+# min over s of |(cos s, cos 2s)|: the lemniscate's slowest point per unit A k
+_LEMNISCATE_MIN_SPEED = float(np.min(np.hypot(np.cos(_s := np.linspace(0.0, 2.0 * np.pi, 20001)), np.cos(2 * _s))))
+
+
+def _check_leader_access(cfg: EnvConfig) -> None:
+    n = cfg.n_agents
+    what = f"'all', 'first' or a sequence of {n} bools (a_i0: which agents know the virtual leader)"
+    if isinstance(cfg.leader_access, str):
+        check_name("leader_access", cfg.leader_access, ("all", "first"), f"or a sequence of {n} bools")
+        return
+    if not _is_seq(cfg.leader_access):
+        raise TypeError(f"leader_access must be {what}, got {_got(cfg.leader_access)}")
+    if len(cfg.leader_access) != n:
+        raise ValueError(f"leader_access must be {what}, got {len(cfg.leader_access)} entries: {cfg.leader_access!r}")
+    if not all(isinstance(a, _BOOL_TYPES) for a in cfg.leader_access):
+        raise TypeError(f"leader_access must be {what}; entries must be bool, got {cfg.leader_access!r}")
+    if not any(cfg.leader_access):
+        raise ValueError(f"leader_access must give at least one agent the leader (all False: the formation never "
+                         f"moves along the path); allowed: {what}")
+
+
+def _check_comms(cfg: EnvConfig) -> None:
+    check_name("comms", cfg.comms, ("acoustic", "perfect"))
+    check_real("comm_period", cfg.comm_period, MIN_COMM_PERIOD, 1e4, unit="s")
+    check_real("comm_range", cfg.comm_range, 0.0, math.inf, lo_open=True, unit="m (inf = unlimited)")
+    check_name("comm_range_rule", cfg.comm_range_rule, ("distance", "theta"))
+    check_real("sound_speed", cfg.sound_speed, 0.0, 1e5, lo_open=True, unit="m/s")
+    check_real("modem_latency", cfg.modem_latency, 0.0, 1e3, unit="s")
+    check_real("packet_loss", cfg.packet_loss, 0.0, 0.999999)
+    check_name("packet_loss_model", cfg.packet_loss_model, ("constant", "distance"))
+    check_real("message_timeout", cfg.message_timeout, 0.0, MAX_MESSAGE_TIMEOUT, lo_open=True, unit="s")
+    if cfg.comms == "acoustic" and cfg.message_timeout < cfg.dt:
+        raise ValueError(
+            f"message_timeout = {cfg.message_timeout} s is shorter than dt = {cfg.dt} s: with comms='acoustic' a "
+            f"message is at least one control period old when it is used, so no message would ever count; "
+            f"message_timeout must be in [dt, {MAX_MESSAGE_TIMEOUT}] s"
+        )
+    check_bool("comm_stagger", cfg.comm_stagger)
+    _check_comm_graph(cfg)
+
+
+def comm_graph_matrix(cfg: EnvConfig) -> np.ndarray:
+    """(N, N) bool: row i hears column j (named graphs are undirected), diagonal False."""
+    n = cfg.n_agents
+    if not isinstance(cfg.comm_graph, str):
+        g = np.asarray(cfg.comm_graph).astype(bool)
+    elif cfg.comm_graph == "complete":
+        g = np.ones((n, n), dtype=bool)
+    else:
+        g = np.zeros((n, n), dtype=bool)
+        i = np.arange(n - 1)
+        g[i, i + 1] = g[i + 1, i] = True
+        if cfg.comm_graph == "ring" and n > 2:
+            g[0, n - 1] = g[n - 1, 0] = True
+    return g & ~np.eye(n, dtype=bool)
+
+
+def _check_comm_graph(cfg: EnvConfig) -> None:
+    n = cfg.n_agents
+    if isinstance(cfg.comm_graph, str):
+        check_name("comm_graph", cfg.comm_graph, ("complete", "ring", "chain"), f"or a {n} x {n} 0/1 matrix")
+    else:
+        what = f"one of ('complete', 'ring', 'chain') or a {n} x {n} matrix of 0/1 (int or bool; row i hears column j)"
+        try:
+            g = np.asarray(cfg.comm_graph) if _is_seq(cfg.comm_graph) else None
+        except ValueError:
+            g = None
+        if g is None or g.dtype.kind not in "biu":
+            raise TypeError(f"comm_graph must be {what}, got {_got(cfg.comm_graph)}")
+        if g.shape != (n, n) or not np.all(np.isin(g, (0, 1))):
+            raise ValueError(f"comm_graph matrix must be {n} x {n} with 0/1 entries: {what}, got {cfg.comm_graph!r}")
+    _check_leader_reachable(cfg)
+
+
+def _leader_access_vector(cfg: EnvConfig) -> np.ndarray:
+    n = cfg.n_agents
+    if cfg.leader_access == "all":
+        return np.ones(n, dtype=bool)
+    if cfg.leader_access == "first":
+        return np.arange(n) == 0
+    return np.asarray(cfg.leader_access, dtype=bool)
+
+
+def _check_leader_reachable(cfg: EnvConfig) -> None:
+    """Every agent must hear, directly or through others, an agent that knows the leader."""
+    hears = comm_graph_matrix(cfg)
+    anchored = _leader_access_vector(cfg)
+    for _ in range(cfg.n_agents):
+        grown = anchored | (hears & anchored[None, :]).any(axis=1)
+        if np.array_equal(grown, anchored):
+            break
+        anchored = grown
+    if not anchored.all():
+        lost = np.flatnonzero(~anchored).tolist()
+        raise ValueError(
+            f"agents {lost} can never learn the leader's path parameter: comm_graph gives them no path to an agent "
+            f"with leader_access (their consensus would never move); connect them in comm_graph or grant them "
+            "leader_access"
+        )
+
+
+def _check_vehicle(cfg: EnvConfig) -> None:
     if not isinstance(cfg.vehicle, VehicleParams):
-        raise TypeError(f"vehicle must be a VehicleParams, got {type(cfg.vehicle).__name__}")
-    _vector3(cfg, "tau_max", +1)
-    _vector3(cfg, "tau_min", -1)
-    _choice(cfg, "action_mode", ACTION_MODES)
-    _choice(cfg, "current", ("none", "constant", "gauss_markov"))
-    _num(cfg, "current_speed", 0.0, 10.0)
+        raise TypeError(f"vehicle must be an auv_formation_env.core.vehicle.VehicleParams(...), "
+                        f"got {_got(cfg.vehicle)}")
+    check_bool("actuator_limits", cfg.actuator_limits)
+    _check_tau(cfg, "tau_max", +1)
+    _check_tau(cfg, "tau_min", -1)
+    check_name("action_mode", cfg.action_mode, ACTION_MODES)
+
+
+def _check_tau(cfg: EnvConfig, name: str, sign: int) -> None:
+    side = f"in (0, {UNLIMITED_TAU:g}]" if sign > 0 else f"in [-{UNLIMITED_TAU:g}, 0)"
+    what = f"3 real numbers (X N, Y N, N N m), each {side}"
+    arr = check_real_array(name, getattr(cfg, name), ((3,),), (UNLIMITED_TAU,) * 3, what)
+    if np.any(arr * sign <= 0):
+        raise ValueError(f"{name} must be {what}: entries must all be {'> 0' if sign > 0 else '< 0'}, "
+                         f"got {getattr(cfg, name)!r}")
+
+
+def _check_current(cfg: EnvConfig) -> None:
+    check_name("current", cfg.current, ("none", "constant", "gauss_markov"))
+    check_real("current_speed", cfg.current_speed, 0.0, 10.0, unit="m/s")
     if cfg.current_direction is not None:
-        _num(cfg, "current_direction", -1e3, 1e3)
-    _num(cfg, "current_sigma", 0.0, 10.0)
-    _num(cfg, "current_tau", 0.0, 1e9, lo_open=True)
-    _validate_payload(cfg)
-    _fleet_array(cfg, "init_eta", 3)
-    _fleet_array(cfg, "init_nu", 3)
-    for name in ("init_pos_noise", "init_heading_noise", "init_speed_noise"):
-        _num(cfg, name, 0.0, 1e6)
-    _num(cfg, "init_speed", -10.0, 10.0)
-    _num(cfg, "n_neighbors", 0, 256, integer=True)
-    _validate_weights(cfg)
-    for name in ("tracking_scale", "formation_scale", "divergence_bound"):
-        _num(cfg, name, 0.0, math.inf, lo_open=True)
-    _num(cfg, "safety_radius", 0.0, 1e6)
-    if cfg.reward_fn is not None and not callable(cfg.reward_fn):
-        raise TypeError("reward_fn must be callable(terms: dict[str, ndarray]) -> ndarray, or None")
-    if cfg.render_mode not in (None, "human", "rgb_array"):
-        raise ValueError(f"render_mode must be None, 'human' or 'rgb_array', got {cfg.render_mode!r}")
-    _num(cfg, "render_size", 64, 4096, integer=True)
-    _num(cfg, "render_fps", 1, 240, integer=True)
+        check_real("current_direction", cfg.current_direction, -1e3, 1e3, unit="rad (or None: random per episode)")
+    check_real("current_sigma", cfg.current_sigma, 0.0, 10.0, unit="m/s")
+    check_real("current_tau", cfg.current_tau, 0.0, 1e9, lo_open=True, unit="s")
 
 
-def _validate_payload(cfg: EnvConfig) -> None:
-    _num(cfg, "payload_random_mass", 0.0, 1e4)
-    if not _is_seq(cfg.payload_events):
-        raise TypeError("payload_events must be a sequence of (time_s, agent_index, delta_mass_kg)")
-    for ev in cfg.payload_events:
+def _check_payload(cfg: EnvConfig) -> None:
+    check_real("payload_random_mass", cfg.payload_random_mass, 0.0, MAX_PAYLOAD_MASS, unit="kg")
+    n = cfg.n_agents
+    what = (f"a sequence of at most {MAX_PAYLOAD_EVENTS} (time s, agent index, delta mass kg) triples: time a finite "
+            f"real number >= 0, agent an integer in [0, {n - 1}], delta mass a real number in "
+            f"[-{MAX_PAYLOAD_MASS:g}, {MAX_PAYLOAD_MASS:g}]")
+    events = cfg.payload_events
+    if not _is_seq(events) or isinstance(events, np.ndarray) and events.dtype.kind not in "iuf":
+        raise TypeError(f"payload_events must be {what}, got {_got(events)}")
+    if len(events) > MAX_PAYLOAD_EVENTS:
+        raise ValueError(f"payload_events must be {what}, got {len(events)} events")
+    for ev in events:
         ok = _is_seq(ev) and len(ev) == 3
         if ok:
             t, agent, mass = ev
-            ok = (
-                isinstance(agent, (int, np.integer))
-                and 0 <= agent < cfg.n_agents
-                and math.isfinite(float(t))
-                and float(t) >= 0
-                and math.isfinite(float(mass))
-            )
+            if not (_is_real(t) and _is_int(agent) and _is_real(mass)):
+                raise TypeError(f"payload_events entries must be (time s, agent index, delta mass kg): {what}; "
+                                f"got {ev!r} with types ({', '.join(type(x).__name__ for x in ev)})")
+            ok = math.isfinite(t) and t >= 0 and 0 <= agent < n and abs(mass) <= MAX_PAYLOAD_MASS
         if not ok:
-            raise ValueError(
-                f"payload_events entries must be (time >= 0 s, agent in [0, {cfg.n_agents - 1}], "
-                f"finite delta mass kg), got {ev!r}"
-            )
+            raise ValueError(f"payload_events entries must be (time >= 0 s, agent in [0, {n - 1}], delta mass kg "
+                             f"in [-{MAX_PAYLOAD_MASS:g}, {MAX_PAYLOAD_MASS:g}]): {what}; got {ev!r}")
+    lo, hi = payload_mass_range(cfg)
+    _check_mass_stays_positive(cfg, lo)
 
 
-def _validate_weights(cfg: EnvConfig) -> None:
+def payload_mass_range(cfg: EnvConfig) -> tuple[float, float]:
+    """Smallest and largest payload dm (kg) any agent can carry at any time.
+
+    The events of one agent add up in time order (events at the same time together); the random event
+    (``payload_random_mass`` > 0: U(-m, m) at a random time) can come on top of any of these sums.
+    """
+    lo = hi = 0.0
+    by_agent: dict[int, dict[float, float]] = {}
+    for t, agent, mass in cfg.payload_events:
+        times = by_agent.setdefault(int(agent), {})
+        times[float(t)] = times.get(float(t), 0.0) + float(mass)
+    for times in by_agent.values():
+        total = 0.0
+        for t in sorted(times):
+            total += times[t]
+            lo, hi = min(lo, total), max(hi, total)
+    return lo - cfg.payload_random_mass, hi + cfg.payload_random_mass
+
+
+def _check_mass_stays_positive(cfg: EnvConfig, dm_min: float) -> None:
+    if dm_min >= 0:
+        return
+    v = cfg.vehicle
+    masses = {
+        "m + dm": v.m,
+        "m11 + dm": v.m11,
+        "m22 + dm": v.m22,
+        "m33 + dm r_p^2": v.m33 / max(v.payload_gyration_radius**2, 1e-300),
+    }
+    floor = min(masses.values())
+    if dm_min <= -floor:
+        which = min(masses, key=masses.get)
+        raise ValueError(
+            f"payload_events / payload_random_mass would take the vehicle's mass negative: the lowest total payload "
+            f"an agent can reach is dm = {dm_min:g} kg (the events of one agent summed in time order, minus "
+            f"payload_random_mass = {cfg.payload_random_mass:g}), but {which} must stay > 0 (vehicle.m = {v.m:g} kg, "
+            f"m11 = {v.m11:g} kg, m22 = {v.m22:g} kg, m33 = {v.m33:g} kg m^2, r_p = {v.payload_gyration_radius:g} m); "
+            f"allowed: dm > {-floor:g} kg at all times"
+        )
+
+
+def _check_initial_state(cfg: EnvConfig) -> None:
+    n = cfg.n_agents
+    if cfg.init_eta is not None:
+        check_real_array("init_eta", cfg.init_eta, ((n, 3),), (1e7, 1e7, 1e3),
+                         f"None or an array of shape ({n}, 3) as (x m, y m, psi rad)")
+    if cfg.init_nu is not None:
+        check_real_array("init_nu", cfg.init_nu, ((n, 3),), (MAX_SPEED, MAX_SPEED, MAX_YAW_RATE),
+                         f"None or an array of shape ({n}, 3) as (u m/s, v m/s, r rad/s)")
+    check_real("init_pos_noise", cfg.init_pos_noise, 0.0, 1e6, unit="m")
+    check_real("init_heading_noise", cfg.init_heading_noise, 0.0, math.pi, unit="rad (pi: any heading)")
+    check_real("init_speed", cfg.init_speed, -MAX_SPEED, MAX_SPEED, unit="m/s")
+    check_real("init_speed_noise", cfg.init_speed_noise, 0.0, MAX_SPEED, unit="m/s")
+    check_int("n_neighbors", cfg.n_neighbors, 0, MAX_AGENTS)
+
+
+def _check_reward(cfg: EnvConfig) -> None:
+    what = f"a mapping (or (name, weight) pairs) of names in {REWARD_TERMS} to real weights in [0, {MAX_WEIGHT:g}]"
     try:
         w = dict(cfg.reward_weights)
-    except (TypeError, ValueError) as exc:
-        raise TypeError("reward_weights must be a mapping of term name to weight") from exc
-    unknown = set(w) - set(REWARD_TERMS)
-    if unknown:
-        raise ValueError(f"reward_weights has unknown terms {sorted(unknown)}; allowed: {REWARD_TERMS}")
+    except (TypeError, ValueError):
+        raise TypeError(f"reward_weights must be {what}, got {_got(cfg.reward_weights)}") from None
     for name, value in w.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
-            raise ValueError(f"reward_weights[{name!r}] must be a finite number >= 0, got {value!r}")
+        if name not in REWARD_TERMS:
+            raise ValueError(f"reward_weights has unknown term {name!r}{_suggest(name, REWARD_TERMS)}; "
+                             f"allowed: {what}")
+        if not _is_real(value):
+            raise TypeError(f"reward_weights[{name!r}] must be a real number in [0, {MAX_WEIGHT:g}], got {_got(value)}")
+        if not 0 <= value <= MAX_WEIGHT:
+            raise ValueError(f"reward_weights[{name!r}] must be a finite number in [0, {MAX_WEIGHT:g}], got {value!r}")
+    for name in ("tracking_scale", "formation_scale"):
+        check_real(name, getattr(cfg, name), 0.0, 1e7, lo_open=True, unit="m")
+    check_real("divergence_bound", cfg.divergence_bound, 0.0, math.inf, lo_open=True, unit="m (inf = never)")
+    check_real("safety_radius", cfg.safety_radius, 0.0, 1e6, unit="m")
+    check_bool("terminate_on_collision", cfg.terminate_on_collision)
+    _check_reward_fn(cfg.reward_fn)
+    if cfg.init_pos_noise >= cfg.divergence_bound:
+        raise ValueError(f"init_pos_noise = {cfg.init_pos_noise} m must be < divergence_bound = "
+                         f"{cfg.divergence_bound} m, or episodes could start already diverged")
+
+
+def _check_reward_fn(fn: object) -> None:
+    what = "None or a callable taking one positional argument: reward_fn(terms: dict[str, ndarray]) -> (B, N) array"
+    if fn is None:
+        return
+    if not callable(fn):
+        raise TypeError(f"reward_fn must be {what}, got {_got(fn)}")
+    try:
+        signature = inspect.signature(fn)
+    except (TypeError, ValueError):  # some builtins have no signature: nothing to check
+        return
+    try:
+        signature.bind(None)
+    except TypeError as exc:
+        raise ValueError(f"reward_fn must be {what}; its signature {signature} cannot take it ({exc})") from None
+
+
+def _check_render(cfg: EnvConfig) -> None:
+    if cfg.render_mode is not None:
+        check_name("render_mode", cfg.render_mode, RENDER_MODES, "or None")
+    check_int("render_size", cfg.render_size, 64, 4096)
+    check_int("render_fps", cfg.render_fps, 1, 240)
+
+
+# ------------------------------------------------------------------------------------------------ costs
+def _round_sig(x: float, up: bool) -> float:
+    """x rounded to 3 significant digits, up or down (so the suggested value really passes)."""
+    if x == 0 or not math.isfinite(x):
+        return x
+    scale = 10.0 ** (math.floor(math.log10(abs(x))) - 2)
+    return (math.ceil if up else math.floor)(x / scale) * scale
+
+
+def consensus_substep_count(cfg: EnvConfig) -> float:
+    """RK4 sub-steps of the consensus law per control step (``core.consensus.consensus_substeps``, with the
+    largest possible degree n_agents); inf when it overflows."""
+    return _substeps_at(cfg.n_agents, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps)
+
+
+def _substeps_at(n: int, dt: float, gamma: float, beta: float, eps: float) -> float:
+    try:
+        return float(consensus_substeps(n, float(dt), float(gamma), float(beta), float(eps)))
+    except (OverflowError, ValueError, ZeroDivisionError):
+        return math.inf
+
+
+def _boundary(ok: Callable[[float], bool], good: float, bad: float) -> float:
+    """Bisect (geometrically when both ends are > 0) between a passing and a failing value."""
+    for _ in range(200):
+        mid = math.sqrt(good * bad) if good > 0 and bad > 0 else 0.5 * (good + bad)
+        if mid in (good, bad):
+            break
+        good, bad = (mid, bad) if ok(mid) else (good, mid)
+    return good
+
+
+def _check_consensus_cost(cfg: EnvConfig) -> None:
+    """Bound the consensus sub-steps per control step (a tiny consensus_eps asked for up to 10^299)."""
+    n_sub = consensus_substep_count(cfg)
+    if n_sub <= MAX_CONSENSUS_SUBSTEPS:
+        return
+    n, dt, g, b, e = cfg.n_agents, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps
+
+    def fits(**kw: float) -> bool:
+        args = {"n": n, "dt": dt, "gamma": g, "beta": b, "eps": e, **kw}
+        return _substeps_at(**args) <= MAX_CONSENSUS_SUBSTEPS
+
+    # (field, keyword, value that surely fits, current value, round up?, unit, verb)
+    levers = (
+        ("consensus_eps", "eps", 1e4, e, True, "", "raise"),
+        ("consensus_beta", "beta", 0.0, b, False, "", "lower"),
+        ("consensus_gamma", "gamma", 0.0, g, False, "", "lower"),
+        ("dt", "dt", 1e-9, dt, False, " s", "lower"),
+    )
+    fixes = []
+    for field_name, key, safe, now, up, unit, verb in levers:
+        if now != safe and fits(**{key: safe}):
+            edge = _round_sig(_boundary(lambda x, key=key: fits(**{key: x}), safe, now), up)
+            fixes.append(f"{verb} {field_name} to {'at least' if up else 'at most'} {edge:.3g}{unit}")
+    count = "an overflowing number of" if math.isinf(n_sub) else f"{n_sub:.3g}"
+    raise ValueError(
+        f"the consensus law would need {count} RK4 sub-steps per control step (limit {MAX_CONSENSUS_SUBSTEPS}): its "
+        f"stiffness (consensus_gamma + consensus_beta / consensus_eps) x n_agents = ({g:g} + {b:g} / {e:g}) x {n} "
+        f"1/s times dt = {dt:g} s is too large; " + ("; or ".join(fixes) if fixes else "reduce n_agents")
+    )
+
+
+def message_buffer_depth(cfg: EnvConfig) -> float:
+    """Ring-buffer slots per (receiver, sender) pair of the acoustic channel (``core/comms.py ChannelParams.depth``):
+    ceil(((comm_range or 5000 m) / sound_speed + modem_latency) / comm_period) + 1; 1 with perfect comms."""
+    if cfg.comms == "perfect":
+        return 1.0
+    reach = cfg.comm_range if math.isfinite(cfg.comm_range) else BUFFER_RANGE_WHEN_UNLIMITED
+    with np.errstate(all="ignore"):
+        slots = (reach / cfg.sound_speed + cfg.modem_latency) / cfg.comm_period
+    return math.ceil(slots) + 1.0 if math.isfinite(slots) else math.inf
+
+
+def channel_buffer_bytes(cfg: EnvConfig, n_copies: int = 1) -> float:
+    """Bytes of the channel's in-flight message buffers for ``n_copies`` env copies."""
+    return CHANNEL_BYTES_PER_SLOT * cfg.n_agents**2 * message_buffer_depth(cfg) * n_copies
+
+
+def _check_channel_buffer(cfg: EnvConfig) -> None:
+    size = channel_buffer_bytes(cfg)
+    if size <= MAX_CHANNEL_BUFFER_BYTES:
+        return
+    depth = message_buffer_depth(cfg)
+    reach = "comm_range" if math.isfinite(cfg.comm_range) else f"{BUFFER_RANGE_WHEN_UNLIMITED:g} m (comm_range=inf)"
+    raise ValueError(
+        f"the acoustic channel would need {size / 2**20:.4g} MiB of message buffers per env copy (limit "
+        f"{MAX_CHANNEL_BUFFER_BYTES / 2**20:g} MiB): n_agents^2 = {cfg.n_agents**2} pairs x {depth:.4g} slots x "
+        f"{CHANNEL_BYTES_PER_SLOT} B, where slots = ceil(({reach} / sound_speed + modem_latency) / comm_period) + 1 "
+        f"with comm_range = {cfg.comm_range:g} m, sound_speed = {cfg.sound_speed:g} m/s, modem_latency = "
+        f"{cfg.modem_latency:g} s, comm_period = {cfg.comm_period:g} s; lower n_agents, comm_range or modem_latency, "
+        "or raise comm_period or sound_speed"
+    )
+
+
+# ------------------------------------------------------------------------------------------------ plant step
+def speed_envelope(cfg: EnvConfig) -> dict[str, float]:
+    """Largest relative (through-water) velocities the plant can see: surge U, sway V (m/s), yaw rate R (rad/s).
+
+    * over ground: the initial surge |init_speed| + init_speed_noise (or max |u| of init_nu) and the
+      leader's leader_speed; the current adds V_c = current_speed (+ 3 current_sigma for Gauss-Markov) to
+      both the relative surge and sway;
+    * what the actuators can reach: the terminal speeds sqrt(tau / -X_uu), sqrt(tau / -Y_vv),
+      sqrt(tau / -N_rr) at the largest force magnitude of tau_max / tau_min (actuator_limits=True), or
+      the documented caps :data:`UNLIMITED_SPEED_CAP` (actuator_limits=False).
+    """
+    v = cfg.vehicle
+    vc = 0.0
+    if cfg.current != "none":
+        vc = cfg.current_speed + (3.0 * cfg.current_sigma if cfg.current == "gauss_markov" else 0.0)
+    if cfg.actuator_limits:
+        peak = np.maximum(np.abs(np.asarray(cfg.tau_max, float)), np.abs(np.asarray(cfg.tau_min, float)))
+        damping = -np.array([v.Xuu, v.Yvv, v.Nrr])
+        terminal = np.sqrt(peak / damping)
+    else:
+        terminal = np.asarray(UNLIMITED_SPEED_CAP)
+    nu0 = np.abs(np.asarray(cfg.init_nu, float)).max(axis=0) if cfg.init_nu is not None else np.zeros(3)
+    ground_u = max(abs(cfg.init_speed) + cfg.init_speed_noise, cfg.leader_speed, nu0[0])
+    return {
+        "U": float(max(terminal[0], ground_u + vc)),
+        "V": float(max(terminal[1], nu0[1] + vc)),
+        "R": float(max(terminal[2], nu0[2])),
+        "V_c": vc,
+    }
+
+
+def plant_fastest_mode(cfg: EnvConfig) -> float:
+    """Largest |lambda| (1/s) of the linearised 3-DOF kinetics over the speed envelope and payload range.
+
+    Derivation. The kinetics are ``M~ nu_r' = F(nu_r) + tau`` with ``F`` the Table-6 force sum
+    (``VehicleParams.force_coefficients``: X = X_uu u|u| + (X_vr + m + dm) v r, Y = Y_vv v|v| + Y_uv u v
+    + (Y_ur - m - dm) u r, N = N_vv v|v| + N_rr r|r| + N_uv u v + N_ur u r, the dm terms being the payload's
+    rigid-body Coriolis force) and ``M~ = diag(m11 + dm, m22 + dm, m33 + dm r_p^2)``; the current adds
+    ``-r S nu_c``, i.e. entries of size V_c in the r column. Linearised about a velocity (u, v, r), the
+    Jacobian is ``J = M~^-1 C dphi/dnu`` with the feature derivatives of [u|u|, v|v|, r|r|, v r, u v, u r].
+    Its entries grow linearly with |u|, |v|, |r| (for the Table-6 vehicle in straight motion at speed U the
+    sway-yaw pair has eigenvalues -0.572 U and +0.112 U, the surge mode -0.030 U), so the fastest mode sits
+    at the edge of the envelope of :func:`speed_envelope`. We evaluate J on the grid u in {-U, U},
+    v in {-V, 0, V}, r in {-R, 0, R}, current terms +-V_c, and dm at the lightest, zero and heaviest payload
+    of :func:`payload_mass_range`, and take the largest eigenvalue modulus. (The coupling through the
+    heading, d nu_r / d psi of size V_c, is second order and neglected.)
+    """
+    v = cfg.vehicle
+    env = speed_envelope(cfg)
+    lo, hi = payload_mass_range(cfg)
+    coef = v.force_coefficients()  # (6 features, 3 forces)
+    rp2 = v.payload_gyration_radius**2
+    grid = np.array(np.meshgrid([-env["U"], env["U"]], [-env["V"], 0.0, env["V"]], [-env["R"], 0.0, env["R"]],
+                                [-env["V_c"], env["V_c"]], [lo, 0.0, hi], indexing="ij")).reshape(5, -1)
+    u, sv, r, vc, dm = grid
+    dphi = np.zeros((u.size, 6, 3))  # d feature / d (u, v, r)
+    dphi[:, 0, 0] = 2 * np.abs(u)
+    dphi[:, 1, 1] = 2 * np.abs(sv)
+    dphi[:, 2, 2] = 2 * np.abs(r)
+    dphi[:, 3, 1], dphi[:, 3, 2] = r, sv
+    dphi[:, 4, 0], dphi[:, 4, 1] = sv, u
+    dphi[:, 5, 0], dphi[:, 5, 2] = r, u
+    c = np.broadcast_to(coef.T, (u.size, 3, 6)).copy()
+    c[:, 0, 3] += dm
+    c[:, 1, 5] -= dm
+    minv = 1.0 / np.stack([v.m11 + dm, v.m22 + dm, v.m33 + dm * rp2], axis=-1)
+    jac = minv[:, :, None] * (c @ dphi)
+    jac[:, 0, 2] += vc
+    jac[:, 1, 2] -= vc
+    return float(np.max(np.abs(np.linalg.eigvals(jac))))
+
+
+def max_stable_plant_step(cfg: EnvConfig) -> float:
+    """Largest plant RK4 step h = dt / substeps (s): PLANT_MARGIN x RK4_DISC_RADIUS / |lambda|_max, at most
+    MAX_PLANT_STEP.
+
+    RK4's region of absolute stability |1 + z + z^2/2 + z^3/6 + z^4/24| <= 1 reaches -2.785 on the real axis
+    and +-2.828 i on the imaginary one, but between them (around 122 deg) only 2.61: the left half-disc of
+    radius RK4_DISC_RADIUS = 2.6 is inside it, which covers the complex eigenvalues of the sway-yaw pair.
+    """
+    lam = plant_fastest_mode(cfg)
+    return min(MAX_PLANT_STEP, PLANT_MARGIN * RK4_DISC_RADIUS / lam) if lam > 0 else MAX_PLANT_STEP
+
+
+def _check_plant_step(cfg: EnvConfig) -> None:
+    h_max = max_stable_plant_step(cfg)
+    h = cfg.dt / cfg.substeps
+    if h <= h_max * (1 + 1e-12):
+        return
+    need = math.ceil(cfg.dt / h_max - 1e-9)
+    env = speed_envelope(cfg)
+    if h_max >= MAX_PLANT_STEP:
+        reason = f"the plant's RK4 step is capped at {MAX_PLANT_STEP} s"
+    else:
+        reason = (
+            f"the fastest linearised mode of the vehicle is |lambda| = {plant_fastest_mode(cfg):.4g} 1/s at relative "
+            f"speeds up to surge {env['U']:.4g} m/s, sway {env['V']:.4g} m/s, yaw {env['R']:.4g} rad/s (from "
+            "init_speed + init_speed_noise, init_nu, leader_speed, current_speed + 3 current_sigma and the actuators' "
+            f"terminal speeds) and RK4 needs |lambda| h <= {PLANT_MARGIN} x {RK4_DISC_RADIUS}, i.e. h <= {h_max:.4g} s"
+        )
+    fix = (f"raise substeps to at least {need}" if need <= MAX_SUBSTEPS
+           else f"lower dt to at most {_round_sig(h_max * MAX_SUBSTEPS, False):.3g} s with substeps = {MAX_SUBSTEPS}")
+    raise ValueError(
+        f"dt / substeps = {cfg.dt:g} / {cfg.substeps} = {h:.4g} s is too long for a stable plant integrator: "
+        f"{reason}; {fix}, or lower the speeds / current"
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -359,17 +898,45 @@ def _freeze(value: Any) -> Any:
     return value
 
 
-def make_config(base: EnvConfig | None = None, **kwargs: Any) -> EnvConfig:
-    """Build an :class:`EnvConfig`: scenario preset, then explicit keywords (which win)."""
+def _check_keywords(kwargs: Mapping[str, Any]) -> None:
     unknown = sorted(set(kwargs) - set(_FIELD_NAMES))
-    if unknown:
-        raise TypeError(f"unknown keyword argument(s) {unknown}; allowed: {', '.join(_FIELD_NAMES)}")
+    if not unknown:
+        return
+    hints = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, _FIELD_NAMES, n=3, cutoff=0.6)
+        if close:
+            hints.append(f"{name!r}: did you mean {' or '.join(repr(c) for c in close)}?")
+    hint = f" ({'; '.join(hints)})" if hints else ""
+    raise TypeError(f"unknown keyword argument(s) {unknown}{hint}; allowed: {', '.join(_FIELD_NAMES)}")
+
+
+def _preset(scenario: object) -> dict[str, Any]:
+    allowed = tuple(SCENARIOS)
+    if not isinstance(scenario, str):
+        raise TypeError(f"scenario must be one of {allowed} (a str), got {_got(scenario)}")
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {allowed}, got {scenario!r}{_suggest(scenario, allowed)}")
+    return SCENARIOS[scenario]
+
+
+def make_config(base: EnvConfig | None = None, **kwargs: Any) -> EnvConfig:
+    """Build an :class:`EnvConfig`: scenario preset, then explicit keywords (which win).
+
+    ``base`` (the envs' ``config`` keyword): start from this config instead of the defaults; a scenario
+    preset is then applied only if ``scenario`` is given. Raises ``TypeError`` / ``ValueError`` naming the
+    field and its allowed values; nothing is changed by a rejected call.
+    """
+    if base is not None and not isinstance(base, EnvConfig):
+        raise TypeError(
+            f"config (make_config's base) must be an auv_formation_env.config.EnvConfig, e.g. from "
+            f"make_config(...) or env.config, or None, got {_got(base)}"
+        )
+    _check_keywords(kwargs)
     values: dict[str, Any] = {} if base is None else {n: getattr(base, n) for n in _FIELD_NAMES}
     scenario = kwargs.get("scenario", values.get("scenario", "default"))
     if "scenario" in kwargs or base is None:
-        if scenario not in SCENARIOS:
-            raise ValueError(f"scenario must be one of {tuple(SCENARIOS)}, got {scenario!r}")
-        values.update(SCENARIOS[scenario])
+        values.update(_preset(scenario))
     values.update(kwargs)
     if isinstance(values.get("reward_weights"), Mapping):
         merged = dict(DEFAULT_REWARD_WEIGHTS)

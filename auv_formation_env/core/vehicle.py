@@ -65,23 +65,35 @@ class VehicleParams:
     payload_gyration_radius: float = 0.0  # r_p (m): payload yaw inertia dm r_p^2 (spec §2)
 
     def __post_init__(self) -> None:
+        """Strict types and the signs the model needs; every error names the field and what is allowed."""
+        rules = {  # field: (allowed, test); every field must also be a finite real number
+            "m": ("> 0 (kg)", lambda x: x > 0),
+            "L": ("> 0 (m)", lambda x: x > 0),
+            "Iz": ("> 0 (kg m^2), or None for m (L/4)^2", lambda x: x > 0),
+            "Xuu": ("< 0 (kg/m: quadratic surge damping must dissipate)", lambda x: x < 0),
+            "Yvv": ("< 0 (kg/m: quadratic sway damping must dissipate)", lambda x: x < 0),
+            "Nrr": ("< 0 (kg m^2/rad^2: quadratic yaw damping must dissipate)", lambda x: x < 0),
+            "payload_gyration_radius": (">= 0 (m)", lambda x: x >= 0),
+        }
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if value is None:
+            if value is None and f.name == "Iz":
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TypeError(f"VehicleParams.{f.name} must be a real number, got {type(value).__name__}")
-            if not math.isfinite(value):
-                raise ValueError(f"VehicleParams.{f.name} must be finite, got {value}")
-        for name in ("m", "L"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"VehicleParams.{name} must be > 0, got {getattr(self, name)}")
-        if self.Iz is not None and self.Iz <= 0:
-            raise ValueError(f"VehicleParams.Iz must be > 0 (or None for m (L/4)^2), got {self.Iz}")
-        if self.payload_gyration_radius < 0:
-            raise ValueError("VehicleParams.payload_gyration_radius must be >= 0")
-        if min(self.m11, self.m22, self.m33) <= 0:
-            raise ValueError("VehicleParams: the rigid-body plus added mass M must be positive definite")
+            allowed, test = rules.get(f.name, ("", lambda x: True))
+            what = f"a finite real number {allowed}".rstrip()
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise TypeError(f"VehicleParams.{f.name} must be {what}, got {type(value).__name__} {value!r}")
+            if not math.isfinite(value) or not test(value):
+                raise ValueError(f"VehicleParams.{f.name} must be {what}, got {value!r}")
+        derived = {"Iz_value": self.Iz_value, "m11 = m - Xudot": self.m11, "m22 = m - Yvdot": self.m22,
+                   "m33 = Iz - Nrdot": self.m33}
+        for name, value in derived.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(
+                    f"VehicleParams: {name} = {value!r} must be finite and > 0 (the rigid-body plus added mass M "
+                    f"must be positive definite; Xudot, Yvdot, Nrdot are usually < 0), got m = {self.m!r}, "
+                    f"Xudot = {self.Xudot!r}, Yvdot = {self.Yvdot!r}, Iz = {self.Iz!r}, Nrdot = {self.Nrdot!r}"
+                )
 
     # --- derived constants (spec §1.3, invariant I0) -------------------------------------------
     @property
