@@ -79,7 +79,8 @@ def _truncated_last(lines):
 
 def _without_metrics(lines):
     raw = _edit(lines[2], lambda r: r.pop("metrics"))
-    return b"\n".join([*lines[:2], raw, lines[3]]) + b"\n", 3, r"needs a 'metrics' object", [_key(lines[2])]
+    reason = r"needs a 'metrics' object \(episode " + re.escape(repr(_key(lines[2]))) + r"\)"
+    return b"\n".join([*lines[:2], raw, lines[3]]) + b"\n", 3, reason, [_key(lines[2])]
 
 
 def _metric_missing(lines):
@@ -358,6 +359,18 @@ def test_sigterm_and_ctrl_c_stop_the_workers_and_keep_the_episodes(tmp_path, sig
     _assert_all_gone(children)
     n = _assert_file_clean(str(tmp_path / R.EPISODES_FILE))  # stopped between records: no torn line
     assert 1 <= n < 240
+
+
+@pytest.mark.skipif(not HAS_PROC, reason="finds the driver's children in /proc (Linux)")
+def test_a_worker_killed_mid_run_stops_the_run_with_a_clear_error(tmp_path):
+    proc, children = _start_driver(str(tmp_path))
+    os.kill(next(p for p, cmd in children.items() if "spawn_main" in cmd), signal.SIGKILL)  # e.g. the OOM killer
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err.decode()
+    assert "a leaderboard worker process died while running an episode" in err.decode()
+    assert "rerun to resume" in err.decode()
+    _assert_all_gone(children)
+    _assert_file_clean(str(tmp_path / R.EPISODES_FILE))
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -36,6 +36,7 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
@@ -445,7 +446,9 @@ def _parse_line(raw: bytes, last: bool) -> dict:
         raise _Damaged(f"invalid or truncated JSON ({exc.msg} at column {exc.colno})") from None
     problems = record_problems(rec)
     if problems:
-        raise _Damaged("; ".join(problems))
+        key = rec.get("key") if isinstance(rec, dict) else None
+        episode = f" (episode {key!r:.120})" if isinstance(key, str) else ""
+        raise _Damaged("; ".join(problems) + episode)
     return rec
 
 
@@ -711,7 +714,7 @@ def _run_pool(todo: Sequence[Task], out_dir: str, tol: float, workers: int, fini
         for fut in cf.as_completed(futures):
             finish(fut.result())
             n_done += 1
-    except cf.process.BrokenProcessPool as exc:
+    except BrokenProcessPool as exc:
         _stop_workers(pool)
         raise WorkerCrashed(
             f"a leaderboard worker process died while running an episode (killed, out of memory or crashed) "

@@ -39,6 +39,8 @@ from dataclasses import dataclass, field
 from pathlib import PurePath
 from typing import Any
 
+import numpy as np
+
 from ..config import EnvConfig, make_config
 
 __all__ = [
@@ -113,6 +115,7 @@ class Scenario:
 
 _ADDRESS = re.compile(r" at 0x[0-9a-fA-F]+")
 _CYCLE = "<cycle>"
+_PLAIN = (bool, int, float, str)
 
 
 def canonical(x: Any) -> Any:
@@ -129,10 +132,10 @@ def canonical(x: Any) -> Any:
 
 
 def _canonical(x: Any, path: frozenset[int]) -> Any:
-    if x is None or isinstance(x, (bool, int, str)):
-        return x if type(x) in (bool, int, str) or x is None else _scalar(x)
-    if isinstance(x, float):
-        return float(x)
+    if x is None or type(x) in _PLAIN:
+        return x
+    if isinstance(x, _PLAIN):  # subclasses (NumPy float64, IntEnum, str enums): their plain value
+        return next(base(x) for base in _PLAIN if isinstance(x, base))
     if id(x) in path:
         return _CYCLE
     path = path | {id(x)}
@@ -149,14 +152,6 @@ def _canonical(x: Any, path: frozenset[int]) -> Any:
     return _object_form(x, path)
 
 
-def _scalar(x: Any) -> Any:
-    """bool / int / str subclasses (IntEnum, NumPy bools are handled elsewhere) by their plain value."""
-    for base in (bool, int, str):
-        if isinstance(x, base):
-            return base(x)
-    return x
-
-
 def _sorted_json(values: list) -> list:
     return sorted(values, key=lambda v: json.dumps(v, sort_keys=True))
 
@@ -168,8 +163,6 @@ def _mapping_form(x: Mapping, path: frozenset[int]) -> Any:
 
 
 def _array_form(x: Any, path: frozenset[int]) -> Any:
-    import numpy as np
-
     if isinstance(x, np.generic):
         return _canonical(x.item(), path)
     if x.dtype.hasobject:
@@ -263,17 +256,9 @@ def _enum_form(x: enum.Enum, path: frozenset[int]) -> Any:
     return {"__enum__": _qualified_name(type(x)), "name": x.name}
 
 
-def _import_numpy_types() -> tuple[type, ...]:
-    try:
-        import numpy as np
-    except ImportError:  # pragma: no cover - NumPy is a dependency
-        return ()
-    return (np.ndarray, np.generic)
-
-
 _CANONICAL_RULES: tuple[tuple[Any, Any], ...] = (
     (enum.Enum, _enum_form),
-    (_import_numpy_types(), _array_form),
+    ((np.ndarray, np.generic), _array_form),
     (Mapping, _mapping_form),
     ((list, tuple), _sequence_form),
     ((set, frozenset), _set_form),
