@@ -223,8 +223,8 @@ def ranking_table(data: dict) -> str:
     unit = data["metrics"][prim]["unit"]
     head = ['<th data-col="rank">#</th>', '<th data-col="policy" class=sortable>policy</th>',
             '<th data-col="mean_rank" class=sortable>mean rank <span class=ci>[95 % CI]</span></th>']
-    head += [f'<th data-col="{_e(s)}" class=sortable>{_e(s)}<br><span class=unit>{_e(prim)} [{_e(unit)}]</span></th>'
-             for s in data["scenarios"]]
+    head += [f'<th data-col="{_e(s)}" class=sortable>{_e(s).replace("_", "_<wbr>")}<br><span class=unit>{_e(prim)} '
+             f"[{_e(unit)}]</span></th>" for s in data["scenarios"]]
     rows = []
     for i, p in enumerate(data["policies"], 1):
         cells = [f"<td class=pos>{i}</td>", f"<td class=policy><code>{_e(p['name'])}</code></td>",
@@ -411,7 +411,8 @@ th.sortable{cursor:pointer;user-select:none}
 th.sortable:hover{background:#dde8f3}th[aria-sort=ascending]::after{content:" \\25B2"}
 th[aria-sort=descending]::after{content:" \\25BC"}.ci,.unit,.rank{color:#6a7785;font-size:11px}
 td.status{color:#8a5a00;background:#fff7e6}td.status.error{color:#a02020;background:#fdeeee}a.why{font-size:11px}
-.scroll{overflow-x:auto}.note{color:#5a6673;font-size:13px}nav{margin:12px 0}select{font-size:14px;padding:3px}
+.scroll{overflow-x:auto}#ranking td .ci{display:block;white-space:nowrap}#ranking td{white-space:nowrap}
+#ranking th{min-width:60px}.note{color:#5a6673;font-size:13px}nav{margin:12px 0}select{font-size:14px;padding:3px}
 figure{display:inline-block;margin:4px 6px 4px 0;vertical-align:top;width:240px}figcaption{font-size:12px;color:#5a6673}
 figure.plot{display:block;width:auto}figure.plot img{max-width:100%;border:1px solid #d6dde5}
 .episode-grid{display:flex;flex-wrap:wrap;gap:8px}.missing{box-sizing:border-box;width:240px;height:240px;
