@@ -86,5 +86,5 @@ def load(name_or_path: str | Path, config: Any = None):
         return SB3Policy(model, meta, config=config, name=name)
     except CheckpointError:
         raise
-    except ValueError as exc:
-        raise CheckpointError(f"{str(path)!r}: {exc}") from exc
+    except ValueError as exc:  # the config does not fit the model: the message names the model, not a path
+        raise CheckpointError(str(exc)) from exc

@@ -235,8 +235,9 @@ def test_wrong_argument_types_are_type_errors():
         agents.load("ppo", config="default")
 
 
-def test_config_the_model_cannot_act_in_names_the_file():
-    with pytest.raises(CheckpointError, match=re.escape(repr(str(SHIPPED))) + r": model 'ppo' expects observations"):
+def test_config_the_model_cannot_act_in_is_a_checkpoint_error_naming_the_model():
+    with pytest.raises(CheckpointError, match=r"^model 'ppo' expects observations of size 34 .* this config gives "
+                                              r"42 and 3 \(n_agents=5"):
         agents.load("ppo", config=make_config(n_agents=5))
 
 

@@ -132,13 +132,17 @@ def _not_an_object(lines):
     return b"\n".join([lines[0], b"[1, 2, 3]", *lines[1:]]) + b"\n", 2, r"not a JSON object \(a list\)", []
 
 
+def _deeply_nested(lines):
+    return b"\n".join([*lines, b"[" * 200_000 + b"]" * 200_000]) + b"\n", 5, r"nested too deeply", []
+
+
 def _duplicate_record(lines):
     return b"\n".join([*lines, lines[1]]) + b"\n", 5, r"duplicate of line 2 .*kept that one", []
 
 
 DAMAGES = [_bad_utf8, _truncated_middle, _truncated_last, _without_metrics, _metric_missing, _wrong_type_seed,
            _wrong_type_metric, _metrics_not_object, _bad_status, _key_mismatch, _missing_key, _repeated_field,
-           _nan_constant, _not_an_object, _duplicate_record]
+           _nan_constant, _not_an_object, _deeply_nested, _duplicate_record]
 
 
 @pytest.mark.parametrize("damage", DAMAGES, ids=lambda f: f.__name__.strip("_"))

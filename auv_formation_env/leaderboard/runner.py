@@ -228,7 +228,7 @@ def trajectory_path(out_dir: str, key: str) -> str:
 # workers
 
 
-_POLICY_CACHE: dict[tuple, Any] = {}
+_POLICY_CACHE: dict[tuple[str, str], Any] = {}
 _USE_PDEATHSIG = True  # Linux: the kernel kills a worker when the driver dies; the watch thread is the fallback
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 _PARENT_POLL_S = 0.2
@@ -301,7 +301,7 @@ def _one_thread() -> None:
 def _run_task(task: Task, out_dir: str | None, tol: float) -> dict:
     # checkpoints are costly to load and stateless to run: keep them per worker; everything else is
     # built afresh per episode so no state can leak from one episode into the next
-    key = (task.policy, task.scenario)
+    key = (task.policy, task.scenario.fingerprint())  # by content: works for unhashable keyword values too
     policy = _POLICY_CACHE.get(key)
     if policy is None and (task.policy.startswith("agent:") or task.policy.endswith(".zip")):
         try:
@@ -332,7 +332,7 @@ class LeaderboardBusyError(ValueError):
 STATUSES = ("ok", "skipped", "error")
 REJECTED_SUFFIX = ".rejected"  # damaged lines removed by a repair are kept in episodes.jsonl.rejected
 _MAX_LINE_WARNINGS = 20  # one warning per dropped line up to this many, then one summary warning
-_BASE_FIELDS: dict[str, type | tuple[type, ...]] = {
+_BASE_FIELDS: dict[str, type] = {
     "key": str, "policy": str, "scenario": str, "seed": int, "horizon": int, "fingerprint": str, "status": str,
     "reason": str,
 }
@@ -356,10 +356,9 @@ def _unique_members(pairs: list[tuple[str, Any]]) -> dict:
     return out
 
 
-def _is_number(x: Any, allow_none: bool = True) -> bool:
-    if x is None:
-        return allow_none
-    return isinstance(x, (int, float)) and (isinstance(x, bool) or math.isfinite(x))
+def _is_number(x: Any) -> bool:
+    """A finite number, a bool, or None (how a non-finite value is written)."""
+    return x is None or (isinstance(x, (int, float)) and (isinstance(x, bool) or math.isfinite(x)))
 
 
 def _metric_value_ok(x: Any) -> bool:
@@ -375,17 +374,13 @@ def _required_metrics() -> tuple[str, ...]:
     return ("steps",) + tuple(m for m in METRICS if m not in _TIMING_FIELDS)
 
 
-def _type_name(t: type | tuple[type, ...]) -> str:
-    return t.__name__ if isinstance(t, type) else " or ".join(x.__name__ for x in t)
-
-
 def _base_problems(rec: dict) -> list[str]:
     problems = []
     for name, kind in _BASE_FIELDS.items():
         if name not in rec:
             problems.append(f"no {name!r} field")
         elif not isinstance(rec[name], kind) or (kind is int and isinstance(rec[name], bool)):
-            problems.append(f"{name!r} must be {_type_name(kind)}, got {type(rec[name]).__name__} {rec[name]!r:.40}")
+            problems.append(f"{name!r} must be {kind.__name__}, got {type(rec[name]).__name__} {rec[name]!r:.40}")
     if problems:
         return problems
     if rec["status"] not in STATUSES:
@@ -444,6 +439,8 @@ def _parse_line(raw: bytes, last: bool) -> dict:
         if last:
             raise _Damaged("truncated last line (the run was stopped while writing it)") from None
         raise _Damaged(f"invalid or truncated JSON ({exc.msg} at column {exc.colno})") from None
+    except RecursionError:
+        raise _Damaged("JSON nested too deeply to be a record") from None
     problems = record_problems(rec)
     if problems:
         key = rec.get("key") if isinstance(rec, dict) else None
