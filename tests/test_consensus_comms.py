@@ -344,17 +344,27 @@ def test_n_heard_counts_the_new_messages():
     assert abs(total - expected) < 5 * math.sqrt(expected)
 
 
-@pytest.mark.parametrize(("graph", "degrees"), [("complete", [2, 2, 2]), ("chain", [1, 2, 1])])
-def test_perfect_comms_hear_every_neighbour_every_step(graph, degrees):
+@pytest.mark.parametrize(("graph", "adjacency"), [("complete", np.ones((3, 3)) - np.eye(3)), ("chain", _chain(3))])
+def test_perfect_comms_hear_every_neighbour_every_step(graph, adjacency):
+    """Each step every graph neighbour's current message arrives (age 0, its theta now); nobody else's."""
     env = auv_formation_v0.parallel_env(comms="perfect", comm_graph=graph, max_cycles=50)
     env.reset(seed=0)
     for _ in range(10):
-        _, _, _, _, infos = env.step(_zeros(env))
-        assert [infos[a]["n_heard"] for a in env.possible_agents] == degrees
-        for a in env.possible_agents:
+        _, _, _, _, infos = env.step(_small_random_actions(env))
+        assert [infos[a]["n_heard"] for a in env.possible_agents] == adjacency.sum(1).tolist()
+        theta_now = np.array([infos[a]["theta"] for a in env.possible_agents])
+        for i, a in enumerate(env.possible_agents):
             msgs = infos[a]["messages"]
-            assert msgs[:, 0].sum() == degrees[env.possible_agents.index(a)]
-            assert np.all(msgs[msgs[:, 0] == 1.0, 1] <= env.config.dt)
+            assert np.array_equal(msgs[:, 0], adjacency[i]), "valid exactly for the graph neighbours"
+            assert np.all(msgs[adjacency[i] == 1, 1] == 0.0), "perfect comms: no delay"
+            assert np.all(np.isinf(msgs[adjacency[i] == 0, 1])), "a non-neighbour's message was held"
+            assert np.array_equal(msgs[adjacency[i] == 1, 2], theta_now[adjacency[i] == 1])
+
+
+def _small_random_actions(env):
+    """Small seeded actions, so the fleet moves and the messages change from step to step."""
+    rng = np.random.default_rng(len(env.agents))
+    return {a: rng.uniform(-0.3, 0.3, env.action_space(a).shape) for a in env.agents}
 
 
 def test_perfect_comms_have_no_delay():
@@ -416,7 +426,7 @@ def test_neighbour_observation_is_built_from_the_stale_message():
 
 
 # ---------------------------------------------------------------------------------------------- feed-forward
-@pytest.mark.parametrize(("scenario", "rel_tol"), [("paper_circle", 1e-9), ("paper_sinusoid_sin", 0.02)])
+@pytest.mark.parametrize(("scenario", "rel_tol"), [("paper_sinusoid_sin", 0.02)])
 def test_theta_ddot_feedforward_matches_the_motion(scenario, rel_tol):
     """The reported theta_ddot (the controllers' feed-forward) is the second derivative of the motion.
 
@@ -437,3 +447,30 @@ def test_theta_ddot_feedforward_matches_the_motion(scenario, rel_tol):
     window = slice(1000, 1590)
     scale = max(np.abs(fd[window]).max(), 1e-12)
     assert np.abs(tdd[1:-1][window] - fd[window]).max() <= rel_tol * scale + 1e-10
+
+
+@pytest.mark.parametrize(
+    ("kw", "graph", "access"),
+    [({}, np.ones((3, 3)) - np.eye(3), np.ones(3)),
+     ({"comm_graph": "chain", "leader_access": "first"}, _chain(3), np.eye(3)[0])],
+    ids=["complete", "chain"],
+)
+def test_theta_ddot_is_the_derivative_of_eq16_during_the_transient(kw, graph, access):
+    """theta_ddot_i = -(gamma + beta_c/eps sech^2(xi_i/eps)) xi_dot_i, xi_dot_i = sum_j a_ij (theta_dot_i -
+    theta_dot_j) + a_i0 (theta_dot_i - theta_0_dot) (spec §3.3), from the reported rates, through a
+    transient from theta_init="zero" on the circle (on the steady circle every term is 0 and proves nothing).
+    """
+    env = auv_formation_v0.parallel_env(scenario="paper_circle", theta_init="zero", formation="none",
+                                        payload_events=(), max_cycles=100, **kw)
+    env.reset(seed=0)
+    largest = 0.0
+    for _ in range(60):
+        _, _, _, _, infos = env.step(_zeros(env))
+        rate = np.array([infos[a]["theta_dot"] for a in env.possible_agents])
+        xi = np.array([infos[a]["consensus_error"] for a in env.possible_agents])
+        xi_dot = graph.sum(1) * rate - graph @ rate + access * (rate - CIRCLE_RATE)
+        expected = -(1.0 + 1.5 / 0.5 * (1.0 - np.tanh(xi / 0.5) ** 2)) * xi_dot
+        got = np.array([infos[a]["theta_ddot"] for a in env.possible_agents])
+        assert np.allclose(got, expected, rtol=1e-9, atol=1e-12)
+        largest = max(largest, float(np.abs(expected).max()))
+    assert largest > 1.0, "there must be a transient for the check to mean anything"

@@ -350,13 +350,12 @@ def test_I7_leader_moves_at_exactly_U0(path, speed):
         theta0.append(infos["auv_0"]["truth"]["theta_leader"])
     theta0 = np.array(theta0)
     times = 0.5 * np.arange(1, 201)
-    # arc length s(theta_0(t)) by fine quadrature of |p'| must equal U_0 t
+    # arc length s(theta_0(t)), measured as the length of a fine polyline through the path's points p(theta)
+    # (positions only: independent of the package's p' and of its leader-rate formula), must equal U_0 t
     grid = np.linspace(0.0, theta0[-1], 200_001)
-    speed_along = np.hypot(*geometry.derivatives(grid)[1].T)
-    arc = np.concatenate([[0.0], np.cumsum(0.5 * (speed_along[1:] + speed_along[:-1]) * np.diff(grid))])
+    points = geometry.derivatives(grid)[0]
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
     assert np.allclose(np.interp(theta0, grid, arc), speed * times, rtol=1e-6)
-    rate, _ = leader_rate(geometry, theta0, speed)
-    assert np.allclose(np.hypot(*geometry.derivatives(theta0)[1].T) * rate, speed, rtol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["sinusoid", "sinusoid_sin"])

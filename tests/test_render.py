@@ -113,14 +113,17 @@ def test_close_then_render_again():
     env.close()
 
 
-def test_human_mode_headless_warns_and_returns_none():
+def test_human_mode_headless_warns_once_and_returns_none():
     env = auv_formation_v0.parallel_env(render_mode="human")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         env.reset(seed=0)  # renders (human mode) and must not raise
         env.step(_zero(env))
         assert env.render() is None
     env.close()
+    about_human = [str(w.message) for w in caught if "render_mode='human'" in str(w.message)]
+    assert len(about_human) == 1, f"expected one warning for three frames, got {about_human}"
+    assert "rgb_array" in about_human[0]  # it tells the user what to use instead
 
 
 def test_human_mode_window_path(monkeypatch):
