@@ -397,14 +397,15 @@ def test_consensus_converges_from_zero(graph: str, n: int, leader_access: str) -
 
 @pytest.mark.parametrize(("graph", "n", "leader_access"), CASES)
 def test_consensus_transient_converges_to_eq16_as_dt_shrinks(graph: str, n: int, leader_access: str) -> None:
-    """Neighbours are extrapolated between messages, so the transient departs from Eq. 16 by O(dt): halving
-    dt must halve the largest departure (first order), i.e. the discrete law is consistent with Eq. 16."""
+    """Neighbours are extrapolated between messages, so the transient departs from Eq. 16 by O(dt) (today
+    ~1.4 dt to 2.7 dt theta units): halving dt must at least nearly halve the largest departure, i.e. the
+    discrete law converges to Eq. 16 (an exact scheme passes through the 1e-8 floor)."""
     adj, access = graph_matrix(graph, n), access_vector(leader_access, n)
     gaps = []
     for dt in (CONS_DT, CONS_DT / 2):
         rec = consensus_run(graph, n, leader_access, dt)
         gaps.append(np.abs(rec["theta"] - eq16_solution(adj, access, rec["t"])).max())
-    assert 1.6 < gaps[0] / gaps[1] < 2.5, f"departure from Eq. 16 {gaps[0]:.3g} -> {gaps[1]:.3g}: not O(dt)"
+    assert gaps[1] <= max(0.6 * gaps[0], 1e-8), f"departure from Eq. 16 {gaps[0]:.3g} -> {gaps[1]:.3g}: not O(dt)"
     assert gaps[0] < 3.0 * CONS_DT, f"departure {gaps[0]:.3g} is larger than the O(dt) hold error allows"
 
 
