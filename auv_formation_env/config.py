@@ -44,6 +44,7 @@ __all__ = [
     "payload_mass_range",
     "plant_fastest_mode",
     "speed_envelope",
+    "steady_lag_bound",
 ]
 
 ACTION_MODES = ("force", "thrust_yaw")
@@ -64,6 +65,7 @@ MAX_SPEED = 10.0  # m/s: leader, initial and relative speeds (an AUV's terminal 
 MAX_YAW_RATE = 5.0  # rad/s, initial yaw rate
 MIN_CONSENSUS_EPS = 1e-9  # theta units: keeps 1 / consensus_eps finite (the sub-step bound usually binds first)
 MAX_CONSENSUS_SUBSTEPS = 10_000  # consensus RK4 sub-steps per control step
+MAX_CONSENSUS_LAG = 1.0e4  # theta units: largest steady lag of a follower behind the leader
 MIN_COMM_PERIOD = 1e-3  # s: an acoustic modem sends at most ~1000 packets/s (and the schedule stays finite)
 MAX_MESSAGE_TIMEOUT = 1.0e6  # s: finite, or messages never received (age inf) would count as valid
 MAX_PAYLOAD_MASS = 1.0e4  # kg, per event and for payload_random_mass
@@ -347,16 +349,39 @@ def _check_consensus(cfg: EnvConfig) -> None:
     if cfg.consensus_gamma == 0 and cfg.consensus_beta == 0:
         raise ValueError("consensus_gamma and consensus_beta must not both be 0 (the path parameters would never "
                          "move): set consensus_gamma > 0 (linear gain) and/or consensus_beta > 0 (switching gain)")
-    if cfg.consensus_gamma == 0:
-        rate = _max_leader_rate(cfg)
-        if rate is not None and cfg.consensus_beta <= rate:
-            raise ValueError(
-                f"with consensus_gamma = 0 the followers' rate is bounded by consensus_beta = {cfg.consensus_beta}, "
-                f"below the leader's path rate leader_speed / |p'| = {rate:.6g} 1/s: they would fall behind "
-                f"forever (and theta_init='steady' has no solution); raise consensus_beta above {rate:.6g} or set "
-                "consensus_gamma > 0"
-            )
+    _check_followers_keep_up(cfg)
     _check_leader_access(cfg)
+
+
+def steady_lag_bound(gamma: float, beta: float, eps: float, rate: float) -> float:
+    """Upper bound on the lag xi solving gamma xi + beta tanh(xi / eps) = rate (inf: no solution).
+
+    The left side is increasing in xi and at least gamma xi, so xi <= rate / gamma; if beta > rate the
+    tanh term alone reaches the rate at xi = eps atanh(rate / beta).
+    """
+    bounds = [rate / gamma] if gamma > 0 else []
+    if beta > rate:
+        bounds.append(eps * math.atanh(rate / beta))
+    return min(bounds, default=math.inf)
+
+
+def _check_followers_keep_up(cfg: EnvConfig) -> None:
+    """The followers' consensus must be able to move at the leader's path rate with a bounded lag."""
+    rate = _max_leader_rate(cfg)
+    if rate is None:
+        return
+    g, b, e = cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps
+    lag = steady_lag_bound(g, b, e, rate)
+    if lag <= MAX_CONSENSUS_LAG:
+        return
+    raise ValueError(
+        f"the followers cannot keep up with the leader: on this path (path, path_scale, path_wavelength) the leader's "
+        f"rate leader_speed / |p'| reaches {rate:.6g} theta units/s, and consensus_gamma xi + consensus_beta "
+        f"tanh(xi / consensus_eps) = that rate needs a lag xi of up to {lag:.4g} theta units (limit "
+        f"{MAX_CONSENSUS_LAG:g}), with consensus_gamma = {g:g}, consensus_beta = {b:g}: they would fall behind; raise "
+        f"consensus_gamma to at least {_round_sig(rate / MAX_CONSENSUS_LAG, True):.3g} or consensus_beta above "
+        f"{rate:.6g}, or lower leader_speed"
+    )
 
 
 def _max_leader_rate(cfg: EnvConfig) -> float | None:
@@ -825,14 +850,16 @@ def _check_plant_step(cfg: EnvConfig) -> None:
         reason = (
             f"the fastest linearised mode of the vehicle is |lambda| = {plant_fastest_mode(cfg):.4g} 1/s at relative "
             f"speeds up to surge {env['U']:.4g} m/s, sway {env['V']:.4g} m/s, yaw {env['R']:.4g} rad/s (from "
-            "init_speed + init_speed_noise, init_nu, leader_speed, current_speed + 3 current_sigma and the actuators' "
-            f"terminal speeds) and RK4 needs |lambda| h <= {PLANT_MARGIN} x {RK4_DISC_RADIUS}, i.e. h <= {h_max:.4g} s"
+            "init_speed + init_speed_noise, init_nu, leader_speed, current_speed + 3 current_sigma and the terminal "
+            "speeds sqrt(|tau_max|, |tau_min| / -vehicle.Xuu, Yvv, Nrr) with actuator_limits, or UNLIMITED_SPEED_CAP "
+            "without), payload mass range from payload_events / payload_random_mass, and RK4 needs |lambda| h <= "
+            f"{PLANT_MARGIN} x {RK4_DISC_RADIUS}, i.e. h <= {h_max:.4g} s"
         )
     fix = (f"raise substeps to at least {need}" if need <= MAX_SUBSTEPS
            else f"lower dt to at most {_round_sig(h_max * MAX_SUBSTEPS, False):.3g} s with substeps = {MAX_SUBSTEPS}")
     raise ValueError(
         f"dt / substeps = {cfg.dt:g} / {cfg.substeps} = {h:.4g} s is too long for a stable plant integrator: "
-        f"{reason}; {fix}, or lower the speeds / current"
+        f"{reason}; {fix}, or lower those speeds, currents or forces"
     )
 
 

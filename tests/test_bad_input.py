@@ -44,6 +44,22 @@ BAD_CONFIGS = [
     ({"payload_events": ((10.0, 5, 20.0),)}, ValueError, ["payload_events", "agent in [0, 2]"]),
     ({"render_mode": "ansi"}, ValueError, ["render_mode", "rgb_array"]),
     ({"reward_fn": 3}, TypeError, ["reward_fn", "callable"]),
+    # found by an independent run of bad inputs: unclear errors, silent acceptance, hangs
+    ({"scenario": ["default"]}, TypeError, ["scenario", "paper_circle"]),
+    ({"leader_access": 5}, TypeError, ["leader_access", "'all', 'first'", "3 bools"]),
+    ({"terminate_on_collision": "no"}, TypeError, ["terminate_on_collision", "bool"]),
+    ({"comm_stagger": 1}, TypeError, ["comm_stagger", "bool"]),
+    ({"substeps": 2.0}, TypeError, ["substeps", "integer"]),
+    ({"payload_events": (("450", 0, 20.0),)}, TypeError, ["payload_events", "time"]),
+    ({"payload_events": ((10.0, 0, -2500.0),)}, ValueError, ["payload_events", "m + dm must stay > 0"]),
+    ({"payload_random_mass": 5000.0}, ValueError, ["payload_random_mass", "m + dm must stay > 0"]),
+    ({"message_timeout": math.inf}, ValueError, ["message_timeout", "1000000.0"]),
+    ({"consensus_eps": 1e-8}, ValueError, ["consensus_eps", "sub-steps", "limit 10000"]),
+    ({"consensus_eps": 1e-300}, ValueError, ["consensus_eps", "[1e-09, 10000.0]"]),
+    ({"n_agents": 256, "comm_period": 1e-3}, ValueError, ["n_agents", "comm_period", "MiB"]),
+    ({"current": "constant", "current_speed": 10.0, "dt": 1.0}, ValueError, ["substeps", "current_speed", "RK4"]),
+    ({"path": "circel"}, ValueError, ["path", "did you mean 'circle'"]),
+    ({"formation": "wegde"}, ValueError, ["formation", "did you mean 'wedge'"]),
 ]
 
 
@@ -62,6 +78,14 @@ def test_unknown_keyword_lists_the_allowed_ones():
     with pytest.raises(TypeError, match=re.escape("['packetloss']")) as info:
         auv_formation_v0.parallel_env(packetloss=0.2)
     assert "packet_loss" in str(info.value) and "n_agents" in str(info.value)
+
+
+@pytest.mark.xfail(strict=True, reason="the envs call config.replace(**kw) (str.replace for a str); they must call "
+                   "make_config(base=config, **kw), which rejects a non-EnvConfig with a clear TypeError")
+@pytest.mark.parametrize("factory", [auv_formation_v0.parallel_env, auv_formation_v0.env])
+def test_config_that_is_not_an_env_config_is_rejected_clearly(factory):
+    with pytest.raises(TypeError, match=r"config .*must be an auv_formation_env\.config\.EnvConfig"):
+        factory(config="abc")
 
 
 def test_scenario_keywords_can_be_overridden_but_still_validated():

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from auv_formation_env import auv_formation_v0
 from auv_formation_env import config as C
 from auv_formation_env.config import SCENARIOS, EnvConfig, make_config
-from auv_formation_env.core.consensus import consensus_substeps
+from auv_formation_env.core.consensus import consensus_substeps, steady_lag
 from auv_formation_env.core.vehicle import VehicleParams
 from auv_formation_env.leaderboard import scenarios as leaderboard
 
@@ -271,9 +271,19 @@ def test_a_stiff_linear_gain_names_every_lever_and_each_one_works():
 @pytest.mark.parametrize(("kw", "fragment"), [
     ({"consensus_gamma": 0.0, "consensus_beta": 0.0}, "must not both be 0"),
     ({"consensus_gamma": 0.0, "consensus_beta": 0.5}, "fall behind"),
+    ({"consensus_gamma": 1e-308, "path_scale": 1e-3}, "fall behind"),  # found by the property test: NaN from reset
+    ({"consensus_gamma": 1e-5, "consensus_beta": 0.5, "path": "sinusoid"}, "limit 10000"),
 ])
 def test_consensus_gains_must_let_the_followers_keep_up(kw, fragment):
     _raises(kw, ValueError, ["consensus_gamma", "consensus_beta", fragment])
+
+
+def test_steady_lag_bound_brackets_the_solved_lag():
+    for gamma, beta, eps, rate in [(1.0, 1.5, 0.5, 0.9947), (0.0, 2.0, 0.1, 1.0), (0.1, 0.5, 0.5, 3.0)]:
+        bound = C.steady_lag_bound(gamma, beta, eps, rate)
+        xi = steady_lag(rate, gamma, beta, eps)
+        assert gamma * xi + beta * np.tanh(xi / eps) == pytest.approx(rate)
+        assert xi <= bound + 1e-12
 
 
 def test_zero_linear_gain_with_enough_switching_gain_is_fine():
@@ -433,7 +443,7 @@ ALLOWED = {
     "path_wavelength": _real(1e-3, 1e7),
     "line_heading": _real(-1e3, 1e3),
     "leader_speed": _real(0.0, 10.0, lo_open=True),
-    "formation": st.sampled_from(["paper", "none", "line_abreast", "column", "wedge", "diamond", "circle"]),
+    "formation": st.sampled_from(list(C.FORMATION_SHAPES)),
     "formation_spacing": _real(0.0, 1e7, lo_open=True),
     "consensus_gamma": _real(0.0, 1e4),
     "consensus_beta": _real(0.0, 1e4),
@@ -459,8 +469,6 @@ ALLOWED = {
     "current_direction": st.one_of(st.none(), _real(-1e3, 1e3)),
     "current_sigma": _real(0.0, 10.0),
     "current_tau": _real(0.0, 1e9, lo_open=True),
-    "payload_events": st.lists(st.tuples(_real(0.0, 5.0), st.integers(0, 0), _real(-1e3, 1e4)), max_size=3)
-    .map(tuple),
     "payload_random_mass": _real(0.0, 1e4),
     "init_pos_noise": _real(0.0, 1e6),
     "init_heading_noise": _real(0.0, math.pi),
@@ -475,8 +483,41 @@ ALLOWED = {
 }
 
 
+def _rows(n: int, bounds: tuple[float, ...]) -> st.SearchStrategy:
+    row = st.tuples(*(_real(-b, b) for b in bounds))
+    return st.lists(row, min_size=n, max_size=n).map(tuple)
+
+
+def _per_fleet(n: int) -> dict[str, st.SearchStrategy]:
+    """Settings whose shape depends on the number of agents, and the vehicle and actuator settings."""
+    return {
+        "init_eta": _rows(n, (1e7, 1e7, 1e3)),
+        "init_nu": _rows(n, (10.0, 10.0, 5.0)),
+        "formation": _rows(n, (1e7, 1e7)),
+        "leader_access": st.lists(st.booleans(), min_size=n, max_size=n).map(lambda a: (True, *a[1:]) if not any(a)
+                                                                              else tuple(a)),
+        "comm_graph": st.lists(st.lists(st.integers(0, 1), min_size=n, max_size=n), min_size=n, max_size=n)
+        .map(lambda g: tuple(map(tuple, g))),
+        "payload_events": st.lists(st.tuples(_real(0.0, 5.0), st.integers(0, n - 1), _real(-1e3, 1e4)), max_size=4)
+        .map(tuple),
+        "tau_max": st.tuples(*(_real(0.0, 1e6, lo_open=True) for _ in range(3))),
+        "tau_min": st.tuples(*(_real(0.0, 1e6, lo_open=True).map(lambda x: -x) for _ in range(3))),
+        "reward_weights": st.dictionaries(st.sampled_from(C.REWARD_TERMS), _real(0.0, 1e6)),
+        "vehicle": st.builds(VehicleParams, m=_real(1.0, 1e5), payload_gyration_radius=_real(0.0, 10.0),
+                             Xuu=_real(-1e4, -1e-3), Nur=_real(-1e4, 1e4)),
+    }
+
+
+@st.composite
+def _settings(draw: st.DrawFn) -> dict:
+    kw = draw(st.fixed_dictionaries({}, optional=ALLOWED))
+    n = kw.get("n_agents", 3)
+    kw.update(draw(st.fixed_dictionaries({}, optional=_per_fleet(n))))
+    return kw
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(kw=st.fixed_dictionaries({}, optional=ALLOWED))
+@given(kw=_settings())
 def test_every_accepted_configuration_resets_to_finite_observations(kw):
     """Draw settings from the allowed ranges (extremes included): a rejection must be a clear TypeError/ValueError
     that names one of the drawn fields; an accepted configuration must reset (and take two full-thrust steps) to
