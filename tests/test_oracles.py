@@ -3,8 +3,9 @@
 Every expected value here is computed independently of the package: closed-form solutions, the literal
 Table-6 numbers of the paper, a few lines of NumPy for the acoustic schedule, and SciPy's own ODE solver
 for the consensus law (paper Eq. 16 with the spec's tanh boundary layer). The env is driven only through
-``auv_formation_v0.parallel_env`` / ``AUVFormationVectorEnv``, fixed initial states, actions and the
-documented ``infos``; privileged ground truth is read in one place, :func:`privileged`.
+``auv_formation_v0.parallel_env`` and ``AUVFormationVectorEnv`` (built by :func:`parallel_env` and
+:func:`vector_env`), fixed initial states, actions and the documented ``infos``; privileged ground truth
+is read in one place, :func:`privileged`.
 """
 
 from __future__ import annotations
@@ -14,11 +15,11 @@ from collections.abc import Mapping
 
 import numpy as np
 import pytest
+from pettingzoo import ParallelEnv
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from auv_formation_env import auv_formation_v0
-from auv_formation_env.core.vehicle import VehicleParams
+from auv_formation_env import VehicleParams, auv_formation_v0
 from auv_formation_env.vector import AUVFormationVectorEnv
 
 # Paper Table 6 (Infante class) and the spec's I_z choice m (L/4)^2 (spec §1.4); nothing from the package.
@@ -33,11 +34,24 @@ M33 = MASS * (LENGTH / 4.0) ** 2 - N_RDOT
 TAU_MAX = (250.0, 250.0, 500.0)  # documented default actuator envelope (N, N, N m)
 
 
+# Keywords every env here is built with to see privileged truth: empty today (it is in the default infos);
+# when truth moves behind an opt-in keyword, that keyword goes here and :func:`privileged` reads it.
+PRIVILEGED_OPT_IN: dict = {}
+
+
+def parallel_env(**kwargs) -> ParallelEnv:
+    return auv_formation_v0.parallel_env(**PRIVILEGED_OPT_IN, **kwargs)
+
+
+def vector_env(num_envs: int, **kwargs) -> AUVFormationVectorEnv:
+    return AUVFormationVectorEnv(num_envs=num_envs, **PRIVILEGED_OPT_IN, **kwargs)
+
+
 def privileged(infos: Mapping, key: str) -> np.ndarray:
     """The one accessor of privileged ground truth (``current`` (2,) / (B, 2), ``theta_leader``).
 
     Today it lives in ``infos["truth"]`` (vector env) and ``infos[agent]["truth"]`` (parallel env); the
-    lead is moving it behind an opt-in, so this is the only line to migrate.
+    lead is moving it behind an opt-in, so this and ``PRIVILEGED_OPT_IN`` are the only lines to migrate.
     """
     if "truth" in infos:
         return np.asarray(infos["truth"][key], dtype=float)
@@ -91,7 +105,7 @@ def turning_run(with_current: bool, substeps: int, n_steps: int = 200) -> dict[s
     if with_current:
         nu0[:2] += to_body(vc, np.asarray(PSI0))  # same water-relative start: nu = nu_r + R^T v_c
         kw = {"current": "constant", "current_speed": CURRENT_SPEED, "current_direction": CURRENT_DIRECTION}
-    env = auv_formation_v0.parallel_env(
+    env = parallel_env(
         n_agents=1, dt=0.5, substeps=substeps, max_cycles=n_steps + 1, path="line", comms="perfect",
         divergence_bound=1e9, init_eta=((0.0, 0.0, PSI0),), init_nu=(tuple(nu0),), **kw,
     )
@@ -140,8 +154,8 @@ SE_LIMIT = 5.0  # standard errors; with a fixed seed the test is deterministic, 
 @pytest.fixture(scope="module")
 def gm_currents() -> np.ndarray:
     """(T + 1, B, 2) current of B independent copies, through the vector env, fixed seeds."""
-    venv = AUVFormationVectorEnv(
-        num_envs=GM_COPIES, n_agents=1, dt=GM["dt"], max_cycles=GM_STEPS + 10, path="line", comms="perfect",
+    venv = vector_env(
+        GM_COPIES, n_agents=1, dt=GM["dt"], max_cycles=GM_STEPS + 10, path="line", comms="perfect",
         current="gauss_markov", current_speed=GM["speed"], current_direction=GM["direction"],
         current_sigma=GM["sigma"], current_tau=GM["tau"], divergence_bound=1e9,
         init_eta=((0.0, 0.0, 0.0),), init_nu=((0.0, 0.0, 0.0),),
@@ -238,7 +252,7 @@ def expected_reception(t: np.ndarray, pos: np.ndarray, stagger: bool):
 @pytest.mark.parametrize(("dt", "stagger"), [(0.25, True), (0.3, True), (0.25, False)])
 def test_broadcast_schedule_who_hears_whom_when(dt: float, stagger: bool) -> None:
     n_steps = int(round(9.0 / dt))
-    env = auv_formation_v0.parallel_env(
+    env = parallel_env(
         n_agents=4, dt=dt, comm_period=STAGGER["period"], comm_stagger=stagger, packet_loss=0.0,
         sound_speed=STAGGER["sound_speed"], modem_latency=STAGGER["latency"], comm_range=1000.0,
         init_eta=tuple(map(tuple, STAGGER_POSES)), init_nu=((0.0, 0.0, 0.0),) * 4, path="line",
@@ -290,7 +304,7 @@ def test_payload_inertia_surge_and_yaw_response() -> None:
     """After (t, agent, dm): surge mass m11 + dm and yaw inertia m33 + dm r_p^2, from Table 6 alone."""
     assert (round(M11, 1), round(M33, 2)) == (2376.4, 3830.16)  # spec I0, from the literal Table-6 numbers
     poses = ((0.0, 0.0, 0.0), (0.0, 40.0, 0.0), (0.0, 80.0, 0.0), (0.0, 120.0, 0.0))
-    env = auv_formation_v0.parallel_env(
+    env = parallel_env(
         n_agents=4, dt=0.25, max_cycles=400, path="line", comms="perfect", divergence_bound=1e9,
         vehicle=VehicleParams(payload_gyration_radius=PAYLOAD_RP), init_eta=poses,
         init_nu=((0.0, 0.0, 0.0),) * 4, payload_events=((PAYLOAD_T, 0, PAYLOAD_DM), (PAYLOAD_T, 1, PAYLOAD_DM)),
@@ -360,7 +374,7 @@ def consensus_run(
     """The fleet's path parameters on the circle from theta_init="zero"; perfect comms unless ``comms``."""
     steps = int(round(seconds / dt))
     comms = comms or {"comms": "perfect"}
-    env = auv_formation_v0.parallel_env(
+    env = parallel_env(
         n_agents=n, dt=dt, max_cycles=steps + 1, path="circle", path_scale=CONS["radius"],
         path_wavelength=CONS["wavelength"], leader_speed=CONS["speed"], comm_graph=graph,
         leader_access=leader_access, theta_init="zero", consensus_gamma=CONS["gamma"],
