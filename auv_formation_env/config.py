@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .core.consensus import consensus_substeps
-from .core.formation import FORMATION_SHAPES
+from .core.formation import FORMATION_SHAPES, formation_offsets
 from .core.paths import PATH_NAMES, Path
 from .core.vehicle import VehicleParams
 
@@ -630,9 +630,26 @@ def _check_reward(cfg: EnvConfig) -> None:
     check_real("safety_radius", cfg.safety_radius, 0.0, 1e6, unit="m")
     check_bool("terminate_on_collision", cfg.terminate_on_collision)
     _check_reward_fn(cfg.reward_fn)
+    _check_slots_clear_of_collisions(cfg)
     if cfg.init_pos_noise >= cfg.divergence_bound:
         raise ValueError(f"init_pos_noise = {cfg.init_pos_noise} m must be < divergence_bound = "
                          f"{cfg.divergence_bound} m, or episodes could start already diverged")
+
+
+def _check_slots_clear_of_collisions(cfg: EnvConfig) -> None:
+    """With terminate_on_collision, two formation slots closer than safety_radius make keeping the formation a
+    collision (the episode would end as soon as the vehicles reach their slots)."""
+    if not cfg.terminate_on_collision or cfg.n_agents < 2 or cfg.safety_radius == 0:
+        return
+    xy = formation_offsets(cfg.formation, cfg.n_agents, cfg.formation_spacing)[:, :2]
+    gap = np.sqrt(((xy[:, None, :] - xy[None, :, :]) ** 2).sum(-1) + np.diag(np.full(cfg.n_agents, np.inf))).min()
+    if gap < cfg.safety_radius:
+        raise ValueError(
+            f"safety_radius = {cfg.safety_radius:g} m is larger than the distance between the two closest slots of the "
+            f"formation (formation, formation_spacing): {gap:.4g} m; with terminate_on_collision=True a kept "
+            f"formation would count as a collision; lower safety_radius below {gap:.4g} m, spread the formation or "
+            "set terminate_on_collision=False"
+        )
 
 
 def _check_reward_fn(fn: object) -> None:

@@ -338,6 +338,14 @@ def test_every_agent_must_reach_the_leader_through_the_graph():
     _raises({"comm_graph": ((0, 1, 1), (1, 0, 1), (1, 1, 0.0))}, TypeError, ["comm_graph", "int or bool"])
 
 
+def test_formation_slots_must_be_further_apart_than_the_safety_radius_when_collisions_end_the_episode():
+    _raises({"formation": "column", "formation_spacing": 2.0}, ValueError,
+            ["safety_radius = 3 m", "formation_spacing", "2 m", "terminate_on_collision"])
+    _raises({"formation": "none"}, ValueError, ["safety_radius", "formation"])
+    make_config(formation="none", terminate_on_collision=False)
+    make_config(formation="column", formation_spacing=2.0, safety_radius=1.5)
+
+
 # ---------------------------------------------------------------------------------------------- plant step
 def test_rk4_disc_radius_is_inside_the_rk4_stability_region():
     """|R(z)| <= 1 on the left half-disc of radius RK4_DISC_RADIUS, and not on the radius-2.7 half-circle."""
