@@ -550,7 +550,7 @@ def _check_payload(cfg: EnvConfig) -> None:
         if not ok:
             raise ValueError(f"payload_events entries must be (time >= 0 s, agent in [0, {n - 1}], delta mass kg "
                              f"in [-{MAX_PAYLOAD_MASS:g}, {MAX_PAYLOAD_MASS:g}]): {what}; got {ev!r}")
-    lo, hi = payload_mass_range(cfg)
+    lo, _ = payload_mass_range(cfg)
     _check_mass_stays_positive(cfg, lo)
 
 
@@ -964,12 +964,29 @@ def _preset(scenario: object) -> dict[str, Any]:
     return SCENARIOS[scenario]
 
 
+def _merge_weights(weights: object) -> object:
+    """Given weights (a mapping or (name, weight) pairs) on top of the defaults; anything else is left for
+    the validator to reject. A name given twice is an error."""
+    if isinstance(weights, Mapping):
+        pairs = list(weights.items())
+    elif _is_seq(weights) and all(_is_seq(p) and len(p) == 2 for p in weights):
+        pairs = [tuple(p) for p in weights]
+    else:
+        return weights
+    names = [name for name, _ in pairs]
+    twice = sorted({str(n) for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"reward_weights names {twice} more than once; give each of {REWARD_TERMS} at most once")
+    return tuple({**DEFAULT_REWARD_WEIGHTS, **dict(pairs)}.items())
+
+
 def make_config(base: EnvConfig | None = None, **kwargs: Any) -> EnvConfig:
     """Build an :class:`EnvConfig`: scenario preset, then explicit keywords (which win).
 
     ``base`` (the envs' ``config`` keyword): start from this config instead of the defaults; a scenario
-    preset is then applied only if ``scenario`` is given. Raises ``TypeError`` / ``ValueError`` naming the
-    field and its allowed values; nothing is changed by a rejected call.
+    preset is then applied only if ``scenario`` is given. ``reward_weights`` (a mapping or (name, weight)
+    pairs) changes the named weights and keeps the defaults for the others. Raises ``TypeError`` /
+    ``ValueError`` naming the field and its allowed values; nothing is changed by a rejected call.
     """
     if base is not None and not isinstance(base, EnvConfig):
         raise TypeError(
@@ -982,10 +999,8 @@ def make_config(base: EnvConfig | None = None, **kwargs: Any) -> EnvConfig:
     if "scenario" in kwargs or base is None:
         values.update(_preset(scenario))
     values.update(kwargs)
-    if isinstance(values.get("reward_weights"), Mapping):
-        merged = dict(DEFAULT_REWARD_WEIGHTS)
-        merged.update(values["reward_weights"])
-        values["reward_weights"] = tuple(merged.items())
+    if "reward_weights" in kwargs:
+        values["reward_weights"] = _merge_weights(kwargs["reward_weights"])
     for name in ("payload_events", "init_eta", "init_nu", "tau_max", "tau_min", "comm_graph", "formation",
                  "leader_access"):
         if name in values:

@@ -151,6 +151,15 @@ def test_payload_event_entries_are_typed(kw, fragment):
         assert "payload_events" in str(info.value)
 
 
+@pytest.mark.parametrize("given", [{"tracking": 3.0}, (("tracking", 3.0),), [["tracking", 3.0]]])
+def test_reward_weights_given_as_a_mapping_or_pairs_keep_the_other_defaults(given):
+    assert make_config(reward_weights=given).weights == {**C.DEFAULT_REWARD_WEIGHTS, "tracking": 3.0}
+
+
+def test_reward_weight_named_twice_is_rejected():
+    _raises({"reward_weights": (("tracking", 1.0), ("tracking", 2.0))}, ValueError, ["reward_weights", "tracking"])
+
+
 # ---------------------------------------------------------------------------------------------- spelling
 @pytest.mark.parametrize(("kw", "suggestion"), [
     ({"path": "circel"}, "'circle'"), ({"path": "Circle"}, "'circle'"), ({"formation": "diamnd"}, "'diamond'"),
