@@ -275,7 +275,15 @@ def startup_probe(spec: dict[str, Any]) -> dict[str, Any]:
         venv.reset(seed=0)
         venv.step(np.zeros((venv.num_envs, venv.n_agents, venv.single_action_space.shape[0])))
     t2 = time.perf_counter()
-    return {"import_s": t1 - t0, "first_step_s": t2 - t1, "total_s": t2 - t0, "numba": "numba" in sys.modules}
+    return {"import_s": t1 - t0, "first_step_s": t2 - t1, "total_s": t2 - t0, "compiler": _compiler()}
+
+
+def _compiler() -> str:
+    """How this process ran the core: ``numba``, ``numba JIT disabled`` or ``numba not loaded``."""
+    numba = sys.modules.get("numba")
+    if numba is None:
+        return "numba not loaded"
+    return "numba JIT disabled" if numba.config.DISABLE_JIT else "numba"
 
 
 if __name__ == "__main__":

@@ -59,6 +59,9 @@ VMAS_SCENARIOS = ("simple_spread", "navigation")
 BATCHED_AGENTS = 3
 SPLIT_AGENTS = 3
 ACTION_POOL = 64  # pre-drawn random actions cycled through by the parallel-API loops
+# extra environment of the start-up probes (the smoke tests add NUMBA_DISABLE_JIT=1 to skip a cold compile;
+# the row's "compiler" field then says "numba JIT disabled")
+PROBE_ENV: dict[str, str] = {}
 # targets of issue 9 (ratios ours / peer per agent-step; the absolute one as ours / 3M agent-steps/s)
 PARALLEL_TARGETS = {3: 4.0, 10: 8.0}
 BATCHED_VS_VMAS_TARGETS = {4096: 1.0}
@@ -217,7 +220,7 @@ def bench_split(plan: Plan) -> dict[str, Any]:
 
 def run_probe(spec: dict[str, Any], cache_dir: Path) -> dict[str, Any]:
     """Run :func:`scripts._bench.startup_probe` in a fresh interpreter with ``NUMBA_CACHE_DIR=cache_dir``."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
+    env = {**os.environ, **PROBE_ENV, "NUMBA_CACHE_DIR": str(cache_dir)}
     cmd = [sys.executable, "-m", "scripts._bench", "probe", json.dumps(spec)]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900, check=False)
     if proc.returncode != 0:
@@ -250,7 +253,7 @@ def bench_startup(plan: Plan) -> list[dict[str, Any]]:
             "seconds": statistics.median(p["total_s"] for p in runs),
             "import_s": statistics.median(p["import_s"] for p in runs),
             "first_step_s": statistics.median(p["first_step_s"] for p in runs),
-            "repeats_s": [p["total_s"] for p in runs], "numba_loaded": any(p["numba"] for p in runs),
+            "repeats_s": [p["total_s"] for p in runs], "compiler": ", ".join(sorted({p["compiler"] for p in runs})),
         })
     return rows
 
@@ -369,8 +372,8 @@ def _split_lines(row: dict[str, Any]) -> list[list[str]]:
 
 def _startup_line(row: dict[str, Any]) -> list[str]:
     note = _note(row)
-    if "numba_loaded" in row:
-        note = "numba loaded" if row["numba_loaded"] else "numba not loaded by the env"
+    if "compiler" in row:
+        note = row["compiler"]
     return [row["case"], _bench.fmt(row.get("seconds"), 3), _bench.fmt(row.get("import_s"), 3),
             _bench.fmt(row.get("first_step_s"), 3), note]
 

@@ -60,7 +60,9 @@ def _rows(result: dict[str, Any], group: str) -> list[dict[str, Any]]:
 @pytest.fixture(scope="module")
 def env_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], str, str, Path]:
     out = tmp_path_factory.mktemp("bench") / "nested" / "benchmark.json"
-    code, stdout, stderr = _run(benchmark.main, ["--quick", "--repeats", "1", "--steps", "3", "--out", str(out)])
+    with pytest.MonkeyPatch.context() as mp:  # the start-up probes run the core uncompiled: no 30 s cold compile
+        mp.setitem(benchmark.PROBE_ENV, "NUMBA_DISABLE_JIT", "1")
+        code, stdout, stderr = _run(benchmark.main, ["--quick", "--repeats", "1", "--steps", "3", "--out", str(out)])
     assert code == 0
     return json.loads(out.read_text()), stdout, stderr, out
 
@@ -108,6 +110,7 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
         _check_row(row, ("seconds",))
     for row in _rows(result, "startup")[1:]:
         assert row["seconds"] >= row["first_step_s"] > 0 and row["import_s"] > 0
+        assert row["compiler"] in ("numba JIT disabled", "numba not loaded")  # PROBE_ENV reached the subprocess
 
 
 def test_env_benchmark_records_which_peer_versions_ran(env_run) -> None:
