@@ -164,11 +164,11 @@ class EnvConfig:
     render_fps: int = 10
 
     def __post_init__(self) -> None:
-        _validate(self)
-        for f in dataclasses.fields(self):  # NumPy scalars -> Python (stable repr, JSON, hashing)
+        for f in dataclasses.fields(self):  # NumPy scalars -> Python (no int8 overflow, stable repr and JSON)
             value = getattr(self, f.name)
             if isinstance(value, np.generic):
                 object.__setattr__(self, f.name, value.item())
+        _validate(self)
 
     # derived --------------------------------------------------------------------------------------
     @property
@@ -613,9 +613,11 @@ def _check_initial_state(cfg: EnvConfig) -> None:
 def _check_reward(cfg: EnvConfig) -> None:
     what = f"a mapping (or (name, weight) pairs) of names in {REWARD_TERMS} to real weights in [0, {MAX_WEIGHT:g}]"
     try:
-        w = dict(cfg.reward_weights)
+        w = dict(cfg.reward_weights) if isinstance(cfg.reward_weights, Mapping) or _is_seq(cfg.reward_weights) else None
     except (TypeError, ValueError):
-        raise TypeError(f"reward_weights must be {what}, got {_got(cfg.reward_weights)}") from None
+        w = None
+    if w is None:
+        raise TypeError(f"reward_weights must be {what}, got {_got(cfg.reward_weights)}")
     for name, value in w.items():
         if name not in REWARD_TERMS:
             raise ValueError(f"reward_weights has unknown term {name!r}{_suggest(name, REWARD_TERMS)}; "
@@ -642,7 +644,7 @@ def _check_slots_clear_of_collisions(cfg: EnvConfig) -> None:
     if not cfg.terminate_on_collision or cfg.n_agents < 2 or cfg.safety_radius == 0:
         return
     xy = formation_offsets(cfg.formation, cfg.n_agents, cfg.formation_spacing)[:, :2]
-    gap = np.sqrt(((xy[:, None, :] - xy[None, :, :]) ** 2).sum(-1) + np.diag(np.full(cfg.n_agents, np.inf))).min()
+    gap = _closest_pair(xy)
     if gap < cfg.safety_radius:
         raise ValueError(
             f"safety_radius = {cfg.safety_radius:g} m is larger than the distance between the two closest slots of the "
@@ -650,6 +652,13 @@ def _check_slots_clear_of_collisions(cfg: EnvConfig) -> None:
             f"formation would count as a collision; lower safety_radius below {gap:.4g} m, spread the formation or "
             "set terminate_on_collision=False"
         )
+
+
+def _closest_pair(xy: np.ndarray) -> float:
+    """Smallest distance (m) between two rows of the (N, 2) positions xy."""
+    d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    return float(np.sqrt(d2.min()))
 
 
 def _check_reward_fn(fn: object) -> None:

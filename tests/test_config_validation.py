@@ -77,7 +77,7 @@ CASES: dict[str, tuple] = {
     "init_speed": (("1", ["real number"]), (11.0, ValueError, ["[-10.0, 10.0] m/s"])),
     "init_speed_noise": (("0.2", ["real number"]), (11.0, ValueError, ["[0.0, 10.0] m/s"])),
     "n_neighbors": ((2.0, ["integer", "[0, 256]"]), (-1, ValueError, ["[0, 256]"])),
-    "reward_weights": ((5, ["mapping", "tracking"]), ({"tracking": -1.0}, ValueError, ["[0, 1e+06]"])),
+    "reward_weights": (("", ["mapping", "tracking"]), ({"tracking": -1.0}, ValueError, ["[0, 1e+06]"])),
     "tracking_scale": (("10", ["real number"]), (0.0, ValueError, ["(0.0, 10000000.0] m"])),
     "formation_scale": (("10", ["real number"]), (0.0, ValueError, ["(0.0, 10000000.0] m"])),
     "reward_fn": ((3, ["callable", "one positional argument"]), (lambda: (lambda: 0.0), ValueError,
@@ -353,6 +353,11 @@ def test_formation_slots_must_be_further_apart_than_the_safety_radius_when_colli
     _raises({"formation": "none"}, ValueError, ["safety_radius", "formation"])
     make_config(formation="none", terminate_on_collision=False)
     make_config(formation="column", formation_spacing=2.0, safety_radius=1.5)
+
+
+@pytest.mark.parametrize("value", [np.int8(100), np.int16(200)])
+def test_small_numpy_integers_do_not_overflow_in_the_checks(value):
+    assert make_config(n_agents=value, comms="perfect").n_agents == int(value)
 
 
 # ---------------------------------------------------------------------------------------------- plant step
