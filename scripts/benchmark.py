@@ -14,8 +14,9 @@ pre-drawn random actions; the load average is printed at the start and the end):
 * the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
   difference is the PettingZoo layer (action stacking, per-agent dicts, infos);
 * start-up, each in a fresh subprocess: ``import auv_formation_env``, and import + first construction +
-  reset + first step with an empty numba cache (cold, ``NUMBA_CACHE_DIR`` set to a new folder) and again
-  with that cache filled (warm); min(R, 3) pairs.
+  reset + first step with an empty numba cache (cold, ``NUMBA_CACHE_DIR`` set to a new folder; once per
+  env kind, since a cold compile costs tens of seconds) and then min(R, 3) times with that cache filled
+  (warm), for the parallel env at N = 3 and the vector env at B = 1024.
 
 Ours runs the default scenario (acoustic comms, actuator limits) with ``terminate_on_collision=False`` and
 no time limit, since MPE2 and VMAS never end an episode here either (an episode that still ends inside a
@@ -77,7 +78,7 @@ class Plan:
     repeats: int
     parallel_steps: int
     batched_steps: int | None  # None: 40960 // B (at least 3), about 0.2 s per loop for ours
-    startup_repeats: int
+    startup_repeats: int  # warm start-ups per env kind (the cold one runs once)
     startup_specs: tuple[dict[str, Any], ...]
     quick: bool
 
@@ -235,13 +236,13 @@ def _spec_label(spec: dict[str, Any]) -> str:
 
 
 def bench_startup(plan: Plan) -> list[dict[str, Any]]:
-    """Cold (empty numba cache) and warm (cache filled by the cold run) start-ups, plus the import time."""
+    """One cold (empty numba cache) and ``startup_repeats`` warm (cache filled by the cold run) start-ups of
+    each env kind, plus the import time of the warm ones."""
     probes: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for _ in range(plan.startup_repeats):
-        for spec in plan.startup_specs:
-            with tempfile.TemporaryDirectory(prefix="auv-numba-cache-") as cache:
-                for start in ("cold", "warm"):
-                    probes.setdefault((start, _spec_label(spec)), []).append(run_probe(spec, Path(cache)))
+    for spec in plan.startup_specs:
+        with tempfile.TemporaryDirectory(prefix="auv-numba-cache-") as cache:
+            probes["cold", _spec_label(spec)] = [run_probe(spec, Path(cache))]
+            probes["warm", _spec_label(spec)] = [run_probe(spec, Path(cache)) for _ in range(plan.startup_repeats)]
     warm_imports = [p["import_s"] for (start, _), runs in probes.items() if start == "warm" for p in runs]
     rows = [{"case": "import auv_formation_env (fresh process)", "group": "startup", "side": "ours",
              "start": "warm", "seconds": statistics.median(warm_imports), "repeats_s": warm_imports}]

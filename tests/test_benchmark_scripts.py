@@ -111,6 +111,7 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
     for row in _rows(result, "startup")[1:]:
         assert row["seconds"] >= row["first_step_s"] > 0 and row["import_s"] > 0
         assert row["compiler"] in ("numba JIT disabled", "numba not loaded")  # PROBE_ENV reached the subprocess
+        assert len(row["repeats_s"]) == (1 if row["start"] == "cold" else result["plan"]["startup_repeats"])
 
 
 def test_env_benchmark_records_which_peer_versions_ran(env_run) -> None:
