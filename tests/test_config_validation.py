@@ -449,6 +449,27 @@ def test_a_rejected_replace_changes_nothing(bad):
     assert np.array_equal(env.step(act)[0]["auv_1"], twin.step(act)[0]["auv_1"])
 
 
+GARBAGE = [None, "abc", "", -1, 0, 1, 2, 3.0, 0.5, 1e308, -1e308, math.nan, math.inf, -math.inf, 5e-324, 1e-300,
+           True, False, [], (), {}, object(), np.array([1, 2]), 2**70, 1j, b"x", np.float32(0.5), np.int8(3),
+           [[0, 0, 0]] * 3, ((1.0, 0, 5.0),), {"tracking": 1}, 10**9]
+
+
+@pytest.mark.parametrize("name", [f for f in FIELDS if f != "max_cycles"])
+def test_garbage_in_any_field_is_rejected_clearly_or_resets_finite(name):
+    """Each value of a garbage pool: a TypeError/ValueError naming the field, or a config whose reset and first
+    step give finite observations. Nothing else (no bare NumPy error, no NaN)."""
+    for value in GARBAGE:
+        try:
+            cfg = make_config(max_cycles=2, **{name: value})
+        except (TypeError, ValueError) as exc:
+            assert name in str(exc) or (name == "vehicle" and "VehicleParams" in str(exc)), (value, str(exc))
+            continue
+        env = auv_formation_v0.parallel_env(config=cfg)
+        obs, _ = env.reset(seed=0)
+        obs, *_ = env.step({a: np.full(cfg.action_dim, float(cfg.actuator_limits)) for a in env.agents})
+        assert all(np.all(np.isfinite(o)) for o in obs.values()), (name, value)
+
+
 # ---------------------------------------------------------------------------------------------- property test
 def _real(lo: float, hi: float, *, lo_open: bool = False) -> st.SearchStrategy:
     edges = [hi] if lo_open else [lo, hi]
