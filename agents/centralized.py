@@ -20,8 +20,8 @@ import numpy as np
 
 from auv_formation_env.auv_formation.auv_formation import validate_actions
 from auv_formation_env.config import EnvConfig, make_config
-from auv_formation_env.core.observation import observation_dim
 from auv_formation_env.core.sim import FormationSim
+from auv_formation_env.core.task import observation_dim
 
 __all__ = ["CentralizedAUVFormationEnv"]
 

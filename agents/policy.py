@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from auv_formation_env.config import EnvConfig, make_config
-from auv_formation_env.core.observation import observation_dim
+from auv_formation_env.core.task import observation_dim
 from auv_formation_env.policy import FleetPolicy
 
 __all__ = [

@@ -37,7 +37,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from auv_formation_env.config import EnvConfig
-from auv_formation_env.core.comms import MSG_FIELDS, T_SEND
+from auv_formation_env.core.channel import MSG_FIELDS, T_SEND
 from auv_formation_env.vector import AUVFormationVectorEnv
 
 __all__ = ["AUVFormationSB3VecEnv", "batched_messages", "copy_dicts"]

@@ -22,8 +22,8 @@ import numpy as np
 
 from .auv_formation.auv_formation import validate_actions
 from .config import EnvConfig, make_config
-from .core.observation import observation_dim
 from .core.sim import FormationSim
+from .core.task import observation_dim
 
 __all__ = ["INFO_ARRAYS", "AUVFormationVectorEnv"]
 
@@ -60,7 +60,7 @@ class AUVFormationVectorEnv:
                 raise ValueError(f"seed must be a non-negative int or {self.num_envs} non-negative ints")
             seeds = seeds.astype(np.uint64)
         out = self.sim.reset(seeds=seeds)
-        return out["obs"], self._infos(out)
+        return out["obs"].copy(), self._infos(out)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         a = np.asarray(actions, dtype=np.float64)
@@ -75,7 +75,7 @@ class AUVFormationVectorEnv:
         term = np.repeat(out["terminated"][:, None], self.n_agents, axis=1)
         trunc = np.repeat(out["truncated"][:, None], self.n_agents, axis=1)
         infos = self._infos(out)
-        done = out["terminated"] | out["truncated"]
+        done = out["terminated"] | out["truncated"]  # a fresh array: the reset below changes out in place
         infos["_final"] = done
         if done.any():
             infos["final_obs"] = out["obs"].copy()
@@ -85,7 +85,7 @@ class AUVFormationVectorEnv:
                      "final_info": infos["final_info"]}
             obs = np.where(done[:, None, None], self.sim.out["obs"], infos["final_obs"])
         else:
-            obs = out["obs"]
+            obs = out["obs"].copy()
         return obs, rewards, term, trunc, infos
 
     def _infos(self, out: dict[str, np.ndarray]) -> dict[str, Any]:

@@ -6,7 +6,7 @@
 
 One episode of ``--policy`` (any leaderboard policy name) on ``--scenario`` (a leaderboard scenario) and
 ``--seed``. For every reward term (``tracking``, ``heading``, ``formation``, ``effort``, ``rate``,
-``collision``; see ``auv_formation_env/core/reward.py``) it reports, per agent, the sum and the mean over
+``collision``; see ``auv_formation_env/core/task.py``) it reports, per agent, the sum and the mean over
 the steps of the weighted term ``-w_k c_k`` the env paid, and the episode return. The costs ``c_k`` are
 recomputed from the documented infos (``pos_error``, ``heading_error``, ``formation_error``, ``action``,
 ``collision``) and checked against ``infos["reward_terms"]``; the same trajectory is then re-scored under
@@ -38,7 +38,7 @@ if _ROOT not in sys.path:  # run from a checkout: find baselines/ and agents/ be
     sys.path.insert(0, _ROOT)
 
 from auv_formation_env.config import REWARD_TERMS, EnvConfig  # noqa: E402
-from auv_formation_env.core.reward import reward_costs  # noqa: E402
+from auv_formation_env.core.task import reward_costs  # noqa: E402
 from auv_formation_env.errors import (  # noqa: E402
     ArgumentParser,
     UserError,

@@ -92,31 +92,52 @@ def env_kwargs(case: str) -> dict:
     return kw
 
 
-def _noise(case: str, step: int, cfg) -> np.ndarray:
-    """Seeded noise of NOISE x (250 N, 250 N, 500 N m) in the env's normalised action units."""
-    rng = np.random.default_rng([SEEDS[case], step])
-    tau_unit = cfg.tau_scale()[0]
-    cols = [0, 1, 2] if cfg.action_dim == 3 else [0, 2]
-    scale = NOISE * np.array([250.0, 250.0, 500.0])[cols] / tau_unit[cols]
-    return scale * rng.standard_normal((cfg.n_agents, cfg.action_dim))
+# Table-6 rigid-body + added mass (kg, kg, kg m^2) and surge drag (kg/m) of the default vehicle
+M11, M22, M33, XUU = 2234.5 + 141.9, 2234.5 + 1715.4, 2234.5 * (4.215 / 4) ** 2 + 1349.0, 35.4
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * a))
+
+
+def feedback(infos: dict, agents: list[str], cfg, case: str, step: int) -> np.ndarray:
+    """Normalised actions (N, A): guidance + PD with feed-forward (as baselines' "pd"), plus seeded noise.
+
+    Continuous in the state (no quantisation), so round-off differences stay round-off.
+    """
+    eta = np.stack([np.asarray(infos[a]["eta"], float) for a in agents])
+    nu = np.stack([np.asarray(infos[a]["nu"], float) for a in agents])
+    eta_d = np.stack([np.asarray(infos[a]["eta_d"], float) for a in agents])
+    vd = np.stack([np.asarray(infos[a]["eta_d_dot"], float) for a in agents])
+    ad = np.stack([np.asarray(infos[a]["eta_d_ddot"], float) for a in agents])
+    e = eta[:, :2] - eta_d[:, :2]
+    v_cmd = vd[:, :2] - 0.8 * e / np.sqrt(np.sum(e * e, axis=1) + 64.0)[:, None]
+    psi, u, v, r = eta[:, 2], nu[:, 0], nu[:, 1], nu[:, 2]
+    c, s = np.cos(psi), np.sin(psi)
+    psi_cmd = np.arctan2(v_cmd[:, 1], v_cmd[:, 0]) - np.arctan2(v, np.maximum(u, 0.1))
+    r_cmd = np.clip(vd[:, 2] - 0.4 * _wrap(psi - psi_cmd), -0.3, 0.3)
+    tau = np.empty((len(agents), 3))
+    tau[:, 0] = M11 * (ad[:, 0] * c + ad[:, 1] * s - 0.3 * (u - (v_cmd[:, 0] * c + v_cmd[:, 1] * s))) + XUU * u * abs(u)
+    tau[:, 1] = M22 * (-0.3 * (v - (-v_cmd[:, 0] * s + v_cmd[:, 1] * c)))
+    tau[:, 2] = M33 * (ad[:, 2] - 0.6 * (r - r_cmd))
+    noise = np.random.default_rng([SEEDS[case], step]).standard_normal(tau.shape)
+    tau += NOISE * np.array([250.0, 250.0, 500.0]) * noise
+    pos, neg = cfg.tau_scale()
+    a = tau / np.where(tau >= 0.0, pos, neg)
+    return a if cfg.action_dim == 3 else a[:, [0, 2]]
 
 
 def record(case: str) -> dict[str, np.ndarray]:
     """Run one case with the PD baseline plus noise; return the arrays to store (keys ``case/field``)."""
     from auv_formation_env import auv_formation_v0
-    from baselines import make_controller
 
     env = auv_formation_v0.parallel_env(**env_kwargs(case), **privileged_kwargs())
-    ctrl = make_controller("pd", env.config)
     obs, infos = env.reset(seed=SEEDS[case])
-    ctrl.reset(seed=SEEDS[case])
     agents = env.possible_agents
     actions, rewards, kept = [], [], [row(obs, infos, agents)]
     while env.agents:
         step = len(actions)
-        pd = ctrl(obs, infos)
-        a = np.stack([pd[ag] for ag in agents]) + _noise(case, step, env.config)
-        a = np.clip(a, -1.0, 1.0).astype(np.float16)
+        a = feedback(infos, agents, env.config, case, step)
         obs, rew, _, _, infos = env.step({ag: a[i] for i, ag in enumerate(agents)})
         actions.append(a)
         rewards.append([rew[ag] for ag in agents])
@@ -125,7 +146,7 @@ def record(case: str) -> dict[str, np.ndarray]:
     steps = len(actions)
     kept_steps = [0] + [k for k in range(1, steps + 1) if k % EVERY == 0 or k == steps]
     cum_reward = np.concatenate([np.zeros((1, len(agents))), np.cumsum(rewards, axis=0)])
-    out = {"actions": np.array(actions), "cum_reward": cum_reward[kept_steps], "kept_steps": np.array(kept_steps)}
+    out = {"n_steps": np.array(steps), "cum_reward": cum_reward[kept_steps], "kept_steps": np.array(kept_steps)}
     for key in kept[0]:
         out[key] = np.stack([row[key] for row in kept])
     return {f"{case}/{k}": v for k, v in out.items()}
@@ -163,7 +184,7 @@ def main() -> None:
     arrays: dict[str, np.ndarray] = {}
     for case in CASES:
         arrays.update(record(case))
-        n = arrays[f"{case}/actions"].shape[0]
+        n = int(arrays[f"{case}/n_steps"])
         err = np.round(arrays[f"{case}/pos_error"][-1], 2)
         print(f"{case}: {n} steps, final |e| = {err}, min distance {arrays[f'{case}/min_distance'].min():.2f} m")
     DATA.parent.mkdir(parents=True, exist_ok=True)

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 from auv_formation_env import auv_formation_v0
 from auv_formation_env.config import make_config
+from auv_formation_env.core import channel as chk
 from auv_formation_env.core import rng as core_rng
-from auv_formation_env.core.comms import MSG_FIELDS, AcousticChannel, ChannelParams
+from auv_formation_env.core.channel import MSG_FIELDS, ChannelParams
 from auv_formation_env.core.sim import FormationSim
 
 CIRCLE_RATE = 1.0 / (100.0 * 2.0 * math.pi / 625.0)  # theta_0_dot = U_0 / |p'| = 0.994718 (U_0 = 1)
@@ -174,15 +176,72 @@ def test_theta_rule_in_range_is_the_plain_law():
 
 
 # ---------------------------------------------------------------------------------------------- channel (core)
+class _ChannelPrm(NamedTuple):
+    """The ``core.state.Params`` fields the channel kernels read."""
+
+    graph: np.ndarray
+    ch_range: float
+    ch_distance_rule: bool
+    ch_sound_speed: float
+    ch_latency: float
+    ch_loss: float
+    ch_loss_grows: bool
+
+
+class _Channel:
+    """B copies of the compiled channel (core.channel kernels) with batch-level calls for these tests."""
+
+    def __init__(self, params: ChannelParams, b: int, n: int) -> None:
+        self.p = params
+        self.prm = _ChannelPrm(np.ascontiguousarray(params.graph & ~np.eye(n, dtype=bool)), float(params.comm_range),
+                               bool(params.distance_rule), float(params.sound_speed), float(params.latency),
+                               float(params.loss_prob), bool(params.loss_grows_with_distance))
+        d, f = params.depth, len(MSG_FIELDS)
+        self.tab = np.zeros((b, n, n, f))
+        self.pending = np.zeros((b, n, n, d, f))
+        self.arrival = np.full((b, n, n, d), np.inf)
+        self.next_send = np.zeros((b, n))
+        self.count = np.zeros((b, n), dtype=np.int64)
+        for k in range(b):
+            chk.reset(self.tab[k], self.pending[k], self.arrival[k], self.next_send[k], self.count[k], 0.0,
+                      params.offsets(n))
+
+    @property
+    def table(self) -> np.ndarray:
+        """(F, B, receiver, sender) last received messages."""
+        return self.tab.transpose(3, 0, 1, 2)
+
+    def due_senders(self, t: np.ndarray) -> np.ndarray:
+        fire = np.zeros(self.next_send.shape, dtype=bool)
+        for k in range(fire.shape[0]):
+            chk.due_senders(self.next_send[k], float(t[k]), self.p.period, fire[k])
+        return fire
+
+    def broadcast(self, fire: np.ndarray, msg: np.ndarray, t: np.ndarray, keys: np.ndarray, step: np.ndarray) -> None:
+        """msg (F - 1, B, N) component-first, as the 0.1.0 channel took it."""
+        for k in range(fire.shape[0]):
+            m = np.ascontiguousarray(msg[:, k].T)
+            dist = np.hypot(m[:, 2][:, None] - m[:, 2][None], m[:, 3][:, None] - m[:, 3][None])
+            chk.broadcast(fire[k], m, dist, float(t[k]), np.uint64(keys[k]), np.int64(step[k]), self.prm,
+                          self.count[k], self.pending[k], self.arrival[k])
+
+    def deliver(self, t: np.ndarray) -> np.ndarray:
+        heard = np.zeros(self.next_send.shape, dtype=np.int64)
+        for k in range(heard.shape[0]):
+            chk.deliver(float(t[k]), self.arrival[k], self.pending[k], self.tab[k], heard[k])
+        return heard
+
+    def age(self, t: np.ndarray) -> np.ndarray:
+        return t[:, None, None] - self.tab[..., MSG_FIELDS.index("t_send")]
+
+
 def _channel(n=2, b=1, **kw):
     params = {
         "period": 1.0, "comm_range": 3000.0, "distance_rule": True, "sound_speed": 1500.0, "latency": 0.1,
         "loss_prob": 0.0, "loss_grows_with_distance": False, "graph": np.ones((n, n), bool), "stagger": False,
     }
     params.update(kw)
-    ch = AcousticChannel(ChannelParams(**params), b, n)
-    ch.reset(np.ones(b, bool), np.zeros(b))
-    return ch
+    return _Channel(ChannelParams(**params), b, n)
 
 
 def _messages(xs, ys, b=1):

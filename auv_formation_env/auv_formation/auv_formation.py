@@ -73,7 +73,7 @@ Per agent and step, `r = -sum_k w_k c_k` with every cost c_k in [0, 1], so `r` i
 | collision   | 1 if the nearest vehicle is closer than `safety_radius`  | 5.0         |
 
 `reward_weights={...}` changes weights; `reward_fn(terms) -> (B, N) array` replaces the sum (see
-`core/reward.py`). `infos[agent]["reward_terms"]` holds each weighted term.
+`core/task.py`). `infos[agent]["reward_terms"]` holds each weighted term.
 
 ### Starting state
 
@@ -155,8 +155,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from ..config import EnvConfig, make_config
-from ..core.observation import OWN_DIM, observation_dim
 from ..core.sim import FormationSim
+from ..core.task import OWN_DIM, observation_dim
 
 __all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions"]
 
@@ -307,13 +307,13 @@ class AUVFormationParallelEnv(ParallelEnv):
         return arr
 
     def _observations(self) -> dict[str, np.ndarray]:
-        obs = self._out["obs"][0]
+        obs = self._out["obs"][0].copy()  # the simulator's arrays change in place at the next step
         return {a: obs[i] for i, a in enumerate(self.possible_agents)}
 
     def _infos(self) -> dict[str, dict]:
         out = self._out
         sim = self._sim
-        rows = {k: out[k][0] for k in INFO_KEYS}
+        rows = {k: out[k][0].copy() for k in INFO_KEYS}
         terms = {k: v[0] for k, v in out["terms"].items()}
         messages = self._messages()
         t = float(out["t"][0])

@@ -38,7 +38,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon
 from matplotlib.ticker import MaxNLocator
 
-from ..core.comms import T_SEND
+from ..core.channel import T_SEND
 from ..core.paths import Circle, Lemniscate
 
 __all__ = ["CAMERAS", "DEFAULT_CAMERA", "Renderer", "agent_colors", "check_camera"]

@@ -25,6 +25,9 @@ control step that keeps this product inside the stability interval with a 10 % m
 An exponential Rosenbrock-Euler step (one evaluation per control step) was tried and rejected: it
 linearises tanh at the step start, and from a large disagreement the saturated slope overshoots the
 boundary layer into a +-beta_c/gamma limit cycle (N = 10, dt = 1 s never converged; RK4 does).
+
+The compiled right-hand sides (:func:`consensus_rhs`, :func:`leader_rhs`) are stepped by the core's one RK4
+(``core.rk4``); ``core.physics`` assembles deg, p and q from the channel each step.
 """
 
 from __future__ import annotations
@@ -33,104 +36,66 @@ import math
 
 import numpy as np
 
-from .paths import Circle, Path, StraightLine, leader_rate
-
-CONSTANT_SPEED_PATHS = (Circle, StraightLine)
+from .jit import njit
+from .paths import nominal_rate
+from .rk4 import make_rk4
 
 __all__ = [
-    "CONSTANT_SPEED_PATHS",
     "RK4_STABILITY_LIMIT",
-    "consensus_accel",
-    "consensus_rate",
+    "consensus_rhs",
+    "consensus_rk4",
     "consensus_substeps",
-    "integrate_consensus",
-    "integrate_leader",
-    "leader_speed_rate",
+    "law",
+    "law_accel",
+    "leader_rhs",
+    "leader_rk4",
     "steady_lag",
-    "target_rate",
 ]
 
 RK4_STABILITY_LIMIT = 2.785  # |lambda h| on the negative real axis
 _STABILITY_MARGIN = 0.9
 
 
-def consensus_rate(xi: np.ndarray, gamma: float, beta_c: float, eps: float) -> np.ndarray:
+@njit
+def law(xi: float, gamma: float, beta_c: float, eps: float) -> float:
     """theta_dot = -gamma xi - beta_c tanh(xi / eps) (Eq. 16 with the boundary layer, spec §3.4)."""
-    return -gamma * xi - beta_c * np.tanh(xi * (1.0 / eps))
+    return -gamma * xi - beta_c * math.tanh(xi * (1.0 / eps))
 
 
-def consensus_accel(xi: np.ndarray, xi_dot: np.ndarray, gamma: float, beta_c: float, eps: float) -> np.ndarray:
+@njit
+def law_accel(xi: float, xi_dot: float, gamma: float, beta_c: float, eps: float) -> float:
     """theta_ddot = -(gamma + beta_c g'(xi)) xi_dot with g = tanh(./eps) (spec §3.3)."""
-    sech2 = 1.0 - np.tanh(xi * (1.0 / eps)) ** 2
-    return -(gamma + (beta_c / eps) * sech2) * xi_dot
+    th = math.tanh(xi * (1.0 / eps))
+    return -(gamma + (beta_c / eps) * (1.0 - th * th)) * xi_dot
+
+
+@njit
+def consensus_rhs(theta: np.ndarray, tau: float, args: tuple, out: np.ndarray) -> None:
+    """theta_i' = F(deg_i theta_i - (p_i + q_i tau)) at time tau into the step, for every follower i.
+
+    ``args`` = (deg, p, q (N,) each, gamma, beta_c, eps): deg = sum_j a_ij + a_i0, p = the neighbour-and-
+    leader sum at the step start, q its rate (see the module docstring).
+    """
+    deg, p, q, gamma, beta_c, eps = args
+    for i in range(deg.shape[0]):
+        out[i] = law(deg[i] * theta[i] - (p[i] + q[i] * tau), gamma, beta_c, eps)
+
+
+@njit
+def leader_rhs(theta0: np.ndarray, t: float, args: tuple, out: np.ndarray) -> None:
+    """theta_0' = U_0 / |p'(theta_0)| (Eq. 79 with the spec's U_0, §3.1); ``args`` = (kind, prm, U_0, d8)."""
+    kind, prm, speed, d = args
+    out[0] = nominal_rate(kind, prm, speed, theta0[0], d)
+
+
+consensus_rk4 = make_rk4(consensus_rhs)
+leader_rk4 = make_rk4(leader_rhs)
 
 
 def consensus_substeps(max_degree: int, dt: float, gamma: float, beta_c: float, eps: float) -> int:
     """Number of RK4 sub-steps per control step that keeps the consensus integrator stable."""
     stiffness = (gamma + beta_c / eps) * max(max_degree, 1)
     return max(1, math.ceil(stiffness * dt / (_STABILITY_MARGIN * RK4_STABILITY_LIMIT)))
-
-
-def integrate_consensus(
-    theta: np.ndarray,
-    deg: np.ndarray,
-    p: np.ndarray,
-    q: np.ndarray,
-    dt: float,
-    n_sub: int,
-    gamma: float,
-    beta_c: float,
-    eps: float,
-) -> np.ndarray:
-    """RK4 over one control step of theta_i' = F(deg_i theta_i - (p_i + q_i tau)), tau in [0, dt].
-
-    All arrays are ``(B, N)``: ``deg`` = sum_j a_ij + a_i0, ``p`` = the neighbour-and-leader sum at the
-    step start, ``q`` its rate. Returns theta at the end of the step.
-    """
-    h = dt / n_sub
-    th = theta
-    for k in range(n_sub):
-        t0 = k * h
-        k1 = target_rate(th, deg, p, q, t0, gamma, beta_c, eps)
-        k2 = target_rate(th + (0.5 * h) * k1, deg, p, q, t0 + 0.5 * h, gamma, beta_c, eps)
-        k3 = target_rate(th + (0.5 * h) * k2, deg, p, q, t0 + 0.5 * h, gamma, beta_c, eps)
-        k4 = target_rate(th + h * k3, deg, p, q, t0 + h, gamma, beta_c, eps)
-        th = th + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-    return th
-
-
-def target_rate(
-    theta: np.ndarray,
-    deg: np.ndarray,
-    p: np.ndarray,
-    q: np.ndarray,
-    tau: float,
-    gamma: float,
-    beta_c: float,
-    eps: float,
-) -> np.ndarray:
-    """theta_i' = F(deg_i theta_i - (p_i + q_i tau)) at time tau into the step (Eq. 16, boundary layer)."""
-    xi = deg * theta - (p + q * tau)
-    return -gamma * xi - beta_c * np.tanh(xi * (1.0 / eps))
-
-
-def leader_speed_rate(path: Path, theta0: np.ndarray, speed: float) -> np.ndarray:
-    """theta_0' = U_0 / |p'(theta_0)| (Eq. 79 with the spec's U_0, §3.1)."""
-    return leader_rate(path, theta0, speed)[0]
-
-
-def integrate_leader(path: Path, theta0: np.ndarray, speed: float, dt: float) -> np.ndarray:
-    """RK4 step of the virtual leader's path parameter (Eq. 79); the leader moves at exactly U_0 m/s.
-
-    On paths with a constant |p'| (circle, straight line) theta_0' is constant and the step is exact.
-    """
-    if isinstance(path, CONSTANT_SPEED_PATHS):
-        return theta0 + dt * leader_speed_rate(path, theta0, speed)
-    k1 = leader_speed_rate(path, theta0, speed)
-    k2 = leader_speed_rate(path, theta0 + 0.5 * dt * k1, speed)
-    k3 = leader_speed_rate(path, theta0 + 0.5 * dt * k2, speed)
-    k4 = leader_speed_rate(path, theta0 + dt * k3, speed)
-    return theta0 + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
 
 def steady_lag(rate: np.ndarray | float, gamma: float, beta_c: float, eps: float) -> np.ndarray:

@@ -1,61 +1,43 @@
 """Ocean current models: none, constant, and first-order Gauss-Markov (Fossen 2011, §8.3).
 
-The current is uniform over the formation's area and expressed in the earth frame, ``(2, B, 1)`` (m/s).
+The current is uniform over the formation's area and expressed in the earth frame, (2,) per copy (m/s).
 It is updated once per control step and held over the step, so the relative-velocity model of
 ``vehicle.py`` (constant irrotational current, Fossen's Property 8.1) holds exactly inside each step.
 
 Gauss-Markov: each horizontal component is ``mean + w`` with ``w' = -w / tau_c + white noise``, discretised
 exactly: ``w_{k+1} = a w_k + sigma sqrt(1 - a^2) n_k``, ``a = exp(-dt / tau_c)``, ``n_k ~ N(0, 1)`` and
-``w_0`` drawn from the stationary law N(0, sigma^2).
+``w_0`` drawn from the stationary law N(0, sigma^2). The mean has the configured speed and direction
+(uniform random per episode when no direction is given). Draws are counter-based (``core.rng``): the
+direction at (step 0, index 0), w_0 at step 1 and n_k at step k + 2 of the "current" stream.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
-import numpy as np
 
 from . import rng
+from .jit import njit
 
-__all__ = ["CURRENT_MODELS", "CurrentModel"]
+__all__ = ["CURRENT_MODELS", "advance_fluctuation", "initial_current"]
 
 CURRENT_MODELS = ("none", "constant", "gauss_markov")
+_STREAM = rng.STREAMS["current"]
 
 
-@dataclass(frozen=True)
-class CurrentModel:
-    """Resolved current settings: speed (m/s), direction (rad, None = random per episode), sigma (m/s),
-    tau (s) and the control period dt (s)."""
+@njit
+def initial_current(key, speed: float, direction: float, sigma: float, gauss_markov: bool, mean, w) -> None:
+    """Mean current (2,) and initial fluctuation (2,) of one copy; ``direction`` NaN draws it (rad)."""
+    angle = direction
+    if angle != angle:
+        angle = 2.0 * math.pi * rng.uniform_at(key, 0, _STREAM, 0)
+    mean[0] = speed * math.cos(angle)
+    mean[1] = speed * math.sin(angle)
+    for c in range(2):
+        w[c] = sigma * rng.normal_at(key, 1, _STREAM, c, 2) if gauss_markov else 0.0
 
-    kind: str
-    speed: float
-    direction: float | None
-    sigma: float
-    tau: float
-    dt: float
 
-    @property
-    def active(self) -> bool:
-        return self.kind != "none"
-
-    def initial(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean current (2, B, 1) and initial fluctuation (2, B, 1) for the copies with ``keys`` (B,)."""
-        b = keys.shape[0]
-        if self.direction is None:
-            angle = 2.0 * math.pi * rng.uniform(keys, 0, rng.STREAMS["current"], (1,))[:, 0]
-        else:
-            angle = np.full(b, float(self.direction))
-        mean = np.stack([self.speed * np.cos(angle), self.speed * np.sin(angle)])[:, :, None]
-        w = np.zeros((2, b, 1))
-        if self.kind == "gauss_markov":
-            w = self.sigma * rng.normal(keys, 1, rng.STREAMS["current"], (2,)).T[:, :, None]
-        return mean, w
-
-    def advance(self, w: np.ndarray, keys: np.ndarray, step: np.ndarray) -> np.ndarray:
-        """Fluctuation after one control step (only the Gauss-Markov model moves)."""
-        if self.kind != "gauss_markov":
-            return w
-        a = math.exp(-self.dt / self.tau)
-        noise = rng.normal(keys, step + 2, rng.STREAMS["current"], (2,)).T[:, :, None]
-        return a * w + (self.sigma * math.sqrt(1.0 - a * a)) * noise
+@njit
+def advance_fluctuation(key, step: int, a: float, b: float, w) -> None:
+    """w <- a w + b n_k with b = sigma sqrt(1 - a^2), n_k the normals of control step ``step``."""
+    for c in range(2):
+        w[c] = a * w[c] + b * rng.normal_at(key, step + 2, _STREAM, c, 2)

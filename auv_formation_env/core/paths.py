@@ -10,26 +10,29 @@ m per theta unit, m per theta unit^2, ...). The derived quantities follow the sp
 * designation vectors (paper Eqs. 20-22, spec §4.5): eta_d = eta_0(theta) + R(psi_d) l;
 * virtual leader rate (paper Eq. 79, spec §3.1): theta0_dot = U0 / |p'(theta0)|.
 
-Implementation note: internally a planar vector (x, y) is also the complex number x + i y (the same
-memory, viewed either way). A rotation by psi_d is a multiplication by exp(i psi_d) = p'/|p'|, the
-pair (p'.p'', p' x p'') is conj(p') p'', and one ufunc call handles both components. This cuts the
-number of NumPy calls per control step, which dominates the cost for small batches (B=1, N=3).
-Public functions take and return real float64 arrays; ``Path.complex_derivatives`` exposes the
-complex form.
+The arithmetic lives in compiled scalar kernels (``path_derivs``, ``heading_from_derivs``,
+``reference_from_derivs``, ``leader_rate_from_derivs``) that the simulator's step calls directly; the
+array functions below (``reference``, ``heading_terms``, ``leader_rate``, ``Path.derivatives``) loop the
+same kernels over NumPy arrays. The built-in paths are identified in the kernels by ``(kind, prm)``
+(:meth:`BuiltinPath.kernel_code`); a user path (``ParametricPath`` or a ``Path`` subclass) supplies its
+derivatives from Python and shares the heading and reference kernels.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from numbers import Real
 from typing import ClassVar
 
 import numpy as np
 
+from .jit import njit
+
 __all__ = [
     "PATH_NAMES",
+    "BuiltinPath",
     "Circle",
     "Lemniscate",
     "ParametricPath",
@@ -50,28 +53,38 @@ PATH_NAMES: tuple[str, ...] = ("circle", "sinusoid", "sinusoid_sin", "line", "le
 
 DerivativeTuple = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
+# kernel codes of the built-in paths (BuiltinPath.kernel_code)
+KIND_CIRCLE, KIND_SINUSOID_COS, KIND_SINUSOID_SIN, KIND_LINE, KIND_LEMNISCATE = range(5)
+N_PRM = 4  # parameters per path in the kernels
 
 # ----------------------------------------------------------------------------------------------
 # angles
 # ----------------------------------------------------------------------------------------------
-def _wrap_inplace(a: np.ndarray) -> np.ndarray:
-    """Wrap the float64 array ``a`` in place to (-pi, pi] (rad) and return it.
+@njit
+def wrap(a: float) -> float:
+    """Angle (rad) wrapped to (-pi, pi].
 
     a - 2 pi ceil((a - pi) / 2 pi) leaves values already in (-pi, pi] bit-for-bit unchanged and maps
     -pi to pi. Rounding can leave a result a few ulps of |a| above pi; clamping it to pi changes the
     angle by that same few ulps, so the range is guaranteed.
     """
-    turns = np.subtract(a, PI, out=np.empty_like(a))
-    np.divide(turns, TWO_PI, out=turns)
-    np.ceil(turns, out=turns)
-    turns *= TWO_PI
-    a -= turns
-    return np.minimum(a, PI, out=a)
+    w = a - TWO_PI * math.ceil((a - PI) / TWO_PI)
+    return min(w, PI)
+
+
+@njit
+def _wrap_array(a: np.ndarray, out: np.ndarray) -> None:
+    for i in range(a.shape[0]):
+        out[i] = wrap(a[i])
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Wrap angles (rad) to the interval (-pi, pi]; returns a new float64 array of a's shape."""
-    return _wrap_inplace(np.array(a, dtype=np.float64, copy=True))
+    arr = np.array(a, dtype=np.float64, copy=True)
+    flat = np.ascontiguousarray(arr.reshape(-1))
+    out = np.empty_like(flat)
+    _wrap_array(flat, out)
+    return out.reshape(arr.shape)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -97,35 +110,156 @@ def _set(obj: object, name: str, value: object) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# complex <-> real views
+# compiled kernels: built-in path derivatives, heading, reference, leader rate
 # ----------------------------------------------------------------------------------------------
-def _pairs(z: np.ndarray) -> np.ndarray:
-    """View a C-contiguous complex128 array as float64 with a trailing (x, y) axis of length 2."""
-    return z.view(np.float64).reshape(z.shape + (2,))
+@njit
+def path_derivs(kind: int, prm: np.ndarray, theta: float, d: np.ndarray) -> None:
+    """Write [x, y, x', y', x'', y'', x''', y'''] of the built-in path ``(kind, prm)`` at theta into d (8,).
+
+    circle (prm A, k):       p = [A sin k theta, A cos k theta]                   (paper Eqs. 81-82)
+    sinusoid (prm A, k):     p = [theta, A cos k theta] or [theta, A sin k theta]  (paper Eqs. 83-84)
+    line (prm cos h, sin h, x0, y0): p = origin + theta [cos h, sin h]
+    lemniscate (prm A, k):   p = [A sin k theta, (A/2) sin 2 k theta]
+    """
+    if kind == KIND_CIRCLE:
+        a, k = prm[0], prm[1]
+        c, s = math.cos(k * theta), math.sin(k * theta)
+        ak, ak2, ak3 = a * k, a * k * k, a * k * k * k
+        d[0], d[1] = a * s, a * c
+        d[2], d[3] = ak * c, -(ak * s)
+        d[4], d[5] = -(ak2 * s), -(ak2 * c)
+        d[6], d[7] = -(ak3 * c), ak3 * s
+    elif kind == KIND_SINUSOID_COS or kind == KIND_SINUSOID_SIN:
+        a, k = prm[0], prm[1]
+        kt = theta * k
+        c, s = math.cos(kt), math.sin(kt)
+        if kind == KIND_SINUSOID_COS:
+            g0, g1, sign = c, s, -1.0
+        else:
+            g0, g1, sign = s, c, 1.0
+        d[0], d[2], d[4], d[6] = theta, 1.0, 0.0, 0.0
+        d[1] = a * g0
+        d[3] = sign * a * k * g1
+        d[5] = -a * k * k * g0
+        d[7] = -sign * a * k * k * k * g1
+    elif kind == KIND_LINE:
+        ux, uy = prm[0], prm[1]
+        d[0], d[1] = theta * ux + prm[2], theta * uy + prm[3]
+        d[2], d[3] = ux, uy
+        d[4] = 0.0
+        d[5] = 0.0
+        d[6] = 0.0
+        d[7] = 0.0
+    else:  # KIND_LEMNISCATE
+        a, k = prm[0], prm[1]
+        c1, s1 = math.cos(k * theta), math.sin(k * theta)
+        c2, s2 = c1 * c1 - s1 * s1, c1 * s1 + s1 * c1  # cos 2k theta, sin 2k theta
+        d[0], d[2], d[4], d[6] = a * s1, a * k * c1, -a * k * k * s1, -a * k * k * k * c1
+        d[1], d[3], d[5], d[7] = 0.5 * a * s2, a * k * c2, -2.0 * a * k * k * s2, -4.0 * a * k * k * k * c2
 
 
-def _split_real(z: np.ndarray) -> DerivativeTuple:
-    """(4,) + S complex -> (p, dp, d2p, d3p), each a contiguous real view shaped S + (2,)."""
-    r = _pairs(np.ascontiguousarray(z, dtype=np.complex128))
-    return r[0], r[1], r[2], r[3]
+@njit
+def heading_from_derivs(d: np.ndarray) -> tuple[float, float, float, float]:
+    """(psi_d, kappa, kappa', 1/|p'|^2) from d = [x, y, x', y', x'', y'', x''', y'''] (spec §4.3).
+
+    With q_j = conj(p') p^(j) = (p'.p^(j)) + i (p' x p^(j)) and w_j = q_j / |p'|^2:
+    kappa = Im w_2 = (x' y'' - y' x'') / |p'|^2 and kappa' = Im(w_3 - w_2^2)
+    = (x' y''' - y' x''') / |p'|^2 - 2 (x' y'' - y' x'') (x' x'' + y' y'') / |p'|^4.
+    psi_d = atan2(y', x') mapped from [-pi, pi] to (-pi, pi] (paper Eq. 23/80 corrected to atan2).
+    """
+    x1, y1 = d[2], d[3]
+    inv_n2 = 1.0 / (x1 * x1 + y1 * y1)
+    w2r = (x1 * d[4] + y1 * d[5]) * inv_n2
+    w2i = (x1 * d[5] - y1 * d[4]) * inv_n2
+    w3i = (x1 * d[7] - y1 * d[6]) * inv_n2
+    psi = math.atan2(y1, x1)
+    if psi == -PI:  # x' < 0 with y' = -0 or tiny rounds to -pi
+        psi = PI
+    return psi, w2i, w3i - 2.0 * w2r * w2i, inv_n2
 
 
-def _pack_complex(*parts: np.ndarray) -> np.ndarray:
-    """Stack real (..., 2) arrays of equal shape into one complex array (len(parts),) + shape[:-1]."""
-    shape = parts[0].shape
-    if shape[-1:] != (2,) or any(q.shape != shape for q in parts):
-        got = ", ".join(str(q.shape) for q in parts)
-        raise ValueError(f"expected arrays of one common shape (..., 2) as (x, y), got shapes {got}")
-    z = np.empty((len(parts),) + shape[:-1], dtype=np.complex128)
-    r = _pairs(z)
-    for i, q in enumerate(parts):
-        r[i] = q
-    return z
+@njit
+def reference_from_derivs(
+    d: np.ndarray, td: float, tdd: float, lx: float, ly: float, lpsi: float, out: np.ndarray
+) -> None:
+    """Desired pose and its time derivatives of one agent (spec §4.4-4.5, paper Eqs. 20-22).
+
+    d: path derivatives at theta_i (as ``path_derivs``); td = theta_dot (1/s), tdd = theta_ddot (1/s^2);
+    (lx, ly, lpsi): designation vector (m, m, rad) in the path frame. With f = R(psi_d) l, S the 90 deg
+    rotation and S S l = -[l_x, l_y], writes out (9,) = eta_d, eta_d_dot, eta_d_ddot (x, y, psi each)::
+
+        eta_d      = [p + f,                                                 wrap(psi_d + l_psi)]
+        eta_d_dot  = [p' th_dot + psi_d_dot R S l,                           psi_d_dot]
+        eta_d_ddot = [p'' th_dot^2 + p' th_ddot + psi_d_ddot R S l - psi_d_dot^2 f,  psi_d_ddot]
+
+    with psi_d_dot = kappa th_dot and psi_d_ddot = kappa' th_dot^2 + kappa th_ddot. The rotation uses the
+    path tangent angle psi_d(theta_i), not the vehicle heading.
+    """
+    psi, kappa, kappa_prime, inv_n2 = heading_from_derivs(d)
+    if lpsi != 0.0:
+        psi = wrap(psi + lpsi)
+    psi_dot = kappa * td
+    td2 = td * td
+    psi_ddot = kappa_prime * td2 + kappa * tdd
+    inv_n = math.sqrt(inv_n2)
+    ex, ey = d[2] * inv_n, d[3] * inv_n  # exp(i psi_d)
+    fx, fy = ex * lx - ey * ly, ex * ly + ey * lx  # f = R(psi_d) l (m)
+    jfx, jfy = -fy, fx  # R(psi_d) S l (m per rad)
+    pd2 = psi_dot * psi_dot
+    out[0], out[1], out[2] = d[0] + fx, d[1] + fy, psi
+    out[3] = d[2] * td + jfx * psi_dot
+    out[4] = d[3] * td + jfy * psi_dot
+    out[5] = psi_dot
+    out[6] = d[4] * td2 + d[2] * tdd + jfx * psi_ddot - fx * pd2
+    out[7] = d[5] * td2 + d[3] * tdd + jfy * psi_ddot - fy * pd2
+    out[8] = psi_ddot
 
 
-def _column(*values: float) -> np.ndarray:
-    """Coefficients as a (len, 1) column, to broadcast against a flat theta array."""
-    return np.array(values, dtype=np.float64).reshape(-1, 1)
+@njit
+def leader_rate_from_derivs(d: np.ndarray, speed: float) -> tuple[float, float]:
+    """(theta0_dot, theta0_ddot) = (U0/|p'|, -U0 (p'.p'')/|p'|^3 theta0_dot) (paper Eq. 79, spec §3.1)."""
+    n2 = d[2] * d[2] + d[3] * d[3]
+    rate = speed / math.sqrt(n2)
+    return rate, -(rate * rate) * ((d[2] * d[4] + d[3] * d[5]) / n2)
+
+
+@njit
+def nominal_rate(kind: int, prm: np.ndarray, speed: float, theta: float, d: np.ndarray) -> float:
+    """theta_dot = U0 / |p'(theta)| of the built-in path at theta (1/s); d (8,) is scratch."""
+    path_derivs(kind, prm, theta, d)
+    return speed / math.sqrt(d[2] * d[2] + d[3] * d[3])
+
+
+@njit
+def _derivs_batch(kind: int, prm: np.ndarray, theta: np.ndarray, out: np.ndarray) -> None:
+    for i in range(theta.shape[0]):
+        path_derivs(kind, prm, theta[i], out[i])
+
+
+@njit
+def _heading_batch(d: np.ndarray, out: np.ndarray) -> None:
+    for i in range(d.shape[0]):
+        psi, kappa, kappa_prime, _ = heading_from_derivs(d[i])
+        out[i, 0] = psi
+        out[i, 1] = kappa
+        out[i, 2] = kappa_prime
+
+
+@njit
+def _reference_batch(
+    d: np.ndarray, td: np.ndarray, tdd: np.ndarray, off: np.ndarray, agent: np.ndarray, out: np.ndarray
+) -> None:
+    for i in range(d.shape[0]):
+        j = agent[i]
+        reference_from_derivs(d[i], td[i], tdd[i], off[j, 0], off[j, 1], off[j, 2], out[i])
+
+
+@njit
+def _leader_batch(d: np.ndarray, speed: np.ndarray, out: np.ndarray) -> None:
+    for i in range(d.shape[0]):
+        rate, accel = leader_rate_from_derivs(d[i], speed[i])
+        out[i, 0] = rate
+        out[i, 1] = accel
 
 
 # ----------------------------------------------------------------------------------------------
@@ -134,70 +268,92 @@ def _column(*values: float) -> np.ndarray:
 class Path:
     """Base class of a planar reference path p(theta) = (x, y) in metres.
 
-    Subclasses implement either ``complex_derivatives`` (preferred, fast) or ``derivatives``. A path
-    must be regular (p' != 0) for the heading to be defined.
+    Subclasses implement ``derivatives`` (or ``complex_derivatives``). A path must be regular (p' != 0)
+    for the heading to be defined.
     """
 
     name: str = "path"
 
     def derivatives(self, theta: np.ndarray) -> DerivativeTuple:
         """Return (p, p', p'', p''') at ``theta``, each shaped theta.shape + (2,) = (x, y)."""
-        return _split_real(self.complex_derivatives(theta))
+        if type(self).complex_derivatives is Path.complex_derivatives:
+            raise NotImplementedError(f"{type(self).__name__} must implement derivatives() or complex_derivatives()")
+        z = np.asarray(self.complex_derivatives(np.asarray(theta, dtype=np.float64)), dtype=np.complex128)
+        return tuple(np.stack([z[j].real, z[j].imag], axis=-1) for j in range(4))  # type: ignore[return-value]
 
     def complex_derivatives(self, theta: np.ndarray) -> np.ndarray:
         """Return a complex128 array shaped (4,) + theta.shape: [p, p', p'', p'''] as x + i y."""
         if type(self).derivatives is Path.derivatives:
             raise NotImplementedError(f"{type(self).__name__} must implement derivatives() or complex_derivatives()")
-        return _pack_complex(*self.derivatives(theta))
+        parts = self.derivatives(theta)
+        return np.stack([a[..., 0] + 1j * a[..., 1] for a in parts])
 
     def position(self, theta: np.ndarray) -> np.ndarray:
         """Return p(theta), shaped theta.shape + (2,) (m)."""
         return self.derivatives(theta)[0]
 
+    def flat_derivatives(self, theta: np.ndarray) -> np.ndarray:
+        """(theta.size, 8) float64 rows [x, y, x', y', x'', y'', x''', y'''] at the flattened theta."""
+        theta = np.asarray(theta, dtype=np.float64)
+        parts = self.derivatives(theta)
+        expected = theta.shape + (2,)
+        if any(np.shape(a) != expected for a in parts):
+            got = ", ".join(str(np.shape(a)) for a in parts)
+            raise ValueError(f"{self.name}: derivatives(theta) must return 4 arrays of shape {expected}, got {got}")
+        return np.concatenate([np.asarray(a, dtype=np.float64).reshape(-1, 2) for a in parts], axis=1)
 
-class _FlatPath(Path):
-    """Built-in paths: evaluate on theta flattened to 1-D, so coefficient columns broadcast."""
 
-    def _flat(self, t: np.ndarray) -> np.ndarray:
-        """Return [p, p', p'', p'''] at the 1-D float64 array t as a (4, t.size) complex array."""
+class BuiltinPath(Path):
+    """A path the compiled core evaluates itself, identified by :meth:`kernel_code`."""
+
+    constant_speed: ClassVar[bool] = False  # |p'| constant: theta_0' = U0 / |p'| is a constant
+
+    def kernel_code(self) -> tuple[int, np.ndarray]:
+        """(kind, prm (N_PRM,) float64) for ``path_derivs``."""
         raise NotImplementedError
 
-    def complex_derivatives(self, theta: np.ndarray) -> np.ndarray:
-        theta = np.asarray(theta, dtype=np.float64)
-        return self._flat(theta.reshape(-1)).reshape((4,) + theta.shape)
+    def flat_derivatives(self, theta: np.ndarray) -> np.ndarray:
+        flat = np.ascontiguousarray(np.asarray(theta, dtype=np.float64).reshape(-1))
+        out = np.empty((flat.shape[0], 8))
+        kind, prm = self.kernel_code()
+        _derivs_batch(kind, prm, flat, out)
+        return out
+
+    def derivatives(self, theta: np.ndarray) -> DerivativeTuple:
+        shape = np.shape(theta)
+        d = self.flat_derivatives(theta)
+        return tuple(np.ascontiguousarray(d[:, 2 * j : 2 * j + 2]).reshape(shape + (2,)) for j in range(4))  # type: ignore[return-value]
+
+
+def _prm(*values: float) -> np.ndarray:
+    out = np.zeros(N_PRM)
+    out[: len(values)] = values
+    return out
 
 
 @dataclass(frozen=True)
-class Circle(_FlatPath):
+class Circle(BuiltinPath):
     """Circle of the paper, Eqs. 81-82 (spec §4.1): p = [A sin k theta, A cos k theta].
 
     k = 2 pi / wavelength (rad per theta unit). Starts at (0, A) with psi_d = 0 and runs with
     psi_d = -k theta; |p'| = A k (1.005310 for the defaults), curvature 1/A (1/m).
-    In complex form p = i A exp(-i k theta), so every derivative is a constant times exp(-i k theta).
     """
 
     radius: float = 100.0  # A (m)
     wavelength: float = 625.0  # theta units per lap
     name: ClassVar[str] = "circle"
-    _coef: np.ndarray = field(init=False, repr=False, compare=False)
-    _mik: complex = field(init=False, repr=False, compare=False)
+    constant_speed: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
-        a = _positive_float("radius", self.radius)
-        k = TWO_PI / _positive_float("wavelength", self.wavelength)
-        _set(self, "radius", a)
-        _set(self, "wavelength", float(self.wavelength))
-        coef = [1j * a, a * k, -1j * a * k**2, -a * k**3]  # p, p', p'', p''' over exp(-i k theta)
-        _set(self, "_coef", np.array(coef, dtype=np.complex128).reshape(4, 1))
-        _set(self, "_mik", -1j * k)
+        _set(self, "radius", _positive_float("radius", self.radius))
+        _set(self, "wavelength", _positive_float("wavelength", self.wavelength))
 
-    def _flat(self, t: np.ndarray) -> np.ndarray:
-        e = np.multiply(t, self._mik)
-        return np.multiply(self._coef, np.exp(e, out=e))  # sin and cos of k theta computed once
+    def kernel_code(self) -> tuple[int, np.ndarray]:
+        return KIND_CIRCLE, _prm(self.radius, TWO_PI / self.wavelength)
 
 
 @dataclass(frozen=True)
-class Sinusoid(_FlatPath):
+class Sinusoid(BuiltinPath):
     """Sinusoid of the paper, Eqs. 83-84 (spec §4.2).
 
     phase="cos" (as printed, default): p = [theta, A cos k theta];
@@ -210,51 +366,30 @@ class Sinusoid(_FlatPath):
     wavelength: float = 625.0  # theta units per period
     phase: str = "cos"
     PHASES: ClassVar[tuple[str, ...]] = ("cos", "sin")
-    _even: np.ndarray = field(init=False, repr=False, compare=False)
-    _odd: np.ndarray = field(init=False, repr=False, compare=False)
-    _k: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        a = _positive_float("amplitude", self.amplitude)
-        k = TWO_PI / _positive_float("wavelength", self.wavelength)
+        _set(self, "amplitude", _positive_float("amplitude", self.amplitude))
+        _set(self, "wavelength", _positive_float("wavelength", self.wavelength))
         if self.phase not in self.PHASES:
             raise ValueError(f"phase must be one of {self.PHASES}, got {self.phase!r}")
-        sign = -1.0 if self.phase == "cos" else 1.0
-        _set(self, "amplitude", a)
-        _set(self, "wavelength", float(self.wavelength))
-        _set(self, "_k", k)
-        # y, y'' are multiples of the phase function g0, y', y''' of the other one g1.
-        _set(self, "_even", _column(a, -a * k**2))
-        _set(self, "_odd", _column(sign * a * k, -sign * a * k**3))
 
     @property
     def name(self) -> str:  # type: ignore[override]
         return "sinusoid" if self.phase == "cos" else "sinusoid_sin"
 
-    def _flat(self, t: np.ndarray) -> np.ndarray:
-        kt = t * self._k
-        c = np.cos(kt)
-        s = np.sin(kt, out=kt)
-        g0, g1 = (c, s) if self.phase == "cos" else (s, c)
-        z = np.empty((4, t.size), dtype=np.complex128)
-        x, y = z.real, z.imag
-        x[0] = t
-        x[1] = 1.0
-        x[2:] = 0.0
-        np.multiply(self._even, g0, out=y[0::2])
-        np.multiply(self._odd, g1, out=y[1::2])
-        return z
+    def kernel_code(self) -> tuple[int, np.ndarray]:
+        kind = KIND_SINUSOID_COS if self.phase == "cos" else KIND_SINUSOID_SIN
+        return kind, _prm(self.amplitude, TWO_PI / self.wavelength)
 
 
 @dataclass(frozen=True)
-class StraightLine(_FlatPath):
+class StraightLine(BuiltinPath):
     """Straight line p = origin + theta [cos heading, sin heading] (m); p'' = p''' = 0."""
 
     heading: float = 0.0  # rad, from +x towards +y
     origin: tuple[float, float] = (0.0, 0.0)  # m
     name: ClassVar[str] = "line"
-    _u: complex = field(init=False, repr=False, compare=False)
-    _o: complex = field(init=False, repr=False, compare=False)
+    constant_speed: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         h = _finite_float("heading", self.heading)
@@ -266,19 +401,13 @@ class StraightLine(_FlatPath):
         oy = _finite_float("origin", origin[1], allowed)
         _set(self, "heading", h)
         _set(self, "origin", (ox, oy))
-        _set(self, "_u", complex(math.cos(h), math.sin(h)))
-        _set(self, "_o", complex(ox, oy))
 
-    def _flat(self, t: np.ndarray) -> np.ndarray:
-        z = np.zeros((4, t.size), dtype=np.complex128)
-        np.multiply(t, self._u, out=z[0])
-        z[0] += self._o
-        z[1] = self._u
-        return z
+    def kernel_code(self) -> tuple[int, np.ndarray]:
+        return KIND_LINE, _prm(math.cos(self.heading), math.sin(self.heading), *self.origin)
 
 
 @dataclass(frozen=True)
-class Lemniscate(_FlatPath):
+class Lemniscate(BuiltinPath):
     """Lemniscate of Gerono (figure eight): p = [A sin k theta, (A/2) sin 2 k theta] (m).
 
     Regular everywhere: x' = A k cos k theta and y' = A k cos 2k theta never vanish together.
@@ -287,31 +416,13 @@ class Lemniscate(_FlatPath):
     scale: float = 100.0  # A (m)
     wavelength: float = 625.0  # theta units per figure eight
     name: ClassVar[str] = "lemniscate"
-    _cx: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
-    _cy: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
-    _ik: complex = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        a = _positive_float("scale", self.scale)
-        k = TWO_PI / _positive_float("wavelength", self.wavelength)
-        _set(self, "scale", a)
-        _set(self, "wavelength", float(self.wavelength))
-        _set(self, "_ik", 1j * k)
-        # x: (p, p'') over sin k theta, (p', p''') over cos k theta; y: the same at 2 k theta.
-        _set(self, "_cx", (_column(a, -a * k**2), _column(a * k, -a * k**3)))
-        _set(self, "_cy", (_column(0.5 * a, -2.0 * a * k**2), _column(a * k, -4.0 * a * k**3)))
+        _set(self, "scale", _positive_float("scale", self.scale))
+        _set(self, "wavelength", _positive_float("wavelength", self.wavelength))
 
-    def _flat(self, t: np.ndarray) -> np.ndarray:
-        e1 = np.multiply(t, self._ik)
-        np.exp(e1, out=e1)  # cos k theta + i sin k theta
-        e2 = e1 * e1  # cos 2k theta + i sin 2k theta
-        z = np.empty((4, t.size), dtype=np.complex128)
-        x, y = z.real, z.imag
-        np.multiply(self._cx[0], e1.imag, out=x[0::2])
-        np.multiply(self._cx[1], e1.real, out=x[1::2])
-        np.multiply(self._cy[0], e2.imag, out=y[0::2])
-        np.multiply(self._cy[1], e2.real, out=y[1::2])
-        return z
+    def kernel_code(self) -> tuple[int, np.ndarray]:
+        return KIND_LEMNISCATE, _prm(self.scale, TWO_PI / self.wavelength)
 
 
 @dataclass(frozen=True)
@@ -383,32 +494,8 @@ def make_path(name: str | Path, **kwargs: object) -> Path:
 
 
 # ----------------------------------------------------------------------------------------------
-# heading, reference, leader
+# array functions: heading, reference, leader
 # ----------------------------------------------------------------------------------------------
-def _heading_from_complex(
-    zd: np.ndarray, psi_out: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Heading terms from zd = [p', p'', p'''] (complex, (3,) + S); spec §4.3, paper Eq. 23/80.
-
-    With q_j = conj(p') p^(j) = (p'.p^(j)) + i (p' x p^(j)) and w_j = q_j / |p'|^2:
-    kappa = Im w_2 = (x'y'' - y'x'')/|p'|^2 and
-    kappa' = Im(w_3 - w_2^2) = (x'y''' - y'x''')/|p'|^2 - 2 (x'y'' - y'x'')(x'x'' + y'y'')/|p'|^4.
-    psi_d = atan2(y', x') mapped from [-pi, pi] to (-pi, pi], written into psi_out if given; S must
-    not be () (out= needs arrays). Returns (psi_d (rad), kappa (rad per theta), kappa' (rad per
-    theta^2), 1/|p'|^2); kappa and kappa' are views into one scratch array. In-place operations keep
-    the number of large temporaries small: for big batches each one costs page faults.
-    """
-    d1 = zd[0]
-    q = np.conjugate(d1) * zd
-    inv_n2 = np.reciprocal(q[0].real)
-    q[1:] *= inv_n2  # [w_2, w_3]; a real multiplier is much cheaper than a complex division
-    kappa = q[1].imag
-    kappa_prime = np.subtract(q[2], np.square(q[1]), out=q[0]).imag
-    psi_d = np.arctan2(d1.imag, d1.real, out=psi_out)
-    np.copyto(psi_d, PI, where=psi_d == -PI)  # x' < 0 with y' = -0 or tiny rounds to -pi
-    return psi_d, kappa, kappa_prime, inv_n2
-
-
 def heading_terms(dp: np.ndarray, d2p: np.ndarray, d3p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Desired heading and its theta-derivatives (spec §4.3; paper Eq. 23/80 corrected to atan2).
 
@@ -417,10 +504,17 @@ def heading_terms(dp: np.ndarray, d2p: np.ndarray, d3p: np.ndarray) -> tuple[np.
     kappa_prime = d2psi_d/dtheta2 (rad per theta unit^2). kappa and kappa_prime come from the
     formulas, never from differencing the wrapped angle.
     """
-    zd = _pack_complex(*(np.asarray(a, dtype=np.float64) for a in (dp, d2p, d3p)))
-    shape = zd.shape[1:]
-    psi_d, kappa, kappa_prime, _ = _heading_from_complex(zd.reshape(3, -1))  # 1-D: out= needs arrays
-    return psi_d.reshape(shape), kappa.reshape(shape), kappa_prime.reshape(shape)
+    parts = [np.asarray(a, dtype=np.float64) for a in (dp, d2p, d3p)]
+    shape = parts[0].shape
+    if shape[-1:] != (2,) or any(q.shape != shape for q in parts):
+        got = ", ".join(str(q.shape) for q in parts)
+        raise ValueError(f"expected arrays of one common shape (..., 2) as (x, y), got shapes {got}")
+    d = np.zeros((int(np.prod(shape[:-1], dtype=np.int64)), 8))
+    for j, q in enumerate(parts, start=1):
+        d[:, 2 * j : 2 * j + 2] = q.reshape(-1, 2)
+    out = np.empty((d.shape[0], 3))
+    _heading_batch(d, out)
+    return tuple(out[:, j].reshape(shape[:-1]) for j in range(3))  # type: ignore[return-value]
 
 
 def _offsets_array(offsets: np.ndarray, n_agents: int) -> np.ndarray:
@@ -430,6 +524,10 @@ def _offsets_array(offsets: np.ndarray, n_agents: int) -> np.ndarray:
             f"offsets must have shape (N, 3) = ({n_agents}, 3) as [l_x, l_y, l_psi] per agent, got {off.shape}"
         )
     return off
+
+
+def _flat_like(value: np.ndarray | float, shape: tuple[int, ...]) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=np.float64), shape).reshape(-1))
 
 
 def reference(
@@ -443,14 +541,8 @@ def reference(
 
     theta (theta units), theta_dot (1/s), theta_ddot (1/s^2): shaped (..., N), e.g. (B, N); theta_dot
     and theta_ddot may be anything that broadcasts to theta's shape. offsets: designation vectors l_i
-    shaped (N, 3) = [l_x (m), l_y (m), l_psi (rad)] in the path frame (x along the tangent).
-
-    With f = R(psi_d) l, S the 90 deg rotation and S S l = -[l_x, l_y]:
-        eta_d      = [p + f,                                                 wrap(psi_d + l_psi)]
-        eta_d_dot  = [p' th_dot + psi_d_dot R S l,                           psi_d_dot]
-        eta_d_ddot = [p'' th_dot^2 + p' th_ddot + psi_d_ddot R S l - psi_d_dot^2 f,  psi_d_ddot]
-    with psi_d_dot = kappa th_dot and psi_d_ddot = kappa' th_dot^2 + kappa th_ddot.
-    The rotation uses the path tangent angle psi_d(theta_i), not the vehicle heading.
+    shaped (N, 3) = [l_x (m), l_y (m), l_psi (rad)] in the path frame (x along the tangent). See
+    :func:`reference_from_derivs` for the formulas.
 
     Returns (eta_d, eta_d_dot, eta_d_ddot), each float64 shaped theta.shape + (3,) = (x, y, psi) in
     (m, m, rad), (m/s, m/s, rad/s) and (m/s^2, m/s^2, rad/s^2).
@@ -459,38 +551,12 @@ def reference(
     if theta.ndim < 1:
         raise ValueError("theta must have shape (..., N) with one entry per agent")
     off = _offsets_array(offsets, theta.shape[-1])
-    td = np.asarray(theta_dot, dtype=np.float64)
-    tdd = np.asarray(theta_ddot, dtype=np.float64)
-
-    z = path.complex_derivatives(theta)  # (4, ..., N): p, dp, d2p, d3p
-    out = np.empty((3,) + theta.shape + (3,))
-    xy = out[..., :2].view(np.complex128)[..., 0]  # (x, y) columns of the three outputs, as x + i y
-    ang = out[..., 2]  # heading columns: psi, psi_dot, psi_ddot
-
-    psi_d, kappa, kappa_prime, inv_n2 = _heading_from_complex(z[1:], psi_out=ang[0])
-    if np.count_nonzero(off[:, 2]):  # psi_d alone is already in (-pi, pi]
-        psi_d += off[:, 2]
-        _wrap_inplace(psi_d)
-    psi_dot = np.multiply(kappa, td, out=ang[1])
-    td2 = td * td
-    psi_ddot = np.multiply(kappa_prime, td2, out=ang[2])
-    psi_ddot += kappa * tdd
-
-    # Complex arithmetic on (..., N) arrays: NumPy runs these as one fast 1-D loop, which a real
-    # (..., N, 2) layout with broadcast multipliers would not allow.
-    f = np.multiply(z[1], np.sqrt(inv_n2, out=inv_n2))  # exp(i psi_d)
-    f *= off[:, :2].view(np.complex128)[:, 0]  # f = R(psi_d) l (m)
-    jf = f * 1j  # R(psi_d) S l (m per rad)
-    tmp = np.empty_like(f)
-
-    np.add(z[0], f, out=xy[0])
-    np.multiply(z[1], td, out=xy[1])
-    xy[1] += np.multiply(jf, psi_dot, out=tmp)
-    np.multiply(z[2], td2, out=xy[2])
-    xy[2] += np.multiply(z[1], tdd, out=tmp)
-    xy[2] += np.multiply(jf, psi_ddot, out=tmp)
-    xy[2] -= np.multiply(f, np.square(psi_dot), out=tmp)
-    return out[0], out[1], out[2]
+    d = path.flat_derivatives(theta)
+    agent = np.ascontiguousarray(np.broadcast_to(np.arange(theta.shape[-1]), theta.shape).reshape(-1))
+    out = np.empty((d.shape[0], 9))
+    _reference_batch(d, _flat_like(theta_dot, theta.shape), _flat_like(theta_ddot, theta.shape), off, agent, out)
+    out = out.reshape(theta.shape + (3, 3))
+    return out[..., 0, :], out[..., 1, :], out[..., 2, :]
 
 
 def leader_rate(path: Path, theta0: np.ndarray, U0: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -499,9 +565,9 @@ def leader_rate(path: Path, theta0: np.ndarray, U0: float | np.ndarray) -> tuple
     theta0_dot = U0 / |p'(theta0)| (1/s), so the leader moves at exactly U0 (m/s), and
     theta0_ddot = -U0 (p'.p'') / |p'|^3 * theta0_dot (1/s^2). theta0 may have any shape.
     """
-    z = path.complex_derivatives(np.asarray(theta0, dtype=np.float64))
-    q = np.conjugate(z[1]) * z[1:3]  # [|p'|^2, p'.p'' + i p' x p'']
-    n2 = q[0].real
-    theta0_dot = np.divide(U0, np.sqrt(n2))
-    theta0_ddot = -(theta0_dot * theta0_dot) * (q[1].real / n2)
-    return theta0_dot, theta0_ddot
+    theta0 = np.asarray(theta0, dtype=np.float64)
+    shape = np.broadcast_shapes(theta0.shape, np.shape(U0))
+    d = path.flat_derivatives(np.broadcast_to(theta0, shape))
+    out = np.empty((d.shape[0], 2))
+    _leader_batch(d, _flat_like(U0, shape), out)
+    return out[:, 0].reshape(shape), out[:, 1].reshape(shape)

@@ -1,210 +1,294 @@
-"""The batched formation simulator: one code path for a single env (B = 1) and B vectorised copies.
+"""The batched formation simulator: one compiled code path for a single env (B = 1) and B copies.
 
-Per control step of length dt (spec §5.5, with the acoustic channel added)::
+``FormationSim(cfg, B)`` owns the arrays of ``core.state`` and steps them with two fused kernels, one per
+copy and call: :func:`physics.physics_copy` then :func:`task.task_copy` (see those modules for the order of
+a step). Copies run in parallel over numba's threads when B is large (``PARALLEL_MIN_BATCH``), serially
+otherwise; both loops call the same per-copy functions.
 
-    1. clip the normalised action, map it to tau (saturation), apply due payload events
-    2. leader: RK4 of theta_0 (Eq. 79); followers: RK4 sub-steps of the consensus law (Eq. 16) on the
-       neighbour estimates received so far (core.consensus)
-    3. plant: ``substeps`` RK4 steps of the 3-DOF model with tau and the current held (core.vehicle)
-    4. t += dt; the Gauss-Markov current moves
-    5. due vehicles broadcast; messages that have arrived are delivered (core.comms)
-    6. consensus state, reference (core.paths), observation, reward, termination
+A user task replaces the compiled task layer without editing the simulator: pass ``task=`` a
+:class:`Task` subclass whose ``evaluate(sim)`` is called after the physics (and may call
+``sim.default_task()`` first, then change ``sim.outputs`` in place). ``reward_fn`` (config) replaces the
+reward sum. Both run in Python after the kernel; if either raises or returns something invalid, the
+step is rolled back: the simulator is exactly as before the call (transactional step).
 
-State arrays are component-first where the physics works on them (``x`` (6, B, N)); everything handed
-out (``outputs``) is ``(B, N, ...)``.
+``out`` is a dict of (B, N, ...) arrays (views of the simulator's arrays: copy what you keep).
 """
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import numpy as np
 
 from ..config import EnvConfig
-from . import rng
-from .arrays import max_last, min_last, pairwise_sq_dist, sum_last
-from .comms import T_SEND, AcousticChannel, ChannelParams
-from .consensus import (
-    CONSTANT_SPEED_PATHS,
-    consensus_accel,
-    consensus_rate,
-    consensus_substeps,
-    integrate_consensus,
-    integrate_leader,
-    steady_lag,
-    target_rate,
+from . import channel, rng
+from .current import initial_current
+from .jit import njit, njit_parallel, prange
+from .paths import path_derivs, reference_from_derivs, wrap
+from .physics import consensus_state, physics_copy, sense_copy
+from .state import (
+    Outputs,
+    Params,
+    State,
+    build_path,
+    channel_params,
+    comm_graph_matrix,
+    leader_access_vector,
+    make_outputs,
+    make_params,
+    make_state,
+    make_work,
 )
-from .current import CurrentModel
-from .formation import formation_offsets
-from .observation import build_observation
-from .paths import Path, leader_rate, make_path, reference, wrap_angle
-from .reward import reward_costs, total_reward
-from .vehicle import DynamicsCoefficients, rk4_step
+from .task import REWARD_TERMS, observation_dim, task_copy
+from .vehicle import inverse_mass
 
-__all__ = ["FormationSim", "build_path", "comm_graph_matrix"]
+__all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "Task", "build_path", "comm_graph_matrix",
+           "leader_access_vector"]
 
-_MAX_INIT_TRIES = 64
-
-
-def build_path(cfg: EnvConfig) -> Path:
-    """The configured path object (spec §4)."""
-    if isinstance(cfg.path, Path):
-        return cfg.path
-    kwargs = {
-        "circle": {"radius": cfg.path_scale, "wavelength": cfg.path_wavelength},
-        "sinusoid": {"amplitude": cfg.path_scale, "wavelength": cfg.path_wavelength},
-        "sinusoid_sin": {"amplitude": cfg.path_scale, "wavelength": cfg.path_wavelength},
-        "line": {"heading": cfg.line_heading},
-        "lemniscate": {"scale": cfg.path_scale, "wavelength": cfg.path_wavelength},
-    }[cfg.path]
-    return make_path(cfg.path, **kwargs)
+PARALLEL_MIN_BATCH = 64  # copies from which the batched kernels use numba's thread pool
+MAX_INIT_TRIES = 64  # rejection-sampling rounds for initial poses at least 2 safety radii apart
+_INIT_STREAM = rng.STREAMS["init"]
+_PAYLOAD_STREAM = rng.STREAMS["payload"]
+_NU_DRAW_STEP = 10_000  # counter of the initial-speed draw (the pose draws use 0 .. MAX_INIT_TRIES - 1)
 
 
-def comm_graph_matrix(cfg: EnvConfig) -> np.ndarray:
-    """(N, N) bool adjacency a_ij of who may hear whom (undirected for the named graphs)."""
-    n = cfg.n_agents
-    if not isinstance(cfg.comm_graph, str):
-        g = np.asarray(cfg.comm_graph, dtype=bool)
-    elif cfg.comm_graph == "complete":
-        g = np.ones((n, n), dtype=bool)
+class ResetParams(NamedTuple):
+    """Constants of the initial-state distribution (EnvConfig fields of the same names, SI units)."""
+
+    theta_init: np.ndarray  # (N,) initial path parameters
+    fixed_events: np.ndarray  # (K, 3) time s, agent, mass kg
+    random_mass: float
+    horizon: float  # max_cycles * dt (s)
+    current_speed: float
+    current_direction: float  # rad, NaN: random per episode
+    current_sigma: float
+    pos_noise: float
+    heading_noise: float
+    speed: float
+    speed_noise: float
+    min_separation: float  # 2 safety_radius (m)
+
+
+# ---------------------------------------------------------------------------------------------- kernels
+@njit
+def step_serial(P, S, O, W, action, with_task: bool) -> None:
+    for b in range(S.t.shape[0]):
+        physics_copy(P, S, W, b, action[b])
+        if with_task:
+            task_copy(P, S, O, W, b)
+
+
+@njit_parallel
+def step_parallel(P, S, O, W, action, with_task: bool) -> None:
+    for b in prange(S.t.shape[0]):
+        physics_copy(P, S, W, b, action[b])
+        if with_task:
+            task_copy(P, S, O, W, b)
+
+
+@njit
+def _initial_payload(P, R, S, b: int) -> None:
+    n = S.dm.shape[1]
+    k = R.fixed_events.shape[0]
+    S.dm[b, :] = 0.0
+    for e in range(k):
+        S.ev_time[b, e] = R.fixed_events[e, 0]
+        S.ev_agent[b, e] = np.int64(R.fixed_events[e, 1])
+        S.ev_mass[b, e] = R.fixed_events[e, 2]
+    if R.random_mass > 0.0:
+        for i in range(n):
+            S.ev_time[b, k + i] = rng.uniform_at(S.keys[b], 0, _PAYLOAD_STREAM, i) * R.horizon
+            S.ev_agent[b, k + i] = i
+            S.ev_mass[b, k + i] = (2.0 * rng.uniform_at(S.keys[b], 0, _PAYLOAD_STREAM, n + i) - 1.0) * R.random_mass
+    inverse_mass(P.m_diag, P.rp2, S.dm[b], S.minv[b])
+
+
+@njit
+def _too_close(x, n: int, min_separation: float) -> bool:
+    if n < 2 or min_separation <= 0.0:
+        return False
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                dx, dy = x[6 * i] - x[6 * j], x[6 * i + 1] - x[6 * j + 1]
+                if dx * dx + dy * dy < min_separation * min_separation:
+                    return True
+    return False
+
+
+@njit
+def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
+    """Fixed poses/velocities where given (eta/nu of shape (N, 3)), else uniform around the slots."""
+    n = S.theta.shape[1]
+    x, key, d, ref = S.x[b], S.keys[b], W.d8[b], W.ref9[b]
+    if eta.shape[0] == n:
+        for i in range(n):
+            for k in range(3):
+                x[6 * i + k] = eta[i, k]
     else:
-        g = np.zeros((n, n), dtype=bool)
-        i = np.arange(n - 1)
-        g[i, i + 1] = g[i + 1, i] = True
-        if cfg.comm_graph == "ring" and n > 2:
-            g[0, n - 1] = g[n - 1, 0] = True
-    return g & ~np.eye(n, dtype=bool)
+        for attempt in range(MAX_INIT_TRIES):
+            for i in range(n):
+                path_derivs(P.path_kind, P.path_prm, S.theta[b, i], d)
+                off = P.offsets[i]
+                reference_from_derivs(d, 0.0, 0.0, off[0], off[1], off[2], ref)
+                radius = R.pos_noise * np.sqrt(rng.uniform_at(key, attempt, _INIT_STREAM, i))
+                angle = 2.0 * np.pi * rng.uniform_at(key, attempt, _INIT_STREAM, n + i)
+                x[6 * i] = ref[0] + radius * np.cos(angle)
+                x[6 * i + 1] = ref[1] + radius * np.sin(angle)
+                u = rng.uniform_at(key, attempt, _INIT_STREAM, 2 * n + i)
+                x[6 * i + 2] = wrap(ref[2] + R.heading_noise * (2.0 * u - 1.0))
+            if not _too_close(x, n, R.min_separation):
+                break
+    if nu.shape[0] == n:
+        for i in range(n):
+            for k in range(3):
+                x[6 * i + 3 + k] = nu[i, k]
+    else:
+        for i in range(n):
+            u = rng.uniform_at(key, _NU_DRAW_STEP, _INIT_STREAM, i)
+            x[6 * i + 3] = R.speed + R.speed_noise * (2.0 * u - 1.0)
+            x[6 * i + 4] = 0.0
+            x[6 * i + 5] = 0.0
 
 
-def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
-    """(N,) bool a_i0: which followers know the virtual leader's theta_0."""
-    n = cfg.n_agents
-    if cfg.leader_access == "all":
-        return np.ones(n, dtype=bool)
-    if cfg.leader_access == "first":
-        return np.arange(n) == 0
-    return np.asarray(cfg.leader_access, dtype=bool)
+@njit
+def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
+    n = S.theta.shape[1]
+    S.t[b] = 0.0
+    S.step[b] = 0
+    S.theta0[b] = 0.0
+    for i in range(n):
+        S.theta[b, i] = R.theta_init[i]
+    _initial_payload(P, R, S, b)
+    if P.has_current:
+        initial_current(S.keys[b], R.current_speed, R.current_direction, R.current_sigma, P.gauss_markov,
+                        S.cur_mean[b], S.cur_w[b])
+    else:
+        S.cur_mean[b] = 0.0
+        S.cur_w[b] = 0.0
+    _initial_state(P, R, S, W, b, eta, nu)
+    S.action[b] = 0.0
+    S.prev_action[b] = 0.0
+    S.tau[b] = 0.0
+    channel.reset(S.table[b], S.pending[b], S.arrival[b], S.next_send[b], S.count[b], 0.0, P.ch_offsets)
+    sense_copy_rates(P, S, W, b)
+    sense_copy(P, S, W, b)
 
 
-def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
-    if cfg.comms == "perfect":
-        return ChannelParams(
-            period=cfg.dt, comm_range=np.inf, distance_rule=False, sound_speed=np.inf,
-            latency=0.0, loss_prob=0.0, loss_grows_with_distance=False, graph=graph, stagger=False,
-        )
-    return ChannelParams(
-        period=cfg.comm_period,
-        comm_range=cfg.comm_range,
-        distance_rule=cfg.comm_range_rule == "distance",
-        sound_speed=cfg.sound_speed,
-        latency=cfg.modem_latency,
-        loss_prob=cfg.packet_loss,
-        loss_grows_with_distance=cfg.packet_loss_model == "distance",
-        graph=graph,
-        stagger=cfg.comm_stagger,
-    )
+@njit
+def sense_copy_rates(P, S, W, b: int) -> None:
+    """The rate each vehicle broadcasts first: its consensus rate from the empty channel at reset."""
+    consensus_state(P, S, W, b)
+    for i in range(S.theta.shape[1]):
+        S.sender_rate[b, i] = S.theta_dot[b, i]
 
 
+@njit
+def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
+    for b in range(S.t.shape[0]):
+        if mask[b]:
+            _reset_copy(P, R, S, O, W, b, eta, nu)
+            if with_task:
+                task_copy(P, S, O, W, b)
+
+
+@njit
+def task_kernel(P, S, O, W) -> None:
+    for b in range(S.t.shape[0]):
+        task_copy(P, S, O, W, b)
+
+
+# ---------------------------------------------------------------------------------------------- task
+class Task:
+    """The task layer: reference, observation, reward, termination (defaults: the compiled ``core.task``).
+
+    Subclass and override :meth:`evaluate` to replace any of it; ``sim.outputs`` (``core.state.Outputs``)
+    holds the arrays to fill, ``sim.state`` the physics (read only). Call ``sim.default_task()`` to start
+    from the built-in values.
+    """
+
+    compiled = True  # the default task runs fused with the physics
+
+    def evaluate(self, sim: FormationSim) -> None:
+        sim.default_task()
+
+
+# ---------------------------------------------------------------------------------------------- simulator
 class FormationSim:
     """B copies of an N-AUV formation scenario, stepped in lock-step."""
 
-    def __init__(self, cfg: EnvConfig, n_batch: int = 1) -> None:
+    def __init__(self, cfg: EnvConfig, n_batch: int = 1, task: Task | None = None) -> None:
         if not isinstance(n_batch, (int, np.integer)) or isinstance(n_batch, bool) or n_batch < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {n_batch!r}")
         self.cfg = cfg
         self.B, self.N = int(n_batch), cfg.n_agents
         self.A = cfg.action_dim
+        self.task = Task() if task is None else task
         self.path = build_path(cfg)
-        self.offsets = formation_offsets(cfg.formation, self.N, cfg.formation_spacing)
         self.graph = comm_graph_matrix(cfg)
         self.access = leader_access_vector(cfg)
-        self.access_f = self.access.astype(float)
-        self._diag = np.arange(self.N)
-        self.channel = AcousticChannel(channel_params(cfg, self.graph), self.B, self.N)
-        self.n_sub_consensus = consensus_substeps(
-            self.N, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps
-        )
-        self.current_model = CurrentModel(
-            cfg.current, cfg.current_speed, cfg.current_direction, cfg.current_sigma, cfg.current_tau, cfg.dt
-        )
-        self.tau_pos, self.tau_neg = cfg.tau_scale()
-        self.tau_pos_col = self.tau_pos[:, None, None]
-        self.tau_neg_col = self.tau_neg[:, None, None]
-        # theta_0' = U_0 / |p'| is a constant on the circle and the line: skip the path evaluations
-        self.const_rate = (
-            float(leader_rate(self.path, np.zeros(1), cfg.leader_speed)[0][0])
-            if isinstance(self.path, CONSTANT_SPEED_PATHS)
-            else None
-        )
-        self.weights = cfg.weights
-        b, n = self.B, self.N
-        self.x = np.zeros((6, b, n))
-        self.theta = np.zeros((b, n))
-        self.theta0 = np.zeros(b)
-        self.sender_rate = np.zeros((b, n))  # consensus rate each vehicle would broadcast now (1/s)
-        self.t = np.zeros(b)
-        self.step_count = np.zeros(b, dtype=np.int64)
-        self.seeds = np.zeros(b, dtype=np.uint64)
-        self.episode = np.full(b, -1, dtype=np.int64)
-        self.keys = np.zeros(b, dtype=np.uint64)
-        self.dm = np.zeros((b, n))
-        self.coefs = DynamicsCoefficients(cfg.vehicle, self.dm)
-        n_events = len(cfg.payload_events) + (n if cfg.payload_random_mass > 0 else 0)
-        self.ev_time = np.full((b, n_events), np.inf)
-        self.ev_agent = np.zeros((b, n_events), dtype=np.int64)
-        self.ev_mass = np.zeros((b, n_events))
-        self.current_mean = np.zeros((2, b, 1))
-        self.current_w = np.zeros((2, b, 1))
-        self.action = np.zeros((b, n, 3))
-        self.prev_action = np.zeros((b, n, 3))
-        self.tau = np.zeros((3, b, n))
-        self.out: dict[str, np.ndarray] = {}
-        self._cons: dict[str, np.ndarray] = {}
+        self.channel_params = channel_params(cfg, self.graph)
+        self.n_obs = cfg.n_neighbors_observed
+        self.params: Params = make_params(cfg, self.path, self.channel_params, self.n_obs)
+        self.offsets = self.params.offsets
+        self.reset_params = self._reset_params()
+        n_events = len(cfg.payload_events) + (self.N if cfg.payload_random_mass > 0 else 0)
+        self.state: State = make_state(self.B, self.N, n_events, self.channel_params.depth)
+        self.outputs: Outputs = make_outputs(self.B, self.N, observation_dim(self.n_obs))
+        self.work = make_work(self.B, self.N, self.n_obs)
+        self.seeds = np.zeros(self.B, dtype=np.uint64)
+        self.episode = np.full(self.B, -1, dtype=np.int64)
+        self._no_pose = np.zeros((0, 3))
+        self.out: dict[str, Any] = {}
 
-    # ================================================================== reset
-    def reset(
-        self,
-        mask: np.ndarray | None = None,
-        seeds: np.ndarray | None = None,
-        eta: np.ndarray | None = None,
-        nu: np.ndarray | None = None,
-    ) -> dict[str, np.ndarray]:
-        """Start new episodes in the copies of ``mask`` (default all).
+    # ------------------------------------------------------------------ views kept from 0.1.0
+    @property
+    def x(self) -> np.ndarray:
+        """(6, B, N) component-first fleet state (a copy)."""
+        return self.state.x.reshape(self.B, self.N, 6).transpose(2, 0, 1).copy()
 
-        ``seeds`` (B,) int: reseed those copies (episode counter back to 0); None continues each copy's
-        seed with the next episode (a never-seeded copy draws its seed from OS entropy). ``eta``/``nu``
-        (N, 3): fixed initial poses / body velocities for these copies.
-        """
-        m = np.ones(self.B, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-        if seeds is not None:
-            self.seeds[m] = np.asarray(seeds, dtype=np.uint64)[m]
-            self.episode[m] = 0
-        else:
-            fresh = m & (self.episode < 0)
-            if fresh.any():
-                entropy = np.random.SeedSequence().generate_state(int(fresh.sum()), dtype=np.uint64)
-                self.seeds[fresh] = entropy
-            self.episode[m] += 1
-        self.keys[m] = rng.episode_keys(self.seeds[m], self.episode[m])
-        keys = self.keys[m]
-        self.t[m] = 0.0
-        self.step_count[m] = 0
-        self.theta0[m] = 0.0
-        self.theta[m] = self._initial_theta()
-        self._init_payload(m, keys)
-        if self.current_model.active:
-            mean, w = self.current_model.initial(keys)
-            self.current_mean[:, m] = mean
-            self.current_w[:, m] = w
-        self.x[:, m] = self._initial_state(m, keys, eta, nu)
-        self.action[m] = 0.0
-        self.prev_action[m] = 0.0
-        self.tau[:, m] = 0.0
-        self.channel.reset(m, self.t)
-        self.sender_rate = np.where(m[:, None], self._consensus_state()["theta_dot"], self.sender_rate)
-        self._observe()
-        return self.out
+    @property
+    def t(self) -> np.ndarray:
+        return self.state.t
+
+    @property
+    def theta0(self) -> np.ndarray:
+        """(B,) the virtual leader's path parameter."""
+        return self.state.theta0
+
+    @property
+    def step_count(self) -> np.ndarray:
+        return self.state.step
+
+    @property
+    def keys(self) -> np.ndarray:
+        return self.state.keys
+
+    @property
+    def channel(self) -> _ChannelView:
+        return _ChannelView(self)
+
+    def messages(self) -> np.ndarray:
+        """(B, N receiver, N sender, 10) last received messages (``infos["messages"]`` layout)."""
+        return channel.messages(self.state.table, self.state.t, self.cfg.message_timeout)
+
+    def _reset_params(self) -> ResetParams:
+        c = self.cfg
+        events = np.array([[float(t), float(a), float(m)] for t, a, m in c.payload_events]).reshape(-1, 3)
+        return ResetParams(
+            theta_init=self._initial_theta(), fixed_events=events, random_mass=float(c.payload_random_mass),
+            horizon=float(c.max_cycles * c.dt), current_speed=float(c.current_speed),
+            current_direction=np.nan if c.current_direction is None else float(c.current_direction),
+            current_sigma=float(c.current_sigma), pos_noise=float(c.init_pos_noise),
+            heading_noise=float(c.init_heading_noise), speed=float(c.init_speed),
+            speed_noise=float(c.init_speed_noise), min_separation=2.0 * float(c.safety_radius),
+        )
 
     def _initial_theta(self) -> np.ndarray:
         """theta_i(0): the spec's steady initialisation theta_0 - xi* (L + A_0)^-1 1, or zero (§3.4)."""
+        from .consensus import steady_lag
+        from .paths import leader_rate
+
         if self.cfg.theta_init == "zero":
             return np.zeros(self.N)
         c = self.cfg
@@ -214,262 +298,115 @@ class FormationSim:
         lag = np.linalg.lstsq(lap, np.ones(self.N), rcond=None)[0] * xi_star
         return -lag
 
-    def _init_payload(self, m: np.ndarray, keys: np.ndarray) -> None:
-        c = self.cfg
-        self.dm[m] = 0.0
-        k = len(c.payload_events)
-        for e, (t_ev, agent, mass) in enumerate(c.payload_events):
-            self.ev_time[m, e] = t_ev
-            self.ev_agent[m, e] = agent
-            self.ev_mass[m, e] = mass
-        if c.payload_random_mass > 0:
-            u = rng.uniform(keys, 0, rng.STREAMS["payload"], (2, self.N))
-            self.ev_time[m, k:] = u[:, 0] * c.max_cycles * c.dt
-            self.ev_agent[m, k:] = np.arange(self.N)
-            self.ev_mass[m, k:] = (2.0 * u[:, 1] - 1.0) * c.payload_random_mass
-        self.coefs = DynamicsCoefficients(c.vehicle, self.dm)
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        mask: np.ndarray | None = None,
+        seeds: np.ndarray | None = None,
+        eta: np.ndarray | None = None,
+        nu: np.ndarray | None = None,
+    ) -> dict[str, Any]:
+        """Start new episodes in the copies of ``mask`` (default all).
 
-    def _initial_state(
-        self, m: np.ndarray, keys: np.ndarray, eta: np.ndarray | None, nu: np.ndarray | None
-    ) -> np.ndarray:
-        """(6, Bm, N) initial states: fixed, or uniform around the slots with pairwise separation."""
-        c = self.cfg
-        bm = int(m.sum())
-        eta_d, _, _ = reference(self.path, self.theta[m], 0.0, 0.0, self.offsets)
-        x0 = np.zeros((6, bm, self.N))
-        fixed_eta = eta if eta is not None else c.init_eta
-        fixed_nu = nu if nu is not None else c.init_nu
-        if fixed_eta is not None:
-            x0[0:3] = np.asarray(fixed_eta, dtype=float).T[:, None, :]
-        else:
-            todo = np.ones(bm, dtype=bool)
-            for attempt in range(_MAX_INIT_TRIES):
-                draw = self._random_poses(keys[todo], attempt, eta_d[todo])
-                x0[0:3, todo] = draw
-                todo = self._too_close(x0[0:2]) if attempt < _MAX_INIT_TRIES - 1 else todo & False
-                if not todo.any():
-                    break
-        if fixed_nu is not None:
-            x0[3:6] = np.asarray(fixed_nu, dtype=float).T[:, None, :]
-        else:
-            u = rng.uniform(keys, 10_000, rng.STREAMS["init"], (self.N,))
-            x0[3] = c.init_speed + c.init_speed_noise * (2.0 * u - 1.0)
-        return x0
-
-    def _random_poses(self, keys: np.ndarray, attempt: int, eta_d: np.ndarray) -> np.ndarray:
-        c = self.cfg
-        u = rng.uniform(keys, attempt, rng.STREAMS["init"], (3, self.N))
-        radius = c.init_pos_noise * np.sqrt(u[:, 0])
-        angle = 2.0 * np.pi * u[:, 1]
-        pose = np.empty((3,) + radius.shape)
-        pose[0] = eta_d[..., 0] + radius * np.cos(angle)
-        pose[1] = eta_d[..., 1] + radius * np.sin(angle)
-        pose[2] = wrap_angle(eta_d[..., 2] + c.init_heading_noise * (2.0 * u[:, 2] - 1.0))
-        return pose
-
-    def _too_close(self, pos: np.ndarray) -> np.ndarray:
-        if self.N < 2 or self.cfg.safety_radius <= 0:
-            return np.zeros(pos.shape[1], dtype=bool)
-        d2 = pairwise_sq_dist(pos[0], pos[1])
-        d2[:, self._diag, self._diag] = np.inf
-        return np.any(d2 < (2.0 * self.cfg.safety_radius) ** 2, axis=(1, 2))
-
-    # ================================================================== step
-    def step(self, action: np.ndarray) -> dict[str, np.ndarray]:
-        """Advance every copy by one control period under ``action`` (B, N, A), normalised to [-1, 1].
-
-        Non-finite actions must be rejected by the caller; out-of-range actions are clipped here.
+        ``seeds`` (B,) int: reseed those copies (episode counter back to 0); None continues each copy's
+        seed with the next episode (a never-seeded copy draws its seed from OS entropy). ``eta``/``nu``
+        (N, 3): fixed initial poses / body velocities for these copies (else the config's, else random).
         """
-        c = self.cfg
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        self.prev_action = self.action
-        self.action = np.zeros((self.B, self.N, 3))
-        if self.A == 3:
-            self.action[...] = a
+        m = np.ones(self.B, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if seeds is not None:
+            self.seeds[m] = np.asarray(seeds, dtype=np.uint64)[m]
+            self.episode[m] = 0
         else:
-            self.action[..., 0] = a[..., 0]
-            self.action[..., 2] = a[..., 1]
-        ab = self.action.transpose(2, 0, 1)
-        self.tau = ab * np.where(ab >= 0.0, self.tau_pos_col, self.tau_neg_col)
-        self._apply_payload_events()
-        current = self.current_mean + self.current_w if self.current_model.active else None
-
-        theta0_new = integrate_leader(self.path, self.theta0, c.leader_speed, c.dt)
-        cons = self._cons
-        a0 = cons["a0"]
-        p = cons["s0"] + a0 * self.theta0[:, None]
-        q = cons["s1"] + a0 * ((theta0_new - self.theta0) / c.dt)[:, None]
-        gains = (c.consensus_gamma, c.consensus_beta, c.consensus_eps)
-        theta_new = integrate_consensus(self.theta, cons["deg"], p, q, c.dt, self.n_sub_consensus, *gains)
-        # what each vehicle will broadcast: its rate at the end of the step, from what it has heard so far
-        self.sender_rate = target_rate(theta_new, cons["deg"], p, q, c.dt, *gains)
-        self.theta = theta_new
-        self.theta0 = theta0_new
-
-        h = c.dt / c.substeps
-        x = self.x
-        for _ in range(c.substeps):
-            x = rk4_step(x, self.tau, self.coefs, current, h)
-        self.x = x
-        self.t = self.t + c.dt
-        self.step_count += 1
-        if self.current_model.active:
-            self.current_w = self.current_model.advance(self.current_w, self.keys, self.step_count)
-        self._observe()
+            fresh = m & (self.episode < 0)
+            if fresh.any():
+                self.seeds[fresh] = np.random.SeedSequence().generate_state(int(fresh.sum()), dtype=np.uint64)
+            self.episode[m] += 1
+        self.state.keys[m] = rng.episode_keys(self.seeds[m], self.episode[m])
+        c = self.cfg
+        eta = self._pose(eta if eta is not None else c.init_eta)
+        nu = self._pose(nu if nu is not None else c.init_nu)
+        compiled = self.task.compiled
+        reset_kernel(self.params, self.reset_params, self.state, self.outputs, self.work, m, eta, nu, compiled)
+        if not compiled:
+            self.task.evaluate(self)
+        self._finish(None)
         return self.out
 
-    def _apply_payload_events(self) -> None:
-        if self.ev_time.shape[1] == 0:
-            return
-        due = self.ev_time <= self.t[:, None] + 1e-9
-        if not due.any():
-            return
-        bi, ei = np.nonzero(due)
-        np.add.at(self.dm, (bi, self.ev_agent[bi, ei]), self.ev_mass[bi, ei])
-        self.ev_time[bi, ei] = np.inf
-        self.coefs = DynamicsCoefficients(self.cfg.vehicle, self.dm)
+    def _pose(self, value: Any) -> np.ndarray:
+        return self._no_pose if value is None else np.ascontiguousarray(np.asarray(value, dtype=float))
 
-    # ================================================================== observe
-    def _observe(self) -> None:
-        c = self.cfg
-        ch = self.channel
-        fire = ch.due_senders(self.t)
-        dist = self._true_distances()
-        if fire.any():
-            # a message carries the sender's instantaneous consensus rate, from what it has heard so far
-            msg = np.concatenate([self.theta[None], self.sender_rate[None], self.x])
-            ch.broadcast(fire, msg, self.t, self.keys, self.step_count, dist=dist)
-        n_heard = ch.deliver(self.t)
-        cons = self._consensus_state()
-        cons["theta_ddot"] = self._feedforward(cons)
-        self._cons = cons
-        eta_d, eta_d_dot, eta_d_ddot = reference(
-            self.path, self.theta, cons["theta_dot"], cons["theta_ddot"], self.offsets
-        )
-        x = self.x
-        ex = x[0] - eta_d[..., 0]
-        ey = x[1] - eta_d[..., 1]
-        pos_error = np.sqrt(ex * ex + ey * ey)  # (np.hypot is ~9x slower here)
-        heading_error = wrap_angle(x[2] - eta_d[..., 2])
-        che = np.cos(heading_error)
-        formation_error = _formation_error(ex, ey)
-        min_dist = np.sqrt(min_last(self._dist2)) if self.N > 1 else np.full((self.B, 1), np.inf)
-        collision = min_dist < c.safety_radius
-        obs = build_observation(
-            x, eta_d, eta_d_dot, eta_d_ddot, np.sin(heading_error), che, cons["xi"], cons["theta_dot"],
-            self.action, ch.table, cons["valid"], cons["age"], c.n_neighbors_observed,
-        )
-        costs = reward_costs(
-            pos_error, heading_error, formation_error, self.action, self.prev_action, collision,
-            c.tracking_scale, c.formation_scale, cos_heading_error=che,
-        )
-        raw = {
-            "pos_error": pos_error, "heading_error": heading_error, "formation_error": formation_error,
-            "min_distance": min_dist, "action": self.action, "prev_action": self.prev_action,
-        }
-        reward, terms = total_reward(costs, self.weights, c.reward_fn, raw)
-        finite = np.isfinite(sum_last(x.sum(axis=0)))  # a NaN or inf anywhere in a copy's state propagates
-        diverged = max_last(pos_error) > c.divergence_bound
-        collided = min_last(min_dist) < c.safety_radius
-        terminated = ~finite | diverged | (collided & c.terminate_on_collision)
-        self.out = {
-            "obs": obs,
-            "reward": reward,
-            "terminated": terminated,
-            "truncated": (self.step_count >= c.max_cycles) & ~terminated,
-            "eta": x[0:3].transpose(1, 2, 0),
-            "nu": x[3:6].transpose(1, 2, 0),
-            "eta_d": eta_d,
-            "eta_d_dot": eta_d_dot,
-            "eta_d_ddot": eta_d_ddot,
-            "theta": self.theta,
-            "theta_dot": cons["theta_dot"],
-            "theta_ddot": cons["theta_ddot"],
-            "tau": self.tau.transpose(1, 2, 0),
-            "action": self.action,
-            "pos_error": pos_error,
-            "heading_error": heading_error,
-            "formation_error": formation_error,
-            "consensus_error": cons["xi"],
-            "n_heard": n_heard,
-            "min_distance": min_dist,
-            "collision": collision,
-            "diverged": diverged,
-            "nonfinite": ~finite,
-            "t": self.t,
-            "terms": terms,
-            "truth_payload": self.dm,
-            "truth_current": (self.current_mean + self.current_w)[:, :, 0].T
-            if self.current_model.active
-            else np.zeros((self.B, 2)),
-            "truth_theta0": self.theta0,
-        }
+    # ------------------------------------------------------------------ step
+    def step(self, action: np.ndarray) -> dict[str, Any]:
+        """Advance every copy by one control period under ``action`` (B, N, A), normalised to [-1, 1].
 
-    def _true_distances(self) -> np.ndarray:
-        """(B, N, N) centre distances (m); also keeps their squares with +inf on the diagonal."""
-        d2 = pairwise_sq_dist(self.x[0], self.x[1])
-        dist = np.sqrt(d2)
-        d2[:, self._diag, self._diag] = np.inf
-        self._dist2 = d2
-        return dist
-
-    def _nominal_rate(self, theta: np.ndarray) -> np.ndarray | float:
-        """U_0 / |p'(theta)| (1/s): the leader's law evaluated anywhere on the path (Eq. 79)."""
-        if self.const_rate is not None:
-            return self.const_rate
-        return leader_rate(self.path, theta, self.cfg.leader_speed)[0]
-
-    def _consensus_state(self) -> dict[str, np.ndarray]:
-        """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16)."""
-        c = self.cfg
-        ch = self.channel
-        age = ch.age(self.t)
-        valid = age <= c.message_timeout
-        # Neighbour estimate: received theta_j advanced at the nominal path rate U_0/|p'(theta_j)|, which
-        # every vehicle can compute onboard. Extrapolating with the sender's own (fast) consensus rate
-        # instead feeds the rate back across vehicles and is unstable at acoustic update periods.
-        rate_hat = self._nominal_rate(ch.table[0])
-        theta_hat = ch.table[0] + rate_hat * np.where(valid, age, 0.0)
-        th = self.theta
-        a0 = self.access_f
-        if c.comm_range_rule == "theta":
-            valid = valid & (np.abs(th[..., None] - theta_hat) < c.consensus_range)
-            a0 = a0 * (np.abs(th - self.theta0[:, None]) < c.consensus_range)
-        w = valid.astype(float)
-        s0 = sum_last(w * theta_hat)
-        s1 = sum_last(w * rate_hat)  # rate of s0 along the extrapolation (for the integrator)
-        deg = sum_last(w) + a0
-        xi = deg * th - s0 - a0 * self.theta0[:, None]
-        theta_dot = consensus_rate(xi, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
-        return {
-            "valid": valid, "age": age, "w": w, "a0": a0, "s0": s0, "s1": s1, "deg": deg, "xi": xi,
-            "theta_dot": theta_dot,
-        }
-
-    def _feedforward(self, cons: dict[str, np.ndarray]) -> np.ndarray:
-        """theta_ddot_i = -(gamma + beta_c g'(xi)) xi_dot with the neighbours' rates from their messages.
-
-        The nominal path rate misses the neighbours' lag dynamics (theta_ddot was 25 % off on the
-        sinusoid with it). A message delivered in the step it was sent (zero delay, e.g. perfect comms)
-        carries the sender's rate after this same exchange, as in the spec's coupled law; a delayed one
-        carries the rate the sender had when it sent it.
+        Non-finite actions must be rejected by the caller; out-of-range actions are clipped here. If the
+        user task or ``reward_fn`` fails, the simulator is restored and the error re-raised.
         """
-        c = self.cfg
-        ch = self.channel
-        same_step = cons["valid"] & (ch.table[T_SEND] == self.t[:, None, None])
-        if same_step.any():
-            ch.table[1] = np.where(same_step, cons["theta_dot"][:, None, :], ch.table[1])
-        rates_heard = sum_last(cons["w"] * np.where(cons["valid"], ch.table[1], 0.0))
-        theta0_dot = self._nominal_rate(self.theta0)
-        a0 = cons["a0"]
-        leader = a0 * (theta0_dot[:, None] if np.ndim(theta0_dot) else theta0_dot)
-        xi_dot = cons["deg"] * cons["theta_dot"] - rates_heard - leader
-        return consensus_accel(cons["xi"], xi_dot, c.consensus_gamma, c.consensus_beta, c.consensus_eps)
+        a = np.ascontiguousarray(action, dtype=np.float64)
+        guarded = not self.task.compiled or self.cfg.reward_fn is not None
+        before = (self.state.snapshot(), self.outputs.snapshot()) if guarded else None
+        kernel = step_parallel if self.B >= PARALLEL_MIN_BATCH else step_serial
+        try:
+            kernel(self.params, self.state, self.outputs, self.work, a, self.task.compiled)
+            if not self.task.compiled:
+                self.task.evaluate(self)
+            self._finish(before)
+        except BaseException:
+            if before is not None:
+                self.state.copy_from(before[0])
+                for mine, saved in zip(self.outputs, before[1], strict=True):
+                    mine[...] = saved
+            raise
+        return self.out
+
+    def default_task(self) -> None:
+        """Run the compiled task layer over every copy (for a user Task that starts from the defaults)."""
+        task_kernel(self.params, self.state, self.outputs, self.work)
+
+    # ------------------------------------------------------------------ outputs
+    def _finish(self, before: tuple | None) -> None:
+        """Apply ``reward_fn`` (if any) and publish ``out``."""
+        o, s = self.outputs, self.state
+        terms = {name: o.terms[..., k] for k, name in enumerate(REWARD_TERMS)}
+        if self.cfg.reward_fn is not None:
+            o.reward[...] = self._user_reward(terms)
+        n = self.N
+        x = s.x.reshape(self.B, n, 6)
+        truth_current = s.cur_mean + s.cur_w if self.params.has_current else np.zeros((self.B, 2))
+        self.out = {
+            "obs": o.obs, "reward": o.reward, "terminated": o.terminated, "truncated": o.truncated,
+            "eta": x[..., 0:3], "nu": x[..., 3:6],
+            "eta_d": o.ref[..., 0:3], "eta_d_dot": o.ref[..., 3:6], "eta_d_ddot": o.ref[..., 6:9],
+            "theta": s.theta, "theta_dot": s.theta_dot, "theta_ddot": s.theta_ddot,
+            "tau": s.tau, "action": s.action, "pos_error": o.pos_error, "heading_error": o.heading_error,
+            "formation_error": o.formation_error, "consensus_error": s.xi, "n_heard": s.n_heard,
+            "min_distance": o.min_distance, "collision": o.collision, "diverged": o.diverged,
+            "nonfinite": o.nonfinite, "t": s.t, "terms": terms,
+            "leader_access": s.cons[..., 0] > 0.0, "truth_payload": s.dm, "truth_current": truth_current,
+            "truth_theta0": s.theta0,
+        }
+
+    def _user_reward(self, terms: dict[str, np.ndarray]) -> np.ndarray:
+        o = self.outputs
+        ctx: dict[str, np.ndarray] = {f"cost_{k}": o.costs[..., j] for j, k in enumerate(REWARD_TERMS)}
+        ctx.update({
+            "pos_error": o.pos_error, "heading_error": o.heading_error, "formation_error": o.formation_error,
+            "min_distance": o.min_distance, "action": self.state.action, "prev_action": self.state.prev_action,
+        })
+        r = np.asarray(self.cfg.reward_fn(ctx), dtype=float)
+        if r.shape != (self.B, self.N) or not np.all(np.isfinite(r)):
+            raise ValueError(f"reward_fn must return a finite array of shape {(self.B, self.N)} (batch, agents), "
+                             f"got shape {r.shape}")
+        return r
 
 
-def _formation_error(ex: np.ndarray, ey: np.ndarray) -> np.ndarray:
-    """mean_j |e_i - e_j| with e = p - p_d: how far the relative positions are from the slots (m)."""
-    n = ex.shape[-1]
-    if n < 2:
-        return np.zeros_like(ex)
-    return sum_last(np.sqrt(pairwise_sq_dist(ex, ey))) / (n - 1)
+class _ChannelView:
+    """The 0.1.0 ``sim.channel`` attributes the renderer and adapters read: ``p``, ``table`` (F, B, N, N)."""
+
+    def __init__(self, sim: FormationSim) -> None:
+        self.p = sim.channel_params
+        self.table = sim.state.table.transpose(3, 0, 1, 2)
+        self._sim = sim
+
+    def messages(self, t: np.ndarray, timeout: float) -> np.ndarray:
+        return channel.messages(self._sim.state.table, np.asarray(t, dtype=float), timeout)

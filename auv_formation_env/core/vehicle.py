@@ -15,9 +15,11 @@ Prestero's total-coefficient convention, so Fossen's C_A is *not* added on top o
 A payload ``dm`` (kg) rigidly attached at the CG changes ``M -> M + diag(dm, dm, dm r_p^2)`` and adds
 its rigid-body Coriolis ``dm C_B(nu)`` (spec §2, corrected paper Eqs. 48-51).
 
-The integrator works on a fleet state ``x`` stored component-first, ``(6, B, N)`` = rows
-``x, y, psi, u, v, r`` (m, m, rad, m/s, m/s, rad/s), and forces ``tau`` ``(3, B, N)`` = ``X, Y, N``
-(N, N, N m). The matrix helpers (``coriolis_matrix`` ...) take ``nu`` as ``(..., 3)``.
+The compiled right-hand side :func:`plant_rhs` works on one copy's fleet state, flat (6 N,) with rows
+``x, y, psi, u, v, r`` (m, m, rad, m/s, m/s, rad/s) per vehicle, and forces ``tau`` (N, 3) = ``X, Y, N``
+(N, N, N m); :data:`plant_rk4` is its stepper from the core's one RK4 (``core.rk4``). The array functions
+``state_derivative``/``rk4_step`` evaluate the same kernels on component-first (6, B, N) arrays, and the
+matrix helpers (``coriolis_matrix`` ...) take ``nu`` as ``(..., 3)`` (baselines, tests).
 """
 
 from __future__ import annotations
@@ -28,12 +30,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .jit import njit
+from .rk4 import make_rk4
+
 __all__ = [
     "VehicleParams",
     "coriolis_matrix",
     "damping_matrix",
     "kinetic_energy",
+    "hydro_coefficients",
+    "inverse_mass",
     "mass_diagonal",
+    "plant_rhs",
+    "plant_rk4",
     "rk4_step",
     "state_derivative",
 ]
@@ -193,68 +202,110 @@ def kinetic_energy(params: VehicleParams, nu: np.ndarray, dm: np.ndarray | float
     return 0.5 * np.sum(mass_diagonal(params, dm) * nu * nu, axis=-1)
 
 
-class DynamicsCoefficients:
-    """Per-agent constants of the right-hand side, rebuilt whenever a payload changes.
+def hydro_coefficients(params: VehicleParams) -> np.ndarray:
+    """The nine nonzero Table-6 force coefficients of :meth:`VehicleParams.force_coefficients`, (9,):
+    [X_uu, X_vr + m, Y_vv, Y_uv, Y_ur - m, N_vv, N_rr, N_uv, N_ur] (the order ``plant_rhs`` reads)."""
+    c = params.force_coefficients()
+    return np.array([c[0, 0], c[3, 0], c[1, 1], c[4, 1], c[5, 1], c[1, 2], c[2, 2], c[4, 2], c[5, 2]])
 
-    ``coef_t`` (3, 6) maps the quadratic velocity features to forces; ``minv`` (3, B, N) is the
-    inverse of diag(M~); ``dm`` (B, N) multiplies the payload's rigid-body Coriolis force.
+
+@njit
+def inverse_mass(m_diag: np.ndarray, rp2: float, dm: np.ndarray, minv: np.ndarray) -> None:
+    """minv (N, 3) = 1 / diag(M + delta_M) with the payload dm (N,) (kg) at gyration radius^2 rp2 (spec §2)."""
+    for i in range(dm.shape[0]):
+        minv[i, 0] = 1.0 / (m_diag[0] + dm[i])
+        minv[i, 1] = 1.0 / (m_diag[1] + dm[i])
+        minv[i, 2] = 1.0 / (m_diag[2] + dm[i] * rp2)
+
+
+@njit
+def plant_rhs(x: np.ndarray, t: float, args: tuple, out: np.ndarray) -> None:
+    """d/dt of the fleet state x (6 N,) = per vehicle [x, y, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s).
+
+    ``args`` = (tau (N, 3) N/N m, minv (N, 3), dm (N,) kg, hc (9,) from ``hydro_coefficients``,
+    current (2,) earth-frame m/s, has_current). Kinematics (Eq. 2) use the velocity over ground nu;
+    kinetics (Eq. 1) use nu_r = nu - R^T v_c, nu_dot = nu_r_dot - r S nu_c, and the Table-6 force sum::
+
+        X = Xuu u|u| + (Xvr + m) v r                       (+ dm v r, payload Coriolis)
+        Y = Yvv v|v| + Yuv u v + (Yur - m) u r             (- dm u r)
+        N = Nvv v|v| + Nrr r|r| + Nuv u v + Nur u r
+    """
+    tau, minv, dm, hc, current, has_current = args
+    for i in range(tau.shape[0]):
+        o = 6 * i
+        psi, u, v, r = x[o + 2], x[o + 3], x[o + 4], x[o + 5]
+        c = math.cos(psi)
+        s = math.sin(psi)
+        out[o] = c * u - s * v
+        out[o + 1] = s * u + c * v
+        out[o + 2] = r
+        ur, vr = u, v
+        nuc_u = nuc_v = 0.0
+        if has_current:
+            nuc_u = c * current[0] + s * current[1]
+            nuc_v = c * current[1] - s * current[0]
+            ur = u - nuc_u
+            vr = v - nuc_v
+        uu, vv, rr = ur * abs(ur), vr * abs(vr), r * abs(r)
+        f_vr, f_uv, f_ur = vr * r, ur * vr, ur * r
+        fx = hc[0] * uu + hc[1] * f_vr + tau[i, 0] + dm[i] * f_vr
+        fy = hc[2] * vv + hc[3] * f_uv + hc[4] * f_ur + tau[i, 1] - dm[i] * f_ur
+        fn = hc[5] * vv + hc[6] * rr + hc[7] * f_uv + hc[8] * f_ur + tau[i, 2]
+        out[o + 3] = fx * minv[i, 0] + r * nuc_v
+        out[o + 4] = fy * minv[i, 1] - r * nuc_u
+        out[o + 5] = fn * minv[i, 2]
+
+
+plant_rk4 = make_rk4(plant_rhs)
+
+
+class DynamicsCoefficients:
+    """Per-agent constants of the right-hand side for the array functions below (tests, tools).
+
+    ``hc`` (9,) the Table-6 force coefficients; ``minv`` (B, N, 3) the inverse of diag(M~); ``dm`` (B, N)
+    the payload (kg), which also multiplies the payload's rigid-body Coriolis force.
     """
 
-    __slots__ = ("coef_t", "dm", "minv", "has_payload")
+    __slots__ = ("dm", "hc", "minv")
 
     def __init__(self, params: VehicleParams, dm: np.ndarray) -> None:
-        self.coef_t = np.ascontiguousarray(params.force_coefficients().T)
+        self.hc = hydro_coefficients(params)
         self.dm = np.array(dm, dtype=float)
-        self.minv = np.moveaxis(1.0 / mass_diagonal(params, self.dm), -1, 0).copy()
-        self.has_payload = bool(np.any(self.dm != 0.0))
+        self.minv = 1.0 / mass_diagonal(params, self.dm)
 
 
-_PROD_A = np.array([4, 3, 3])  # rows of x holding v, u, u
-_PROD_B = np.array([5, 4, 5])  # rows of x holding r, v, r  -> features v r, u v, u r
+@njit
+def _rhs_batch(x, tau, minv, dm, hc, current, has_current, out) -> None:
+    for b in range(x.shape[0]):
+        plant_rhs(x[b], 0.0, (tau[b], minv[b], dm[b], hc, current[b], has_current), out[b])
+
+
+@njit
+def _rk4_batch(x, tau, minv, dm, hc, current, has_current, h, work) -> None:
+    for b in range(x.shape[0]):
+        plant_rk4(x[b], 0.0, h, (tau[b], minv[b], dm[b], hc, current[b], has_current), work)
+
+
+def _batch_args(x: np.ndarray, tau: np.ndarray, k: DynamicsCoefficients, current: np.ndarray | None) -> tuple:
+    """Component-first (6, B, N) / (3, B, N) / (2, B, 1) arrays to the kernels' copy-first layout."""
+    b, n = x.shape[1], x.shape[2]
+    xb = np.ascontiguousarray(x.transpose(1, 2, 0)).reshape(b, 6 * n)
+    taub = np.ascontiguousarray(tau.transpose(1, 2, 0))
+    minv = np.ascontiguousarray(np.broadcast_to(k.minv, (b, n, 3)))
+    dm = np.ascontiguousarray(np.broadcast_to(k.dm, (b, n)))
+    cur = np.zeros((b, 2)) if current is None else np.ascontiguousarray(current[:, :, 0].T)
+    return xb, taub, minv, dm, k.hc, cur, current is not None
 
 
 def state_derivative(
     x: np.ndarray, tau: np.ndarray, k: DynamicsCoefficients, current: np.ndarray | None
 ) -> np.ndarray:
-    """Time derivative of the fleet state.
-
-    Layout is component-first ("structure of arrays"): ``x`` is ``(6, B, N)`` = rows
-    ``x, y, psi, u, v, r`` and ``tau`` is ``(3, B, N)``; every row is a contiguous (B, N) block, which
-    measured 2-3.5x faster than the interleaved ``(B, N, 6)`` layout. ``current`` is the earth-frame
-    current ``(2, B, 1)`` (m/s) or None for still water. Kinematics (Eq. 2) use the velocity over
-    ground ``nu``; kinetics use ``nu_r = nu - R^T v_c`` and ``nu_dot = nu_r_dot - r S nu_c``.
-    """
-    c = np.cos(x[2])
-    s = np.sin(x[2])
-    u = x[3]
-    v = x[4]
-    out = np.empty_like(x)
-    np.subtract(c * u, s * v, out=out[0])
-    np.add(s * u, c * v, out=out[1])
-    out[2] = x[5]
-    if current is None:
-        rel = x
-    else:
-        nuc_u = c * current[0] + s * current[1]
-        nuc_v = c * current[1] - s * current[0]
-        rel = x.copy()
-        rel[3] -= nuc_u
-        rel[4] -= nuc_v
-    feats = np.empty((6,) + x.shape[1:])
-    nu_r = rel[3:6]
-    np.multiply(nu_r, np.abs(nu_r), out=feats[0:3])  # u|u|, v|v|, r|r|
-    np.multiply(rel[_PROD_A], rel[_PROD_B], out=feats[3:6])  # v r, u v, u r
-    forces = (k.coef_t @ feats.reshape(6, -1)).reshape(tau.shape)
-    forces += tau
-    if k.has_payload:
-        # dm C_B(nu_r) nu_r = dm [-v r, u r, 0] moves to the right-hand side with a minus sign.
-        forces[0] += k.dm * feats[3]
-        forces[1] -= k.dm * feats[5]
-    np.multiply(forces, k.minv, out=out[3:6])
-    if current is not None:
-        out[3] += x[5] * nuc_v
-        out[4] -= x[5] * nuc_u
-    return out
+    """Time derivative of the fleet state, component-first: ``x`` (6, B, N) = rows x, y, psi, u, v, r,
+    ``tau`` (3, B, N), ``current`` (2, B, 1) earth-frame (m/s) or None (evaluates :func:`plant_rhs`)."""
+    args = _batch_args(x, tau, k, current)
+    out = np.empty_like(args[0])
+    _rhs_batch(*args, out)
+    return out.reshape(x.shape[1], x.shape[2], 6).transpose(2, 0, 1).copy()
 
 
 def rk4_step(
@@ -264,17 +315,9 @@ def rk4_step(
     current: np.ndarray | None,
     h: float,
 ) -> np.ndarray:
-    """One classical Runge-Kutta step of length ``h`` (s), ``tau`` and the current held (ZOH, spec §5.5).
-
-    Shapes as in :func:`state_derivative` (component-first).
-    """
-    k1 = state_derivative(x, tau, k, current)
-    k2 = state_derivative(x + (0.5 * h) * k1, tau, k, current)
-    k3 = state_derivative(x + (0.5 * h) * k2, tau, k, current)
-    k4 = state_derivative(x + h * k3, tau, k, current)
-    k2 += k3
-    k2 *= 2.0
-    k2 += k1
-    k2 += k4
-    k2 *= h / 6.0
-    return x + k2
+    """One RK4 step of length ``h`` (s) with ``tau`` and the current held (ZOH, spec §5.5); shapes as in
+    :func:`state_derivative`; the simulator's own stepper :data:`plant_rk4`."""
+    args = _batch_args(x, tau, k, current)
+    xb = args[0]
+    _rk4_batch(*args, float(h), np.empty((5, xb.shape[1])))
+    return xb.reshape(x.shape[1], x.shape[2], 6).transpose(2, 0, 1).copy()

@@ -1,0 +1,163 @@
+"""Acoustic communication channel between the vehicles: compiled per-copy kernels.
+
+Each vehicle broadcasts a message at its own period, staggered by ``j * period / N`` (TDMA-like). A message
+carries the sender's path parameter and rate, pose and velocity and its send time (fields ``MSG_FIELDS``).
+For every receiver the channel decides, seeded and per copy:
+
+* whether the pair may talk at all (``graph`` mask, and ``distance < comm_range`` under the distance
+  rule; the paper's ``|theta_i - theta_j| < R`` rule is applied by the consensus instead);
+* whether the packet is lost (constant probability, or growing with distance as
+  ``p0 + (1 - p0) (d / comm_range)^2``);
+* when it arrives: ``t_send + d / sound_speed + modem_latency`` (propagation delay of sound in water).
+
+Messages in flight wait in a small ring buffer per (receiver, sender) pair; on delivery the receiver
+keeps the newest message from each sender. Consumers see only the table of last received messages and
+its age. "Perfect" communication is the same machinery with every vehicle sending every step, no delay
+and no loss.
+
+Layout of one copy: ``table`` (N receiver, N sender, F), ``pending`` (N, N, D, F) and ``arrival``
+(N, N, D) s, ``next_send`` (N,) s, ``count`` (N,) messages sent; F = len(MSG_FIELDS), D = ring depth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rng
+from .jit import njit
+
+__all__ = ["MSG_FIELDS", "N_FIELDS", "T_SEND", "ChannelParams", "broadcast", "deliver", "due_senders", "reset"]
+
+MSG_FIELDS = ("theta", "theta_dot", "x", "y", "psi", "u", "v", "r", "t_send")
+T_SEND = MSG_FIELDS.index("t_send")
+N_FIELDS = len(MSG_FIELDS)
+_LOSS_STREAM = rng.STREAMS["packet_loss"]
+_DUE_SLACK = 1e-9  # s: a broadcast due within this of t fires (float accumulation of t)
+_ARRIVAL_SLACK = 1e-12  # s
+
+
+@dataclass(frozen=True)
+class ChannelParams:
+    """Resolved channel settings (see ``EnvConfig`` for the user-facing fields and their ranges)."""
+
+    period: float  # s between two broadcasts of one vehicle
+    comm_range: float  # m (inf = unlimited)
+    distance_rule: bool  # True: gate by distance; False: the paper's theta rule (consensus side)
+    sound_speed: float  # m/s
+    latency: float  # s, modem processing latency added to the propagation delay
+    loss_prob: float  # packet loss probability p0 in [0, 1)
+    loss_grows_with_distance: bool
+    graph: np.ndarray  # (N, N) bool, who may hear whom; diagonal False
+    stagger: bool  # TDMA offsets j * period / N
+    max_range_for_buffer: float = 5000.0  # m used to size the buffer when comm_range is inf
+
+    @property
+    def depth(self) -> int:
+        """Ring-buffer slots per pair: enough for the longest propagation delay at this period."""
+        reach = self.comm_range if np.isfinite(self.comm_range) else self.max_range_for_buffer
+        max_delay = reach / self.sound_speed + self.latency
+        return int(np.ceil(max_delay / self.period)) + 1
+
+    def offsets(self, n: int) -> np.ndarray:
+        """(N,) s: broadcast phase of each vehicle within the period."""
+        return np.arange(n) * (self.period / n) if self.stagger else np.zeros(n)
+
+
+@njit
+def reset(table, pending, arrival, next_send, count, t: float, offsets) -> None:
+    """Empty one copy's channel and restart its broadcast schedule at time t (s)."""
+    table[:] = 0.0
+    table[:, :, T_SEND] = -np.inf
+    pending[:] = 0.0
+    arrival[:] = np.inf
+    count[:] = 0
+    for j in range(next_send.shape[0]):
+        next_send[j] = t + offsets[j]
+
+
+@njit
+def due_senders(next_send, t: float, period: float, fire) -> bool:
+    """Mark in ``fire`` (N,) the vehicles whose broadcast time has come at t and schedule their next one."""
+    any_fire = False
+    for j in range(next_send.shape[0]):
+        fire[j] = next_send[j] <= t + _DUE_SLACK
+        if fire[j]:
+            any_fire = True
+            periods = math.floor((t + _DUE_SLACK - next_send[j]) / period) + 1.0
+            next_send[j] = next_send[j] + periods * period
+    return any_fire
+
+
+@njit
+def broadcast(fire, msg, dist, t: float, key, step, P, count, pending, arrival) -> None:
+    """Send ``msg`` (N, F - 1) from every vehicle in ``fire`` (N,) at time t to every receiver allowed.
+
+    ``dist`` (N, N) m: the vehicles' centre distances; ``P`` the ``core.state.Params`` (graph and the
+    ``ch_*`` fields). The loss draw of pair (receiver i, sender j) at step k is
+    ``uniform_at(key, k, packet_loss + 64 (j + 1), i)``: it does not depend on the batch.
+    """
+    comm_range, distance_rule, sound_speed = P.ch_range, P.ch_distance_rule, P.ch_sound_speed
+    latency, loss_prob, loss_grows, graph = P.ch_latency, P.ch_loss, P.ch_loss_grows, P.graph
+    n, depth = fire.shape[0], arrival.shape[2]
+    draw_loss = loss_prob > 0.0 or loss_grows
+    for j in range(n):
+        if not fire[j]:
+            continue
+        slot = count[j] % depth
+        count[j] += 1
+        for i in range(n):
+            d = dist[i, j]
+            ok = graph[i, j]
+            if distance_rule and math.isfinite(comm_range):
+                ok = ok and d < comm_range
+            if draw_loss:
+                loss = loss_prob
+                if loss_grows and math.isfinite(comm_range):
+                    loss = loss_prob + (1.0 - loss_prob) * min(d / comm_range, 1.0) ** 2
+                u = rng.uniform_at(key, step, _LOSS_STREAM + 64 * (j + 1), i)
+                ok = ok and u >= loss
+            if ok:
+                arrival[i, j, slot] = t + d / sound_speed + latency
+                for f in range(T_SEND):
+                    pending[i, j, slot, f] = msg[j, f]
+                pending[i, j, slot, T_SEND] = t
+
+
+@njit
+def deliver(t: float, arrival, pending, table, heard) -> None:
+    """Hand over every message that has arrived by t; ``heard`` (N,) counts the messages each receiver got.
+
+    For each (receiver, sender) the newest message wins; an older one arriving late (a shorter path can
+    overtake it) never replaces a newer one already held.
+    """
+    n, depth = arrival.shape[0], arrival.shape[2]
+    for i in range(n):
+        heard[i] = 0
+        for j in range(n):
+            best = -1
+            best_sent = table[i, j, T_SEND]
+            for s in range(depth):
+                if arrival[i, j, s] <= t + _ARRIVAL_SLACK:
+                    heard[i] += 1
+                    arrival[i, j, s] = np.inf
+                    sent = pending[i, j, s, T_SEND]
+                    if sent > table[i, j, T_SEND] and (best < 0 or sent >= best_sent):
+                        best, best_sent = s, sent
+            if best >= 0:
+                for f in range(table.shape[2]):
+                    table[i, j, f] = pending[i, j, best, f]
+
+
+def messages(table: np.ndarray, t: np.ndarray, timeout: float) -> np.ndarray:
+    """(B, N receiver, N sender, 10): valid flag, age (s; inf if none), then theta ... r of the last
+    message held from each sender (the ``infos["messages"]`` layout); ``table`` (B, N, N, F)."""
+    age = t[:, None, None] - table[..., T_SEND]
+    valid = age <= timeout
+    out = np.empty(age.shape + (2 + T_SEND,))
+    out[..., 0] = valid
+    out[..., 1] = np.where(valid, age, np.inf)
+    out[..., 2:] = table[..., :T_SEND]
+    return out

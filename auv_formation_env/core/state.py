@@ -1,0 +1,285 @@
+"""The arrays the compiled step works on, grouped in four namedtuples the kernels read by field name.
+
+* ``Params`` (P): constants of one configuration, shared by every copy (SI units).
+* ``State`` (S): everything that evolves, copy-first ``(B, ...)``; one copy's slices are contiguous.
+* ``Outputs`` (O): what the task layer computes each step (reference, errors, observation, reward, flags).
+* ``Work`` (W): per-copy scratch, so a step allocates nothing.
+
+All are plain arrays; :meth:`State.copy_from` supports the transactional step (snapshot and restore).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ..config import EnvConfig
+from .channel import N_FIELDS, ChannelParams
+from .consensus import consensus_substeps
+from .formation import formation_offsets
+from .paths import BuiltinPath, leader_rate, make_path
+from .task import REWARD_TERMS, observation_dim
+from .vehicle import hydro_coefficients, mass_diagonal
+
+__all__ = ["Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
+           "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work"]
+
+
+class Params(NamedTuple):
+    dt: float  # control period (s)
+    substeps: int  # plant RK4 steps per control period
+    h_plant: float  # dt / substeps (s)
+    gamma: float  # consensus gains (Eq. 16)
+    beta: float
+    eps: float
+    n_sub_consensus: int  # consensus RK4 sub-steps per control period
+    speed: float  # U_0 (m/s)
+    path_kind: int
+    path_prm: np.ndarray  # (4,)
+    const_rate: float  # U_0 / |p'| on constant-speed paths (1/s), NaN otherwise
+    offsets: np.ndarray  # (N, 3) designation vectors (m, m, rad)
+    graph: np.ndarray  # (N, N) bool a_ij (receiver, sender)
+    access: np.ndarray  # (N,) float a_i0
+    tau_pos: np.ndarray  # (3,) force per unit action for a >= 0 (N, N, N m)
+    tau_neg: np.ndarray  # (3,) for a < 0
+    action_dim: int
+    m_diag: np.ndarray  # (3,) diag(M) without payload (kg, kg, kg m^2)
+    rp2: float  # payload gyration radius^2 (m^2)
+    hc: np.ndarray  # (9,) Table-6 force coefficients
+    has_current: bool
+    gauss_markov: bool
+    gm_a: float  # exp(-dt / tau_c)
+    gm_b: float  # sigma sqrt(1 - a^2) (m/s)
+    ch_period: float  # s between broadcasts of one vehicle
+    ch_range: float  # m (inf: unlimited)
+    ch_distance_rule: bool
+    ch_sound_speed: float  # m/s
+    ch_latency: float  # s
+    ch_loss: float  # packet loss probability p0
+    ch_loss_grows: bool
+    ch_offsets: np.ndarray  # (N,) s broadcast phases
+    timeout: float  # s
+    theta_rule: bool
+    consensus_range: float
+    n_obs: int  # observed neighbour slots K
+    weights: np.ndarray  # (6,) reward weights, REWARD_TERMS order
+    tracking_scale: float
+    formation_scale: float
+    safety_radius: float
+    terminate_on_collision: bool
+    divergence_bound: float
+    max_cycles: int
+
+
+class State(NamedTuple):
+    x: np.ndarray  # (B, 6 N) per vehicle x, y, psi, u, v, r
+    theta: np.ndarray  # (B, N)
+    theta0: np.ndarray  # (B,)
+    sender_rate: np.ndarray  # (B, N) the rate each vehicle broadcasts (1/s)
+    t: np.ndarray  # (B,) s
+    step: np.ndarray  # (B,) int64
+    keys: np.ndarray  # (B,) uint64 episode keys
+    dm: np.ndarray  # (B, N) payload (kg)
+    minv: np.ndarray  # (B, N, 3)
+    ev_time: np.ndarray  # (B, E) s (inf once applied)
+    ev_agent: np.ndarray  # (B, E) int64
+    ev_mass: np.ndarray  # (B, E) kg
+    cur_mean: np.ndarray  # (B, 2) m/s
+    cur_w: np.ndarray  # (B, 2) m/s
+    action: np.ndarray  # (B, N, 3) applied normalised action
+    prev_action: np.ndarray  # (B, N, 3)
+    tau: np.ndarray  # (B, N, 3)
+    table: np.ndarray  # (B, N, N, F) last received messages
+    pending: np.ndarray  # (B, N, N, D, F)
+    arrival: np.ndarray  # (B, N, N, D) s
+    next_send: np.ndarray  # (B, N) s
+    count: np.ndarray  # (B, N) int64
+    cons: np.ndarray  # (B, N, 4) a0, s0, s1, deg
+    valid: np.ndarray  # (B, N, N) bool
+    age: np.ndarray  # (B, N, N) s
+    n_heard: np.ndarray  # (B, N) int64
+    xi: np.ndarray  # (B, N)
+    theta_dot: np.ndarray  # (B, N)
+    theta_ddot: np.ndarray  # (B, N)
+
+    def copy_from(self, other: State) -> None:
+        for mine, theirs in zip(self, other, strict=True):
+            mine[...] = theirs
+
+    def snapshot(self) -> State:
+        return State(*(a.copy() for a in self))
+
+
+class Outputs(NamedTuple):
+    obs: np.ndarray  # (B, N, D) float32
+    reward: np.ndarray  # (B, N)
+    costs: np.ndarray  # (B, N, 6) reward costs in [0, 1], REWARD_TERMS order
+    terms: np.ndarray  # (B, N, 6) weighted terms -w c
+    ref: np.ndarray  # (B, N, 9) eta_d, eta_d_dot, eta_d_ddot
+    pos_error: np.ndarray
+    heading_error: np.ndarray
+    formation_error: np.ndarray
+    min_distance: np.ndarray
+    collision: np.ndarray  # (B, N) bool
+    terminated: np.ndarray  # (B,) bool
+    truncated: np.ndarray
+    diverged: np.ndarray
+    nonfinite: np.ndarray
+
+    def snapshot(self) -> Outputs:
+        return Outputs(*(a.copy() for a in self))
+
+
+class Work(NamedTuple):
+    rk: np.ndarray  # (B, 5, 6 N) RK4 stages
+    d8: np.ndarray  # (B, 8) path derivatives
+    leader: np.ndarray  # (B, 1)
+    current: np.ndarray  # (B, 2)
+    deg: np.ndarray  # (B, N)
+    p: np.ndarray
+    q: np.ndarray
+    fire: np.ndarray  # (B, N) bool
+    msg: np.ndarray  # (B, N, F - 1)
+    dist: np.ndarray  # (B, N, N)
+    key: np.ndarray  # (B, N)
+    taken: np.ndarray  # (B, N) bool
+    order: np.ndarray  # (B, K) int64
+    feat: np.ndarray  # (B, D) float64
+    ref9: np.ndarray  # (B, 9) one agent's reference (initial poses)
+
+
+# ---------------------------------------------------------------------------------------------- builders
+def build_path(cfg: EnvConfig) -> BuiltinPath:
+    """The configured path object (spec §4)."""
+    if isinstance(cfg.path, BuiltinPath):
+        return cfg.path
+    if not isinstance(cfg.path, str):
+        raise TypeError(
+            f"path must be one of the built-in names or a built-in Path instance (Circle, Sinusoid, StraightLine, "
+            f"Lemniscate); the compiled core cannot step a {type(cfg.path).__name__}"
+        )
+    kwargs = {
+        "circle": {"radius": cfg.path_scale, "wavelength": cfg.path_wavelength},
+        "sinusoid": {"amplitude": cfg.path_scale, "wavelength": cfg.path_wavelength},
+        "sinusoid_sin": {"amplitude": cfg.path_scale, "wavelength": cfg.path_wavelength},
+        "line": {"heading": cfg.line_heading},
+        "lemniscate": {"scale": cfg.path_scale, "wavelength": cfg.path_wavelength},
+    }[cfg.path]
+    return make_path(cfg.path, **kwargs)  # type: ignore[return-value]
+
+
+def comm_graph_matrix(cfg: EnvConfig) -> np.ndarray:
+    """(N, N) bool adjacency a_ij of who may hear whom (undirected for the named graphs)."""
+    n = cfg.n_agents
+    if not isinstance(cfg.comm_graph, str):
+        g = np.asarray(cfg.comm_graph, dtype=bool)
+    elif cfg.comm_graph == "complete":
+        g = np.ones((n, n), dtype=bool)
+    else:
+        g = np.zeros((n, n), dtype=bool)
+        i = np.arange(n - 1)
+        g[i, i + 1] = g[i + 1, i] = True
+        if cfg.comm_graph == "ring" and n > 2:
+            g[0, n - 1] = g[n - 1, 0] = True
+    return g & ~np.eye(n, dtype=bool)
+
+
+def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
+    """(N,) bool a_i0: which followers know the virtual leader's theta_0."""
+    n = cfg.n_agents
+    if cfg.leader_access == "all":
+        return np.ones(n, dtype=bool)
+    if cfg.leader_access == "first":
+        return np.arange(n) == 0
+    return np.asarray(cfg.leader_access, dtype=bool)
+
+
+def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
+    if cfg.comms == "perfect":
+        return ChannelParams(
+            period=cfg.dt, comm_range=np.inf, distance_rule=False, sound_speed=np.inf,
+            latency=0.0, loss_prob=0.0, loss_grows_with_distance=False, graph=graph, stagger=False,
+        )
+    return ChannelParams(
+        period=cfg.comm_period,
+        comm_range=cfg.comm_range,
+        distance_rule=cfg.comm_range_rule == "distance",
+        sound_speed=cfg.sound_speed,
+        latency=cfg.modem_latency,
+        loss_prob=cfg.packet_loss,
+        loss_grows_with_distance=cfg.packet_loss_model == "distance",
+        graph=graph,
+        stagger=cfg.comm_stagger,
+    )
+
+
+def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs: int) -> Params:
+    kind, prm = path.kernel_code()
+    const_rate = float(leader_rate(path, np.zeros(1), cfg.leader_speed)[0][0]) if path.constant_speed else math.nan
+    tau_pos, tau_neg = cfg.tau_scale()
+    gm_a = math.exp(-cfg.dt / cfg.current_tau)
+    weights = cfg.weights
+    return Params(
+        dt=float(cfg.dt), substeps=int(cfg.substeps), h_plant=cfg.dt / cfg.substeps,
+        gamma=float(cfg.consensus_gamma), beta=float(cfg.consensus_beta), eps=float(cfg.consensus_eps),
+        n_sub_consensus=consensus_substeps(cfg.n_agents, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta,
+                                           cfg.consensus_eps),
+        speed=float(cfg.leader_speed), path_kind=int(kind), path_prm=prm, const_rate=const_rate,
+        offsets=np.ascontiguousarray(formation_offsets(cfg.formation, cfg.n_agents, cfg.formation_spacing)),
+        graph=np.ascontiguousarray(channel.graph & ~np.eye(cfg.n_agents, dtype=bool)),
+        access=leader_access_vector(cfg).astype(float),
+        tau_pos=np.asarray(tau_pos, float), tau_neg=np.asarray(tau_neg, float), action_dim=int(cfg.action_dim),
+        m_diag=mass_diagonal(cfg.vehicle, 0.0), rp2=float(cfg.vehicle.payload_gyration_radius) ** 2,
+        hc=hydro_coefficients(cfg.vehicle), has_current=cfg.current != "none",
+        gauss_markov=cfg.current == "gauss_markov", gm_a=gm_a,
+        gm_b=float(cfg.current_sigma) * math.sqrt(1.0 - gm_a * gm_a),
+        ch_period=float(channel.period), ch_range=float(channel.comm_range),
+        ch_distance_rule=bool(channel.distance_rule), ch_sound_speed=float(channel.sound_speed),
+        ch_latency=float(channel.latency), ch_loss=float(channel.loss_prob),
+        ch_loss_grows=bool(channel.loss_grows_with_distance), ch_offsets=channel.offsets(cfg.n_agents),
+        timeout=float(cfg.message_timeout),
+        theta_rule=cfg.comm_range_rule == "theta", consensus_range=float(cfg.consensus_range), n_obs=int(n_obs),
+        weights=np.array([weights.get(k, 0.0) for k in REWARD_TERMS], dtype=float),
+        tracking_scale=float(cfg.tracking_scale), formation_scale=float(cfg.formation_scale),
+        safety_radius=float(cfg.safety_radius), terminate_on_collision=bool(cfg.terminate_on_collision),
+        divergence_bound=float(cfg.divergence_bound), max_cycles=int(cfg.max_cycles),
+    )
+
+
+def make_state(b: int, n: int, n_events: int, depth: int) -> State:
+    f = N_FIELDS
+    return State(
+        x=np.zeros((b, 6 * n)), theta=np.zeros((b, n)), theta0=np.zeros(b), sender_rate=np.zeros((b, n)),
+        t=np.zeros(b), step=np.zeros(b, dtype=np.int64), keys=np.zeros(b, dtype=np.uint64),
+        dm=np.zeros((b, n)), minv=np.zeros((b, n, 3)), ev_time=np.full((b, n_events), np.inf),
+        ev_agent=np.zeros((b, n_events), dtype=np.int64), ev_mass=np.zeros((b, n_events)),
+        cur_mean=np.zeros((b, 2)), cur_w=np.zeros((b, 2)), action=np.zeros((b, n, 3)),
+        prev_action=np.zeros((b, n, 3)), tau=np.zeros((b, n, 3)), table=np.zeros((b, n, n, f)),
+        pending=np.zeros((b, n, n, depth, f)), arrival=np.full((b, n, n, depth), np.inf),
+        next_send=np.zeros((b, n)), count=np.zeros((b, n), dtype=np.int64), cons=np.zeros((b, n, 4)),
+        valid=np.zeros((b, n, n), dtype=bool), age=np.zeros((b, n, n)), n_heard=np.zeros((b, n), dtype=np.int64),
+        xi=np.zeros((b, n)), theta_dot=np.zeros((b, n)), theta_ddot=np.zeros((b, n)),
+    )
+
+
+def make_outputs(b: int, n: int, obs_dim: int) -> Outputs:
+    flag = np.zeros(b, dtype=bool)
+    return Outputs(
+        obs=np.zeros((b, n, obs_dim), dtype=np.float32), reward=np.zeros((b, n)), costs=np.zeros((b, n, 6)),
+        terms=np.zeros((b, n, 6)),
+        ref=np.zeros((b, n, 9)), pos_error=np.zeros((b, n)), heading_error=np.zeros((b, n)),
+        formation_error=np.zeros((b, n)), min_distance=np.zeros((b, n)), collision=np.zeros((b, n), dtype=bool),
+        terminated=flag.copy(), truncated=flag.copy(), diverged=flag.copy(), nonfinite=flag.copy(),
+    )
+
+
+def make_work(b: int, n: int, n_obs: int) -> Work:
+    return Work(
+        rk=np.zeros((b, 5, 6 * n)), d8=np.zeros((b, 8)), leader=np.zeros((b, 1)), current=np.zeros((b, 2)),
+        deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((b, n), dtype=bool),
+        msg=np.zeros((b, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((b, n)),
+        taken=np.zeros((b, n), dtype=bool), order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
+        feat=np.zeros((b, observation_dim(n_obs))), ref9=np.zeros((b, 9)),
+    )

@@ -1,0 +1,301 @@
+"""The formation task of one copy: reference, errors, observation, reward and termination.
+
+This is the task layer over the physics (``core.physics``), in the spirit of VMAS's ``BaseScenario`` and
+MPE2's ``Scenario``: each unit below is a small compiled function of the physics state, and
+:func:`task_copy` runs them in order. A user replaces a unit without editing the simulator through
+``core.sim.Task`` (a Python subclass overriding ``reward`` or ``observation``), or the whole reward by
+``reward_fn``; the compiled defaults are fused into the same step kernel as the physics.
+
+Observation (per agent, normalised, float32, clipped to [-OBS_CLIP, OBS_CLIP]; ``K`` observed neighbours)::
+
+    0:2    own position error p - p_d in the body frame / POS_SCALE                (m / 20)
+    2:4    sin, cos of the wrapped heading error psi - psi_d                     (-)
+    4:7    own body velocity [u, v, r] / VEL_SCALE                               (m/s / 2, m/s / 1, rad/s / 0.5)
+    7:10   reference velocity [R^T p_d_dot, psi_d_dot] / VEL_SCALE               (feed-forward)
+    10:13  reference acceleration [R^T p_d_ddot, psi_d_ddot] / ACC_SCALE         (m/s^2 / 0.2, rad/s^2 / 0.05)
+    13     consensus error xi_i                                                  (theta units)
+    14     path-parameter rate theta_dot_i                                       (1/s)
+    15:18  last applied normalised action (X, Y, N); Y = 0 in ``thrust_yaw`` mode
+    18+8k  neighbour k (k < K, nearest first by last known position):
+           relative position in the body frame / NB_POS_SCALE (m / 100), sin and cos of the relative
+           heading, relative velocity in the body frame / 2 (m/s), message age / 10 (s), valid flag.
+
+Everything comes from the vehicle's own navigation and from received acoustic messages; nothing
+privileged (true payload, true current, other vehicles' true state).
+
+Reward: a weighted sum of bounded, named costs per agent and step; each cost c_k lies in [0, 1] and
+``r = -sum_k w_k c_k`` (``REWARD_TERMS`` order)::
+
+    tracking   e / (e + tracking_scale)            e = |p - p_d| (m), own slot
+    heading    (1 - cos(psi - psi_d)) / 2
+    formation  f / (f + formation_scale)           f = mean_j |(p_i - p_j) - (p_d,i - p_d,j)| (m)
+    effort     mean_j a_j^2                         normalised applied action
+    rate       mean_j ((a_j - a_j,prev) / 2)^2
+    collision  1 if the nearest vehicle is closer than safety_radius, else 0
+
+Termination (the whole fleet): a non-finite state, a position error above ``divergence_bound`` or,
+with ``terminate_on_collision``, a collision; truncation at ``max_cycles`` steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import njit
+from .paths import path_derivs, reference_from_derivs, wrap
+
+__all__ = [
+    "OBS_CLIP",
+    "OWN_DIM",
+    "PER_NEIGHBOR",
+    "REWARD_TERMS",
+    "observation_dim",
+    "reward_costs",
+    "task_copy",
+]
+
+POS_SCALE = 20.0
+VEL_SCALE = (2.0, 1.0, 0.5)
+ACC_SCALE = (0.2, 0.2, 0.05)
+NB_POS_SCALE = 100.0
+NB_VEL_SCALE = 2.0
+AGE_SCALE = 10.0
+AGE_CAP = 100.0  # s
+OBS_CLIP = 10.0
+OWN_DIM = 18
+PER_NEIGHBOR = 8
+REWARD_TERMS = ("tracking", "heading", "formation", "effort", "rate", "collision")
+_INVALID_KEY = 1e200  # sort key of a neighbour slot without a valid message (after every valid one)
+
+
+def observation_dim(n_neighbors: int) -> int:
+    return OWN_DIM + PER_NEIGHBOR * n_neighbors
+
+
+@njit
+def reference_copy(P, S, O, W, b: int) -> None:
+    """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into O.ref[b] (N, 9)."""
+    d = W.d8[b]
+    for i in range(S.theta.shape[1]):
+        path_derivs(P.path_kind, P.path_prm, S.theta[b, i], d)
+        off = P.offsets[i]
+        reference_from_derivs(d, S.theta_dot[b, i], S.theta_ddot[b, i], off[0], off[1], off[2], O.ref[b, i])
+
+
+@njit
+def errors_copy(P, S, O, W, b: int) -> None:
+    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags."""
+    x, ref, dist = S.x[b], O.ref[b], W.dist[b]
+    n = ref.shape[0]
+    ex, ey = W.p[b], W.q[b]  # scratch (N,)
+    for i in range(n):
+        ex[i] = x[6 * i] - ref[i, 0]
+        ey[i] = x[6 * i + 1] - ref[i, 1]
+        O.pos_error[b, i] = math.sqrt(ex[i] * ex[i] + ey[i] * ey[i])
+        O.heading_error[b, i] = wrap(x[6 * i + 2] - ref[i, 2])
+    for i in range(n):
+        f = 0.0
+        nearest = np.inf
+        for j in range(n):
+            dx, dy = ex[i] - ex[j], ey[i] - ey[j]
+            f += math.sqrt(dx * dx + dy * dy)
+            if j != i and nearest == nearest and not dist[i, j] >= nearest:  # NaN sticks, as in NumPy's min
+                nearest = dist[i, j]
+        O.formation_error[b, i] = f / (n - 1) if n > 1 else 0.0
+        O.min_distance[b, i] = nearest
+        O.collision[b, i] = O.min_distance[b, i] < P.safety_radius
+
+
+@njit
+def _body(c: float, s: float, vx: float, vy: float) -> tuple[float, float]:
+    """Earth-frame (vx, vy) to the body frame, R(psi)^T (vx, vy)."""
+    return c * vx + s * vy, c * vy - s * vx
+
+
+@njit
+def own_features(P, S, O, b: int, i: int, c: float, s: float, feat) -> None:
+    """Indices 0:18 of agent i's observation (unclipped, float64) into feat."""
+    x, ref = S.x[b], O.ref[b, i]
+    ex, ey = _body(c, s, x[6 * i] - ref[0], x[6 * i + 1] - ref[1])
+    feat[0], feat[1] = ex * (1.0 / POS_SCALE), ey * (1.0 / POS_SCALE)
+    he = O.heading_error[b, i]
+    feat[2], feat[3] = math.sin(he), math.cos(he)
+    for k in range(3):
+        feat[4 + k] = x[6 * i + 3 + k] / VEL_SCALE[k]
+    vx, vy = _body(c, s, ref[3], ref[4])
+    feat[7], feat[8], feat[9] = vx * (1.0 / VEL_SCALE[0]), vy * (1.0 / VEL_SCALE[1]), ref[5] * (1.0 / VEL_SCALE[2])
+    ax, ay = _body(c, s, ref[6], ref[7])
+    feat[10], feat[11], feat[12] = ax * (1.0 / ACC_SCALE[0]), ay * (1.0 / ACC_SCALE[0]), ref[8] * (1.0 / ACC_SCALE[2])
+    feat[13] = S.xi[b, i]
+    feat[14] = S.theta_dot[b, i]
+    for k in range(3):
+        feat[15 + k] = S.action[b, i, k]
+
+
+@njit
+def _before(a: float, b: float) -> bool:
+    """Sort order of neighbour keys: ascending, NaN after everything (as NumPy's argsort)."""
+    if a != a:
+        return False
+    return b != b or a < b
+
+
+@njit
+def nearest_neighbours(S, W, b: int, i: int, k: int, order) -> None:
+    """The k senders nearest to agent i by last known position, valid ones first (ties: lower index)."""
+    x, table, valid = S.x[b], S.table[b], S.valid[b]
+    n = valid.shape[0]
+    key, taken = W.key[b], W.taken[b]
+    for j in range(n):
+        taken[j] = False
+        if j == i:
+            key[j] = np.inf
+        elif valid[i, j]:
+            dx, dy = table[i, j, 2] - x[6 * i], table[i, j, 3] - x[6 * i + 1]
+            key[j] = dx * dx + dy * dy
+        else:
+            key[j] = _INVALID_KEY
+    for slot in range(k):
+        best = -1
+        for j in range(n):
+            if not taken[j] and (best < 0 or _before(key[j], key[best])):
+                best = j
+        order[slot] = best
+        taken[best] = True
+
+
+@njit
+def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -> None:
+    """Indices 18:18+8k of agent i's observation from its last received messages (invalid slots zero)."""
+    x, table, valid, age = S.x[b], S.table[b], S.valid[b], S.age[b]
+    order = W.order[b]
+    nearest_neighbours(S, W, b, i, k, order)
+    u, v = x[6 * i + 3], x[6 * i + 4]
+    own_vx, own_vy = c * u - s * v, s * u + c * v
+    for slot in range(k):
+        j = order[slot]
+        base = 18 + 8 * slot
+        if not valid[i, j]:
+            for f in range(PER_NEIGHBOR):
+                feat[base + f] = 0.0
+            continue
+        m = table[i, j]
+        bx, by = _body(c, s, m[2] - x[6 * i], m[3] - x[6 * i + 1])
+        cj, sj = math.cos(m[4]), math.sin(m[4])
+        feat[base], feat[base + 1] = bx * (1.0 / NB_POS_SCALE), by * (1.0 / NB_POS_SCALE)
+        feat[base + 2] = sj * c - cj * s  # sin(psi_j - psi_i)
+        feat[base + 3] = cj * c + sj * s  # cos(psi_j - psi_i)
+        rvx, rvy = _body(c, s, cj * m[5] - sj * m[6] - own_vx, sj * m[5] + cj * m[6] - own_vy)
+        feat[base + 4], feat[base + 5] = rvx * (1.0 / NB_VEL_SCALE), rvy * (1.0 / NB_VEL_SCALE)
+        feat[base + 6] = min(age[i, j], AGE_CAP) * (1.0 / AGE_SCALE)
+        feat[base + 7] = 1.0
+
+
+@njit
+def observation_copy(P, S, O, W, b: int) -> None:
+    """Every agent's observation (module docstring) into O.obs[b] (N, D) float32."""
+    feat = W.feat[b]
+    obs = O.obs[b]
+    for i in range(obs.shape[0]):
+        psi = S.x[b, 6 * i + 2]
+        c, s = math.cos(psi), math.sin(psi)
+        own_features(P, S, O, b, i, c, s, feat)
+        if P.n_obs > 0:
+            neighbour_features(S, W, b, i, c, s, P.n_obs, feat)
+        for f in range(obs.shape[1]):
+            obs[i, f] = min(max(feat[f], -OBS_CLIP), OBS_CLIP)
+
+
+@njit
+def costs_of(e: float, he: float, f: float, act, prev, collision: bool, tracking_scale: float,
+             formation_scale: float, out) -> None:
+    """The six named costs (module docstring) of one agent into out (6,), REWARD_TERMS order."""
+    effort = rate = 0.0
+    for k in range(3):
+        effort += act[k] * act[k]
+        da = act[k] - prev[k]
+        rate += da * da
+    out[0] = e / (e + tracking_scale)
+    out[1] = 0.5 * (1.0 - math.cos(he))
+    out[2] = f / (f + formation_scale)
+    out[3] = effort * (1.0 / 3.0)
+    out[4] = rate * (0.25 / 3.0)
+    out[5] = 1.0 if collision else 0.0
+
+
+@njit
+def reward_copy(P, S, O, b: int) -> None:
+    """The named costs O.costs[b], their weighted terms O.terms[b] (N, 6) = -w c, and the reward."""
+    for i in range(S.action.shape[1]):
+        costs = O.costs[b, i]
+        costs_of(O.pos_error[b, i], O.heading_error[b, i], O.formation_error[b, i], S.action[b, i],
+                 S.prev_action[b, i], O.collision[b, i], P.tracking_scale, P.formation_scale, costs)
+        total = 0.0
+        for k in range(6):
+            O.terms[b, i, k] = -P.weights[k] * costs[k]
+            total += O.terms[b, i, k]
+        O.reward[b, i] = total
+
+
+@njit
+def _costs_batch(e, he, f, act, prev, collision, tracking_scale, formation_scale, out) -> None:
+    for r in range(e.shape[0]):
+        costs_of(e[r], he[r], f[r], act[r], prev[r], collision[r], tracking_scale, formation_scale, out[r])
+
+
+def reward_costs(
+    pos_error: np.ndarray,
+    heading_error: np.ndarray,
+    formation_error: np.ndarray,
+    action: np.ndarray,
+    prev_action: np.ndarray,
+    collision: np.ndarray,
+    tracking_scale: float,
+    formation_scale: float,
+) -> dict[str, np.ndarray]:
+    """The named costs of recorded quantities (any leading shape S; actions S + (3,)), each shaped S."""
+    e = np.asarray(pos_error, dtype=float)
+    shape = e.shape
+
+    def flat(a: np.ndarray, dtype: type = float, tail: tuple = ()) -> np.ndarray:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=dtype), shape + tail).reshape((-1,) + tail))
+
+    out = np.empty((e.size, 6))
+    _costs_batch(flat(e), flat(heading_error), flat(formation_error), flat(action, tail=(3,)),
+                 flat(prev_action, tail=(3,)), flat(collision, bool), float(tracking_scale),
+                 float(formation_scale), out)
+    return {name: out[:, k].reshape(shape) for k, name in enumerate(REWARD_TERMS)}
+
+
+@njit
+def termination_copy(P, S, O, b: int) -> None:
+    """Fleet-wide termination (non-finite state, divergence, collision) and truncation flags."""
+    total = 0.0
+    for v in S.x[b]:
+        total += v
+    diverged = collided = False
+    nan_error = nan_distance = False  # a NaN makes the fleet max/min NaN, which compares False (NumPy)
+    for i in range(O.pos_error.shape[1]):
+        e, d = O.pos_error[b, i], O.min_distance[b, i]
+        nan_error |= e != e
+        nan_distance |= d != d
+        diverged |= e > P.divergence_bound
+        collided |= d < P.safety_radius
+    O.nonfinite[b] = not math.isfinite(total)
+    O.diverged[b] = diverged and not nan_error
+    collided = collided and not nan_distance
+    O.terminated[b] = O.nonfinite[b] or O.diverged[b] or (collided and P.terminate_on_collision)
+    O.truncated[b] = S.step[b] >= P.max_cycles and not O.terminated[b]
+
+
+@njit
+def task_copy(P, S, O, W, b: int) -> None:
+    """The task layer of copy b after its physics: reference, errors, observation, reward, termination."""
+    reference_copy(P, S, O, W, b)
+    errors_copy(P, S, O, W, b)
+    observation_copy(P, S, O, W, b)
+    reward_copy(P, S, O, b)
+    termination_copy(P, S, O, b)
+
