@@ -247,7 +247,7 @@ def check_real(name: str, value: object, lo: float, hi: float, *, lo_open: bool 
         raise TypeError(f"{name} must be a real number in {where}, got {_got(value)}")
     v = float(value)
     if math.isnan(v) or (v <= lo if lo_open else v < lo) or v > hi:
-        raise ValueError(f"{name} must be in {where}, got {value!r}")
+        raise ValueError(f"{name} must be a real number in {where}, got {value!r}")
 
 
 def check_int(name: str, value: object, lo: int, hi: int) -> None:

@@ -193,6 +193,18 @@ def test_scenario_must_be_a_known_str():
     _raises({"scenario": None}, TypeError, ["scenario", "'default'"])
 
 
+@pytest.mark.parametrize("kw", [{"consensus_eps": 1e-8}, {"leader_access": 5}, {"path": "circel"},
+                                {"n_agents": 256, "comm_period": 1e-3}])
+def test_the_vector_env_rejects_the_same_way(kw):
+    from auv_formation_env.vector import AUVFormationVectorEnv
+
+    with pytest.raises((TypeError, ValueError)) as direct:
+        make_config(**kw)
+    with pytest.raises(type(direct.value)) as vector:
+        AUVFormationVectorEnv(num_envs=2, **kw)
+    assert str(vector.value) == str(direct.value)
+
+
 # ---------------------------------------------------------------------------------------------- payload mass
 M, M11, M22 = VehicleParams().m, VehicleParams().m11, VehicleParams().m22
 
