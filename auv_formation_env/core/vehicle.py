@@ -82,6 +82,8 @@ class VehicleParams:
             "Xuu": ("< 0 (kg/m: quadratic surge damping must dissipate)", lambda x: x < 0),
             "Yvv": ("< 0 (kg/m: quadratic sway damping must dissipate)", lambda x: x < 0),
             "Nrr": ("< 0 (kg m^2/rad^2: quadratic yaw damping must dissipate)", lambda x: x < 0),
+            "Yuv": ("<= 0 (kg/m: sway damping in forward motion must dissipate)", lambda x: x <= 0),
+            "Nur": ("<= 0 (kg m/rad: yaw damping in forward motion must dissipate)", lambda x: x <= 0),
             "payload_gyration_radius": (">= 0 (m)", lambda x: x >= 0),
         }
         for f in dataclasses.fields(self):
