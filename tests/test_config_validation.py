@@ -121,6 +121,20 @@ def test_out_of_range_names_field_and_allowed_values(name):
     _raises({name: value}, exc, [field_name, *fragments])
 
 
+@pytest.mark.parametrize(("kw", "exc", "fragment"), [
+    ({"m": 0.0}, ValueError, "> 0 (kg)"), ({"L": "4"}, TypeError, "> 0 (m)"), ({"Iz": True}, TypeError, "or None"),
+    ({"Xuu": 1.0}, ValueError, "< 0"), ({"Yvv": 0.0}, ValueError, "< 0"), ({"Nrr": math.nan}, ValueError, "< 0"),
+    ({"Nur": 3560.0}, ValueError, "<= 0"), ({"Yuv": 1.0}, ValueError, "<= 0"),
+    ({"Nvv": math.inf}, ValueError, "finite"),
+    ({"payload_gyration_radius": -1.0}, ValueError, ">= 0"), ({"Xudot": 3000.0}, ValueError, "m11 = m - Xudot"),
+    ({"Yur": np.bool_(True)}, TypeError, "real number"),
+])
+def test_vehicle_params_name_the_field_and_the_sign_the_model_needs(kw, exc, fragment):
+    with pytest.raises(exc) as info:
+        VehicleParams(**kw)
+    assert fragment in str(info.value) and next(iter(kw)) in str(info.value)
+
+
 @pytest.mark.parametrize("value", [np.int64(4), np.int32(4)])
 def test_numpy_integers_are_integers_and_stored_as_int(value):
     cfg = make_config(n_agents=value, n_neighbors=np.int64(2))
@@ -559,7 +573,7 @@ def _per_fleet(n: int) -> dict[str, st.SearchStrategy]:
         "tau_min": st.tuples(*(_real(0.0, 1e6, lo_open=True).map(lambda x: -x) for _ in range(3))),
         "reward_weights": st.dictionaries(st.sampled_from(C.REWARD_TERMS), _real(0.0, 1e6)),
         "vehicle": st.builds(VehicleParams, m=_real(1.0, 1e5), payload_gyration_radius=_real(0.0, 10.0),
-                             Xuu=_real(-1e4, -1e-3), Nur=_real(-1e4, 1e4)),
+                             Xuu=_real(-1e4, -1e-3), Nur=_real(-1e4, 0.0)),
     }
 
 
