@@ -14,10 +14,11 @@ from typing import Any
 import numpy as np
 
 from auv_formation_env.config import EnvConfig
+from auv_formation_env.core.task import observation_dim
 
 from .vec_env import AUVFormationSB3VecEnv
 
-__all__ = ["DEFAULT_EVAL_SEEDS", "evaluate_actor", "evaluate_model", "evaluate_named"]
+__all__ = ["DEFAULT_EVAL_SEEDS", "evaluate_actor", "evaluate_model", "evaluate_named", "slot_features"]
 
 #: the fixed evaluation seeds (10 episodes) used by training and by the checkpoint cards
 DEFAULT_EVAL_SEEDS = tuple(range(10_000, 10_010))
@@ -84,12 +85,28 @@ def evaluate_model(
     model: Any, config: EnvConfig, seeds: Sequence[int] = DEFAULT_EVAL_SEEDS, base: str | None = None,
     residual_scale: float = 0.3, base_preset: str = "tuned",
 ) -> dict[str, Any]:
-    """Deterministic evaluation of an SB3 model (residual over ``base`` if given)."""
+    """Deterministic evaluation of an SB3 model (residual over ``base`` if given); a model trained on fewer
+    neighbour slots than ``config`` offers reads the first ones (:func:`slot_features`)."""
+    extra = config.action_dim if base else 0
+    width = int(model.observation_space.shape[0]) - extra
 
     def act(obs: np.ndarray) -> np.ndarray:
-        return model.predict(obs, deterministic=True)[0]
+        return model.predict(slot_features(obs, width, observation_dim(config.n_neighbors_observed)),
+                             deterministic=True)[0]
 
     return evaluate_actor(act, config, seeds, base=base, residual_scale=residual_scale, base_preset=base_preset)
+
+
+def slot_features(obs: np.ndarray, width: int, env_width: int) -> np.ndarray:
+    """(M, D) vector-env observations -> the model's features: the first ``width`` entries (own features
+    and the nearest neighbour slots) of the ``env_width`` env entries, plus whatever follows them (a
+    residual's base action). ``ValueError`` if the env offers fewer entries than the model reads."""
+    obs = np.asarray(obs)
+    if width > env_width:
+        raise ValueError(f"the model reads {width} observation entries but the env offers {env_width}")
+    if width == env_width:
+        return obs
+    return np.concatenate([obs[:, :width], obs[:, env_width:]], axis=1)
 
 
 def evaluate_named(

@@ -3,7 +3,8 @@
 ``python -m agents.make_checkpoints NAME [train flags...]`` runs ``agents.train`` with the flags, copies the
 run's ``best.zip`` (best on the training evaluation seeds 10000-10009) to ``agents/checkpoints/NAME.zip``
 and its ``curve.png`` to ``NAME.png``, and writes ``NAME.json``: the command, steps, wall time, machine and
-the evaluation on 10 *held-out* fixed seeds (:data:`CARD_SEEDS`) of the checkpoint vs zero action, uniform
+the evaluation on 10 *held-out* fixed seeds (:data:`CARD_SEEDS`, or a later block of 10 when those chose the
+run: a card's ``run_selection_seeds``) of the checkpoint vs zero action, uniform
 random action and the base / reference controller, on the evaluation scenario (its default horizon).
 ``python -m agents.make_checkpoints --card NAME`` only re-evaluates an existing checkpoint.
 """
@@ -20,6 +21,51 @@ from . import CHECKPOINT_DIR
 CARD_SEEDS = tuple(range(20_000, 20_010))
 
 
+def leaderboard_seeds() -> dict[str, list[int]]:
+    """The seeds of every leaderboard scenario (default and quick sets), to show they are disjoint."""
+    from auv_formation_env.leaderboard.scenarios import QUICK_SEEDS, SCENARIOS
+
+    out = {name: [int(x) for x in s.seeds] for name, s in SCENARIOS.items()}
+    out["quick"] = sorted({int(x) for s in SCENARIOS.values() for x in s.seeds[:QUICK_SEEDS]})
+    return out
+
+
+def selection_seeds(card: dict) -> list[int]:
+    """Every seed that chose this checkpoint: the training evaluations (best.zip) and, for a run picked among
+    several by their scores, the seeds of that comparison (the card's ``run_selection_seeds``)."""
+    from .evaluate import DEFAULT_EVAL_SEEDS
+
+    return sorted({*DEFAULT_EVAL_SEEDS, *(int(x) for x in card.get("run_selection_seeds", ()))})
+
+
+def report_seeds(card: dict) -> tuple[int, ...]:
+    """:data:`CARD_SEEDS`, or the first block ``CARD_SEEDS + 10000 k`` disjoint from the card's selection
+    seeds and from the leaderboard's."""
+    taken = set(selection_seeds(card)) | {x for v in leaderboard_seeds().values() for x in v}
+    k = 0
+    while taken & {s + 10_000 * k for s in CARD_SEEDS}:
+        k += 1
+    return tuple(s + 10_000 * k for s in CARD_SEEDS)
+
+
+def seed_provenance(card: dict, reported: tuple[int, ...]) -> dict:
+    """Which seeds selected the checkpoint, which ones the card reports, and the leaderboard's: three
+    disjoint sets (``tests/test_cards.py`` asserts it)."""
+    lb = leaderboard_seeds()
+    sel, rep = set(selection_seeds(card)), set(reported)
+    every_lb = {x for v in lb.values() for x in v}
+    run_sel = card.get("run_selection_seeds")
+    return {
+        "selection": selection_seeds(card),
+        "selection_use": "the training evaluations (best.zip: best mean return on 10000-10009)"
+                         + (f"; the run was picked among several on {run_sel[0]}-{run_sel[-1]}" if run_sel else ""),
+        "reported": list(reported),
+        "reported_use": "this card's evaluation section (seen by neither training nor selection)",
+        "leaderboard": lb,
+        "disjoint": not (sel & rep or sel & every_lb or rep & every_lb),
+    }
+
+
 def _baseline_names() -> tuple[str, ...]:
     try:
         import baselines
@@ -30,8 +76,9 @@ def _baseline_names() -> tuple[str, ...]:
 
 
 def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | None = None) -> dict:
-    """Evaluate checkpoint ``name`` on :data:`CARD_SEEDS` against zero, random and ``compare`` (default: every
-    baseline controller) and write ``NAME.json`` (keeping the keys of ``extra`` and of an existing card)."""
+    """Evaluate checkpoint ``name`` on its report seeds (:func:`report_seeds`: :data:`CARD_SEEDS` unless they
+    chose the checkpoint) against zero, random and ``compare`` (default: every baseline controller) and write
+    ``NAME.json`` (keeping the keys of ``extra`` and of an existing card)."""
     import torch
 
     from .evaluate import evaluate_model, evaluate_named
@@ -43,19 +90,20 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
     model, meta = load_model(path)
     config = env_config_from_meta(meta)
     res = meta.get("residual")
+    card_path = CHECKPOINT_DIR / f"{name}.json"
+    card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    card.update(extra or {})
+    seeds = report_seeds(card)
     t0 = time.perf_counter()
-    ev = {"checkpoint": evaluate_model(model, config, CARD_SEEDS, base=res and res["base"],
+    ev = {"checkpoint": evaluate_model(model, config, seeds, base=res and res["base"],
                                        residual_scale=res["scale"] if res else 0.3)}
     compare = _baseline_names() if compare is None else compare
     names = ["zero", "random"] + sorted({*compare, *([res["base"]] if res else [])})
     for other in names:
         try:
-            ev[other] = evaluate_named(other, config, CARD_SEEDS)
+            ev[other] = evaluate_named(other, config, seeds)
         except (ImportError, ValueError) as exc:
             ev[other] = {"error": str(exc)}
-    card_path = CHECKPOINT_DIR / f"{name}.json"
-    card = json.loads(card_path.read_text()) if card_path.exists() else {}
-    card.update(extra or {})
     card.update({
         "name": name,
         "file": path.name,
@@ -66,9 +114,10 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
         "residual": res,
         "net_arch": meta.get("net_arch"),
         "steps": meta.get("steps"),
+        "seeds": seed_provenance(card, seeds),
         "evaluation": {
-            "seeds": list(CARD_SEEDS),
-            "metric": "mean over the 10 seeds of the episode return (sum over steps of the agents' mean "
+            "seeds": list(seeds),
+            "metric": f"mean over the {len(seeds)} seeds of the episode return (sum over steps of the agents' mean "
                       "reward), deterministic policy, evaluation scenario at its own horizon",
             "mean_return": {k: (round(v["mean_return"], 2) if "mean_return" in v else None) for k, v in ev.items()},
             "std_return": {k: (round(v["std_return"], 2) if "std_return" in v else None) for k, v in ev.items()},

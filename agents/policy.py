@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from auv_formation_env.config import EnvConfig, make_config
-from auv_formation_env.core.task import observation_dim
-from auv_formation_env.policy import FleetPolicy
+from auv_formation_env.core.task import OWN_DIM, PER_NEIGHBOR, observation_dim
+from auv_formation_env.policy import FleetPolicy, capabilities_allow
 
 __all__ = [
     "ALGOS",
@@ -31,7 +31,9 @@ __all__ = [
     "CheckpointNotFoundError",
     "SB3Policy",
     "algo_class",
+    "ActionConverter",
     "load_model",
+    "obs_slots",
     "read_meta",
     "save_model",
     "validate_meta",
@@ -42,7 +44,7 @@ META_FORMAT = 1
 ALGOS = ("ppo", "sac", "td3")
 #: every key ``auv_meta.json`` may hold (``agents.train`` writes them; ``name`` is optional)
 META_KEYS = ("format", "algo", "env", "train_env", "residual", "net_arch", "train_config", "obs_dim", "action_dim",
-             "steps", "name")
+             "obs_slots", "steps", "name")
 RESIDUAL_KEYS = ("base", "scale", "preset")
 # the module of the SB3 policy class each algorithm saves (PPO's ActorCriticPolicy lives in common.policies)
 _POLICY_MODULES = {
@@ -89,9 +91,25 @@ def save_model(model: Any, path: str | Path, meta: dict[str, Any]) -> Path:
         path = path.with_name(path.name + ".zip")
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
+    meta = dict(meta)
+    if "obs_slots" not in meta:
+        meta["obs_slots"] = obs_slots(int(model.observation_space.shape[0]), meta)
     with zipfile.ZipFile(path, "a") as z:
         z.writestr(META_NAME, json.dumps({"format": META_FORMAT, **meta}, indent=1))
     return path
+
+
+def obs_slots(model_obs_dim: int, meta: dict[str, Any]) -> int:
+    """The neighbour slots k a model reads: its observation is ``18 + 8 k`` floats (a residual model's also
+    carries the base action, ``action_dim`` more). Uses ``meta["obs_slots"]`` when recorded."""
+    if "obs_slots" in meta:
+        return int(meta["obs_slots"])
+    extra = int(meta.get("action_dim", 0)) if meta.get("residual") else 0
+    k, rest = divmod(model_obs_dim - extra - OWN_DIM, PER_NEIGHBOR)
+    if rest or k < 0:
+        raise CheckpointError(f"a model observation of size {model_obs_dim} is not {OWN_DIM} + {PER_NEIGHBOR} k"
+                              f"{f' + {extra} (base action)' if extra else ''}: not an auv_formation_v0 model")
+    return k
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -155,9 +173,10 @@ def _meta_problem(meta: Any) -> str | None:
         problem = _config_problem(meta[key], key) if key in meta else None
         if problem:
             return problem
-    for key in ("obs_dim", "action_dim", "steps"):
-        if key in meta and not (_is_int(meta[key]) and meta[key] >= (0 if key == "steps" else 1)):
-            return f"{key!r} must be a {'non-negative' if key == 'steps' else 'positive'} integer, got {meta[key]!r}"
+    for key in ("obs_dim", "action_dim", "obs_slots", "steps"):
+        floor = 0 if key in ("steps", "obs_slots") else 1
+        if key in meta and not (_is_int(meta[key]) and meta[key] >= floor):
+            return f"{key!r} must be a {'non-negative' if floor == 0 else 'positive'} integer, got {meta[key]!r}"
     arch = meta.get("net_arch")
     if arch is not None and not (isinstance(arch, list) and all(_is_int(n) and n > 0 for n in arch)):
         return f"'net_arch' must be a list of positive integers, got {arch!r}"
@@ -300,16 +319,66 @@ def env_config_from_meta(meta: dict[str, Any]) -> EnvConfig:
     return make_config(**meta.get("env", {}))
 
 
-def _check_action_units(name: str, trained: EnvConfig, target: EnvConfig) -> None:
-    """A normalised action means tau = a * tau_max (or -tau_min): refuse a config where that unit differs
-    (e.g. the paper presets' 1e6 N "unlimited" scale), since the policy would command other forces."""
-    got, want = np.stack(target.tau_scale()), np.stack(trained.tau_scale())
-    if not np.allclose(got, want):
-        raise ValueError(
-            f"model {name!r} was trained with action units tau_max={want[0].tolist()}, -tau_min={want[1].tolist()} "
-            f"(N, N, N m); this config gives {got[0].tolist()}, {got[1].tolist()} "
-            f"(actuator_limits={target.actuator_limits}); an action would mean a different force"
-        )
+def _force3(a: np.ndarray, mode: str) -> np.ndarray:
+    """(N, 3) normalised (X, Y, N) from an action of ``mode`` (``thrust_yaw``'s (X, N) gets Y = 0)."""
+    a = np.asarray(a, dtype=np.float64)
+    if mode == "force":
+        return a
+    return np.stack([a[:, 0], np.zeros(len(a)), a[:, 1]], axis=1)
+
+
+def _in_mode(a3: np.ndarray, mode: str) -> np.ndarray:
+    """An (N, 3) normalised force as an action of ``mode`` (``thrust_yaw`` drops Y)."""
+    return a3 if mode == "force" else a3[:, [0, 2]]
+
+
+Scales = tuple[np.ndarray, np.ndarray]  # EnvConfig.tau_scale(): force per unit action for a >= 0 and a < 0
+
+
+def _rescale(a3: np.ndarray, source: Scales, target: Scales) -> np.ndarray:
+    """Normalised force under the scales ``source`` -> tau (N, N, N m) -> normalised under ``target``, clipped."""
+    tau = np.where(a3 >= 0.0, a3 * source[0], a3 * source[1])
+    return np.clip(np.where(tau >= 0.0, tau / target[0], tau / target[1]), -1.0, 1.0)
+
+
+class ActionConverter:
+    """Actions that mean the same force under two configs: the policy's normalised action -> the physical
+    tau with the TRAINING config's ``tau_scale()`` -> the target's normalised action with ITS ``tau_scale()``
+    (clipped to the box); a ``force`` policy on a ``thrust_yaw`` env drops Y, a ``thrust_yaw`` policy on a
+    ``force`` env sets Y = 0. :meth:`to_trained` maps the other way (the last applied action the observation
+    carries, a residual's base action), so the policy sees its own units."""
+
+    def __init__(self, trained: EnvConfig, target: EnvConfig) -> None:
+        self.trained_mode, self.target_mode = trained.action_mode, target.action_mode
+        self.trained_scale, self.target_scale = trained.tau_scale(), target.tau_scale()
+        self.identity = self.trained_mode == self.target_mode and all(
+            np.allclose(a, b) for a, b in zip(self.trained_scale, self.target_scale, strict=True))
+
+    def to_target(self, a: np.ndarray) -> np.ndarray:
+        """(N, A_trained) policy action -> (N, A_target) env action."""
+        if self.identity:
+            return np.clip(a, -1.0, 1.0)
+        a3 = _rescale(_force3(a, self.trained_mode), self.trained_scale, self.target_scale)
+        return _in_mode(a3, self.target_mode)
+
+    def to_trained3(self, a3: np.ndarray) -> np.ndarray:
+        """(N, 3) normalised (X, Y, N) in the target's units -> the training units (Y = 0 for a thrust_yaw one)."""
+        if self.identity:
+            return a3
+        out = _rescale(np.asarray(a3, dtype=np.float64), self.target_scale, self.trained_scale)
+        if self.trained_mode == "thrust_yaw":
+            out[:, 1] = 0.0
+        return out
+
+    def to_trained(self, a: np.ndarray) -> np.ndarray:
+        """(N, A_target) env action -> (N, A_trained) in the training units."""
+        return _in_mode(self.to_trained3(_force3(a, self.target_mode)), self.trained_mode)
+
+
+#: the config fields that set what a normalised action means
+_ENVELOPE_FIELDS = ("action_mode", "actuator_limits", "tau_max", "tau_min")
+#: observation entries of the last applied normalised action (X, Y, N)
+_LAST_ACTION = slice(15, 18)
 
 
 class SB3Policy(FleetPolicy):
@@ -319,52 +388,98 @@ class SB3Policy(FleetPolicy):
     ``predict(observation, state=None, episode_start=None, deterministic=True, info=None)`` SB3-style, with
     ``observation`` a dict (returns a dict) or an ``(N, D)`` array (returns ``(N, A)``). Residual models need
     the env's ``infos`` (their base controller reads ``eta``, ``nu``, ``eta_d``, ``messages``, ...).
+
+    The policy travels: a model trained on ``18 + 8 k`` features acts on an env with ``18 + 8 K`` (K >= k)
+    through the first ``18 + 8 k`` entries (the k nearest neighbour slots; the layout is nearest-first), and
+    under any actuator envelope and action mode through :class:`ActionConverter`. :meth:`can_run` says why
+    not where it cannot (fewer slots than the model reads, a residual base that cannot run there).
     """
 
     def __init__(self, model: Any, meta: dict[str, Any], config: EnvConfig | None = None, name: str = "") -> None:
         self.model = model
         self.meta = meta
         self.name = name or meta.get("name", meta["algo"])
-        self.config = env_config_from_meta(meta) if config is None else config
-        c = self.config
-        self.agents = [f"auv_{i}" for i in range(c.n_agents)]
+        self.trained = env_config_from_meta(meta)
+        self.config = self.trained if config is None else config
         residual = meta.get("residual")
         self.residual_scale = float(residual["scale"]) if residual else 0.0
         self.base_name = residual["base"] if residual else None
-        d_env = observation_dim(c.n_neighbors_observed)
-        d_model = int(model.observation_space.shape[0])
-        want = d_env + (c.action_dim if residual else 0)
-        if d_model != want or int(model.action_space.shape[0]) != c.action_dim:
-            raise ValueError(
-                f"model {self.name!r} expects observations of size {d_model} and actions of size "
-                f"{model.action_space.shape[0]} (trained for {meta.get('env')}), but this config gives "
-                f"{want} and {c.action_dim} (n_agents={c.n_agents}, n_neighbors={c.n_neighbors}, "
-                f"action_mode={c.action_mode!r})"
-            )
-        _check_action_units(self.name, env_config_from_meta(meta), c)
-        self.base = None
-        if residual:
+        self.action_dim = int(model.action_space.shape[0])
+        if self.action_dim != self.trained.action_dim:
+            raise ValueError(f"model {self.name!r} has actions of size {self.action_dim} but was trained for "
+                             f"action_mode={self.trained.action_mode!r} ({self.trained.action_dim} entries)")
+        self.slots = obs_slots(int(model.observation_space.shape[0]), meta)
+        self.capabilities = {"action_modes": ("force", "thrust_yaw"), "min_neighbor_slots": self.slots,
+                             "actuator_envelopes": "any (converted through tau)", "fleet_sizes": (1, None)}
+        ok, why = self.can_run(self.config)
+        if not ok:
+            raise ValueError(f"model {self.name!r} cannot run this config: {why}")
+        self.agents = [f"auv_{i}" for i in range(self.config.n_agents)]
+        self.obs_width = observation_dim(self.slots)
+        self.converter = ActionConverter(self.trained, self.config)
+        self.base = self._make_base(residual) if residual else None
+
+    def _training_view(self, config: EnvConfig) -> EnvConfig:
+        """``config`` seen through the training actuator envelope and action mode: the residual's base
+        controller built on it produces its action in the units the model was trained with."""
+        return config.replace(**{k: getattr(self.trained, k) for k in _ENVELOPE_FIELDS})
+
+    def _make_base(self, residual: dict[str, Any]) -> Any:
+        import baselines
+
+        view = self._training_view(self.config)
+        return baselines.make_controller(residual["base"], view, preset=residual.get("preset", "tuned"))
+
+    def can_run(self, config: Any) -> tuple[bool, str]:
+        """``(ok, reason)``: the observation must offer at least the model's neighbour slots; any action mode
+        and actuator envelope is converted; a residual's base must accept the config too."""
+        ok, why = capabilities_allow(self.capabilities, config)
+        if not ok:
+            return ok, why
+        if self.meta.get("residual"):
+            try:
+                base_cfg = self._training_view(config)
+            except (TypeError, ValueError) as exc:
+                return False, f"the residual's base controller cannot see this config in the training units: {exc}"
             import baselines
 
-            self.base = baselines.make_controller(residual["base"], c, preset=residual.get("preset", "tuned"))
+            base_cls = baselines.REGISTRY[self.meta["residual"]["base"]]
+            caps = getattr(base_cls, "capabilities", None)
+            if caps:
+                ok, why = capabilities_allow(caps, base_cfg)
+                if not ok:
+                    return False, f"its base controller {self.base_name!r}: {why}"
+        return True, ""
 
     def reset(self, seed: int | None = None) -> None:
         if self.base is not None:
             self.base.reset(seed)
 
+    def adapt_observation(self, obs: np.ndarray) -> np.ndarray:
+        """(N, D_env) env observations -> (N, 18 + 8 k) model features: the first k (nearest) neighbour slots,
+        and the last applied action expressed in the training units."""
+        if obs.shape[1] < self.obs_width:
+            raise ValueError(f"policy {self.name!r} reads {self.obs_width} observation entries ({self.slots} "
+                             f"neighbour slots); got {obs.shape[1]}")
+        out = np.array(obs[:, : self.obs_width], dtype=np.float32)
+        if not self.converter.identity:
+            out[:, _LAST_ACTION] = self.converter.to_trained3(out[:, _LAST_ACTION])
+        return out
+
     def act(self, observation: np.ndarray | None, infos: dict | None, deterministic: bool = True) -> np.ndarray:
-        """Actions (N, A) from the stacked observations (N, D); residual models also read ``infos``."""
+        """Actions (N, A_env) from the stacked observations (N, D_env); residual models also read ``infos``."""
         if observation is None:
             raise ValueError(f"policy {self.name!r} needs the observations")
-        obs = np.asarray(observation, dtype=np.float32).reshape(len(self.agents), -1)
+        if self.base is not None and not infos:
+            raise ValueError(f"residual policy {self.name!r} needs the env's infos dict (info=infos)")
+        obs = self.adapt_observation(np.asarray(observation, dtype=np.float32).reshape(len(self.agents), -1))
         if self.base is None:
             a, _ = self.model.predict(obs, deterministic=deterministic)
-            return np.clip(a, -1.0, 1.0).astype(np.float32)
-        if not infos:
-            raise ValueError(f"residual policy {self.name!r} needs the env's infos dict (info=infos)")
+            return self.converter.to_target(np.clip(a, -1.0, 1.0)).astype(np.float32)
         base = np.clip(self.base.act(None, infos).astype(np.float64), -1.0, 1.0)
         a, _ = self.model.predict(np.concatenate([obs, base], axis=1).astype(np.float32), deterministic=deterministic)
-        return np.clip(base + self.residual_scale * np.clip(a, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
+        total = np.clip(base + self.residual_scale * np.clip(a, -1.0, 1.0), -1.0, 1.0)
+        return self.converter.to_target(total).astype(np.float32)
 
     def __repr__(self) -> str:
         base = f", residual over {self.base_name!r} x {self.residual_scale}" if self.base_name else ""

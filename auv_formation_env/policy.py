@@ -6,6 +6,10 @@ conventions come from here:
 * PettingZoo parallel loop: ``actions = policy(observations, infos)`` with dicts keyed by agent;
 * SB3 style: ``actions, state = policy.predict(observation, info=infos)`` with an ``(N, D)`` array (returns
   ``(N, A)``) or a dict (returns a dict).
+
+A policy also says what it can run on: :meth:`FleetPolicy.can_run` ``(config) -> (ok, reason)`` and the
+:attr:`FleetPolicy.capabilities` it is built from (action modes, neighbour slots, actuator envelopes, fleet
+sizes). The leaderboard records the reason of a ``False`` as the cell's ``skipped`` reason.
 """
 
 from __future__ import annotations
@@ -14,13 +18,26 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FleetPolicy"]
+__all__ = ["ANY", "FleetPolicy"]
+
+#: a capability value meaning "no restriction"
+ANY = "any"
 
 
 class FleetPolicy:
     """Base class: ``agents`` (names in order), ``reset(seed)`` and ``act(obs, infos, deterministic)``."""
 
     agents: list[str]
+    #: what the policy can run on: ``action_modes`` (tuple of names or ANY), ``min_neighbor_slots`` (int: the
+    #: observation must offer at least that many neighbour slots), ``actuator_envelopes`` (ANY: actions are
+    #: converted through the physical force), ``fleet_sizes`` ((min, max or None)). Subclasses override.
+    capabilities: dict[str, Any] = {"action_modes": ANY, "min_neighbor_slots": 0, "actuator_envelopes": ANY,
+                                    "fleet_sizes": (1, None)}
+
+    def can_run(self, config: Any) -> tuple[bool, str]:
+        """``(True, "")`` if the policy can act in ``config`` (an ``EnvConfig``), else ``(False, why)``; the
+        default checks :attr:`capabilities`."""
+        return capabilities_allow(self.capabilities, config)
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode (clear any internal state)."""
@@ -56,3 +73,19 @@ class FleetPolicy:
             return self(observation, info), state
         obs = None if observation is None else np.asarray(observation)
         return self.act(obs, info, deterministic), state
+
+
+def capabilities_allow(caps: dict[str, Any], config: Any) -> tuple[bool, str]:
+    """``(ok, reason)``: does an ``EnvConfig`` fall inside the capabilities ``caps`` (see FleetPolicy)?"""
+    modes = caps.get("action_modes", ANY)
+    if modes != ANY and config.action_mode not in modes:
+        return False, (f"action_mode={config.action_mode!r} is not supported (this policy runs on action_mode "
+                       f"{', '.join(map(repr, modes))})")
+    slots = int(caps.get("min_neighbor_slots", 0))
+    if config.n_neighbors_observed < slots:
+        return False, (f"the observation offers {config.n_neighbors_observed} neighbour slot(s) (n_neighbors="
+                       f"{config.n_neighbors}) but this policy reads {slots}; use n_neighbors >= {slots}")
+    low, high = caps.get("fleet_sizes", (1, None))
+    if config.n_agents < low or (high is not None and config.n_agents > high):
+        return False, f"n_agents={config.n_agents} is outside this policy's fleet sizes {low}..{high or 'any'}"
+    return True, ""

@@ -111,6 +111,10 @@ class BaseController(FleetPolicy):
 
     name: ClassVar[str] = "base"
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "tuned": {}}
+    #: a classical law reads the infos, not the observation, computes a physical tau and maps it with the
+    #: target config's own tau_scale(): any action mode, observation size, actuator envelope and fleet size
+    capabilities: ClassVar[dict[str, Any]] = {"action_modes": ("force", "thrust_yaw"), "min_neighbor_slots": 0,
+                                              "actuator_envelopes": "any", "fleet_sizes": (1, None)}
 
     def __init__(self, config: EnvConfig, preset: str = "tuned", **overrides: Any) -> None:
         if not isinstance(config, EnvConfig):

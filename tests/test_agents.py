@@ -18,6 +18,7 @@ from agents.centralized import CentralizedAUVFormationEnv  # noqa: E402
 from agents.vec_env import AUVFormationSB3VecEnv, batched_messages, copy_dicts  # noqa: E402
 from auv_formation_env import auv_formation_v0  # noqa: E402
 from auv_formation_env.config import make_config  # noqa: E402
+from auv_formation_env.core.task import observation_dim  # noqa: E402
 from auv_formation_env.vector import AUVFormationVectorEnv  # noqa: E402
 
 # zero thrust drifts off the slot: with a small divergence bound copies terminate at different steps,
@@ -141,17 +142,18 @@ def test_residual_mode_with_stand_in_controller():
         return made[-1]
 
     ad = AUVFormationSB3VecEnv(2, config=cfg, base=factory, residual_scale=0.5)
-    assert len(made) == 2 and ad.observation_space.shape == (34 + 3,)
+    d = observation_dim(cfg.n_neighbors_observed)
+    assert len(made) == 2 and ad.observation_space.shape == (d + 3,)
     obs = ad.reset()
-    np.testing.assert_allclose(obs[:, 34:], 0.2)
+    np.testing.assert_allclose(obs[:, d:], 0.2)
     pol = np.full((6, 3), 0.4, np.float32)
     for _ in range(5):
         obs, _, done, infos = ad.step(pol)
     np.testing.assert_allclose(ad.last_infos["final_info"]["action"], 0.2 + 0.5 * 0.4, atol=1e-12)
-    assert done.all() and infos[0]["terminal_observation"].shape == (37,)
+    assert done.all() and infos[0]["terminal_observation"].shape == (d + 3,)
     info0 = made[0].calls[0]["auv_0"]
     for key in ("eta", "nu", "eta_d", "eta_d_dot", "eta_d_ddot", "theta", "theta_dot", "theta_ddot", "pos_error",
-                "heading_error", "consensus_error", "formation_offset", "messages", "t", "reward_terms"):
+                "heading_error", "consensus_error", "formation_offset", "messages", "t", "reward_tracking"):
         assert key in info0
     assert info0["messages"].shape == (3, 10) and made[0].resets >= 2
 
@@ -275,7 +277,7 @@ def test_residual_training_starts_near_base_and_loads(tmp_path):
     assert policy.base_name == "pd"
     _run_policy(policy, make_config())
     with pytest.raises(ValueError, match="infos"):
-        policy.predict(np.zeros((3, 34), np.float32))
+        policy.predict(np.zeros((3, observation_dim(3)), np.float32))
 
 
 def test_keyboard_interrupt_saves_model(tmp_path, monkeypatch):
@@ -321,5 +323,5 @@ def test_load_errors_are_clear(tmp_path):
         agents.load(foreign)
     with pytest.raises(TypeError):
         agents.load(42)
-    with pytest.raises(ValueError, match="expects observations"):
-        agents.load("ppo", config=make_config(n_agents=5))
+    with pytest.raises(ValueError, match="offers 1 neighbour slot.* reads 2; use n_neighbors >= 2"):
+        agents.load("ppo", config=make_config(n_neighbors=1))

@@ -155,7 +155,12 @@ def _ci(agg: dict | None) -> dict | None:
 
 
 def mean_rank_ci(summary: dict, policy: str) -> tuple[float, float, float]:
-    """Mean rank over the scenarios with a 95 % bootstrap CI (resampling the scenarios)."""
+    """Mean rank over the scenarios with its 95 % CI: the summary's stratified bootstrap (seeds resampled
+    within each scenario x policy cell, see :func:`.metrics.mean_rank_ci`); a summary without it (older)
+    falls back to resampling the scenarios' ranks."""
+    ci = summary.get("mean_rank_ci", {}).get(policy)
+    if ci is not None:
+        return float(summary["mean_rank"][policy]), float(ci[0]), float(ci[1])
     return bootstrap_ci([summary["ranks"][s][policy] for s in summary["scenarios"]])
 
 
@@ -177,6 +182,7 @@ def page_data(summary: dict, records: Sequence[dict], table_metrics: Sequence[st
         "lower_is_better": METRICS[prim][2],
         "scenarios": summary["scenarios"],
         "policies": policies,
+        "vs_best_classical": summary.get("vs_best_classical", {}),
         "metrics": {k: {"label": v[0], "unit": v[1], "lower_is_better": v[2]} for k, v in METRICS.items()},
         "provenance": provenance(summary, records),
     }

@@ -26,6 +26,16 @@ Definitions (documented choices):
     mean over AUVs of the error at the last sample (spec §6.2 asks for e(T_end) beside t_conv).
 ``formation_error``, ``consensus_error``
     time and fleet mean of ``infos["formation_error"]`` (m) and of ``|infos["consensus_error"]|`` (|xi|).
+``leader_lag`` (leader-referenced)
+    time and fleet mean of the along-path distance by which each AUV's formation reference trails the
+    virtual leader's: ``|theta_0 - theta_i| * U_0 / theta_dot_0`` (m), with theta_0 the privileged leader
+    path parameter (``infos["truth_theta_leader"]``, the runner builds its envs with ``privileged_info=True``),
+    theta_i the AUV's own path parameter, U_0 the leader speed and theta_dot_0 the leader's nominal rate
+    (``infos["leader_theta_dot"]``), so ``U_0 / theta_dot_0 = |p'(theta_0)|`` turns theta units into metres
+    (samples with a stopped leader count 0). Followers whose theta freezes (no leader access, every packet
+    lost) sit on a frozen reference: their tracking error looks excellent while this grows with time. The
+    steady consensus lag (bounded, ``config.steady_lag_bound``) is included: it is common to every policy
+    of a scenario unless the controller changes who hears whom.
 ``energy``
     control effort ``sum_k |tau_k|^2 dt`` per AUV (the Euclidean norm mixes N and N m, as is usual for a
     quadratic effort index; units "N^2 s"), mean over AUVs. ``work`` is the mechanical alternative
@@ -69,7 +79,10 @@ __all__ = [
     "evaluation_window",
     "formation_error_mean",
     "iae",
+    "leader_lag",
     "mean_rank",
+    "mean_rank_ci",
+    "paired_difference_ci",
     "rank_table",
     "rms_error",
     "saturation_fraction",
@@ -87,6 +100,7 @@ METRICS: dict[str, tuple[str, str, bool]] = {
     "conv_frac": ("AUVs converged", "-", False),
     "formation_error": ("formation error", "m", True),
     "consensus_error": ("consensus |xi|", "-", True),
+    "leader_lag": ("lag behind the virtual leader", "m", True),
     "energy": ("energy sum |tau|^2 dt", "N^2 s", True),
     "work": ("work sum |tau.nu| dt", "J", True),
     "chattering": ("chattering", "N/s", True),
@@ -169,6 +183,17 @@ def consensus_error_mean(xi: np.ndarray) -> float:
     return float(np.mean(np.abs(np.asarray(xi, dtype=float))))
 
 
+def leader_lag(theta: np.ndarray, theta_leader: np.ndarray, leader_theta_dot: np.ndarray, speed: float) -> float:
+    """Time and fleet mean of ``|theta_0 - theta_i| * speed / theta_dot_0`` (m); ``theta`` (T, N), the leader
+    series (T,) or (T, N) (every agent's copy of the same value); samples with theta_dot_0 <= 0 count 0."""
+    th = np.asarray(theta, dtype=float)
+    th0 = np.asarray(theta_leader, dtype=float).reshape(th.shape[0], -1)[:, :1]
+    rate = np.asarray(leader_theta_dot, dtype=float).reshape(th.shape[0], -1)[:, :1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        metres_per_theta = np.where(rate > 0.0, float(speed) / rate, 0.0)
+    return float(np.mean(np.abs(th0 - th) * metres_per_theta)) if th.size else 0.0
+
+
 # ---------------------------------------------------------------------------------------------------
 # control effort
 
@@ -234,8 +259,9 @@ def episode_metrics(
 
     ``series`` keys: ``t`` (T,), ``pos_error``, ``formation_error``, ``consensus_error`` (T, N);
     ``tau``, ``action``, ``nu`` (K, N, 3); ``collision``, ``reward`` (K, N); optional ``horizon_s`` and
-    ``horizon_steps`` (default: the episode's own length). Returns JSON-friendly values:
-    scalars for the fleet, lists per AUV (``t_conv_per_auv`` with None for never).
+    ``horizon_steps`` (default: the episode's own length); for ``leader_lag`` ``theta``,
+    ``truth_theta_leader``, ``leader_theta_dot`` (T, N) and ``leader_speed`` (m/s), else it is None.
+    Returns JSON-friendly values: scalars for the fleet, lists per AUV (``t_conv_per_auv`` with None for never).
     """
     t = np.asarray(series["t"], dtype=float)
     err = np.asarray(series["pos_error"], dtype=float)
@@ -267,6 +293,7 @@ def episode_metrics(
         "final_error": float(np.mean(err[-1])) if err.size else float("nan"),
         "formation_error": formation_error_mean(series["formation_error"]),
         "consensus_error": consensus_error_mean(series["consensus_error"]),
+        "leader_lag": _leader_lag_of(series),
         "energy": float(np.mean(control_energy(tau, dt))) if steps else 0.0,
         "work": float(np.mean(control_work(tau, series["nu"], dt))) if steps else 0.0,
         "chattering": float(np.mean(chattering_index(tau, dt))) if steps else 0.0,
@@ -275,6 +302,13 @@ def episode_metrics(
         "collided": bool(coll > 0),
         "return": episode_return(series["reward"]),
     }
+
+
+def _leader_lag_of(series: Mapping[str, np.ndarray]) -> float | None:
+    keys = ("theta", "truth_theta_leader", "leader_theta_dot", "leader_speed")
+    if any(k not in series for k in keys):
+        return None
+    return leader_lag(*(series[k] for k in keys))
 
 
 def _completion(steps: int, horizon_steps: int | None, t_end: float, horizon_s: float) -> float:
@@ -365,3 +399,65 @@ def mean_rank(ranks: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
     """Mean rank of each policy over the scenarios of :func:`rank_table`."""
     policies = sorted({p for r in ranks.values() for p in r})
     return {p: float(np.mean([r[p] for r in ranks.values() if p in r])) for p in policies}
+
+
+def _average_ranks(vals: np.ndarray) -> np.ndarray:
+    """Ranks along the last axis (1 = smallest), ties (inf included) sharing their average rank."""
+    less = (vals[..., None, :] < vals[..., :, None]).sum(axis=-1)
+    equal = (vals[..., None, :] == vals[..., :, None]).sum(axis=-1)
+    return 1.0 + less + 0.5 * (equal - 1)
+
+
+def _cell_values(values: Sequence[float | None]) -> np.ndarray:
+    x = np.array([v for v in values if v is not None], dtype=float)
+    return x[np.isfinite(x)]
+
+
+def mean_rank_ci(
+    values: Mapping[str, Mapping[str, Sequence[float | None]]],
+    lower_is_better: bool = True,
+    n_boot: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> dict[str, tuple[float, float]]:
+    """95 % stratified-bootstrap CI of each policy's mean rank across scenarios: ``values[scenario][policy]``
+    are the per-seed primary values of a cell (empty: skipped / failed, ranked last as in
+    :func:`rank_table`). Each replicate resamples the seeds of every (scenario, policy) cell with
+    replacement (the strata; the scenario set stays fixed, as in rliable's stratified bootstrap), recomputes
+    the cell means, the per-scenario ranks and the mean ranks. Returns ``{policy: (low, high)}``."""
+    policies = sorted({p for row in values.values() for p in row})
+    rng = np.random.default_rng(seed)
+    total = np.zeros((n_boot, len(policies)))
+    for row in values.values():
+        means = np.full((n_boot, len(policies)), np.inf)
+        for j, p in enumerate(policies):
+            x = _cell_values(row.get(p, ()))
+            if x.size:
+                means[:, j] = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
+        total += _average_ranks(means if lower_is_better else np.where(np.isinf(means), np.inf, -means))
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(total / max(len(values), 1), [alpha, 1.0 - alpha], axis=0)
+    return {p: (float(lo[j]), float(hi[j])) for j, p in enumerate(policies)}
+
+
+def paired_difference_ci(
+    a: Mapping[int, float | None], b: Mapping[int, float | None], n_boot: int = 2000, seed: int = 0
+) -> dict:
+    """Mean and 95 % bootstrap CI of ``a - b`` from per-seed values ``{seed: value}``: paired by seed when
+    the two share seeds (the mean of the per-seed differences), else unpaired (difference of the means,
+    each resampled on its own). Returns ``{"mean", "low", "high", "n", "paired"}`` (NaNs without data)."""
+    fa = {k: float(v) for k, v in a.items() if v is not None and np.isfinite(float(v))}
+    fb = {k: float(v) for k, v in b.items() if v is not None and np.isfinite(float(v))}
+    common = sorted(set(fa) & set(fb))
+    if common:
+        m, lo, hi = bootstrap_ci([fa[k] - fb[k] for k in common], n_boot=n_boot, seed=seed)
+        return {"mean": m, "low": lo, "high": hi, "n": len(common), "paired": True}
+    if not fa or not fb:
+        return {"mean": float("nan"), "low": float("nan"), "high": float("nan"), "n": 0, "paired": False}
+    rng = np.random.default_rng(seed)
+    xa, xb = np.array(list(fa.values())), np.array(list(fb.values()))
+    diffs = (xa[rng.integers(0, xa.size, (n_boot, xa.size))].mean(axis=1)
+             - xb[rng.integers(0, xb.size, (n_boot, xb.size))].mean(axis=1))
+    lo, hi = np.quantile(diffs, [0.025, 0.975])
+    return {"mean": float(xa.mean() - xb.mean()), "low": float(lo), "high": float(hi), "n": min(xa.size, xb.size),
+            "paired": False}

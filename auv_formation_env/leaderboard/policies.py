@@ -11,7 +11,9 @@ Policy names:
 ``path/to/model.zip``    a checkpoint file (``agents.load(path, config=...)``)
 ``module:Class``         a user policy: ``Class(config)`` (or ``Class()`` if it takes no argument); it must
                           be callable as ``policy(observations, infos) -> {agent: action}`` and may define
-                          ``reset(seed=None)`` and ``supports(config) -> bool``
+                          ``reset(seed=None)``, ``can_run(config) -> (bool, reason)`` (the
+                          ``FleetPolicy`` interface; the reason becomes the skipped cell's) or
+                          ``supports(config) -> bool``
 
 The ``baselines`` and ``agents`` packages are optional: when one is missing (or lacks the function the
 leaderboard needs) :func:`available_policies` lists what is there and :func:`skipped_sources` says what
@@ -39,6 +41,7 @@ __all__ = [
     "available_policies",
     "check_policy",
     "make_policy",
+    "policy_family",
     "skipped_sources",
 ]
 
@@ -217,6 +220,14 @@ def _kind(name: str) -> tuple[str, str, str]:
     return "unknown", name, ""
 
 
+def policy_family(name: str) -> str:
+    """``"learned"`` (a shipped agent or a checkpoint), ``"classical"`` (a baselines controller),
+    ``"builtin"`` (zero, random) or ``"user"`` (module:Class or unknown) for a policy name."""
+    kind = _kind(name)[0]
+    return {"agent": "learned", "checkpoint": "learned", "baseline": "classical", "builtin": "builtin"}.get(kind,
+                                                                                                         "user")
+
+
 def _allowed() -> str:
     return ", ".join(available_policies()) + ", a checkpoint path (*.zip) or module:Class"
 
@@ -321,9 +332,18 @@ def make_policy(name: str, config: EnvConfig) -> Any:
             raise PolicyUnsupported(f"{name}: {exc}") from exc
     else:
         policy = _construct_user(_user_class(a, b), config)
-    supports = getattr(policy, "supports", None)
-    if callable(supports):
-        ok = supports(config)
-        if not ok:
-            raise PolicyUnsupported(f"{name}.supports(config) is False for this scenario")
+    _check_can_run(name, policy, config)
     return policy
+
+
+def _check_can_run(name: str, policy: Any, config: EnvConfig) -> None:
+    """``PolicyUnsupported`` with the policy's own reason when ``can_run(config)`` is ``(False, why)``, or when
+    a user policy's ``supports(config)`` is False."""
+    can_run = getattr(policy, "can_run", None)
+    if callable(can_run):
+        ok, why = can_run(config)
+        if not ok:
+            raise PolicyUnsupported(f"{name} cannot run this scenario: {why}")
+    supports = getattr(policy, "supports", None)
+    if callable(supports) and not supports(config):
+        raise PolicyUnsupported(f"{name}.supports(config) is False for this scenario")

@@ -11,19 +11,20 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import METRICS, aggregate, mean_rank, rank_table
+from .metrics import METRICS, aggregate, mean_rank, mean_rank_ci, paired_difference_ci, rank_table
+from .policies import policy_family
 from .scenarios import Scenario
 
 __all__ = ["TABLE_METRICS", "axis_scale", "clear_plots", "summarize", "to_markdown", "write_csv", "write_plots"]
 
 #: columns of the per-scenario tables
 TABLE_METRICS = (
-    "rms_error", "t_conv", "conv_frac", "final_error", "formation_error", "consensus_error", "energy",
+    "rms_error", "t_conv", "conv_frac", "final_error", "formation_error", "consensus_error", "leader_lag", "energy",
     "chattering", "saturation", "collision_steps", "completion", "return", "wall_time_per_step",
 )
 #: panels of the bar plots (completion beside return: an early termination can make a return look good)
-BAR_METRICS = ("rms_error", "t_conv", "final_error", "formation_error", "energy", "chattering", "saturation",
-               "completion", "return")
+BAR_METRICS = ("rms_error", "t_conv", "final_error", "formation_error", "leader_lag", "energy", "chattering",
+               "saturation", "completion", "return")
 
 
 def summarize(
@@ -59,6 +60,7 @@ def summarize(
     }
     ranks = rank_table(scores, lower_is_better=lower)
     mr = mean_rank(ranks)
+    by_seed = _primary_by_seed(records, scenarios, policies, primary)
     order = sorted(policies, key=lambda p: (mr.get(p, math.inf), policies.index(p)))
     return {
         "primary": primary,
@@ -69,8 +71,44 @@ def summarize(
         "cells": cells,
         "ranks": ranks,
         "mean_rank": mr,
+        "mean_rank_ci": mean_rank_ci({s: {p: list(v.values()) for p, v in row.items()} for s, row in by_seed.items()},
+                                     lower_is_better=lower),
+        "vs_best_classical": learned_vs_best_classical(by_seed, scores, policies, lower),
         "skipped_sources": list(skipped_sources),
     }
+
+
+def _primary_by_seed(records: Sequence[dict], scenarios: Sequence[Scenario], policies: Sequence[str],
+                     primary: str) -> dict[str, dict[str, dict[int, float | None]]]:
+    """``{scenario: {policy: {seed: primary value}}}`` of the finished episodes."""
+    out: dict[str, dict[str, dict[int, float | None]]] = {s.name: {p: {} for p in policies} for s in scenarios}
+    for r in records:
+        if r["status"] == "ok" and r["scenario"] in out and r["policy"] in out[r["scenario"]]:
+            out[r["scenario"]][r["policy"]][int(r["seed"])] = r["metrics"].get(primary)
+    return out
+
+
+def learned_vs_best_classical(by_seed: dict, scores: dict, policies: Sequence[str], lower: bool) -> dict:
+    """Per scenario and learned policy: the difference (learned - best classical) on the primary metric,
+    paired by seed, with its 95 % bootstrap CI; the best classical policy is the one with the best mean in
+    that scenario. ``better`` is True / False when the CI excludes zero (the learned policy is better /
+    worse), None when it does not."""
+    classical = [p for p in policies if policy_family(p) == "classical"]
+    learned = [p for p in policies if policy_family(p) == "learned"]
+    out: dict[str, dict] = {}
+    for s, row in scores.items():
+        scored = [p for p in classical if row.get(p) is not None and np.isfinite(row[p])]
+        if not scored or not learned:
+            continue
+        best = min(scored, key=lambda p: row[p] if lower else -row[p])
+        out[s] = {}
+        for p in learned:
+            d = paired_difference_ci(by_seed[s][p], by_seed[s][best])
+            sign = -1.0 if lower else 1.0  # positive 'gain' = learned better
+            better = None if not d["n"] or d["low"] <= 0.0 <= d["high"] else bool(sign * d["mean"] > 0)
+            finite = {k: (v if not isinstance(v, float) or np.isfinite(v) else None) for k, v in d.items()}
+            out[s][p] = {"best_classical": best, **finite, "better": better}
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -117,16 +155,18 @@ def to_markdown(summary: dict, per_scenario: bool = True) -> str:
         "seeds [95 % bootstrap CI]. Rank per scenario on the primary metric's mean; a policy that was skipped "
         "or failed in a scenario ranks last there; *mean rank* averages over the scenarios.",
         "",
-        "| # | policy | mean rank | " + " | ".join(scen) + " |",
-        "|---|---|---|" + "---|" * len(scen),
+        "| # | policy | mean rank | mean rank 95 % CI | " + " | ".join(scen) + " |",
+        "|---|---|---|---|" + "---|" * len(scen),
     ]
     for i, p in enumerate(summary["policies"], 1):
-        row = [str(i), f"`{p}`", f"{summary['mean_rank'][p]:.2f}"]
+        ci = summary.get("mean_rank_ci", {}).get(p)
+        row = [str(i), f"`{p}`", f"{summary['mean_rank'][p]:.2f}", f"[{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "-"]
         for s in scen:
             c = summary["cells"][s][p]
             row.append(_status_cell(c) or _cell(c["agg"], prim))
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
+    lines += _versus_markdown(summary)
     if per_scenario:
         for s in scen:
             info = summary["scenario_info"][s]
@@ -161,6 +201,27 @@ def to_markdown(summary: dict, per_scenario: bool = True) -> str:
             lines.append(f"* `{p}` on `{s}` ({c['status']}): {reason}")
         lines.append("")
     return "\n".join(lines)
+
+
+def _versus_markdown(summary: dict) -> list[str]:
+    """The learned-vs-best-classical table: per scenario and learned policy the difference on the primary
+    metric [95 % CI], paired by seed, and whether the CI excludes zero."""
+    vs = summary.get("vs_best_classical") or {}
+    if not vs:
+        return []
+    lines = ["## Learned vs best classical", "",
+             f"Difference learned - best classical on **{summary['primary']}** per scenario (mean over seeds, "
+             "paired by seed where the seeds match, [95 % bootstrap CI]); *verdict*: better / worse when the CI "
+             "excludes zero, else 'no difference shown'.", "",
+             "| scenario | learned | best classical | difference [95 % CI] | pairs | verdict |",
+             "|---|---|---|---|---|---|"]
+    for s, row in vs.items():
+        for p, d in row.items():
+            verdict = {True: "better", False: "worse", None: "no difference shown"}[d["better"]]
+            diff = f"{_fmt(d['mean'])} [{_fmt(d['low'])}, {_fmt(d['high'])}]" if d["n"] else "no episodes"
+            lines.append(f"| {s} | `{p}` | `{d['best_classical']}` | {diff} | {d['n']}"
+                         f"{'' if d['paired'] else ' (unpaired)'} | {verdict} |")
+    return lines + [""]
 
 
 def summary_markdown(summary: dict) -> str:

@@ -64,10 +64,10 @@ __all__ = [
 ]
 
 EPISODES_FILE = "episodes.jsonl"
-RECORD_VERSION = 1  # bump when a metric definition changes: older records are then not resumed
+RECORD_VERSION = 2  # bump when a metric definition changes: older records are then not resumed
 TRAJ_DIR = "trajectories"
 TRAJ_SAMPLES = 400
-_SERIES_KEYS = ("pos_error", "formation_error", "consensus_error")
+_SERIES_KEYS = ("pos_error", "formation_error", "consensus_error", "theta", "leader_theta_dot", "truth_theta_leader")
 _STEP_KEYS = ("tau", "action", "nu", "collision")
 _EXTRA_KEYS = ("heading_error", "min_distance")  # with keep_series (reward re-scoring)
 
@@ -133,7 +133,7 @@ def run_episode(
         "reason": "",
     }
     cfg = scenario.config()
-    env = parallel_env(config=cfg)
+    env = parallel_env(config=cfg.replace(privileged_info=True))  # truth_* for the metrics only; policies get cfg
     agents = list(env.possible_agents)
     try:
         if policy is None:
@@ -165,7 +165,7 @@ def run_episode(
             step_rows["reward"].append(np.array([rew[a] for a in agents]))
             eta.append(_stack_infos(infos, agents, ("eta", "eta_d")))
             if keep_series:
-                terms.append({a: dict(infos[a]["reward_terms"]) for a in agents})
+                terms.append({a: _reward_terms(infos[a]) for a in agents})
             if not env.agents:
                 terminated = bool(term[agents[0]])
                 break
@@ -176,7 +176,7 @@ def run_episode(
         return rec, None
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     series: dict[str, Any] = {"t": np.array(t_list), "horizon_s": scenario.horizon * cfg.dt,
-                              "horizon_steps": scenario.horizon}
+                              "horizon_steps": scenario.horizon, "leader_speed": float(cfg.leader_speed)}
     series.update({k: np.array(v, dtype=float) for k, v in rows.items()})
     series.update({k: np.array(v, dtype=float) for k, v in step_rows.items()})
     series["eta"] = np.array([e["eta"] for e in eta])
@@ -187,6 +187,11 @@ def run_episode(
     steps = max(rec["metrics"]["steps"], 1)
     rec["timing"] = {"wall_time_s": wall, "cpu_time_s": cpu, "wall_time_per_step": 1e3 * wall / steps}
     return rec, series
+
+
+def _reward_terms(info: dict) -> dict[str, float]:
+    """The weighted reward terms of one agent's info (flat ``reward_<term>`` keys) as ``{term: value}``."""
+    return {k[len("reward_"):]: float(v) for k, v in info.items() if k.startswith("reward_")}
 
 
 def _check_actions(actions: Any, agents: list[str], dim: int) -> dict:
