@@ -15,7 +15,7 @@ import pytest
 from auv_formation_env.leaderboard import metrics as M
 from auv_formation_env.leaderboard import policies as P
 from auv_formation_env.leaderboard import runner as R
-from auv_formation_env.leaderboard.scenarios import SCENARIOS, get_scenario, resolve_scenarios
+from auv_formation_env.leaderboard.scenarios import SCENARIOS, Scenario, get_scenario, resolve_scenarios
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HAS_PD = "pd:tuned" in P.available_policies()
@@ -286,3 +286,78 @@ def test_shipped_agent_runs_or_is_skipped():
         assert rec["status"] in ("ok", "skipped"), rec["reason"]
         if rec["status"] == "skipped":
             assert rec["reason"]
+
+
+# ---------------------------------------------------------------------------------------------------
+# leader-referenced metric and confidence intervals
+
+
+def test_leader_lag_metric_in_metres():
+    theta = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 0.5]])
+    lead = np.array([0.0, 1.0, 2.0])
+    rate = np.array([0.1, 0.1, 0.0])  # a stopped leader's samples count 0
+    # |dtheta| * speed / rate: [0, 0] [0, 0.5 * 10] [0, 0] (stopped) -> mean 5 / 6
+    assert M.leader_lag(theta, lead, rate, speed=1.0) == pytest.approx(5.0 / 6.0)
+    assert M.leader_lag(theta, np.repeat(lead[:, None], 2, axis=1), np.repeat(rate[:, None], 2, axis=1), 2.0) \
+        == pytest.approx(10.0 / 6.0)
+
+
+def _frozen_and_live(horizon=150):
+    env = (("leader_access", "first"), ("packet_loss", 0.999999))
+    frozen = Scenario("frozen", "followers hear nothing", env, (7,), horizon)
+    live = Scenario("live", "every follower sees the leader", (("leader_access", "all"), env[1]), (7,), horizon)
+    return frozen, live
+
+
+def test_followers_on_a_frozen_reference_score_badly_on_leader_lag():
+    frozen, live = _frozen_and_live()
+    rf, _ = R.run_episode("pd:tuned", frozen, 7)
+    rl, _ = R.run_episode("pd:tuned", live, 7)
+    assert rf["status"] == rl["status"] == "ok", (rf["reason"], rl["reason"])
+    mf, ml = rf["metrics"], rl["metrics"]
+    # the frozen fleet tracks its own (frozen) slots about as well, yet trails the leader by metres
+    assert mf["final_error"] < 5.0
+    assert mf["leader_lag"] > 5.0 and mf["leader_lag"] > 10 * ml["leader_lag"]
+
+
+def test_mean_rank_ci_is_a_stratified_bootstrap():
+    values = {"s1": {"a": [1.0, 1.1, 0.9], "b": [2.0, 2.1, 1.9], "c": []},
+              "s2": {"a": [1.0, 3.0, 1.0], "b": [2.0, 1.5, 2.5], "c": [5.0]}}
+    ci = M.mean_rank_ci(values, n_boot=400)
+    assert ci["a"] == (1.0, pytest.approx(ci["a"][1])) and ci["a"][0] <= 1.5 <= ci["a"][1] + 1e-9
+    assert ci["c"] == (3.0, 3.0)  # last everywhere whatever the resample
+    assert ci["a"][0] < ci["b"][1]
+    higher = M.mean_rank_ci(values, lower_is_better=False, n_boot=400)
+    assert higher["c"] == (2.0, 2.0)  # best in s2 (5.0), last in s1 (skipped)
+
+
+def test_paired_difference_ci():
+    a = {1: 1.0, 2: 2.0, 3: 3.0, 4: None}
+    b = {1: 2.0, 2: 3.0, 3: 4.1, 5: 9.0}
+    d = M.paired_difference_ci(a, b, n_boot=500)
+    assert d["paired"] and d["n"] == 3 and d["mean"] == pytest.approx(-1.0333333)
+    assert d["high"] < 0.0
+    u = M.paired_difference_ci({1: 1.0, 2: 3.0}, {7: 2.0, 8: 2.0}, n_boot=500)
+    assert not u["paired"] and u["mean"] == pytest.approx(0.0) and u["low"] < 0.0 < u["high"]
+    assert M.paired_difference_ci({}, b)["n"] == 0
+
+
+def test_report_shows_mean_rank_ci_and_learned_vs_best_classical():
+    from auv_formation_env.leaderboard import report
+
+    scen = [get_scenario("payload_step"), get_scenario("current_constant")]
+
+    def rec(s, p, seed, v):
+        return {"scenario": s, "policy": p, "seed": seed, "status": "ok", "reason": "",
+                "metrics": {"rms_error": v}}
+
+    records = [rec(s.name, p, seed, v + 0.01 * seed) for s in scen for seed in range(5)
+               for p, v in (("pd:tuned", 1.0), ("asmc:tuned", 2.0), ("agent:ppo", 0.5))]
+    summary = report.summarize(records, scen, ["pd:tuned", "asmc:tuned", "agent:ppo"])
+    assert summary["mean_rank"]["agent:ppo"] == 1.0 and summary["mean_rank_ci"]["agent:ppo"] == (1.0, 1.0)
+    vs = summary["vs_best_classical"]["payload_step"]["agent:ppo"]
+    assert vs["best_classical"] == "pd:tuned" and vs["paired"] and vs["n"] == 5
+    assert vs["mean"] == pytest.approx(-0.5) and vs["better"] is True
+    md = report.to_markdown(summary)
+    assert "mean rank 95 % CI" in md and "## Learned vs best classical" in md
+    assert "| payload_step | `agent:ppo` | `pd:tuned` | -0.5 [-0.5, -0.5] | 5 | better |" in md
