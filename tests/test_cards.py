@@ -19,7 +19,7 @@ torch.set_num_threads(1)
 
 import agents  # noqa: E402
 from agents.evaluate import DEFAULT_EVAL_SEEDS, evaluate_model  # noqa: E402
-from agents.make_checkpoints import CARD_SEEDS, leaderboard_seeds  # noqa: E402
+from agents.make_checkpoints import CARD_SEEDS, leaderboard_seeds, report_seeds, selection_seeds  # noqa: E402
 from agents.policy import env_config_from_meta, load_model  # noqa: E402
 
 CARDS = agents.available()
@@ -55,7 +55,9 @@ def test_card_shows_disjoint_selection_report_and_leaderboard_seeds(name):
     selection, reported = set(prov["selection"]), set(prov["reported"])
     board = {x for v in leaderboard_seeds().values() for x in v}
     assert selection and reported and board
-    assert selection == set(DEFAULT_EVAL_SEEDS) and reported == set(CARD_SEEDS)
+    assert selection == set(selection_seeds(card)) >= set(DEFAULT_EVAL_SEEDS)
+    assert set(card.get("run_selection_seeds", ())) <= selection
+    assert reported == set(report_seeds(card)) and len(reported) == len(CARD_SEEDS)
     assert reported == set(card["evaluation"]["seeds"])
     assert not selection & reported, "the card reports seeds that selected its checkpoint"
     assert not selection & board, "the checkpoint was selected on leaderboard seeds"

@@ -140,3 +140,14 @@ def test_leaderboard_records_the_policy_reason_when_it_cannot_run():
     assert "cannot run this config: the observation offers 1 neighbour slot" in rec["reason"]
     ok, _ = R.run_episode("pd:tuned", s, 0)
     assert ok["status"] == "ok"
+
+
+def test_save_model_records_the_slot_count_and_old_checkpoints_still_load(tmp_path):
+    from agents.policy import load_model, read_meta, save_model
+
+    for name in SHIPPED:
+        model, meta = load_model(agents.CHECKPOINT_DIR / f"{name}.zip")
+        assert "obs_slots" not in meta  # saved by 0.1.0: the count comes from the observation size
+        path = save_model(model, tmp_path / name, {k: v for k, v in meta.items() if k != "format"})
+        assert read_meta(path)["obs_slots"] == 2
+        assert agents.load(path, config=make_config(n_agents=4)).slots == 2
