@@ -20,6 +20,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(PY) -m auv_formation_env.core.warmup
 	$(PY) -m pytest -q -n 2
 
 leaderboard-quick: $(STAMP)

@@ -18,13 +18,9 @@ Residual mode (``base=...``): one classical controller per copy (``baselines`` i
 and ``__call__(observations, infos) -> {agent: action}``) computes a base action from PettingZoo-style
 per-copy dicts; the applied action is ``clip(base + residual_scale * policy_action, -1, 1)`` and the
 policy observes ``[obs, clip(base, -1, 1)]`` (``D + A`` entries). The per-copy dicts are built from the
-batched arrays: ``observations = {agent: obs (D,)}`` and ``infos[agent]`` holds the PettingZoo env's
-documented keys ``eta, nu, eta_d, eta_d_dot, eta_d_ddot, theta, theta_dot, theta_ddot, tau, action,
-pos_error, heading_error, formation_error, consensus_error, n_heard, collision, min_distance, t,
-reward_terms, truth, formation_offset`` (3,) and ``messages`` (N, 10). ``messages`` and
-``formation_offset`` are taken from the vector env's infos (``final_info`` for a finished episode's last
-state); with an older vector env that does not export them they are computed here from ``venv.sim``
-(acoustic channel table, formation offsets), exactly as the PettingZoo env does.
+batched arrays (``core.info.copy_infos``, the one info schema): ``observations = {agent: obs (D,)}`` and
+``infos[agent]`` holds exactly the PettingZoo env's fields (``final_info`` for a finished episode's last
+state).
 """
 
 from __future__ import annotations
@@ -37,59 +33,26 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from auv_formation_env.config import EnvConfig
-from auv_formation_env.core.channel import MSG_FIELDS, T_SEND
+from auv_formation_env.core.info import copy_infos
+from auv_formation_env.core.task import REWARD_TERMS
 from auv_formation_env.vector import AUVFormationVectorEnv
 
 __all__ = ["AUVFormationSB3VecEnv", "batched_messages", "copy_dicts"]
 
-# documented per-agent info keys of the PettingZoo env that the vector env exports as (B, N, ...) arrays
-_PZ_INFO_KEYS = (
-    "eta", "nu", "eta_d", "eta_d_dot", "eta_d_ddot", "theta", "theta_dot", "theta_ddot", "tau", "action",
-    "pos_error", "heading_error", "formation_error", "consensus_error", "n_heard", "collision",
-    "min_distance",
-)
-_MSG_ROWS = [i for i, f in enumerate(MSG_FIELDS) if f != "t_send"]
-
-
 def batched_messages(venv: AUVFormationVectorEnv) -> np.ndarray:
-    """(B, N receiver, N sender, 10): valid, age s, theta, theta_dot, x, y, psi, u, v, r (PettingZoo layout)."""
-    table = venv.sim.channel.table  # (F, B, N, N)
-    t = np.asarray(venv.sim.t, dtype=float)
-    age = t[:, None, None] - table[T_SEND]
-    valid = age <= venv.config.message_timeout
-    msg = np.concatenate([valid[None].astype(float), np.where(valid, age, np.inf)[None], table[_MSG_ROWS]])
-    return np.moveaxis(msg, 0, -1)
+    """(B, N receiver, N sender, 10) of the vector env's current state (the ``infos["messages"]`` layout)."""
+    return np.array(venv.sim.messages(), copy=True)
 
 
 def copy_dicts(
     venv: AUVFormationVectorEnv, obs: np.ndarray, infos: dict[str, Any], b: int, messages: np.ndarray | None = None
 ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-    """PettingZoo-style ``(observations, infos)`` dicts of copy ``b`` from batched vector-env outputs.
-
-    ``messages`` (B, N, N, 10) defaults to ``infos["messages"]``, else to :func:`batched_messages` of the
-    vector env's current state (the state ``obs``/``infos`` describe when they come from the latest
-    ``reset``/``step``).
-    """
-    if messages is None:
-        messages = infos["messages"] if "messages" in infos else batched_messages(venv)
-    offsets = np.asarray(infos["formation_offset"]) if "formation_offset" in infos else venv.sim.offsets
-    terms = _unwrap(infos["reward_terms"])
-    truth = _unwrap(infos["truth"])
-    observations, out = {}, {}
-    for i, name in enumerate(venv.agents):
-        observations[name] = obs[b, i]
-        info = {k: infos[k][b, i] for k in _PZ_INFO_KEYS}
-        info["reward_terms"] = {k: float(v[b, i]) for k, v in terms.items()}
-        info["t"] = float(np.asarray(infos["t"])[b])
-        info["formation_offset"] = offsets[i]
-        info["messages"] = messages[b, i]
-        info["truth"] = {
-            "payload_mass": float(truth["payload_mass"][b, i]),
-            "current": truth["current"][b],
-            "theta_leader": float(truth["theta_leader"][b]),
-        }
-        out[name] = info
-    return observations, out
+    """PettingZoo-style ``(observations, infos)`` dicts of copy ``b`` from batched vector-env outputs
+    (``core.info.copy_infos``); ``messages`` (B, N, N, 10) overrides ``infos["messages"]``."""
+    if messages is not None:
+        infos = {**infos, "messages": messages}
+    observations = {name: obs[b, i] for i, name in enumerate(venv.agents)}
+    return observations, copy_infos(infos, venv.agents, b)
 
 
 class AUVFormationSB3VecEnv(VecEnv):
@@ -181,14 +144,15 @@ class AUVFormationSB3VecEnv(VecEnv):
         final = infos["_final"]
         done = np.repeat(final, n_)
         term_f, trunc_f = term.reshape(-1), trunc.reshape(-1)
-        terms = {k: v.reshape(-1).tolist() for k, v in infos["reward_terms"].items()}
-        pos = infos["pos_error"].reshape(-1).tolist()
-        form = infos["formation_error"].reshape(-1).tolist()
-        if final.any():  # reward terms / errors of finished copies describe their final step
-            fi = infos["final_info"]
-            terms = {k: v.reshape(-1).tolist() for k, v in _unwrap(fi["reward_terms"]).items()}
-            pos = fi["pos_error"].reshape(-1).tolist()
-            form = fi["formation_error"].reshape(-1).tolist()
+        src = infos["final_info"] if final.any() else infos  # finished copies: their final step
+        terms = {k: src[f"reward_{k}"].reshape(-1).tolist() for k in REWARD_TERMS}
+        pos = src["pos_error"].reshape(-1).tolist()
+        form = src["formation_error"].reshape(-1).tolist()
+        if final.any():  # copies still running: this step
+            live = np.repeat(~final, n_)
+            terms = {k: np.where(live, infos[f"reward_{k}"].reshape(-1), v).tolist() for k, v in terms.items()}
+            pos = np.where(live, infos["pos_error"].reshape(-1), pos).tolist()
+            form = np.where(live, infos["formation_error"].reshape(-1), form).tolist()
         names = list(terms)
         cols = [terms[k] for k in names]
         info_list = [
@@ -272,18 +236,8 @@ class AUVFormationSB3VecEnv(VecEnv):
 
 
 def _messages_of(venv: AUVFormationVectorEnv, infos: dict[str, Any]) -> np.ndarray:
-    """(B, N, N, 10) messages of ``infos``. An older vector env exported none: then the channel's current table
-    stands in, which for a finished copy is already the reset one (no valid message at its terminal state)."""
-    if "messages" in infos:
-        return np.asarray(infos["messages"])
-    return batched_messages(venv)
-
-
-def _unwrap(value: Any) -> Any:
-    """The vector env's ``final_info`` wraps nested dicts in 0-d object arrays; undo that."""
-    if isinstance(value, np.ndarray) and value.dtype == object and value.ndim == 0:
-        return value.item()
-    return value
+    """(B, N, N, 10) messages of ``infos``."""
+    return np.asarray(infos["messages"])
 
 
 def _controller_factory(base: str | Callable[[EnvConfig], Any], preset: str) -> Callable[[EnvConfig], Any]:

@@ -28,7 +28,7 @@ import numpy as np
 
 from .core.consensus import consensus_substeps
 from .core.formation import FORMATION_SHAPES, formation_offsets
-from .core.paths import PATH_NAMES, Path
+from .core.paths import PATH_NAMES, BuiltinPath, Path
 from .core.vehicle import VehicleParams
 
 __all__ = [
@@ -58,6 +58,7 @@ DEFAULT_REWARD_WEIGHTS = {
     "collision": 5.0,
 }
 UNLIMITED_TAU = 1.0e6  # N (N m): action scale when actuator_limits=False ("effectively unlimited"); max |tau|
+RENDER_CAMERAS = ("path", "fleet")
 RENDER_MODES = ("human", "rgb_array")
 MAX_AGENTS = 256
 MAX_SUBSTEPS = 1000
@@ -149,7 +150,7 @@ class EnvConfig:
     init_speed: float = 1.0  # m/s, mean initial surge speed
     init_speed_noise: float = 0.2  # m/s, uniform +-
     # observation ---------------------------------------------------------------------------------
-    n_neighbors: int = 3  # K nearest neighbours observed (min(K, N - 1) slots)
+    n_neighbors: int = 3  # K neighbour slots in the observation, nearest first (unused slots: zero, invalid)
     # reward and termination ----------------------------------------------------------------------
     reward_weights: tuple = tuple(DEFAULT_REWARD_WEIGHTS.items())
     tracking_scale: float = 10.0  # m: tracking cost e / (e + scale)
@@ -158,8 +159,11 @@ class EnvConfig:
     safety_radius: float = 3.0  # m, centre distance counted as a collision
     terminate_on_collision: bool = True
     divergence_bound: float = 500.0  # m, position error that ends the episode
+    # info ------------------------------------------------------------------------------------------
+    privileged_info: bool = False  # add the truth_* fields (payload, current, leader) to the infos
     # rendering -------------------------------------------------------------------------------------
     render_mode: str | None = None
+    render_camera: str = "path"  # "path": keep the reference path in view; "fleet": close-up
     render_size: int = 512  # px
     render_fps: int = 10
 
@@ -181,7 +185,8 @@ class EnvConfig:
 
     @property
     def n_neighbors_observed(self) -> int:
-        return min(self.n_neighbors, self.n_agents - 1)
+        """K observation slots: n_neighbors at every fleet size (slots beyond N - 1 stay zero and invalid)."""
+        return self.n_neighbors
 
     def tau_scale(self) -> tuple[np.ndarray, np.ndarray]:
         """Force per unit action for a >= 0 and a < 0, (3,) each (N, N, N m)."""
@@ -321,8 +326,14 @@ def _check_fleet_and_time(cfg: EnvConfig) -> None:
 
 
 def _check_path(cfg: EnvConfig) -> None:
+    if isinstance(cfg.path, Path) and not isinstance(cfg.path, BuiltinPath):
+        raise TypeError(
+            f"path must be one of {PATH_NAMES} or a built-in path instance (core.paths.Circle, Sinusoid, "
+            f"StraightLine, Lemniscate), got a {type(cfg.path).__name__}: the compiled core evaluates the "
+            "built-in paths only"
+        )
     if not isinstance(cfg.path, Path):
-        check_name("path", cfg.path, PATH_NAMES, "or a core.paths.Path instance")
+        check_name("path", cfg.path, PATH_NAMES, "or a built-in core.paths.Path instance (Circle, Sinusoid, ...)")
     check_real("path_scale", cfg.path_scale, 1e-3, 1e7, unit="m")
     check_real("path_wavelength", cfg.path_wavelength, 1e-3, 1e7, unit="theta units")
     check_real("line_heading", cfg.line_heading, -1e3, 1e3, unit="rad")
@@ -680,6 +691,8 @@ def _check_reward_fn(fn: object) -> None:
 def _check_render(cfg: EnvConfig) -> None:
     if cfg.render_mode is not None:
         check_name("render_mode", cfg.render_mode, RENDER_MODES, "or None")
+    check_name("render_camera", cfg.render_camera, RENDER_CAMERAS)
+    check_bool("privileged_info", cfg.privileged_info)
     check_int("render_size", cfg.render_size, 64, 4096)
     check_int("render_fps", cfg.render_fps, 1, 240)
 

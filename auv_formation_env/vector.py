@@ -1,4 +1,4 @@
-"""Batched ``auv_formation_v0``: B copies of the fleet stepped together on the same core.
+"""Batched ``auv_formation_v0``: B copies of the fleet stepped together on the same compiled core.
 
 ``AUVFormationVectorEnv(num_envs=B, **config)`` takes the same keywords as the PettingZoo env. Arrays
 are ``(B, N, ...)``::
@@ -6,11 +6,19 @@ are ``(B, N, ...)``::
     obs, infos = venv.reset(seed=0)                  # obs (B, N, D) float32; copy b seeded seed + b
     obs, rew, term, trunc, infos = venv.step(actions)  # actions (B, N, A); rew/term/trunc (B, N)
 
-Copies that end are reset in the same call (same-step auto-reset, as SB3 expects): ``obs`` then holds
-the new episode's first observation, ``infos["final_obs"]`` (B, N, D) the last observation of the
-finished episode where ``infos["_final"]`` (B,) is True, and ``infos["final_info"]`` the finished
-episode's info arrays. Copy b with seed s follows exactly the trajectory a single env reset with seed s
-follows (its k-th auto-reset equals the single env's k-th plain ``reset()``).
+``infos`` holds every field of ``core.info.INFO_FIELDS`` as a (B, N, ...) array (``t`` (B,)), plus
+``terminated``, ``truncated``, ``diverged`` and ``nonfinite`` (B,). Copies that end are reset in the same
+call (same-step auto-reset, as SB3 expects): ``obs`` then holds the new episode's first observation,
+``infos["final_obs"]`` (B, N, D) the last observation of the finished episode where ``infos["_final"]``
+(B,) is True, and ``infos["final_info"]`` the finished episode's info arrays. Copy b with seed s follows
+exactly the trajectory a single env reset with seed s follows (its k-th auto-reset equals the single env's
+k-th plain ``reset()``).
+
+A rejected call (a bad action, a failing ``reward_fn``) raises and leaves every copy as it was.
+
+``copy=True`` (default) hands out fresh arrays. ``copy=False`` (as in Gymnasium's vector envs) hands out
+``obs`` and the info arrays as views of the simulator's buffers, overwritten by the next ``step``/``reset``:
+for loops that consume each step's arrays at once, it saves the copies (about half the step at B = 1024).
 """
 
 from __future__ import annotations
@@ -20,55 +28,83 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .auv_formation.auv_formation import validate_actions
-from .config import EnvConfig, make_config
+from .auv_formation.auv_formation import MAX_SEED, validate_actions
+from .config import EnvConfig, channel_buffer_bytes, make_config
+from .core.info import batched_infos
 from .core.sim import FormationSim
 from .core.task import observation_dim
 
-__all__ = ["INFO_ARRAYS", "AUVFormationVectorEnv"]
+__all__ = ["MAX_VECTOR_BYTES", "AUVFormationVectorEnv"]
 
-INFO_ARRAYS = (
-    "eta", "nu", "eta_d", "eta_d_dot", "eta_d_ddot", "theta", "theta_dot", "theta_ddot", "tau", "action",
-    "pos_error", "heading_error", "formation_error", "consensus_error", "n_heard", "collision",
-    "min_distance", "t", "terminated", "truncated", "diverged", "nonfinite",
-)
+MAX_VECTOR_BYTES = 4 * 2**30  # simulator arrays of all copies together
+_BYTES_PER_PAIR = 8 * (9 + 10 + 1 + 1 + 1)  # table, messages, age, valid, scratch per (receiver, sender) pair
+_FLAG_KEYS = ("terminated", "truncated", "diverged", "nonfinite")
+
+
+def simulator_bytes(cfg: EnvConfig, num_envs: int) -> float:
+    """Approximate bytes of the simulator's arrays for ``num_envs`` copies (dominated by N^2 terms)."""
+    per_copy = channel_buffer_bytes(cfg) + _BYTES_PER_PAIR * cfg.n_agents**2 + 2048 * cfg.n_agents
+    return per_copy * num_envs
 
 
 class AUVFormationVectorEnv:
     """B vectorised copies of the AUV formation environment (no PettingZoo dicts, arrays only)."""
 
-    def __init__(self, num_envs: int = 1, config: EnvConfig | None = None, **kwargs: Any) -> None:
-        self.config = make_config(**kwargs) if config is None else config.replace(**kwargs)
+    def __init__(self, num_envs: int = 1, config: EnvConfig | None = None, copy: bool = True,
+                 **kwargs: Any) -> None:
+        if not isinstance(copy, (bool, np.bool_)):
+            raise TypeError(f"copy must be True or False, got {type(copy).__name__} {copy!r}")
+        self.copy = bool(copy)
+        self.config = make_config(base=config, **kwargs)
         if self.config.render_mode is not None:
             raise ValueError("render_mode is not supported by the vector env; use the PettingZoo env")
-        self.sim = FormationSim(self.config, num_envs)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        size = simulator_bytes(self.config, int(num_envs))
+        if size > MAX_VECTOR_BYTES:
+            raise ValueError(
+                f"num_envs = {num_envs} copies of n_agents = {self.config.n_agents} need about {size / 2**30:.1f} GiB "
+                f"of simulator arrays (limit {MAX_VECTOR_BYTES / 2**30:g} GiB); lower num_envs to at most "
+                f"{int(MAX_VECTOR_BYTES // (size / num_envs))} or n_agents"
+            )
+        self.sim = FormationSim(self.config, int(num_envs))
         self.num_envs = self.sim.B
         self.n_agents = self.config.n_agents
         self.agents = [f"auv_{i}" for i in range(self.n_agents)]
         dim = observation_dim(self.config.n_neighbors_observed)
         self.single_observation_space = gymnasium.spaces.Box(-10.0, 10.0, (dim,), np.float32)
         self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (self.config.action_dim,), np.float32)
-        self._seeded = False
+        self.action_shape = (self.num_envs, self.n_agents, self.config.action_dim)
 
     def reset(self, seed: int | list[int] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every copy; an int seed s gives copy b the seed s + b, a list gives one per copy."""
-        seeds = None
-        if seed is not None:
-            seeds = np.asarray(seed, dtype=np.int64)
-            seeds = seeds + np.arange(self.num_envs) if seeds.ndim == 0 else seeds
-            if seeds.shape != (self.num_envs,) or np.any(seeds < 0):
-                raise ValueError(f"seed must be a non-negative int or {self.num_envs} non-negative ints")
-            seeds = seeds.astype(np.uint64)
+        seeds = None if seed is None else self._seeds(seed)
         out = self.sim.reset(seeds=seeds)
-        return out["obs"].copy(), self._infos(out)
+        return self._obs(out), self._infos(out)
+
+    def _seeds(self, seed: int | list[int]) -> np.ndarray:
+        allowed = f"a non-negative int or {self.num_envs} non-negative ints, each <= 2**64 - 1"
+        values = [seed] if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) else seed
+        try:
+            items = list(values)  # type: ignore[arg-type]
+        except TypeError:
+            raise TypeError(f"seed must be {allowed}, got {type(seed).__name__} {seed!r}") from None
+        if any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) for v in items):
+            raise TypeError(f"seed must be {allowed}, got {seed!r}")
+        ints = [int(v) for v in items]
+        if len(ints) == 1 and not isinstance(seed, (list, tuple, np.ndarray)):
+            ints = [ints[0] + b for b in range(self.num_envs)]
+        if len(ints) != self.num_envs or any(not 0 <= v <= MAX_SEED for v in ints):
+            raise ValueError(f"seed must be {allowed}, got {seed!r}")
+        return np.array(ints, dtype=np.uint64)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        a = np.asarray(actions, dtype=np.float64)
-        if a.ndim != 3 or a.shape[0] != self.num_envs:
-            raise ValueError(
-                f"actions must have shape ({self.num_envs}, {self.n_agents}, {self.config.action_dim}), "
-                f"got {a.shape}"
-            )
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"actions must be a numeric array of shape {self.action_shape}, got {actions!r}") from exc
+        if a.shape != self.action_shape:
+            raise ValueError(f"actions must have shape {self.action_shape} (copies, agents, action), got {a.shape}")
         validate_actions(a, self.agents, self.config.action_dim)
         out = self.sim.step(a)
         rewards = out["reward"].copy()
@@ -85,19 +121,16 @@ class AUVFormationVectorEnv:
                      "final_info": infos["final_info"]}
             obs = np.where(done[:, None, None], self.sim.out["obs"], infos["final_obs"])
         else:
-            obs = out["obs"].copy()
+            obs = self._obs(out)
         return obs, rewards, term, trunc, infos
 
-    def _infos(self, out: dict[str, np.ndarray]) -> dict[str, Any]:
-        infos: dict[str, Any] = {k: np.array(out[k], copy=True) for k in INFO_ARRAYS}
-        infos["reward_terms"] = {k: np.array(v, copy=True) for k, v in out["terms"].items()}
-        infos["messages"] = self.sim.channel.messages(out["t"], self.config.message_timeout)
-        infos["formation_offset"] = self.sim.offsets.copy()
-        infos["truth"] = {
-            "payload_mass": out["truth_payload"].copy(),
-            "current": out["truth_current"].copy(),
-            "theta_leader": out["truth_theta0"].copy(),
-        }
+    def _obs(self, out: dict[str, Any]) -> np.ndarray:
+        return out["obs"].copy() if self.copy else out["obs"]
+
+    def _infos(self, out: dict[str, Any]) -> dict[str, Any]:
+        infos = batched_infos(out["info"], out["messages"], self.config.privileged_info, copy=self.copy)
+        for k in _FLAG_KEYS:
+            infos[k] = np.array(out[k], copy=True)
         return infos
 
     def close(self) -> None:
@@ -106,15 +139,7 @@ class AUVFormationVectorEnv:
 
 def _merge(fresh: dict, old: dict, done: np.ndarray) -> dict:
     """Per-copy merge: copies in ``done`` take ``fresh`` (the new episode), the others keep ``old``."""
-    merged: dict[str, Any] = {}
-    for k, v in fresh.items():
-        if isinstance(v, dict):
-            merged[k] = _merge(v, old[k], done)
-        elif k == "formation_offset":
-            merged[k] = v
-        else:
-            merged[k] = np.where(_expand(done, v.ndim), v, old[k])
-    return merged
+    return {k: np.where(_expand(done, np.ndim(v)), v, old[k]) for k, v in fresh.items()}
 
 
 def _expand(mask: np.ndarray, ndim: int) -> np.ndarray:

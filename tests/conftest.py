@@ -31,10 +31,11 @@ def snapshot(obs: dict, infos: dict, rewards: dict | None = None) -> dict[str, n
         "theta": np.array([infos[a]["theta"] for a in agents]),
         "theta_dot": np.array([infos[a]["theta_dot"] for a in agents]),
         "n_heard": np.array([infos[a]["n_heard"] for a in agents]),
-        "payload": np.array([infos[a]["truth"]["payload_mass"] for a in agents]),
-        "current": np.asarray(infos[agents[0]]["truth"]["current"], dtype=float),
-        "theta_leader": np.array(infos[agents[0]]["truth"]["theta_leader"]),
     }
+    if "truth_payload_mass" in infos[agents[0]]:  # envs built with privileged_info=True
+        snap["payload"] = np.array([infos[a]["truth_payload_mass"] for a in agents])
+        snap["current"] = np.asarray(infos[agents[0]]["truth_current"], dtype=float)
+        snap["theta_leader"] = np.array(infos[agents[0]]["truth_theta_leader"])
     if rewards is not None:
         snap["reward"] = np.array([rewards[a] for a in agents])
     return snap
@@ -67,3 +68,13 @@ def assert_traces_equal(a: list[dict], b: list[dict]) -> None:
 
 def make_parallel(**kw):
     return auv_formation_v0.parallel_env(**kw)
+
+
+def truth(info: dict, key: str):
+    """A privileged field of one agent's info (``truth_<key>``; the env needs ``privileged_info=True``)."""
+    return info[f"truth_{key}"]
+
+
+def terms(info: dict) -> dict[str, float]:
+    """The weighted reward terms of one agent's info, ``{term: value}`` from the flat ``reward_<term>`` keys."""
+    return {k[len("reward_"):]: v for k, v in info.items() if k.startswith("reward_")}

@@ -164,8 +164,10 @@ def row(obs: dict, infos: dict, agents: list[str]) -> dict[str, np.ndarray]:
 
 
 def privileged_kwargs() -> dict:
-    """Env keywords that put the privileged truth into the infos (none needed at version 0.1.0)."""
-    return {}
+    """Env keywords that put the privileged truth into the infos (0.1.0 always had them: none then)."""
+    from auv_formation_env import config
+
+    return {"privileged_info": True} if "privileged_info" in config.EnvConfig.__dataclass_fields__ else {}
 
 
 def truth_of(info: dict) -> dict:

@@ -174,7 +174,7 @@ def test_copy_dicts_match_pettingzoo_infos():
     for ag in env.possible_agents:
         np.testing.assert_array_equal(o[ag], o_ref[ag])
         for key, val in i_ref[ag].items():
-            if key == "truth":
+            if key.startswith("truth_"):
                 continue
             if isinstance(val, dict):
                 assert val == pytest.approx(inf[ag][key])

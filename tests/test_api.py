@@ -8,7 +8,7 @@ import types
 
 import numpy as np
 import pytest
-from conftest import random_actions, rollout
+from conftest import random_actions, rollout, terms
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test
 
 from auv_formation_env import auv_formation_v0
@@ -40,7 +40,8 @@ DOCUMENTED_INFO_SHAPES = {
     "eta": (3,), "nu": (3,), "eta_d": (3,), "eta_d_dot": (3,), "eta_d_ddot": (3,),
     "theta": (), "theta_dot": (), "theta_ddot": (), "tau": (3,), "action": (3,),
     "pos_error": (), "heading_error": (), "formation_error": (), "consensus_error": (), "n_heard": (),
-    "collision": (), "min_distance": (), "t": (), "formation_offset": (3,),
+    "collision": (), "min_distance": (), "t": (), "formation_offset": (3,), "leader_access": (),
+    "leader_theta": (), "leader_theta_dot": (),
 }
 
 
@@ -167,14 +168,14 @@ def test_pickle_roundtrip_steps_identically(kw):
 @pytest.mark.parametrize(
     ("kw", "obs_dim", "act_dim"),
     [
-        ({}, 34, 3),
-        ({"n_agents": 1}, 18, 3),
-        ({"n_agents": 2}, 26, 3),
+        ({}, 42, 3),
+        ({"n_agents": 1}, 42, 3),  # K = n_neighbors slots at every fleet size (unused: zero)
+        ({"n_agents": 2}, 42, 3),
         ({"n_agents": 8}, 42, 3),
         ({"n_agents": 8, "n_neighbors": 7}, 74, 3),
-        ({"n_agents": 8, "n_neighbors": 20}, 74, 3),
+        ({"n_agents": 8, "n_neighbors": 20}, 178, 3),
         ({"n_neighbors": 0}, 18, 3),
-        ({"action_mode": "thrust_yaw"}, 34, 2),
+        ({"action_mode": "thrust_yaw"}, 42, 2),
     ],
 )
 def test_spaces_match_docs(kw, obs_dim, act_dim):
@@ -195,7 +196,7 @@ def test_spaces_match_docs(kw, obs_dim, act_dim):
 
 @pytest.mark.parametrize("kw", [{}, {"n_agents": 1}, {"n_agents": 5, "current": "constant"}], ids=["n3", "n1", "n5"])
 def test_state_matches_state_space_and_truth(kw):
-    env = auv_formation_v0.parallel_env(max_cycles=10, payload_events=((0.0, 0, 40.0),), **kw)
+    env = auv_formation_v0.parallel_env(max_cycles=10, payload_events=((0.0, 0, 40.0),), privileged_info=True, **kw)
     obs, infos = env.reset(seed=2)
     for _ in range(4):
         state = env.state()
@@ -206,11 +207,11 @@ def test_state_matches_state_space_and_truth(kw):
             assert np.allclose(per_agent[i, :18], obs[a][:18], atol=1e-6)
             rel = (infos[a]["eta"][:2] - infos[a]["eta_d"][:2]) / 20.0
             assert np.allclose(per_agent[i, 18:20], rel, rtol=1e-6)
-            assert per_agent[i, 20] == pytest.approx(infos[a]["truth"]["payload_mass"] / 100.0)
-        assert np.allclose(state[21 * n: 21 * n + 2], infos["auv_0"]["truth"]["current"], rtol=1e-6)
+            assert per_agent[i, 20] == pytest.approx(infos[a]["truth_payload_mass"] / 100.0)
+        assert np.allclose(state[21 * n: 21 * n + 2], infos["auv_0"]["truth_current"], rtol=1e-6)
         obs, _, _, _, infos = env.step({a: np.zeros(3) for a in env.agents})
     assert state[-1] == pytest.approx(3 / 10)  # episode time fraction of the last state taken
-    assert infos["auv_0"]["truth"]["payload_mass"] == 40.0
+    assert infos["auv_0"]["truth_payload_mass"] == 40.0
 
 
 # ---------------------------------------------------------------------------------------------- infos
@@ -229,12 +230,12 @@ def test_infos_have_every_documented_key(kw):
                 assert np.shape(info[key]) == shape, key
                 if not (key == "min_distance" and n == 1):  # a lone vehicle has no nearest neighbour: inf
                     assert np.all(np.isfinite(np.asarray(info[key], dtype=float))), key
-            assert set(info["reward_terms"]) == set(REWARD_TERMS)
+            assert set(terms(info)) == set(REWARD_TERMS)
             assert np.shape(info["messages"]) == (n, 10)
-            truth = info["truth"]
-            assert set(truth) >= {"payload_mass", "current", "theta_leader"}
-            assert np.shape(truth["current"]) == (2,)
-            assert np.isfinite(truth["payload_mass"]) and np.isfinite(truth["theta_leader"])
+            assert not any(k.startswith("truth") for k in info), "privileged truth without privileged_info=True"
+            assert all(not isinstance(v, dict) for v in info.values()), "infos must be flat"
+            assert isinstance(info["n_heard"], int) and isinstance(info["collision"], bool)
+            assert isinstance(info["leader_access"], bool)
             assert info["t"] == pytest.approx(step * env.config.dt)
         _, _, _, _, infos = env.step(random_actions(env, rng))
 
@@ -284,10 +285,10 @@ def test_rewards_within_bounds_and_sum_of_terms(kw):
     while env.agents:
         _, rewards, _, _, infos = env.step(random_actions(env, rng))
         for a, r in rewards.items():
-            terms = infos[a]["reward_terms"]
+            weighted = terms(infos[a])
             assert -_weights_sum(env) - 1e-12 <= r <= 0.0
-            assert r == pytest.approx(sum(terms.values()), abs=1e-12)
-            for name, value in terms.items():
+            assert r == pytest.approx(sum(weighted.values()), abs=1e-12)
+            for name, value in weighted.items():
                 assert -weights[name] - 1e-12 <= value <= 0.0, name
             seen += 1
     assert seen > 0
@@ -301,14 +302,14 @@ def test_reward_terms_match_their_documented_formulas():
     _, _, _, _, infos = env.step(actions)
     w = env.config.weights
     for a in env.agents:
-        info, terms = infos[a], infos[a]["reward_terms"]
+        info, weighted = infos[a], terms(infos[a])
         e, f = info["pos_error"], info["formation_error"]
-        assert terms["tracking"] == pytest.approx(-w["tracking"] * e / (e + 10.0))
-        assert terms["heading"] == pytest.approx(-w["heading"] * 0.5 * (1 - np.cos(info["heading_error"])))
-        assert terms["formation"] == pytest.approx(-w["formation"] * f / (f + 10.0))
-        assert terms["effort"] == pytest.approx(-w["effort"] * np.mean(np.array([1.0, -0.5, 0.0]) ** 2))
-        assert terms["rate"] == pytest.approx(-w["rate"] * np.mean((np.array([0.5, -1.0, -0.5]) / 2) ** 2))
-        assert terms["collision"] == 0.0
+        assert weighted["tracking"] == pytest.approx(-w["tracking"] * e / (e + 10.0))
+        assert weighted["heading"] == pytest.approx(-w["heading"] * 0.5 * (1 - np.cos(info["heading_error"])))
+        assert weighted["formation"] == pytest.approx(-w["formation"] * f / (f + 10.0))
+        assert weighted["effort"] == pytest.approx(-w["effort"] * np.mean(np.array([1.0, -0.5, 0.0]) ** 2))
+        assert weighted["rate"] == pytest.approx(-w["rate"] * np.mean((np.array([0.5, -1.0, -0.5]) / 2) ** 2))
+        assert weighted["collision"] == 0.0
 
 
 def test_collision_is_reported_and_costs_its_weight():
@@ -319,8 +320,8 @@ def test_collision_is_reported_and_costs_its_weight():
     assert infos["auv_0"]["min_distance"] == pytest.approx(1.0)
     _, rewards, term, _, infos = env.step({a: np.zeros(3) for a in env.agents})
     assert not any(term.values())
-    assert infos["auv_0"]["reward_terms"]["collision"] == -5.0
-    assert infos["auv_2"]["reward_terms"]["collision"] == 0.0
+    assert infos["auv_0"]["reward_collision"] == -5.0
+    assert infos["auv_2"]["reward_collision"] == 0.0
     assert rewards["auv_0"] >= -_weights_sum(env)
     env_t = auv_formation_v0.parallel_env(init_eta=close, terminate_on_collision=True, comms="perfect")
     env_t.reset(seed=0)

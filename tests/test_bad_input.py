@@ -80,8 +80,6 @@ def test_unknown_keyword_lists_the_allowed_ones():
     assert "packet_loss" in str(info.value) and "n_agents" in str(info.value)
 
 
-@pytest.mark.xfail(strict=True, reason="the envs call config.replace(**kw) (str.replace for a str); they must call "
-                   "make_config(base=config, **kw), which rejects a non-EnvConfig with a clear TypeError")
 @pytest.mark.parametrize("factory", [auv_formation_v0.parallel_env, auv_formation_v0.env])
 def test_config_that_is_not_an_env_config_is_rejected_clearly(factory):
     with pytest.raises(TypeError, match=r"config .*must be an auv_formation_env\.config\.EnvConfig"):
@@ -98,7 +96,7 @@ def test_scenario_keywords_can_be_overridden_but_still_validated():
 # ---------------------------------------------------------------------------------------------- bad steps
 def _twins(**kw):
     """Two identically seeded envs: one gets the bad input, the other never does."""
-    envs = [auv_formation_v0.parallel_env(max_cycles=20, **kw) for _ in range(2)]
+    envs = [auv_formation_v0.parallel_env(max_cycles=20, privileged_info=True, **kw) for _ in range(2)]
     for env in envs:
         env.reset(seed=21)
     rng = np.random.default_rng(0)

@@ -24,7 +24,7 @@ CIRCLE_PAYLOAD = SCENARIOS["paper_circle"]["payload_events"]
 
 
 def _env(**kw):
-    base = {"scenario": "paper_circle", "payload_events": ()}
+    base = {"scenario": "paper_circle", "payload_events": (), "privileged_info": True}
     base.update(kw)
     return auv_formation_v0.parallel_env(**base)
 
@@ -92,7 +92,7 @@ def asmc_circle_run():
 
     def rec(c, infos):
         taus.append(c.last_tau.copy())
-        truth.append([infos[a]["truth"]["payload_mass"] for a in env.possible_agents])  # test-side only
+        truth.append([infos[a]["truth_payload_mass"] for a in env.possible_agents])  # test-side only
 
     t_end, errs = run_loop(env, ctrl, record=rec)
     return {"ctrl": ctrl, "errs": errs, "tau": np.array(taus), "truth": np.array(truth), "dt": env.config.dt}
@@ -208,8 +208,8 @@ def test_i10_frozen_asmc_equals_smc_sat():
 def _poison(infos: dict) -> dict:
     bad = copy.deepcopy(infos)
     for a in bad:
-        bad[a]["truth"] = {"payload_mass": np.nan, "current": np.array([np.nan, 1e9]), "theta_leader": -1e9}
-        bad[a]["reward_terms"] = {k: np.nan for k in bad[a]["reward_terms"]}
+        bad[a].update(truth_payload_mass=np.nan, truth_current=np.array([np.nan, 1e9]), truth_theta_leader=-1e9)
+        bad[a].update({k: np.nan for k in bad[a] if k.startswith("reward_")})
     return bad
 
 

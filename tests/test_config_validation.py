@@ -88,6 +88,8 @@ CASES: dict[str, tuple] = {
     "render_mode": ((1, ["'rgb_array'", "None"]), ("rgb", ValueError, ["did you mean 'rgb_array'"])),
     "render_size": ((512.0, ["integer", "[64, 4096]"]), (32, ValueError, ["[64, 4096]"])),
     "render_fps": ((10.0, ["integer", "[1, 240]"]), (0, ValueError, ["[1, 240]"])),
+    "privileged_info": (("yes", ["bool"]), (1, TypeError, ["bool"])),
+    "render_camera": ((3, ["'path'", "'fleet'"]), ("pth", ValueError, ["did you mean 'path'"])),
 }
 
 

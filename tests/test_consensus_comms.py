@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -36,12 +35,13 @@ def _zeros(env):
 
 def _consensus_trace(env, n_steps, seed=0):
     """(theta (T, N), theta_dot (T, N), theta_leader (T,), n_heard (T, N)) under zero actions."""
+    env = auv_formation_v0.parallel_env(config=env.config.replace(privileged_info=True))
     _, infos = env.reset(seed=seed)
     rows = []
     for k in range(n_steps + 1):
         if k:
             _, _, _, _, infos = env.step(_zeros(env))
-        rows.append([(infos[a]["theta"], infos[a]["theta_dot"], infos[a]["truth"]["theta_leader"],
+        rows.append([(infos[a]["theta"], infos[a]["theta_dot"], infos[a]["truth_theta_leader"],
                       infos[a]["n_heard"]) for a in env.possible_agents])
     arr = np.array(rows, dtype=float)  # (T, N, 4)
     return arr[..., 0], arr[..., 1], arr[:, 0, 2], arr[..., 3]
@@ -176,26 +176,14 @@ def test_theta_rule_in_range_is_the_plain_law():
 
 
 # ---------------------------------------------------------------------------------------------- channel (core)
-class _ChannelPrm(NamedTuple):
-    """The ``core.state.Params`` fields the channel kernels read."""
-
-    graph: np.ndarray
-    ch_range: float
-    ch_distance_rule: bool
-    ch_sound_speed: float
-    ch_latency: float
-    ch_loss: float
-    ch_loss_grows: bool
-
-
 class _Channel:
     """B copies of the compiled channel (core.channel kernels) with batch-level calls for these tests."""
 
     def __init__(self, params: ChannelParams, b: int, n: int) -> None:
         self.p = params
-        self.prm = _ChannelPrm(np.ascontiguousarray(params.graph & ~np.eye(n, dtype=bool)), float(params.comm_range),
-                               bool(params.distance_rule), float(params.sound_speed), float(params.latency),
-                               float(params.loss_prob), bool(params.loss_grows_with_distance))
+        self.graph = np.ascontiguousarray(params.graph & ~np.eye(n, dtype=bool))
+        self.prm = (float(params.comm_range), bool(params.distance_rule), float(params.sound_speed),
+                    float(params.latency), float(params.loss_prob), bool(params.loss_grows_with_distance))
         d, f = params.depth, len(MSG_FIELDS)
         self.tab = np.zeros((b, n, n, f))
         self.pending = np.zeros((b, n, n, d, f))
@@ -222,7 +210,7 @@ class _Channel:
         for k in range(fire.shape[0]):
             m = np.ascontiguousarray(msg[:, k].T)
             dist = np.hypot(m[:, 2][:, None] - m[:, 2][None], m[:, 3][:, None] - m[:, 3][None])
-            chk.broadcast(fire[k], m, dist, float(t[k]), np.uint64(keys[k]), np.int64(step[k]), self.prm,
+            chk.broadcast(fire[k], m, dist, float(t[k]), np.uint64(keys[k]), np.int64(step[k]), self.graph, *self.prm,
                           self.count[k], self.pending[k], self.arrival[k])
 
     def deliver(self, t: np.ndarray) -> np.ndarray:
@@ -434,7 +422,8 @@ def test_perfect_comms_have_no_delay():
             msgs = infos[a]["messages"]
             assert msgs[:, 0].sum() == 2  # everyone else is heard, already at reset
             assert np.all(msgs[msgs[:, 0] == 1.0, 1] == 0.0)  # no delay
-            assert np.all(obs[a][18 + 7::8] == 1.0)  # every neighbour slot valid
+            assert np.all(obs[a][18 + 7::8][:2] == 1.0)  # every other vehicle's slot valid
+            assert not np.any(obs[a][18 + 16:])  # K = 3 slots, N - 1 = 2 vehicles: the third stays zero
             theta_others = [infos[b]["theta"] for b in env.possible_agents]
             held = msgs[msgs[:, 0] == 1.0, 2]
             assert set(np.round(held, 12)) <= set(np.round(theta_others, 12))

@@ -21,7 +21,7 @@ N_STEPS = 40
 
 
 def _env(**kw):
-    return auv_formation_v0.parallel_env(**{**STOCHASTIC, **kw})
+    return auv_formation_v0.parallel_env(**{**STOCHASTIC, "privileged_info": True, **kw})
 
 
 @pytest.mark.parametrize("kw", [{}, {"packet_loss_model": "distance", "comm_range": 60.0}, {"n_agents": 6}],

@@ -36,7 +36,7 @@ TAU_MAX = (250.0, 250.0, 500.0)  # documented default actuator envelope (N, N, N
 
 # Keywords every env here is built with to see privileged truth: empty today (it is in the default infos);
 # when truth moves behind an opt-in keyword, that keyword goes here and :func:`privileged` reads it.
-PRIVILEGED_OPT_IN: dict = {}
+PRIVILEGED_OPT_IN: dict = {"privileged_info": True}
 
 
 def parallel_env(**kwargs) -> ParallelEnv:
@@ -50,12 +50,13 @@ def vector_env(num_envs: int, **kwargs) -> AUVFormationVectorEnv:
 def privileged(infos: Mapping, key: str) -> np.ndarray:
     """The one accessor of privileged ground truth (``current`` (2,) / (B, 2), ``theta_leader``).
 
-    Today it lives in ``infos["truth"]`` (vector env) and ``infos[agent]["truth"]`` (parallel env); the
-    lead is moving it behind an opt-in, so this and ``PRIVILEGED_OPT_IN`` are the only lines to migrate.
+    The envs are built with ``PRIVILEGED_OPT_IN`` (``privileged_info=True``), which adds the flat
+    ``truth_<key>`` fields: ``infos["truth_current"]`` (vector env) or ``infos[agent]["truth_current"]``.
     """
-    if "truth" in infos:
-        return np.asarray(infos["truth"][key], dtype=float)
-    return np.asarray(next(iter(infos.values()))["truth"][key], dtype=float)
+    name = f"truth_{key}"
+    if name in infos:
+        return np.asarray(infos[name], dtype=float)
+    return np.asarray(next(iter(infos.values()))[name], dtype=float)
 
 
 def to_body(vec: np.ndarray, psi: np.ndarray) -> np.ndarray:

@@ -166,7 +166,7 @@ def test_I3b_payload_slows_the_transient_only():
 @pytest.mark.parametrize(("dt", "substeps", "payload"), [(0.1, 1, 0.0), (0.5, 1, 0.0), (1.0, 4, 0.0), (0.5, 1, 50.0)])
 def test_I3_constant_thrust_through_env(dt, substeps, payload):
     events = ((0.0, 0, payload),) if payload else ()
-    env = auv_formation_v0.parallel_env(
+    env = auv_formation_v0.parallel_env(privileged_info=True,
         n_agents=1, path="line", dt=dt, substeps=substeps, comms="perfect", init_eta=((0.0, 0.0, 0.0),),
         init_nu=((0.0, 0.0, 0.0),), payload_events=events, max_cycles=int(60 / dt),
     )
@@ -180,7 +180,7 @@ def test_I3_constant_thrust_through_env(dt, substeps, payload):
         assert np.array_equal(info["tau"], [100.0, 0.0, 0.0])
         assert info["nu"][1] == 0.0 and info["nu"][2] == 0.0
         assert info["eta"][1] == 0.0 and info["eta"][2] == 0.0
-        assert info["truth"]["payload_mass"] == payload
+        assert info["truth_payload_mass"] == payload
         us.append(info["nu"][0])
         ts.append(info["t"])
     assert ts[-1] == pytest.approx(60.0)
@@ -341,13 +341,14 @@ def test_I7_circle_leader_rate():
 @pytest.mark.parametrize("speed", [1.0, 4.0])
 def test_I7_leader_moves_at_exactly_U0(path, speed):
     env = auv_formation_v0.parallel_env(path=path, leader_speed=speed, comms="perfect", max_cycles=400,
+                                        privileged_info=True,
                                         divergence_bound=1e6, terminate_on_collision=False)
     env.reset(seed=0)
     geometry = build_path(env.config)
     theta0 = []
     for _ in range(200):
         _, _, _, _, infos = env.step({a: np.zeros(3) for a in env.agents})
-        theta0.append(infos["auv_0"]["truth"]["theta_leader"])
+        theta0.append(infos["auv_0"]["truth_theta_leader"])
     theta0 = np.array(theta0)
     times = 0.5 * np.arange(1, 201)
     # arc length s(theta_0(t)), measured as the length of a fine polyline through the path's points p(theta)

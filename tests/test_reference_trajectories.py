@@ -56,6 +56,11 @@ def _angle_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _compare(case: str, field: str, new: np.ndarray, old: np.ndarray) -> None:
+    if field == "obs" and new.shape[-1] > old.shape[-1]:
+        # 0.2.0: K = n_neighbors slots at every fleet size (0.1.0 had min(n_neighbors, N - 1)); the extra
+        # slots of a small fleet hold no vehicle and must be all zero
+        assert not np.any(new[..., old.shape[-1]:]), f"{case}/obs: slots beyond the N - 1 other vehicles"
+        new = new[..., : old.shape[-1]]
     assert new.shape == old.shape, f"{case}/{field}: shape {new.shape} != reference {old.shape}"
     tol = CASE_TOL.get(case, TOL)
     if field == "n_heard":

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from auv_formation_env import auv_formation_v0
+from auv_formation_env.core.task import REWARD_TERMS
 from auv_formation_env.vector import AUVFormationVectorEnv
 
 B = 3
@@ -15,6 +16,7 @@ STOCHASTIC = {
     "packet_loss_model": "distance",
     "current": "gauss_markov",
     "payload_random_mass": 30.0,
+    "privileged_info": True,
     "dt": 1.0,
 }
 # episodes end at different steps in different copies: tight divergence bound, random actions
@@ -36,7 +38,8 @@ def _info_array(env, infos, key):
     return np.stack([infos[a][key] for a in env.possible_agents])
 
 
-@pytest.mark.parametrize("kw", [STOCHASTIC | {"max_cycles": 15}, ENDS_AT_RANDOM, {"n_agents": 1, "max_cycles": 7},
+@pytest.mark.parametrize("kw", [STOCHASTIC | {"max_cycles": 15}, ENDS_AT_RANDOM,
+                                {"n_agents": 1, "max_cycles": 7, "privileged_info": True},
                                 STOCHASTIC | {"action_mode": "thrust_yaw", "max_cycles": 9}],
                          ids=["truncation", "random_ends", "n1", "thrust_yaw"])
 def test_copies_equal_single_envs_across_auto_resets(kw):
@@ -70,14 +73,15 @@ def test_copies_equal_single_envs_across_auto_resets(kw):
             for key in ("eta", "nu", "theta", "theta_dot", "n_heard", "tau"):
                 assert np.allclose(vinfos[key][b], _info_array(env, infos, key), rtol=0, atol=1e-12), key
             if not done:  # after an auto-reset see test_truth_after_auto_reset_is_the_new_episodes
-                _assert_truth_equal(vinfos["truth"], b, env, infos)
+                _assert_truth_equal(vinfos, b, env, infos)
     assert np.all(resets >= 2)  # every copy crossed at least two auto-resets
 
 
-def _assert_truth_equal(vtruth, b, env, infos):
-    assert np.allclose(vtruth["current"][b], infos["auv_0"]["truth"]["current"], rtol=0, atol=1e-12)
-    assert np.array_equal(vtruth["payload_mass"][b], [infos[a]["truth"]["payload_mass"] for a in env.possible_agents])
-    assert vtruth["theta_leader"][b] == pytest.approx(infos["auv_0"]["truth"]["theta_leader"], rel=0, abs=1e-12)
+def _assert_truth_equal(vinfos, b, env, infos):
+    assert np.allclose(vinfos["truth_current"][b], infos["auv_0"]["truth_current"], rtol=0, atol=1e-12)
+    payload = [infos[a]["truth_payload_mass"] for a in env.possible_agents]
+    assert np.array_equal(vinfos["truth_payload_mass"][b], payload)
+    assert np.allclose(vinfos["truth_theta_leader"][b], infos["auv_0"]["truth_theta_leader"], rtol=0, atol=1e-12)
 
 
 def test_truth_after_auto_reset_is_the_new_episodes():
@@ -90,11 +94,10 @@ def test_truth_after_auto_reset_is_the_new_episodes():
         finals = [env.step({a: np.zeros(3) for a in env.agents})[4] for env in envs]
     assert vinfos["_final"].all()
     for b, env in enumerate(envs):
-        assert isinstance(vinfos["final_info"]["truth"], dict)
-        _assert_truth_equal(vinfos["final_info"]["truth"], b, env, finals[b])
-        assert isinstance(vinfos["final_info"]["reward_terms"], dict)
+        assert all(not isinstance(v, dict) for v in vinfos["final_info"].values()), "infos must be flat"
+        _assert_truth_equal(vinfos["final_info"], b, env, finals[b])
         _, infos = env.reset()
-        _assert_truth_equal(vinfos["truth"], b, env, infos)
+        _assert_truth_equal(vinfos, b, env, infos)
 
 
 def test_random_ends_really_are_staggered():
@@ -138,11 +141,11 @@ def test_list_of_seeds_and_unseeded_reset():
     assert np.array_equal(obs2[1], _stack_obs(single, o))
 
 
-@pytest.mark.parametrize(("n_agents", "mode", "obs_dim", "act_dim"), [(3, "force", 34, 3), (1, "force", 18, 3),
+@pytest.mark.parametrize(("n_agents", "mode", "obs_dim", "act_dim"), [(3, "force", 42, 3), (1, "force", 42, 3),
                                                                      (5, "thrust_yaw", 42, 2)])
 def test_shapes_and_dtypes(n_agents, mode, obs_dim, act_dim):
     b = 4
-    venv = AUVFormationVectorEnv(num_envs=b, n_agents=n_agents, action_mode=mode, max_cycles=2)
+    venv = AUVFormationVectorEnv(num_envs=b, n_agents=n_agents, action_mode=mode, max_cycles=2, privileged_info=True)
     assert venv.num_envs == b and venv.n_agents == n_agents
     assert venv.single_observation_space.shape == (obs_dim,) and venv.single_observation_space.dtype == np.float32
     assert venv.single_action_space.shape == (act_dim,) and venv.single_action_space.dtype == np.float32
@@ -155,16 +158,16 @@ def test_shapes_and_dtypes(n_agents, mode, obs_dim, act_dim):
         assert term.shape == trunc.shape == (b, n_agents) and term.dtype == trunc.dtype == np.bool_
         assert infos["eta"].shape == infos["nu"].shape == infos["tau"].shape == (b, n_agents, 3)
         assert infos["theta"].shape == infos["n_heard"].shape == (b, n_agents)
-        assert infos["truth"]["current"].shape == (b, 2)
-        assert set(infos["reward_terms"]) and all(v.shape == (b, n_agents) for v in infos["reward_terms"].values())
+        assert infos["truth_current"].shape == (b, 2) and infos["truth_payload_mass"].shape == (b, n_agents)
+        assert all(infos[f"reward_{k}"].shape == (b, n_agents) for k in REWARD_TERMS)
         assert np.all(np.abs(obs) <= 10.0)
     assert infos["final_obs"].shape == (b, n_agents, obs_dim) and infos["final_obs"].dtype == np.float32
 
 
 @pytest.mark.parametrize(
     ("actions", "fragment"),
-    [(np.zeros((2, 3, 3)), "(3, 3, 3)"), (np.zeros((3, 3)), "(3, 3, 3)"), (np.zeros((3, 3, 2)), "(..., 3, 3)"),
-     (np.where(np.eye(3, dtype=bool)[None, :, :1], np.nan, 0.0) * np.ones((3, 3, 3)), "auv_0")],
+    [(np.zeros((2, 3, 3)), "(3, 3, 3)"), (np.zeros((3, 3)), "(3, 3, 3)"), (np.zeros((3, 3, 2)), "(3, 3, 3)"),
+     (np.where(np.eye(3, dtype=bool)[None, :, :1], np.nan, 0.0) * np.ones((3, 3, 3)), "copy 0 auv_0")],
     ids=["batch", "ndim", "action_dim", "nan"],
 )
 def test_bad_actions_rejected_and_state_unchanged(actions, fragment):

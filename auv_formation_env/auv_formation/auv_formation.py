@@ -10,7 +10,7 @@
 | Agents             | N (1 to 256; default 3)                                                |
 | Action Shape       | (3,) (`action_mode="force"`) or (2,) (`"thrust_yaw"`)                  |
 | Action Values      | Box(-1.0, 1.0, (A,), float32)                                          |
-| Observation Shape  | (18 + 8 K,), K = min(n_neighbors, N - 1) (default 34 for N = 3)        |
+| Observation Shape  | (18 + 8 K,), K = n_neighbors at every N (default 42 for N = 1 ... 256) |
 | Observation Values | Box(-10.0, 10.0, (18 + 8 K,), float32)                                 |
 | State Shape        | (21 N + 3,)                                                            |
 
@@ -52,7 +52,7 @@ Per agent, normalised and clipped to [-10, 10]; only onboard navigation and rece
 | 13           | consensus error xi_i (theta units)                                      | 1                |
 | 14           | path-parameter rate theta_dot_i (1/s)                                   | 1                |
 | 15:18        | previous normalised action (X, Y, N); Y = 0 in `thrust_yaw`             | 1                |
-| 18+8k:26+8k  | neighbour k, nearest first, from its last received message: relative position in the body frame (/ 100 m), sin and cos of the relative heading, relative velocity in the body frame (/ 2 m/s), message age (/ 10 s), valid flag | |
+| 18+8k:26+8k  | neighbour slot k < K = `n_neighbors` (the same K at every fleet size), nearest first by last known position, from its last received message: relative position in the body frame (/ 100 m), sin and cos of the relative heading, relative velocity in the body frame (/ 2 m/s), message age (/ 10 s), valid flag. A slot with no valid message, or beyond the N - 1 other vehicles, is all zero | |
 
 `state()` (centralised critics) concatenates every agent's own block (indices 0:18), the true relative
 positions of every agent to its slot and its true payload (kg / 100), plus the true current (m/s) and
@@ -93,13 +93,25 @@ presets `paper_circle`, `paper_sinusoid` and `paper_sinusoid_sin` use the paper'
 
 ### Info
 
-`infos[agent]` (documented, stable): `eta`, `nu`, `eta_d`, `eta_d_dot`, `eta_d_ddot` (3,) each;
-`theta`, `theta_dot`, `theta_ddot`; `tau` (applied force after saturation, (3,)); `action` (applied,
-normalised, (3,)); `pos_error` (m), `heading_error` (rad), `formation_error` (m), `consensus_error` (xi_i),
-`n_heard` (messages received this step), `reward_terms` (dict), `collision`, `min_distance` (m),
-`t` (s), `formation_offset` (the agent's designation vector l_i, (3,)), `messages` (the last received
-message from every vehicle, (N, 10): valid, age s, theta, theta_dot, x, y, psi, u, v, r) and `truth`
-(`payload_mass` kg, `current` (2,) m/s, `theta_leader`): privileged, for evaluation only.
+`infos[agent]` is flat (no nested dicts; RL libraries that build specs from it, e.g. TorchRL's
+`PettingZooWrapper`, take it unchanged). The fields, one schema for every entry point
+(`auv_formation_env/core/info.py`, `INFO_FIELDS`):
+
+| Key | Type | Meaning |
+|---|---|---|
+| `eta`, `nu` | (3,) | pose x, y (m), psi (rad); body velocity u, v (m/s), r (rad/s) |
+| `eta_d`, `eta_d_dot`, `eta_d_ddot` | (3,) | the agent's slot reference and its time derivatives |
+| `tau`, `action` | (3,) | applied force after saturation (N, N, N m); applied normalised action |
+| `formation_offset` | (3,) | designation vector l_i (m, m, rad) |
+| `theta`, `theta_dot`, `theta_ddot` | float | own path parameter, its consensus rate (Eq. 16) and feed-forward acceleration |
+| `pos_error`, `heading_error`, `formation_error`, `consensus_error` | float | m, rad, m, xi_i |
+| `n_heard` | int | acoustic messages received this step |
+| `collision`, `min_distance` | bool, float | nearest vehicle closer than `safety_radius`; its distance (m) |
+| `leader_access`, `leader_theta`, `leader_theta_dot` | bool, float, float | a_i0 this step, and theta_0 and U_0/|p'(theta_0)| as the agent knows them (0 without access) |
+| `t` | float | time (s) |
+| `messages` | (N, 10) | last message from every vehicle: valid, age s, theta, theta_dot, x, y, psi, u, v, r |
+| `reward_tracking` ... `reward_collision` | float | each weighted reward term -w_k c_k |
+| `truth_payload_mass`, `truth_current`, `truth_theta_leader` | float, (2,), float | privileged ground truth, only with `privileged_info=True` (evaluation code opts in) |
 
 ### Arguments
 
@@ -115,7 +127,7 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 | `dt`, `substeps` | 0.5 s, 1 | control period (0, 10] s; RK4 steps per period (dt / substeps <= 1 s) |
 | `max_cycles` | 1000 | truncation horizon (steps) |
 | `scenario` | "default" | preset: "default", "paper_circle", "paper_sinusoid", "paper_sinusoid_sin"; explicit keywords override it |
-| `path` | "circle" | "circle", "sinusoid", "sinusoid_sin", "line", "lemniscate" or a `core.paths.Path` |
+| `path` | "circle" | "circle", "sinusoid", "sinusoid_sin", "line", "lemniscate" or a built-in `core.paths` instance (`Circle(radius=...)`, ...) |
 | `path_scale`, `path_wavelength`, `line_heading` | 100 m, 625, 0 rad | path geometry |
 | `leader_speed` | 1.0 m/s | U_0 of the virtual leader (Eq. 79) |
 | `formation`, `formation_spacing` | "wedge", 15 m | "paper", "none", "line_abreast", "column", "wedge", "diamond", "circle", or an (N, 2/3) array |
@@ -134,18 +146,32 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 | `current`, `current_speed`, `current_direction`, `current_sigma`, `current_tau` | "none", 0.2 m/s, random, 0.05 m/s, 300 s | "none", "constant", "gauss_markov" |
 | `payload_events`, `payload_random_mass` | (), 0 kg | ((t s, agent, dm kg), ...); random events U(-m, m) |
 | `init_eta`, `init_nu`, `init_*_noise`, `init_speed` | random | starting state |
-| `n_neighbors` | 3 | K neighbours in the observation |
+| `n_neighbors` | 3 | K neighbour slots in the observation (the same at every fleet size) |
 | `reward_weights`, `reward_fn`, `tracking_scale`, `formation_scale` | see Rewards | reward |
 | `safety_radius`, `terminate_on_collision`, `divergence_bound` | 3 m, True, 500 m | termination |
-| `render_mode`, `render_size`, `render_fps` | None, 512, 10 | "human" or "rgb_array" |
+| `privileged_info` | False | add the `truth_*` fields to the infos (evaluation only) |
+| `render_mode`, `render_size`, `render_fps`, `render_camera` | None, 512, 10, "path" | "human" or "rgb_array"; camera "path" (keeps the path in view) or "fleet" |
 
 ### Version History
 
+* v0, auv-formation-env 0.2.0: compiled core (numba; same physics: the 0.1.0 reference trajectories are
+  reproduced to 1e-9, see `tests/test_reference_trajectories.py`). Three interface changes, asked for by
+  issues 8 and 10:
+  * the observation has K = `n_neighbors` neighbour slots at every fleet size (0.1.0:
+    min(n_neighbors, N - 1)), so a policy trained with N vehicles runs with any other N; unused slots are
+    zero. Default size 42 (was 34 for N = 3); the first 18 + 8 k entries are the 0.1.0 layout with k slots;
+  * `infos` are flat: `reward_terms` became `reward_<term>`, and the privileged `truth` dict became
+    `truth_payload_mass`, `truth_current`, `truth_theta_leader`, present only with `privileged_info=True`;
+    new `leader_access`, `leader_theta`, `leader_theta_dot`;
+  * new keywords `privileged_info` and `render_camera`; a custom `core.paths.Path` other than the built-in
+    classes is no longer accepted by the env (the compiled core evaluates the built-in paths only).
 * v0: initial release (auv-formation-env 0.1.0).
 """
 
 from __future__ import annotations
 
+import copy
+import difflib
 from collections import deque
 from typing import Any
 
@@ -155,29 +181,45 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from ..config import EnvConfig, make_config
+from ..core.info import agent_infos
 from ..core.sim import FormationSim
 from ..core.task import OWN_DIM, observation_dim
 
-__all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions"]
+__all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
 
-INFO_KEYS = (
-    "eta", "nu", "eta_d", "eta_d_dot", "eta_d_ddot", "theta", "theta_dot", "theta_ddot", "tau", "action",
-    "pos_error", "heading_error", "formation_error", "consensus_error", "n_heard", "collision",
-    "min_distance",
-)
 TRAIL_LENGTH = 400
+MAX_SEED = 2**64 - 1
 
 
 def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: int) -> None:
-    """Reject wrong shapes and non-finite actions, naming the offending agent(s)."""
-    if actions.shape[-1] != action_dim or actions.shape[-2] != len(agent_names):
+    """Reject wrong shapes and non-finite actions, naming the offending copy (if batched) and agent(s)."""
+    if actions.ndim < 2 or actions.shape[-1] != action_dim or actions.shape[-2] != len(agent_names):
         raise ValueError(
-            f"actions must have shape (..., {len(agent_names)}, {action_dim}), got {actions.shape}"
+            f"actions must have shape (..., {len(agent_names)}, {action_dim}) as (agents, action), got {actions.shape}"
         )
-    if not np.all(np.isfinite(actions)):
-        bad = np.nonzero(~np.all(np.isfinite(actions), axis=-1).reshape(-1, len(agent_names)).any(0))[0]
-        names = [agent_names[i] for i in bad]
-        raise ValueError(f"non-finite (NaN or inf) action for agent(s) {names}; actions must be finite")
+    finite = np.isfinite(actions).all(axis=-1)
+    if not finite.all():
+        where = np.argwhere(~finite)
+        if actions.ndim == 3:
+            bad = [f"copy {b} {agent_names[i]}" for b, i in where[:8]]
+        else:
+            bad = [agent_names[i] for (i,) in where[:8]]
+        more = f" and {len(where) - 8} more" if len(where) > 8 else ""
+        raise ValueError(f"non-finite (NaN or inf) action for {', '.join(bad)}{more}; actions must be finite")
+
+
+def _did_you_mean(name: object, allowed: list[str]) -> str:
+    close = difflib.get_close_matches(str(name), allowed, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def validate_seed(seed: object) -> int:
+    """A seed is None or an integer in [0, 2^64 - 1] (not a bool, not a float)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be None or an integer in [0, 2**64 - 1], got {type(seed).__name__} {seed!r}")
+    if not 0 <= int(seed) <= MAX_SEED:
+        raise ValueError(f"seed must be None or an integer in [0, 2**64 - 1], got {seed!r}")
+    return int(seed)
 
 
 class AUVFormationParallelEnv(ParallelEnv):
@@ -192,7 +234,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def __init__(self, **kwargs: Any) -> None:
         config = kwargs.pop("config", None)
-        self.config: EnvConfig = make_config(**kwargs) if config is None else config.replace(**kwargs)
+        self.config: EnvConfig = make_config(base=config, **kwargs)
         c = self.config
         self.render_mode = c.render_mode
         self.metadata = dict(self.metadata, render_fps=c.render_fps)
@@ -209,26 +251,33 @@ class AUVFormationParallelEnv(ParallelEnv):
         self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (n * (OWN_DIM + 3) + 3,), np.float32)
         self._renderer = None
         self._trails: deque = deque(maxlen=TRAIL_LENGTH)
-        self._out: dict[str, np.ndarray] = {}
+        self._out: dict[str, Any] = {}
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._actions = np.zeros((1, n, c.action_dim))
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self.observation_spaces[agent]
+        return self.observation_spaces[self._known(agent)]
 
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self.action_spaces[agent]
+        return self.action_spaces[self._known(agent)]
+
+    def _known(self, agent: str) -> str:
+        if agent not in self._index:
+            close = difflib.get_close_matches(str(agent), self.possible_agents, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}{hint}")
+        return agent
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         eta, nu = self._parse_options(options)
+        seeds = None
         if seed is not None:
-            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-                raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+            seed = validate_seed(seed)
             seeds = np.array([seed], dtype=np.uint64)
             for i, space in enumerate(self.action_spaces.values()):
-                space.seed(int(seed) + i)
-        else:
-            seeds = None
+                space.seed((seed + i) % 2**32)
         self._out = self._sim.reset(seeds=seeds, eta=eta, nu=nu)
         self.agents = list(self.possible_agents)
         self._trails.clear()
@@ -241,22 +290,16 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
-            raise RuntimeError("step() called on a finished episode: call reset() first")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"actions missing for agent(s) {missing}")
-        unknown = [a for a in actions if a not in self.possible_agents]
-        if unknown:
-            raise ValueError(f"actions given for unknown agent(s) {unknown}")
+            raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
         a = self._stack_actions(actions)
-        self._out = out = self._sim.step(a[None])
+        self._out = out = self._sim.step(a)
         self._trails.append(out["eta"][0, :, :2].copy())
         obs = self._observations()
-        rewards = dict(zip(self.agents, out["reward"][0].tolist(), strict=True))
+        rewards = dict(zip(self.possible_agents, out["reward"][0].tolist(), strict=True))
         term = bool(out["terminated"][0])
         trunc = bool(out["truncated"][0])
-        terminations = {ag: term for ag in self.agents}
-        truncations = {ag: trunc for ag in self.agents}
+        terminations = dict.fromkeys(self.possible_agents, term)
+        truncations = dict.fromkeys(self.possible_agents, trunc)
         infos = self._infos()
         if term or trunc:
             self.agents = []
@@ -265,19 +308,39 @@ class AUVFormationParallelEnv(ParallelEnv):
         return obs, rewards, terminations, truncations, infos
 
     def _stack_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        """(1, N, A) float64 actions from the {agent: action} dict, every problem named before any change."""
+        if not isinstance(actions, dict):
+            raise TypeError(
+                f"actions must be a dict {{agent: action of shape ({self.config.action_dim},)}} for the agents "
+                f"{self.possible_agents}, got {type(actions).__name__}"
+            )
+        if len(actions) != len(self._index) or any(k not in self._index for k in actions):
+            self._check_agent_keys(actions)
         dim = self.config.action_dim
-        rows = []
-        for name in self.possible_agents:
+        out = self._actions
+        for name, i in self._index.items():
+            value = actions[name]
             try:
-                a = np.asarray(actions[name], dtype=np.float64)
+                row = np.asarray(value, dtype=np.float64)
             except (TypeError, ValueError) as exc:
-                raise ValueError(f"action for {name} must be numeric, got {actions[name]!r}") from exc
-            if a.shape != (dim,):
-                raise ValueError(f"action for {name} must have shape ({dim},), got {a.shape}")
-            rows.append(a)
-        stacked = np.stack(rows)
-        validate_actions(stacked, self.possible_agents, dim)
-        return stacked
+                raise ValueError(f"action for {name} must be numeric of shape ({dim},), got {value!r}") from exc
+            if row.shape != (dim,):
+                raise ValueError(f"action for {name} must have shape ({dim},), got {row.shape}")
+            out[0, i] = row
+        validate_actions(out[0], self.possible_agents, dim)
+        return out
+
+    def _check_agent_keys(self, actions: dict) -> None:
+        missing = [a for a in self.possible_agents if a not in actions]
+        unknown = [a for a in actions if a not in self._index]
+        parts = []
+        if missing:
+            parts.append(f"missing for agent(s) {missing}")
+        if unknown:
+            candidates = missing or self.possible_agents  # a misspelt key most likely means a missing agent
+            named = ", ".join(f"{u!r}" + _did_you_mean(u, candidates) for u in unknown)
+            parts.append(f"given for unknown agent(s) {named}")
+        raise ValueError(f"actions {'; '.join(parts)}; the agents are {self.possible_agents}")
 
     def _parse_options(self, options: dict | None) -> tuple[np.ndarray | None, np.ndarray | None]:
         if options is None:
@@ -304,40 +367,23 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise ValueError(f"options[{key!r}] must be numeric of shape ({n}, 3)") from exc
         if arr.shape != (n, 3) or not np.all(np.isfinite(arr)):
             raise ValueError(f"options[{key!r}] must be a finite array of shape ({n}, 3), got {arr.shape}")
+        if np.any(np.abs(arr) > 1e7):
+            raise ValueError(f"options[{key!r}] entries must be within +-1e7 (m, rad, m/s, rad/s)")
         return arr
 
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self._out["obs"][0].copy()  # the simulator's arrays change in place at the next step
-        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, obs, strict=True))
 
     def _infos(self) -> dict[str, dict]:
         out = self._out
-        sim = self._sim
-        rows = {k: out[k][0].copy() for k in INFO_KEYS}
-        terms = {k: v[0] for k, v in out["terms"].items()}
-        messages = self._messages()
-        t = float(out["t"][0])
-        infos = {}
-        for i, a in enumerate(self.possible_agents):
-            info = {k: v[i] for k, v in rows.items()}
-            info["reward_terms"] = {k: float(v[i]) for k, v in terms.items()}
-            info["t"] = t
-            info["formation_offset"] = sim.offsets[i]
-            info["messages"] = messages[i]
-            info["truth"] = {
-                "payload_mass": float(out["truth_payload"][0, i]),
-                "current": out["truth_current"][0],
-                "theta_leader": float(out["truth_theta0"][0]),
-            }
-            infos[a] = info
-        return infos
-
-    def _messages(self) -> np.ndarray:
-        """(N receiver, N sender, 10): valid, age, then the message fields (theta ... r)."""
-        return self._sim.channel.messages(self._out["t"], self.config.message_timeout)[0]
+        return agent_infos(out["info"][0], out["messages"][0], self.possible_agents, self.config.privileged_info)
 
     def state(self) -> np.ndarray:
+        """Centralised-critic state (see the docs page); needs a reset first."""
         out = self._out
+        if not out:
+            raise RuntimeError("state() called before reset(): call reset() first")
         own = out["obs"][0, :, :OWN_DIM]
         rel = (out["eta"][0, :, :2] - out["eta_d"][0, :, :2]) / 20.0
         payload = out["truth_payload"][0][:, None] / 100.0
@@ -362,11 +408,15 @@ class AUVFormationParallelEnv(ParallelEnv):
             self._renderer.close()
             self._renderer = None
 
-    # ------------------------------------------------------------------ pickling
+    # ------------------------------------------------------------------ copying and pickling
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_renderer"] = None
         return state
+
+    def __copy__(self) -> AUVFormationParallelEnv:
+        """An independent env in the same state (a shallow copy would share the simulator)."""
+        return copy.deepcopy(self)
 
 
 def parallel_env(**kwargs: Any) -> AUVFormationParallelEnv:

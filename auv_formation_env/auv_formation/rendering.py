@@ -38,6 +38,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon
 from matplotlib.ticker import MaxNLocator
 
+from ..config import RENDER_CAMERAS
 from ..core.channel import T_SEND
 from ..core.paths import Circle, Lemniscate
 
@@ -60,7 +61,7 @@ PATH_COLOR = "#8a8a8a"
 LEADER_COLOR = "black"
 PROXY_COLOR = "#6f6f6f"  # legend entries of per-agent artists (their colour differs per agent)
 BG_COLOR = "#f4f8fb"
-CAMERAS = ("path", "fleet")
+CAMERAS = RENDER_CAMERAS
 DEFAULT_CAMERA = "path"
 PATH_AHEAD, PATH_BEHIND = 60.0, 20.0  # m of an open path kept in the "path" view ahead of / behind the leader
 ONE_WAY_DASH = (0, (3.0, 2.0))

@@ -92,15 +92,16 @@ def due_senders(next_send, t: float, period: float, fire) -> bool:
 
 
 @njit
-def broadcast(fire, msg, dist, t: float, key, step, P, count, pending, arrival) -> None:
+def broadcast(
+    fire, msg, dist, t: float, key, step, graph, comm_range: float, distance_rule: bool, sound_speed: float,
+    latency: float, loss_prob: float, loss_grows: bool, count, pending, arrival,
+) -> None:
     """Send ``msg`` (N, F - 1) from every vehicle in ``fire`` (N,) at time t to every receiver allowed.
 
-    ``dist`` (N, N) m: the vehicles' centre distances; ``P`` the ``core.state.Params`` (graph and the
-    ``ch_*`` fields). The loss draw of pair (receiver i, sender j) at step k is
+    ``dist`` (N, N) m: the vehicles' centre distances; ``graph`` (N, N) bool (receiver, sender); the
+    scalars as in :class:`ChannelParams`. The loss draw of pair (receiver i, sender j) at step k is
     ``uniform_at(key, k, packet_loss + 64 (j + 1), i)``: it does not depend on the batch.
     """
-    comm_range, distance_rule, sound_speed = P.ch_range, P.ch_distance_rule, P.ch_sound_speed
-    latency, loss_prob, loss_grows, graph = P.ch_latency, P.ch_loss, P.ch_loss_grows, P.graph
     n, depth = fire.shape[0], arrival.shape[2]
     draw_loss = loss_prob > 0.0 or loss_grows
     for j in range(n):
@@ -149,15 +150,3 @@ def deliver(t: float, arrival, pending, table, heard) -> None:
             if best >= 0:
                 for f in range(table.shape[2]):
                     table[i, j, f] = pending[i, j, best, f]
-
-
-def messages(table: np.ndarray, t: np.ndarray, timeout: float) -> np.ndarray:
-    """(B, N receiver, N sender, 10): valid flag, age (s; inf if none), then theta ... r of the last
-    message held from each sender (the ``infos["messages"]`` layout); ``table`` (B, N, N, F)."""
-    age = t[:, None, None] - table[..., T_SEND]
-    valid = age <= timeout
-    out = np.empty(age.shape + (2 + T_SEND,))
-    out[..., 0] = valid
-    out[..., 1] = np.where(valid, age, np.inf)
-    out[..., 2:] = table[..., :T_SEND]
-    return out

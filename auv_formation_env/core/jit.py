@@ -8,16 +8,26 @@ functions, so the same code runs uncompiled (slowly) under a debugger or a cover
   processes, so only the first start after an install or an edit pays for compilation.
 * ``error_model="numpy"``: a division by zero gives inf/NaN as in NumPy instead of raising.
 * no ``fastmath``: results are IEEE-exact and reproducible bit for bit.
+
+numba keys a cached function on its own source file only, not on the files of the functions it calls, so
+after an edit of, say, ``physics.py`` the cached step kernel of ``sim.py`` would still run the old physics.
+:func:`invalidate_stale_cache` (run on import) therefore stamps the core's cache with a hash of every
+source file of ``core/`` and drops the cached machine code when the hash changes.
 """
 
 from __future__ import annotations
 
+import hashlib
+import pathlib
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 import numba
+from numba import types
+from numba.extending import intrinsic
 
-__all__ = ["njit", "njit_parallel", "prange"]
+__all__ = ["invalidate_stale_cache", "njit", "njit_copy", "njit_parallel", "prange", "unmanaged"]
 
 prange = numba.prange
 
@@ -29,6 +39,111 @@ def njit(fn: Callable) -> Callable:
     return numba.njit(**_OPTIONS)(fn)
 
 
+def njit_copy(fn: Callable) -> Callable:
+    """Compile a per-copy unit of the step (one that takes the ``core.state`` namedtuples, called once per
+    copy and step; helpers called in inner loops take scalars and single arrays instead: a call passes the
+    namedtuples' array structs by value, ~0.1 us).
+
+    Not inlined at numba's IR level: inside a parallel loop numba 0.68 loses the array writes of inlined
+    units (seen here).
+    """
+    return numba.njit(**_OPTIONS)(fn)
+
+
+def _strip_meminfo(context, builder, ty, value):
+    """The array struct ``value`` of type ``ty`` with a null meminfo: a view the runtime does not count."""
+    src = context.make_array(ty)(context, builder, value=value)
+    out = context.make_array(ty)(context, builder)
+    for name in ("nitems", "itemsize", "data", "shape", "strides", "parent"):
+        setattr(out, name, getattr(src, name))
+    out.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
+    return out._getvalue()
+
+
+@intrinsic
+def _unmanaged(typingctx, value):
+    """The same arrays (or namedtuple of arrays and scalars) as views without reference counting.
+
+    numba increments and decrements the reference count of every array a function receives, also of each
+    array inside a namedtuple argument, with atomic operations: passing the core's namedtuples (about a
+    hundred arrays) to a per-copy unit cost ~0.3 us per call, more than the unit's work, and the counters
+    are shared by all threads. The kernels therefore strip the counts once per call, before their loop over
+    copies; the views live only inside that call, while the caller holds the arrays.
+    """
+    if isinstance(value, types.Array):
+        def codegen(context, builder, signature, args):
+            return _strip_meminfo(context, builder, value, args[0])
+
+        return value(value), codegen
+    if isinstance(value, types.BaseTuple):
+        def codegen(context, builder, signature, args):
+            out = args[0]
+            for i, ty in enumerate(value.types):
+                if isinstance(ty, types.Array):
+                    member = builder.extract_value(out, i)
+                    out = builder.insert_value(out, _strip_meminfo(context, builder, ty, member), i)
+            return out
+
+        return value(value), codegen
+    return None
+
+
+if numba.config.DISABLE_JIT:  # plain Python: nothing is reference-counted by numba
+
+    def unmanaged(value: Any) -> Any:
+        return value
+
+    # uint64 arithmetic wraps by design (core.rng); NumPy scalars warn about it outside compiled code
+    warnings.filterwarnings("ignore", message="overflow encountered in scalar", category=RuntimeWarning,
+                            module=r"auv_formation_env\.core\.rng")
+else:
+    unmanaged = _unmanaged
+
+
 def njit_parallel(fn: Callable) -> Callable:
     """Compile ``fn`` with ``prange`` loops spread over numba's thread pool."""
     return numba.njit(parallel=True, **_OPTIONS)(fn)
+
+
+_CORE = pathlib.Path(__file__).parent
+_STAMP = "core-sources.sha256"
+
+
+def sources_hash(folder: pathlib.Path = _CORE) -> str:
+    """SHA-256 of the core's Python sources (names and contents, in name order)."""
+    digest = hashlib.sha256()
+    for path in sorted(folder.glob("*.py")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def invalidate_stale_cache(folder: pathlib.Path = _CORE) -> bool:
+    """Remove numba's cached code of ``folder`` if any of its sources changed since it was cached.
+
+    Returns True when stale files were removed. A read-only install (nothing cached beside the sources)
+    is left alone.
+    """
+    cache = folder / "__pycache__"
+    stamp = cache / _STAMP
+    current = sources_hash(folder)
+    try:
+        if stamp.read_text() == current:
+            return False
+    except OSError:
+        pass
+    removed = False
+    try:
+        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+            f.unlink(missing_ok=True)
+            removed = True
+        cache.mkdir(exist_ok=True)
+        tmp = stamp.with_suffix(".tmp")
+        tmp.write_text(current)
+        tmp.replace(stamp)
+    except OSError:  # read-only install: numba caches elsewhere (or not at all)
+        return removed
+    return removed
+
+
+invalidate_stale_cache()

@@ -24,7 +24,7 @@ import numpy as np
 from . import channel
 from .consensus import consensus_rk4, law, law_accel, leader_rk4
 from .current import advance_fluctuation
-from .jit import njit
+from .jit import njit, njit_copy
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
 
@@ -33,7 +33,7 @@ __all__ = ["physics_copy", "sense_copy"]
 _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
 
 
-@njit
+@njit_copy
 def apply_action(P, S, b: int, action) -> None:
     """Clip the normalised action (N, A) to [-1, 1], lay it out as (X, Y, N) and scale it to tau (N, N m).
 
@@ -56,7 +56,7 @@ def apply_action(P, S, b: int, action) -> None:
             tau[i, k] = a * (P.tau_pos[k] if a >= 0.0 else P.tau_neg[k])
 
 
-@njit
+@njit_copy
 def apply_payload_events(P, S, b: int) -> None:
     """Add the payload of every event due at t to its vehicle and rebuild M~^-1 (spec §2, Eqs. 48-49)."""
     ev_time = S.ev_time[b]
@@ -70,7 +70,7 @@ def apply_payload_events(P, S, b: int) -> None:
         inverse_mass(P.m_diag, P.rp2, S.dm[b], S.minv[b])
 
 
-@njit
+@njit_copy
 def advance_leader(P, S, W, b: int) -> float:
     """theta_0 after one control step (Eq. 79): exact on constant-speed paths, else one RK4 step."""
     if P.const_rate == P.const_rate:  # not NaN: theta_0' is a constant
@@ -81,7 +81,7 @@ def advance_leader(P, S, W, b: int) -> float:
     return th0[0]
 
 
-@njit
+@njit_copy
 def advance_consensus(P, S, W, b: int, theta0_new: float) -> None:
     """RK4 sub-steps of Eq. 16 over one control step on what was heard at its start (core.consensus).
 
@@ -106,7 +106,7 @@ def advance_consensus(P, S, W, b: int, theta0_new: float) -> None:
         S.sender_rate[b, i] = law(deg[i] * theta[i] - (p[i] + q[i] * P.dt), P.gamma, P.beta, P.eps)
 
 
-@njit
+@njit_copy
 def physics_copy(P, S, W, b: int, action) -> None:
     """Steps 1-6 of the module docstring for copy b under the normalised action (N, A)."""
     apply_action(P, S, b, action)
@@ -140,7 +140,7 @@ def true_distances(x, dist) -> None:
             dist[i, j] = math.sqrt(dx * dx + dy * dy)
 
 
-@njit
+@njit_copy
 def exchange_messages(P, S, W, b: int) -> None:
     """Broadcast from the vehicles that are due and deliver what has arrived (core.channel)."""
     t = S.t[b]
@@ -153,19 +153,22 @@ def exchange_messages(P, S, W, b: int) -> None:
             msg[j, 1] = S.sender_rate[b, j]
             for k in range(6):
                 msg[j, 2 + k] = x[6 * j + k]
-        channel.broadcast(fire, msg, dist, t, S.keys[b], S.step[b], P, S.count[b], S.pending[b], S.arrival[b])
+        channel.broadcast(fire, msg, dist, t, S.keys[b], S.step[b], P.graph, P.ch_range, P.ch_distance_rule,
+                          P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows, S.count[b], S.pending[b],
+                          S.arrival[b])
     channel.deliver(t, S.arrival[b], S.pending[b], S.table[b], S.n_heard[b])
 
 
 @njit
-def neighbour_rate(P, W, b: int, theta: float) -> float:
-    """U_0 / |p'(theta)| (1/s): the leader's law evaluated anywhere on the path (Eq. 79)."""
-    if P.const_rate == P.const_rate:
-        return P.const_rate
-    return nominal_rate(P.path_kind, P.path_prm, P.speed, theta, W.d8[b])
+def neighbour_rate(const_rate: float, kind: int, prm, speed: float, theta: float, d8) -> float:
+    """U_0 / |p'(theta)| (1/s): the leader's law evaluated anywhere on the path (Eq. 79); ``const_rate``
+    (not NaN) on constant-speed paths. Scalars only: it runs in the consensus' inner loop."""
+    if const_rate == const_rate:
+        return const_rate
+    return nominal_rate(kind, prm, speed, theta, d8)
 
 
-@njit
+@njit_copy
 def consensus_state(P, S, W, b: int) -> None:
     """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16).
 
@@ -177,17 +180,18 @@ def consensus_state(P, S, W, b: int) -> None:
     t, theta0 = S.t[b], S.theta0[b]
     table, valid, age = S.table[b], S.valid[b], S.age[b]
     theta, cons = S.theta[b], S.cons[b]
+    path_prm, d8, access = P.path_prm, W.d8[b], P.access
     n = theta.shape[0]
     for i in range(n):
         th = theta[i]
-        a0 = P.access[i]
+        a0 = access[i]
         if P.theta_rule and not abs(th - theta0) < P.consensus_range:
             a0 = 0.0
         s0 = s1 = w_sum = 0.0
         for j in range(n):
             age[i, j] = t - table[i, j, channel.T_SEND]
             ok = age[i, j] <= P.timeout
-            rate_hat = neighbour_rate(P, W, b, table[i, j, 0])
+            rate_hat = neighbour_rate(P.const_rate, P.path_kind, path_prm, P.speed, table[i, j, 0], d8)
             theta_hat = table[i, j, 0] + rate_hat * (age[i, j] if ok else 0.0)
             if P.theta_rule:
                 ok = ok and abs(th - theta_hat) < P.consensus_range
@@ -202,7 +206,7 @@ def consensus_state(P, S, W, b: int) -> None:
         S.theta_dot[b, i] = law(S.xi[b, i], P.gamma, P.beta, P.eps)
 
 
-@njit
+@njit_copy
 def feedforward(P, S, W, b: int) -> None:
     """theta_ddot_i = -(gamma + beta_c g'(xi)) xi_dot with the neighbours' rates from their messages.
 
@@ -214,7 +218,8 @@ def feedforward(P, S, W, b: int) -> None:
     t = S.t[b]
     table, valid, cons = S.table[b], S.valid[b], S.cons[b]
     n = valid.shape[0]
-    theta0_dot = neighbour_rate(P, W, b, S.theta0[b])
+    theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b], W.d8[b])
+    S.theta0_dot[b] = theta0_dot
     for i in range(n):
         rates_heard = 0.0
         for j in range(n):
@@ -226,7 +231,7 @@ def feedforward(P, S, W, b: int) -> None:
         S.theta_ddot[b, i] = law_accel(S.xi[b, i], xi_dot, P.gamma, P.beta, P.eps)
 
 
-@njit
+@njit_copy
 def sense_copy(P, S, W, b: int) -> None:
     """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
     exchange_messages(P, S, W, b)

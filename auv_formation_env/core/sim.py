@@ -1,9 +1,11 @@
 """The batched formation simulator: one compiled code path for a single env (B = 1) and B copies.
 
-``FormationSim(cfg, B)`` owns the arrays of ``core.state`` and steps them with two fused kernels, one per
-copy and call: :func:`physics.physics_copy` then :func:`task.task_copy` (see those modules for the order of
-a step). Copies run in parallel over numba's threads when B is large (``PARALLEL_MIN_BATCH``), serially
-otherwise; both loops call the same per-copy functions.
+``FormationSim(cfg, B)`` owns the arrays of ``core.state`` and steps them with one fused kernel that runs,
+per copy, :func:`physics.physics_copy`, :func:`task.task_copy` and :func:`info.info_copy` (see those
+modules for the order of a step). Copies run in parallel over numba's threads (``prange``) from
+``PARALLEL_MIN_BATCH`` copies on, on the calling thread alone below; the same kernel serves B = 1
+(measured faster than a plain loop even there: the per-copy units compile better as the body of a
+parallel loop).
 
 A user task replaces the compiled task layer without editing the simulator: pass ``task=`` a
 :class:`Task` subclass whose ``evaluate(sim)`` is called after the physics (and may call
@@ -16,14 +18,17 @@ step is rolled back: the simulator is exactly as before the call (transactional 
 
 from __future__ import annotations
 
+import threading
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 
 from ..config import EnvConfig
 from . import channel, rng
 from .current import initial_current
-from .jit import njit, njit_parallel, prange
+from .info import C_CURRENT, info_copy
+from .jit import njit, njit_copy, njit_parallel, prange, unmanaged
 from .paths import path_derivs, reference_from_derivs, wrap
 from .physics import consensus_state, physics_copy, sense_copy
 from .state import (
@@ -45,7 +50,7 @@ from .vehicle import inverse_mass
 __all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "Task", "build_path", "comm_graph_matrix",
            "leader_access_vector"]
 
-PARALLEL_MIN_BATCH = 64  # copies from which the batched kernels use numba's thread pool
+PARALLEL_MIN_BATCH = 64  # copies from which a step spreads over numba's thread pool
 MAX_INIT_TRIES = 64  # rejection-sampling rounds for initial poses at least 2 safety radii apart
 _INIT_STREAM = rng.STREAMS["init"]
 _PAYLOAD_STREAM = rng.STREAMS["payload"]
@@ -71,22 +76,27 @@ class ResetParams(NamedTuple):
 
 # ---------------------------------------------------------------------------------------------- kernels
 @njit
-def step_serial(P, S, O, W, action, with_task: bool) -> None:
-    for b in range(S.t.shape[0]):
-        physics_copy(P, S, W, b, action[b])
-        if with_task:
-            task_copy(P, S, O, W, b)
+def _step_copy(P, S, O, W, b: int, action, with_task: bool) -> None:
+    """Copy b's step: the physics, then (unless a user task replaces it) the task layer and the infos."""
+    physics_copy(P, S, W, b, action)
+    if with_task:
+        task_copy(P, S, O, W, b)
+        info_copy(P, S, O, b)
 
 
 @njit_parallel
-def step_parallel(P, S, O, W, action, with_task: bool) -> None:
+def _step_copies(P, S, O, W, action, with_task: bool) -> None:
     for b in prange(S.t.shape[0]):
-        physics_copy(P, S, W, b, action[b])
-        if with_task:
-            task_copy(P, S, O, W, b)
+        _step_copy(P, S, O, W, b, action[b], with_task)
 
 
 @njit
+def step_kernel(P, S, O, W, action, with_task: bool) -> None:
+    """One control step of every copy: the physics, then (unless a user task replaces it) the task layer."""
+    _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
+
+
+@njit_copy
 def _initial_payload(P, R, S, b: int) -> None:
     n = S.dm.shape[1]
     k = R.fixed_events.shape[0]
@@ -116,7 +126,7 @@ def _too_close(x, n: int, min_separation: float) -> bool:
     return False
 
 
-@njit
+@njit_copy
 def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
     """Fixed poses/velocities where given (eta/nu of shape (N, 3)), else uniform around the slots."""
     n = S.theta.shape[1]
@@ -151,7 +161,7 @@ def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
             x[6 * i + 5] = 0.0
 
 
-@njit
+@njit_copy
 def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     n = S.theta.shape[1]
     S.t[b] = 0.0
@@ -175,7 +185,7 @@ def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     sense_copy(P, S, W, b)
 
 
-@njit
+@njit_copy
 def sense_copy_rates(P, S, W, b: int) -> None:
     """The rate each vehicle broadcasts first: its consensus rate from the empty channel at reset."""
     consensus_state(P, S, W, b)
@@ -184,18 +194,55 @@ def sense_copy_rates(P, S, W, b: int) -> None:
 
 
 @njit
-def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
-    for b in range(S.t.shape[0]):
+def _reset_one(P, R, S, O, W, b: int, eta, nu, with_task: bool) -> None:
+    _reset_copy(P, R, S, O, W, b, eta, nu)
+    if with_task:
+        task_copy(P, S, O, W, b)
+        info_copy(P, S, O, b)
+
+
+@njit_parallel
+def _reset_copies(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
+    for b in prange(S.t.shape[0]):
         if mask[b]:
-            _reset_copy(P, R, S, O, W, b, eta, nu)
-            if with_task:
-                task_copy(P, S, O, W, b)
+            _reset_one(P, R, S, O, W, b, eta, nu, with_task)
+
+
+@njit
+def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
+    """New episodes in the copies of ``mask``: initial state, first exchange, task layer."""
+    _reset_copies(unmanaged(P), unmanaged(R), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(mask),
+                  unmanaged(eta), unmanaged(nu), with_task)
+
+
+_THREADS = threading.local()  # numba thread count this module last set on each calling thread
+
+
+def use_threads(serial: bool) -> None:
+    """Run the next kernels of the calling thread on 1 thread (``serial``) or on numba's whole pool.
+
+    Below ``PARALLEL_MIN_BATCH`` copies waking the pool costs more than it saves, and OpenMP's idle threads
+    spin for a while after each kernel, stealing a core from the caller (e.g. an SB3 learner). numba's
+    thread count is per calling thread and is set only when it changes (the call costs ~1 us).
+    """
+    want = 1 if serial else numba.config.NUMBA_NUM_THREADS
+    if getattr(_THREADS, "n", None) != want:
+        numba.set_num_threads(want)
+        _THREADS.n = want
 
 
 @njit
 def task_kernel(P, S, O, W) -> None:
-    for b in range(S.t.shape[0]):
-        task_copy(P, S, O, W, b)
+    pu, su, ou, wu = unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W)
+    for b in range(su.t.shape[0]):
+        task_copy(pu, su, ou, wu, b)
+
+
+@njit
+def info_kernel(P, S, O) -> None:
+    pu, su, ou = unmanaged(P), unmanaged(S), unmanaged(O)
+    for b in range(su.t.shape[0]):
+        info_copy(pu, su, ou, b)
 
 
 # ---------------------------------------------------------------------------------------------- task
@@ -236,10 +283,20 @@ class FormationSim:
         self.state: State = make_state(self.B, self.N, n_events, self.channel_params.depth)
         self.outputs: Outputs = make_outputs(self.B, self.N, observation_dim(self.n_obs))
         self.work = make_work(self.B, self.N, self.n_obs)
+        self.serial = self.B < PARALLEL_MIN_BATCH
         self.seeds = np.zeros(self.B, dtype=np.uint64)
         self.episode = np.full(self.B, -1, dtype=np.int64)
         self._no_pose = np.zeros((0, 3))
-        self.out: dict[str, Any] = {}
+        self.out: dict[str, Any] = self._views()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["out"]  # views: rebuilt on the unpickled arrays
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.out = self._views()
 
     # ------------------------------------------------------------------ views kept from 0.1.0
     @property
@@ -270,7 +327,7 @@ class FormationSim:
 
     def messages(self) -> np.ndarray:
         """(B, N receiver, N sender, 10) last received messages (``infos["messages"]`` layout)."""
-        return channel.messages(self.state.table, self.state.t, self.cfg.message_timeout)
+        return self.outputs.messages
 
     def _reset_params(self) -> ResetParams:
         c = self.cfg
@@ -326,10 +383,12 @@ class FormationSim:
         eta = self._pose(eta if eta is not None else c.init_eta)
         nu = self._pose(nu if nu is not None else c.init_nu)
         compiled = self.task.compiled
+        use_threads(self.serial)
         reset_kernel(self.params, self.reset_params, self.state, self.outputs, self.work, m, eta, nu, compiled)
         if not compiled:
             self.task.evaluate(self)
-        self._finish(None)
+            info_kernel(self.params, self.state, self.outputs)
+        self._finish()
         return self.out
 
     def _pose(self, value: Any) -> np.ndarray:
@@ -345,12 +404,13 @@ class FormationSim:
         a = np.ascontiguousarray(action, dtype=np.float64)
         guarded = not self.task.compiled or self.cfg.reward_fn is not None
         before = (self.state.snapshot(), self.outputs.snapshot()) if guarded else None
-        kernel = step_parallel if self.B >= PARALLEL_MIN_BATCH else step_serial
         try:
-            kernel(self.params, self.state, self.outputs, self.work, a, self.task.compiled)
+            use_threads(self.serial)
+            step_kernel(self.params, self.state, self.outputs, self.work, a, self.task.compiled)
             if not self.task.compiled:
                 self.task.evaluate(self)
-            self._finish(before)
+                info_kernel(self.params, self.state, self.outputs)
+            self._finish()
         except BaseException:
             if before is not None:
                 self.state.copy_from(before[0])
@@ -364,16 +424,16 @@ class FormationSim:
         task_kernel(self.params, self.state, self.outputs, self.work)
 
     # ------------------------------------------------------------------ outputs
-    def _finish(self, before: tuple | None) -> None:
-        """Apply ``reward_fn`` (if any) and publish ``out``."""
-        o, s = self.outputs, self.state
-        terms = {name: o.terms[..., k] for k, name in enumerate(REWARD_TERMS)}
+    def _finish(self) -> None:
+        """Apply ``reward_fn`` (if any); ``out`` (views of the simulator's arrays) is then current."""
         if self.cfg.reward_fn is not None:
-            o.reward[...] = self._user_reward(terms)
-        n = self.N
-        x = s.x.reshape(self.B, n, 6)
-        truth_current = s.cur_mean + s.cur_w if self.params.has_current else np.zeros((self.B, 2))
-        self.out = {
+            self.outputs.reward[...] = self._user_reward()
+
+    def _views(self) -> dict[str, Any]:
+        """The ``out`` dict: named (B, N, ...) views of the state and outputs, built once."""
+        o, s = self.outputs, self.state
+        x = s.x.reshape(self.B, self.N, 6)
+        return {
             "obs": o.obs, "reward": o.reward, "terminated": o.terminated, "truncated": o.truncated,
             "eta": x[..., 0:3], "nu": x[..., 3:6],
             "eta_d": o.ref[..., 0:3], "eta_d_dot": o.ref[..., 3:6], "eta_d_ddot": o.ref[..., 6:9],
@@ -381,12 +441,12 @@ class FormationSim:
             "tau": s.tau, "action": s.action, "pos_error": o.pos_error, "heading_error": o.heading_error,
             "formation_error": o.formation_error, "consensus_error": s.xi, "n_heard": s.n_heard,
             "min_distance": o.min_distance, "collision": o.collision, "diverged": o.diverged,
-            "nonfinite": o.nonfinite, "t": s.t, "terms": terms,
-            "leader_access": s.cons[..., 0] > 0.0, "truth_payload": s.dm, "truth_current": truth_current,
-            "truth_theta0": s.theta0,
+            "nonfinite": o.nonfinite, "t": s.t, "terms": {name: o.terms[..., k] for k, name in enumerate(REWARD_TERMS)},
+            "messages": o.messages, "info": o.info, "truth_payload": s.dm,
+            "truth_current": o.info[:, 0, C_CURRENT:C_CURRENT + 2], "truth_theta0": s.theta0,
         }
 
-    def _user_reward(self, terms: dict[str, np.ndarray]) -> np.ndarray:
+    def _user_reward(self) -> np.ndarray:
         o = self.outputs
         ctx: dict[str, np.ndarray] = {f"cost_{k}": o.costs[..., j] for j, k in enumerate(REWARD_TERMS)}
         ctx.update({
@@ -409,4 +469,4 @@ class _ChannelView:
         self._sim = sim
 
     def messages(self, t: np.ndarray, timeout: float) -> np.ndarray:
-        return channel.messages(self._sim.state.table, np.asarray(t, dtype=float), timeout)
+        return self._sim.outputs.messages

@@ -19,6 +19,7 @@ from ..config import EnvConfig
 from .channel import N_FIELDS, ChannelParams
 from .consensus import consensus_substeps
 from .formation import formation_offsets
+from .info import N_COLUMNS
 from .paths import BuiltinPath, leader_rate, make_path
 from .task import REWARD_TERMS, observation_dim
 from .vehicle import hydro_coefficients, mass_diagonal
@@ -77,6 +78,7 @@ class State(NamedTuple):
     x: np.ndarray  # (B, 6 N) per vehicle x, y, psi, u, v, r
     theta: np.ndarray  # (B, N)
     theta0: np.ndarray  # (B,)
+    theta0_dot: np.ndarray  # (B,) U_0 / |p'(theta_0)| (1/s)
     sender_rate: np.ndarray  # (B, N) the rate each vehicle broadcasts (1/s)
     t: np.ndarray  # (B,) s
     step: np.ndarray  # (B,) int64
@@ -127,6 +129,8 @@ class Outputs(NamedTuple):
     truncated: np.ndarray
     diverged: np.ndarray
     nonfinite: np.ndarray
+    messages: np.ndarray  # (B, N, N, 10) the infos' message table
+    info: np.ndarray  # (B, N, core.info.N_COLUMNS) packed per-agent info fields
 
     def snapshot(self) -> Outputs:
         return Outputs(*(a.copy() for a in self))
@@ -251,7 +255,8 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
 def make_state(b: int, n: int, n_events: int, depth: int) -> State:
     f = N_FIELDS
     return State(
-        x=np.zeros((b, 6 * n)), theta=np.zeros((b, n)), theta0=np.zeros(b), sender_rate=np.zeros((b, n)),
+        x=np.zeros((b, 6 * n)), theta=np.zeros((b, n)), theta0=np.zeros(b), theta0_dot=np.zeros(b),
+        sender_rate=np.zeros((b, n)),
         t=np.zeros(b), step=np.zeros(b, dtype=np.int64), keys=np.zeros(b, dtype=np.uint64),
         dm=np.zeros((b, n)), minv=np.zeros((b, n, 3)), ev_time=np.full((b, n_events), np.inf),
         ev_agent=np.zeros((b, n_events), dtype=np.int64), ev_mass=np.zeros((b, n_events)),
@@ -272,6 +277,7 @@ def make_outputs(b: int, n: int, obs_dim: int) -> Outputs:
         ref=np.zeros((b, n, 9)), pos_error=np.zeros((b, n)), heading_error=np.zeros((b, n)),
         formation_error=np.zeros((b, n)), min_distance=np.zeros((b, n)), collision=np.zeros((b, n), dtype=bool),
         terminated=flag.copy(), truncated=flag.copy(), diverged=flag.copy(), nonfinite=flag.copy(),
+        messages=np.zeros((b, n, n, 10)), info=np.zeros((b, n, N_COLUMNS)),
     )
 
 

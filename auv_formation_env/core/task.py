@@ -16,9 +16,11 @@ Observation (per agent, normalised, float32, clipped to [-OBS_CLIP, OBS_CLIP]; `
     13     consensus error xi_i                                                  (theta units)
     14     path-parameter rate theta_dot_i                                       (1/s)
     15:18  last applied normalised action (X, Y, N); Y = 0 in ``thrust_yaw`` mode
-    18+8k  neighbour k (k < K, nearest first by last known position):
-           relative position in the body frame / NB_POS_SCALE (m / 100), sin and cos of the relative
-           heading, relative velocity in the body frame / 2 (m/s), message age / 10 (s), valid flag.
+    18+8k  neighbour slot k (k < K = n_neighbors, the same at every fleet size; nearest first by last
+           known position, vehicles without a valid message after those with one): relative position in
+           the body frame / NB_POS_SCALE (m / 100), sin and cos of the relative heading, relative
+           velocity in the body frame / 2 (m/s), message age / 10 (s), valid flag. A slot without a
+           valid message (or beyond the N - 1 other vehicles) is all zero, its valid flag included.
 
 Everything comes from the vehicle's own navigation and from received acoustic messages; nothing
 privileged (true payload, true current, other vehicles' true state).
@@ -43,7 +45,7 @@ import math
 
 import numpy as np
 
-from .jit import njit
+from .jit import njit, njit_copy
 from .paths import path_derivs, reference_from_derivs, wrap
 
 __all__ = [
@@ -74,7 +76,7 @@ def observation_dim(n_neighbors: int) -> int:
     return OWN_DIM + PER_NEIGHBOR * n_neighbors
 
 
-@njit
+@njit_copy
 def reference_copy(P, S, O, W, b: int) -> None:
     """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into O.ref[b] (N, 9)."""
     d = W.d8[b]
@@ -84,7 +86,7 @@ def reference_copy(P, S, O, W, b: int) -> None:
         reference_from_derivs(d, S.theta_dot[b, i], S.theta_ddot[b, i], off[0], off[1], off[2], O.ref[b, i])
 
 
-@njit
+@njit_copy
 def errors_copy(P, S, O, W, b: int) -> None:
     """Tracking, heading and formation errors, nearest-vehicle distance and collision flags."""
     x, ref, dist = S.x[b], O.ref[b], W.dist[b]
@@ -114,7 +116,7 @@ def _body(c: float, s: float, vx: float, vy: float) -> tuple[float, float]:
     return c * vx + s * vy, c * vy - s * vx
 
 
-@njit
+@njit_copy
 def own_features(P, S, O, b: int, i: int, c: float, s: float, feat) -> None:
     """Indices 0:18 of agent i's observation (unclipped, float64) into feat."""
     x, ref = S.x[b], O.ref[b, i]
@@ -142,7 +144,7 @@ def _before(a: float, b: float) -> bool:
     return b != b or a < b
 
 
-@njit
+@njit_copy
 def nearest_neighbours(S, W, b: int, i: int, k: int, order) -> None:
     """The k senders nearest to agent i by last known position, valid ones first (ties: lower index)."""
     x, table, valid = S.x[b], S.table[b], S.valid[b]
@@ -162,11 +164,12 @@ def nearest_neighbours(S, W, b: int, i: int, k: int, order) -> None:
         for j in range(n):
             if not taken[j] and (best < 0 or _before(key[j], key[best])):
                 best = j
-        order[slot] = best
-        taken[best] = True
+        if best >= 0:
+            taken[best] = True
+        order[slot] = best if best != i else -1  # -1: no neighbour for this slot (K > N - 1)
 
 
-@njit
+@njit_copy
 def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -> None:
     """Indices 18:18+8k of agent i's observation from its last received messages (invalid slots zero)."""
     x, table, valid, age = S.x[b], S.table[b], S.valid[b], S.age[b]
@@ -177,7 +180,7 @@ def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -
     for slot in range(k):
         j = order[slot]
         base = 18 + 8 * slot
-        if not valid[i, j]:
+        if j < 0 or not valid[i, j]:
             for f in range(PER_NEIGHBOR):
                 feat[base + f] = 0.0
             continue
@@ -193,7 +196,7 @@ def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -
         feat[base + 7] = 1.0
 
 
-@njit
+@njit_copy
 def observation_copy(P, S, O, W, b: int) -> None:
     """Every agent's observation (module docstring) into O.obs[b] (N, D) float32."""
     feat = W.feat[b]
@@ -225,7 +228,7 @@ def costs_of(e: float, he: float, f: float, act, prev, collision: bool, tracking
     out[5] = 1.0 if collision else 0.0
 
 
-@njit
+@njit_copy
 def reward_copy(P, S, O, b: int) -> None:
     """The named costs O.costs[b], their weighted terms O.terms[b] (N, 6) = -w c, and the reward."""
     for i in range(S.action.shape[1]):
@@ -269,7 +272,7 @@ def reward_costs(
     return {name: out[:, k].reshape(shape) for k, name in enumerate(REWARD_TERMS)}
 
 
-@njit
+@njit_copy
 def termination_copy(P, S, O, b: int) -> None:
     """Fleet-wide termination (non-finite state, divergence, collision) and truncation flags."""
     total = 0.0
@@ -290,12 +293,28 @@ def termination_copy(P, S, O, b: int) -> None:
     O.truncated[b] = S.step[b] >= P.max_cycles and not O.terminated[b]
 
 
-@njit
+@njit_copy
+def messages_copy(P, S, O, b: int) -> None:
+    """``infos["messages"]`` (N receiver, N sender, 10): valid, age (s; inf if not valid), theta ... r."""
+    table, valid, age, msg = S.table[b], S.valid[b], S.age[b], O.messages[b]
+    n = valid.shape[0]
+    for i in range(n):
+        for j in range(n):
+            ok = age[i, j] <= P.timeout
+            msg[i, j, 0] = 1.0 if ok else 0.0
+            msg[i, j, 1] = age[i, j] if ok else np.inf
+            for f in range(8):
+                msg[i, j, 2 + f] = table[i, j, f]
+
+
+@njit_copy
 def task_copy(P, S, O, W, b: int) -> None:
-    """The task layer of copy b after its physics: reference, errors, observation, reward, termination."""
+    """The task layer of copy b after its physics: reference, errors, observation, reward, termination,
+    and the message table of the infos."""
     reference_copy(P, S, O, W, b)
     errors_copy(P, S, O, W, b)
     observation_copy(P, S, O, W, b)
     reward_copy(P, S, O, b)
     termination_copy(P, S, O, b)
+    messages_copy(P, S, O, b)
 

@@ -1,0 +1,207 @@
+"""The one schema of the info fields, shared by the PettingZoo env, the vector env, the SB3 adapter and the
+baselines.
+
+Every field is flat (an array or a scalar per agent, never a nested dict), so RL libraries that build
+specs from the infos (TorchRL's ``PettingZooWrapper``, BenchMARL) take them unchanged. Privileged ground
+truth (payload, current, the leader's true path parameter) is present only when the env is built with
+``privileged_info=True``: evaluation code opts in, a policy never sees it by accident.
+
+The task layer's last unit, :func:`info_copy`, writes every per-agent field into one packed row of
+``COLUMNS`` (float64; counts and flags as 0/1) per agent; the message table is its own (N, 10) block. The
+vector env slices those arrays into ``(B, N, ...)`` fields (:func:`batched_infos`), the PettingZoo env
+turns one copy's rows into per-agent dicts with one ``tolist`` (:func:`agent_infos`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .jit import njit_copy
+from .task import REWARD_TERMS
+
+__all__ = ["COLUMNS", "INFO_FIELDS", "N_COLUMNS", "PRIVILEGED_FIELDS", "PUBLIC_FIELDS", "InfoField",
+           "agent_infos", "batched_infos", "copy_infos", "info_copy"]
+
+
+class InfoField(NamedTuple):
+    name: str
+    width: int  # columns per agent (1: a scalar); 0: the (N, 10) message block
+    kind: type  # float, int or bool (the type handed out)
+    meaning: str
+    privileged: bool = False
+
+
+INFO_FIELDS: tuple[InfoField, ...] = (
+    InfoField("eta", 3, float, "pose x, y (m), psi (rad) in the earth frame"),
+    InfoField("nu", 3, float, "body velocity u, v (m/s), r (rad/s)"),
+    InfoField("eta_d", 3, float, "desired pose of the agent's formation slot (m, m, rad)"),
+    InfoField("eta_d_dot", 3, float, "its time derivative (m/s, m/s, rad/s)"),
+    InfoField("eta_d_ddot", 3, float, "its second derivative (m/s^2, m/s^2, rad/s^2)"),
+    InfoField("tau", 3, float, "applied force after saturation X, Y (N), N (N m)"),
+    InfoField("action", 3, float, "applied normalised action (X, Y, N); Y = 0 in thrust_yaw"),
+    InfoField("formation_offset", 3, float, "designation vector l_i (m, m, rad) in the path frame"),
+    InfoField("theta", 1, float, "own path parameter theta_i (theta units)"),
+    InfoField("theta_dot", 1, float, "its rate (1/s), the consensus law Eq. 16"),
+    InfoField("theta_ddot", 1, float, "its feed-forward acceleration (1/s^2)"),
+    InfoField("pos_error", 1, float, "distance to the slot |p - p_d| (m)"),
+    InfoField("heading_error", 1, float, "wrapped psi - psi_d (rad)"),
+    InfoField("formation_error", 1, float, "mean_j |e_i - e_j| (m)"),
+    InfoField("consensus_error", 1, float, "xi_i of Eq. 16 (theta units)"),
+    InfoField("n_heard", 1, int, "acoustic messages received this step"),
+    InfoField("collision", 1, bool, "nearest vehicle closer than safety_radius"),
+    InfoField("min_distance", 1, float, "distance to the nearest vehicle (m; inf alone)"),
+    InfoField("leader_access", 1, bool, "a_i0: the agent hears the virtual leader this step"),
+    InfoField("leader_theta", 1, float, "theta_0 as the agent knows it (0 without leader access)"),
+    InfoField("leader_theta_dot", 1, float, "U_0 / |p'(theta_0)| as the agent knows it (1/s; 0 without access)"),
+    InfoField("t", 1, float, "time (s)"),
+    *(InfoField(f"reward_{k}", 1, float, f"weighted reward term -w c of '{k}'") for k in REWARD_TERMS),
+    InfoField("messages", 0, float, "last message from every vehicle (N, 10): valid, age s, theta, theta_dot, "
+              "x, y, psi, u, v, r"),
+    InfoField("truth_payload_mass", 1, float, "true payload (kg)", privileged=True),
+    InfoField("truth_current", 2, float, "true earth-frame current (m/s)", privileged=True),
+    InfoField("truth_theta_leader", 1, float, "true theta_0 of the virtual leader", privileged=True),
+)
+PUBLIC_FIELDS = tuple(f.name for f in INFO_FIELDS if not f.privileged)
+PRIVILEGED_FIELDS = tuple(f.name for f in INFO_FIELDS if f.privileged)
+
+
+def _columns() -> dict[str, slice]:
+    cols, at = {}, 0
+    for f in INFO_FIELDS:
+        if f.width:
+            cols[f.name] = slice(at, at + f.width)
+            at += f.width
+    return cols
+
+
+COLUMNS = _columns()
+N_COLUMNS = max(s.stop for s in COLUMNS.values())
+_C = {name: s.start for name, s in COLUMNS.items()}
+C_ETA, C_NU, C_REF, C_TAU, C_ACTION, C_OFFSET = _C["eta"], _C["nu"], _C["eta_d"], _C["tau"], _C["action"], \
+    _C["formation_offset"]
+C_THETA, C_THETA_DOT, C_THETA_DDOT = _C["theta"], _C["theta_dot"], _C["theta_ddot"]
+C_POS, C_HEADING, C_FORMATION, C_XI = _C["pos_error"], _C["heading_error"], _C["formation_error"], \
+    _C["consensus_error"]
+C_HEARD, C_COLLISION, C_MIN_DIST = _C["n_heard"], _C["collision"], _C["min_distance"]
+C_ACCESS, C_LEADER, C_LEADER_DOT, C_T = _C["leader_access"], _C["leader_theta"], _C["leader_theta_dot"], _C["t"]
+C_REWARD, C_PAYLOAD, C_CURRENT, C_TRUTH_LEADER = _C["reward_tracking"], _C["truth_payload_mass"], \
+    _C["truth_current"], _C["truth_theta_leader"]
+
+
+@njit_copy
+def info_copy(P, S, O, b: int) -> None:
+    """Every per-agent info field of copy b into its packed rows O.info[b] (N, N_COLUMNS)."""
+    info = O.info[b]
+    for i in range(info.shape[0]):
+        row = info[i]
+        for k in range(3):
+            row[C_ETA + k] = S.x[b, 6 * i + k]
+            row[C_NU + k] = S.x[b, 6 * i + 3 + k]
+            row[C_TAU + k] = S.tau[b, i, k]
+            row[C_ACTION + k] = S.action[b, i, k]
+            row[C_OFFSET + k] = P.offsets[i, k]
+        for k in range(9):
+            row[C_REF + k] = O.ref[b, i, k]
+        row[C_THETA] = S.theta[b, i]
+        row[C_THETA_DOT] = S.theta_dot[b, i]
+        row[C_THETA_DDOT] = S.theta_ddot[b, i]
+        row[C_POS] = O.pos_error[b, i]
+        row[C_HEADING] = O.heading_error[b, i]
+        row[C_FORMATION] = O.formation_error[b, i]
+        row[C_XI] = S.xi[b, i]
+        row[C_HEARD] = S.n_heard[b, i]
+        row[C_COLLISION] = 1.0 if O.collision[b, i] else 0.0
+        row[C_MIN_DIST] = O.min_distance[b, i]
+        access = S.cons[b, i, 0] > 0.0
+        row[C_ACCESS] = 1.0 if access else 0.0
+        row[C_LEADER] = S.theta0[b] if access else 0.0
+        row[C_LEADER_DOT] = S.theta0_dot[b] if access else 0.0
+        row[C_T] = S.t[b]
+        for k in range(6):
+            row[C_REWARD + k] = O.terms[b, i, k]
+        row[C_PAYLOAD] = S.dm[b, i]
+        row[C_CURRENT] = S.cur_mean[b, 0] + S.cur_w[b, 0] if P.has_current else 0.0
+        row[C_CURRENT + 1] = S.cur_mean[b, 1] + S.cur_w[b, 1] if P.has_current else 0.0
+        row[C_TRUTH_LEADER] = S.theta0[b]
+
+
+def _fields(privileged: bool) -> tuple[InfoField, ...]:
+    return tuple(f for f in INFO_FIELDS if privileged or not f.privileged)
+
+
+def batched_infos(info: np.ndarray, messages: np.ndarray, privileged: bool, copy: bool = True) -> dict:
+    """The vector env's infos from the packed rows (B, N, N_COLUMNS) and messages (B, N, N, 10): (B, N, ...)
+    arrays per field (``t`` and ``truth_current`` per copy: (B,) and (B, 2)); fresh arrays, or with
+    ``copy=False`` views of ``info``/``messages`` where the type allows."""
+    rows = info.copy() if copy else info
+    out: dict[str, np.ndarray] = {}
+    for f in _fields(privileged):
+        if not f.width:
+            out[f.name] = messages.copy() if copy else messages
+            continue
+        cols = rows[..., COLUMNS[f.name]]
+        value = cols[..., 0] if f.width == 1 else cols
+        out[f.name] = value if f.kind is float else value.astype(f.kind)
+    out["t"] = out["t"][:, 0]
+    if privileged:
+        out["truth_current"] = out["truth_current"][:, 0]
+    return out
+
+
+class _Plan(NamedTuple):
+    scalars: tuple[tuple[str, int, type], ...]  # name, column, kind
+    vectors: tuple[tuple[str, slice], ...]
+
+
+def _plan(privileged: bool) -> _Plan:
+    fields = _fields(privileged)
+    return _Plan(
+        tuple((f.name, COLUMNS[f.name].start, f.kind) for f in fields if f.width == 1),
+        tuple((f.name, COLUMNS[f.name]) for f in fields if f.width > 1),
+    )
+
+
+_PLANS = {p: _plan(p) for p in (False, True)}
+
+
+def agent_infos(info: np.ndarray, messages: np.ndarray, agents: list[str], privileged: bool) -> dict[str, dict]:
+    """PettingZoo per-agent infos of one copy from its packed rows (N, N_COLUMNS) and messages (N, N, 10).
+
+    Scalars are Python floats, ints and bools; vectors are fresh (3,)/(2,) arrays; ``messages`` (N, 10).
+    """
+    plan = _PLANS[privileged]
+    rows = info.copy()
+    lists = rows.tolist()
+    msgs = messages.copy()
+    infos: dict[str, dict[str, Any]] = {}
+    for i, agent in enumerate(agents):
+        values = lists[i]
+        row = rows[i]
+        d: dict[str, Any] = {name: (values[c] if kind is float else kind(values[c])) for name, c, kind in plan.scalars}
+        for name, sl in plan.vectors:
+            d[name] = row[sl]
+        d["messages"] = msgs[i]
+        infos[agent] = d
+    return infos
+
+
+def copy_infos(batched: dict[str, Any], agents: list[str], b: int) -> dict[str, dict[str, Any]]:
+    """PettingZoo per-agent infos of copy ``b`` from the vector env's infos (or its ``final_info``)."""
+    infos: dict[str, dict[str, Any]] = {a: {} for a in agents}
+    for f in INFO_FIELDS:
+        if f.name not in batched:
+            continue
+        value = np.asarray(batched[f.name])[b]
+        if f.name in ("t", "truth_current"):  # per copy
+            shared = float(value) if f.name == "t" else value.copy()
+            for d in infos.values():
+                d[f.name] = shared
+        elif f.width == 1:
+            for d, v in zip(infos.values(), value.tolist(), strict=True):
+                d[f.name] = f.kind(v)
+        else:
+            for d, v in zip(infos.values(), value.copy(), strict=True):
+                d[f.name] = v
+    return infos
