@@ -361,3 +361,15 @@ def test_report_shows_mean_rank_ci_and_learned_vs_best_classical():
     md = report.to_markdown(summary)
     assert "mean rank 95 % CI" in md and "## Learned vs best classical" in md
     assert "| payload_step | `agent:ppo` | `pd:tuned` | -0.5 [-0.5, -0.5] | 5 | better |" in md
+
+
+def test_one_seed_gives_no_verdict():
+    from auv_formation_env.leaderboard import report
+
+    scen = [get_scenario("paper_circle")]
+    records = [{"scenario": "paper_circle", "policy": p, "seed": 0, "status": "ok", "reason": "",
+                "metrics": {"rms_error": v}} for p, v in (("pd:tuned", 0.1), ("agent:ppo", 4.0))]
+    summary = report.summarize(records, scen, ["pd:tuned", "agent:ppo"])
+    vs = summary["vs_best_classical"]["paper_circle"]["agent:ppo"]
+    assert vs["n"] == 1 and vs["better"] is None and vs["mean"] == pytest.approx(3.9)
+    assert "| 1 | no verdict (1 seed) |" in report.to_markdown(summary)

@@ -78,6 +78,10 @@ def summarize(
     }
 
 
+#: fewer seeds than this give no verdict (a one-seed bootstrap CI has zero width)
+MIN_PAIRS_FOR_VERDICT = 2
+
+
 def _primary_by_seed(records: Sequence[dict], scenarios: Sequence[Scenario], policies: Sequence[str],
                      primary: str) -> dict[str, dict[str, dict[int, float | None]]]:
     """``{scenario: {policy: {seed: primary value}}}`` of the finished episodes."""
@@ -92,7 +96,8 @@ def learned_vs_best_classical(by_seed: dict, scores: dict, policies: Sequence[st
     """Per scenario and learned policy: the difference (learned - best classical) on the primary metric,
     paired by seed, with its 95 % bootstrap CI; the best classical policy is the one with the best mean in
     that scenario. ``better`` is True / False when the CI excludes zero (the learned policy is better /
-    worse), None when it does not."""
+    worse), None when it does not or when fewer than :data:`MIN_PAIRS_FOR_VERDICT` seeds back it (one seed
+    gives a zero-width bootstrap CI that says nothing)."""
     classical = [p for p in policies if policy_family(p) == "classical"]
     learned = [p for p in policies if policy_family(p) == "learned"]
     out: dict[str, dict] = {}
@@ -105,7 +110,8 @@ def learned_vs_best_classical(by_seed: dict, scores: dict, policies: Sequence[st
         for p in learned:
             d = paired_difference_ci(by_seed[s][p], by_seed[s][best])
             sign = -1.0 if lower else 1.0  # positive 'gain' = learned better
-            better = None if not d["n"] or d["low"] <= 0.0 <= d["high"] else bool(sign * d["mean"] > 0)
+            shown = d["n"] >= MIN_PAIRS_FOR_VERDICT and not d["low"] <= 0.0 <= d["high"]
+            better = bool(sign * d["mean"] > 0) if shown else None
             finite = {k: (v if not isinstance(v, float) or np.isfinite(v) else None) for k, v in d.items()}
             out[s][p] = {"best_classical": best, **finite, "better": better}
     return out
@@ -212,12 +218,14 @@ def _versus_markdown(summary: dict) -> list[str]:
     lines = ["## Learned vs best classical", "",
              f"Difference learned - best classical on **{summary['primary']}** per scenario (mean over seeds, "
              "paired by seed where the seeds match, [95 % bootstrap CI]); *verdict*: better / worse when the CI "
-             "excludes zero, else 'no difference shown'.", "",
+             "excludes zero, else 'no difference shown' (no verdict from a single seed).", "",
              "| scenario | learned | best classical | difference [95 % CI] | pairs | verdict |",
              "|---|---|---|---|---|---|"]
     for s, row in vs.items():
         for p, d in row.items():
             verdict = {True: "better", False: "worse", None: "no difference shown"}[d["better"]]
+            if d["n"] < MIN_PAIRS_FOR_VERDICT:
+                verdict = f"no verdict ({d['n']} seed)"
             diff = f"{_fmt(d['mean'])} [{_fmt(d['low'])}, {_fmt(d['high'])}]" if d["n"] else "no episodes"
             lines.append(f"| {s} | `{p}` | `{d['best_classical']}` | {diff} | {d['n']}"
                          f"{'' if d['paired'] else ' (unpaired)'} | {verdict} |")
