@@ -12,7 +12,8 @@ an interrupted reproduction resumes where it stopped. Then ``report.md`` (spec Â
 the paper's Table 7, and a claim-by-claim verdict), ``verdicts.json``, ``results.csv``, ``results.json``
 and the figures are written. Each verdict is computed from the numbers by a stated criterion (printed
 beside it; see :func:`all_verdicts`), so it flips when the numbers do. The script reads
-``infos[agent]["truth"]`` *for reporting only* (payload truth, leader theta); the controllers never see it.
+the privileged ``infos[agent]["truth_*"]`` fields (its envs are built with ``privileged_info=True``) *for
+reporting only* (payload truth, leader theta); the controllers never read them.
 
 ``main(argv)`` is the entry point of the CLI ``auv-formation reproduce``.
 """
@@ -92,7 +93,7 @@ def _build(spec: RunSpec):
     from auv_formation_env import auv_formation_v0
     from baselines import make_controller
 
-    kw = {"scenario": spec.scenario, "formation": spec.formation}
+    kw = {"scenario": spec.scenario, "formation": spec.formation, "privileged_info": True}
     if spec.controller != "asmc":
         kw["payload_events"] = ()
     env = auv_formation_v0.parallel_env(**kw)
@@ -139,8 +140,8 @@ def simulate(spec: RunSpec) -> dict[str, np.ndarray]:
             rec["pos_error"][k, i] = inf["pos_error"]
             rec["heading_error"][k, i] = inf["heading_error"]
             rec["theta"][k, i] = inf["theta"]
-            rec["payload"][k, i] = inf["truth"]["payload_mass"]  # reporting only
-        rec["theta_leader"][k] = infos[agents[0]]["truth"]["theta_leader"]  # reporting only
+            rec["payload"][k, i] = inf["truth_payload_mass"]  # reporting only
+        rec["theta_leader"][k] = infos[agents[0]]["truth_theta_leader"]  # reporting only
 
     store(0, infos)
     for k in range(steps):

@@ -236,9 +236,10 @@ def test_wrong_argument_types_are_type_errors():
 
 
 def test_config_the_model_cannot_act_in_is_a_checkpoint_error_naming_the_model():
-    with pytest.raises(CheckpointError, match=r"^model 'ppo' expects observations of size 34 .* this config gives "
-                                              r"42 and 3 \(n_agents=5"):
-        agents.load("ppo", config=make_config(n_agents=5))
+    agents.load("ppo", config=make_config(n_agents=5))  # any fleet size runs (issue 8): fixed neighbour slots
+    with pytest.raises(CheckpointError, match=r"^model 'ppo' cannot run this config: the observation offers 1 "
+                                              r"neighbour slot\(s\) \(n_neighbors=1\) but this policy reads 2"):
+        agents.load("ppo", config=make_config(n_neighbors=1))
 
 
 def test_checkpoint_without_its_json_card_loads_and_acts(ckpt):
