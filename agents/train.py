@@ -523,6 +523,8 @@ def train(cfg: TrainConfig) -> TrainResult:
     (run_dir / "config.json").write_text(json.dumps(meta, indent=1))
     adapter = AUVFormationSB3VecEnv(cfg.copies, config=train_config, base=cfg.residual,
                                     residual_scale=cfg.residual_scale, base_preset=cfg.base_preset)
+    _start_numba_pool()
+    torch.set_num_threads(cfg.threads)  # numba's OpenMP pool, started above, resets torch's thread count
     env = VecMonitor(adapter)
     if cfg.resume:
         model, _ = load_model(cfg.resume, env=env, tensorboard_log=str(tb_dir))
@@ -584,12 +586,20 @@ def machine_description(threads: int = 1) -> str:
     return text.replace("  ", " ")
 
 
+def _start_numba_pool() -> None:
+    """Start numba's thread pool now (its first parallel kernel would, and reset torch's thread count then)."""
+    import numba
+
+    numba.get_num_threads()
+
+
 def plot_curve(run_dir: Path, curve: list[dict], history: list[dict], baseline: dict | None, name: str) -> Path:
     """curve.png: training reward per step (left) and evaluation returns vs the baseline (right)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), dpi=90)
     if curve:
@@ -604,6 +614,7 @@ def plot_curve(run_dir: Path, curve: list[dict], history: list[dict], baseline: 
     axes[1].set(xlabel="agent-env steps", ylabel="eval episode return", title="evaluation (fixed seeds)")
     for ax in axes:
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 1M, 2M: readable, no offset text
     fig.tight_layout()
     path = run_dir / "curve.png"
     fig.savefig(path)

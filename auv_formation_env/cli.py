@@ -33,7 +33,7 @@ PROG = "auv-formation"
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("auv_formation_env.cli", "one episode of the default scenario with a classical controller, "
              "summary table (and --gif PATH)"),
-    "benchmark": ("scripts.benchmark", "simulation throughput against MPE2 (--train: SB3 training throughput)"),
+    "benchmark": ("scripts.benchmark", "throughput against MPE2 and VMAS (--train: SB3 training throughput)"),
     "reproduce": ("scripts.reproduce_paper", "the paper's runs, Table 7 side by side, claim-by-claim verdicts"),
     "train": ("agents.train", "train an SB3 agent (PPO, SAC or TD3; optionally residual over a baseline)"),
     "leaderboard": ("scripts.leaderboard", "every policy on the seeded scenario suite: tables and plots"),
