@@ -484,7 +484,8 @@ def _check_comm_graph(cfg: EnvConfig) -> None:
     _check_leader_reachable(cfg)
 
 
-def _leader_access_vector(cfg: EnvConfig) -> np.ndarray:
+def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
+    """(N,) bool a_i0: which followers know the virtual leader's theta_0."""
     n = cfg.n_agents
     if cfg.leader_access == "all":
         return np.ones(n, dtype=bool)
@@ -496,7 +497,7 @@ def _leader_access_vector(cfg: EnvConfig) -> np.ndarray:
 def _check_leader_reachable(cfg: EnvConfig) -> None:
     """Every agent must hear, directly or through others, an agent that knows the leader."""
     hears = comm_graph_matrix(cfg)
-    anchored = _leader_access_vector(cfg)
+    anchored = leader_access_vector(cfg)
     for _ in range(cfg.n_agents):
         grown = anchored | (hears & anchored[None, :]).any(axis=1)
         if np.array_equal(grown, anchored):

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..config import EnvConfig
+from ..config import EnvConfig, comm_graph_matrix, leader_access_vector
 from .channel import N_FIELDS, ChannelParams
 from .consensus import consensus_substeps
 from .formation import formation_offsets
@@ -172,32 +172,6 @@ def build_path(cfg: EnvConfig) -> BuiltinPath:
         "lemniscate": {"scale": cfg.path_scale, "wavelength": cfg.path_wavelength},
     }[cfg.path]
     return make_path(cfg.path, **kwargs)  # type: ignore[return-value]
-
-
-def comm_graph_matrix(cfg: EnvConfig) -> np.ndarray:
-    """(N, N) bool adjacency a_ij of who may hear whom (undirected for the named graphs)."""
-    n = cfg.n_agents
-    if not isinstance(cfg.comm_graph, str):
-        g = np.asarray(cfg.comm_graph, dtype=bool)
-    elif cfg.comm_graph == "complete":
-        g = np.ones((n, n), dtype=bool)
-    else:
-        g = np.zeros((n, n), dtype=bool)
-        i = np.arange(n - 1)
-        g[i, i + 1] = g[i + 1, i] = True
-        if cfg.comm_graph == "ring" and n > 2:
-            g[0, n - 1] = g[n - 1, 0] = True
-    return g & ~np.eye(n, dtype=bool)
-
-
-def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
-    """(N,) bool a_i0: which followers know the virtual leader's theta_0."""
-    n = cfg.n_agents
-    if cfg.leader_access == "all":
-        return np.ones(n, dtype=bool)
-    if cfg.leader_access == "first":
-        return np.arange(n) == 0
-    return np.asarray(cfg.leader_access, dtype=bool)
 
 
 def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
