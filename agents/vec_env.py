@@ -121,7 +121,7 @@ class AUVFormationSB3VecEnv(VecEnv):
         self._reset_options()
         self.last_infos = infos
         if self.residual:
-            messages = _messages_of(self.venv, infos)
+            messages = np.asarray(infos["messages"])
             for b, ctrl in enumerate(self.controllers):
                 ctrl.reset(None if seeds[b] is None else int(seeds[b]))
                 self._base[b] = self._base_action(ctrl, obs, infos, b, messages)
@@ -160,11 +160,11 @@ class AUVFormationSB3VecEnv(VecEnv):
             for row, p, f in zip(zip(*cols, strict=True), pos, form, strict=True)
         ]
         if self.residual:
-            messages = _messages_of(self.venv, infos)
+            messages = np.asarray(infos["messages"])
             final_base = None
             if final.any():
                 final_base = np.zeros_like(self._base)
-                final_msgs = _messages_of(self.venv, infos["final_info"])
+                final_msgs = np.asarray(infos["final_info"]["messages"])
                 for b in np.flatnonzero(final):
                     ctrl = self.controllers[b]
                     final_base[b] = self._base_action(ctrl, infos["final_obs"], infos["final_info"], b, final_msgs)
@@ -233,11 +233,6 @@ class AUVFormationSB3VecEnv(VecEnv):
         if isinstance(indices, (int, np.integer)):
             return [int(indices)]
         return indices
-
-
-def _messages_of(venv: AUVFormationVectorEnv, infos: dict[str, Any]) -> np.ndarray:
-    """(B, N, N, 10) messages of ``infos``."""
-    return np.asarray(infos["messages"])
 
 
 def _controller_factory(base: str | Callable[[EnvConfig], Any], preset: str) -> Callable[[EnvConfig], Any]:

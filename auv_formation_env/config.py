@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .core.channel import UNLIMITED_RANGE_FOR_BUFFER, buffer_depth
 from .core.consensus import consensus_substeps
 from .core.formation import FORMATION_SHAPES, formation_offsets
 from .core.paths import PATH_NAMES, BuiltinPath, Path
@@ -72,10 +73,10 @@ MAX_MESSAGE_TIMEOUT = 1.0e6  # s: finite, or messages never received (age inf) w
 MAX_PAYLOAD_MASS = 1.0e4  # kg, per event and for payload_random_mass
 MAX_PAYLOAD_EVENTS = 1000
 MAX_WEIGHT = 1.0e6  # largest reward weight
-# Acoustic channel buffers (core/comms.py): per (receiver, sender) pair and slot, 9 message fields and an
+# Acoustic channel buffers (core/channel.py): per (receiver, sender) pair and slot, 9 message fields and an
 # arrival time, float64; the buffer is sized for BUFFER_RANGE_WHEN_UNLIMITED when comm_range is inf.
 CHANNEL_BYTES_PER_SLOT = 10 * 8
-BUFFER_RANGE_WHEN_UNLIMITED = 5000.0  # m
+BUFFER_RANGE_WHEN_UNLIMITED = UNLIMITED_RANGE_FOR_BUFFER  # m
 MAX_CHANNEL_BUFFER_BYTES = 64 * 2**20  # per env copy (a vector env holds num_envs of them)
 # Plant integrator (see max_stable_plant_step): RK4 is stable inside the left half-disc |lambda h| <= 2.6;
 # PLANT_MARGIN keeps the fastest linearised mode a safety factor inside it. MAX_PLANT_STEP caps h anyway.
@@ -762,14 +763,11 @@ def _check_consensus_cost(cfg: EnvConfig) -> None:
 
 
 def message_buffer_depth(cfg: EnvConfig) -> float:
-    """Ring-buffer slots per (receiver, sender) pair of the acoustic channel (``core/comms.py ChannelParams.depth``):
+    """Ring-buffer slots per (receiver, sender) pair of the acoustic channel (``core.channel.buffer_depth``):
     ceil(((comm_range or 5000 m) / sound_speed + modem_latency) / comm_period) + 1; 1 with perfect comms."""
     if cfg.comms == "perfect":
         return 1.0
-    reach = cfg.comm_range if math.isfinite(cfg.comm_range) else BUFFER_RANGE_WHEN_UNLIMITED
-    with np.errstate(all="ignore"):
-        slots = (reach / cfg.sound_speed + cfg.modem_latency) / cfg.comm_period
-    return math.ceil(slots) + 1.0 if math.isfinite(slots) else math.inf
+    return buffer_depth(cfg.comm_range, cfg.sound_speed, cfg.modem_latency, cfg.comm_period)
 
 
 def channel_buffer_bytes(cfg: EnvConfig, n_copies: int = 1) -> float:

@@ -29,7 +29,8 @@ import numpy as np
 from . import rng
 from .jit import njit
 
-__all__ = ["MSG_FIELDS", "N_FIELDS", "T_SEND", "ChannelParams", "broadcast", "deliver", "due_senders", "reset"]
+__all__ = ["MSG_FIELDS", "N_FIELDS", "T_SEND", "UNLIMITED_RANGE_FOR_BUFFER", "ChannelParams", "broadcast",
+           "buffer_depth", "deliver", "due_senders", "reset"]
 
 MSG_FIELDS = ("theta", "theta_dot", "x", "y", "psi", "u", "v", "r", "t_send")
 T_SEND = MSG_FIELDS.index("t_send")
@@ -37,6 +38,17 @@ N_FIELDS = len(MSG_FIELDS)
 _LOSS_STREAM = rng.STREAMS["packet_loss"]
 _DUE_SLACK = 1e-9  # s: a broadcast due within this of t fires (float accumulation of t)
 _ARRIVAL_SLACK = 1e-12  # s
+UNLIMITED_RANGE_FOR_BUFFER = 5000.0  # m: the reach the ring buffer is sized for when comm_range is inf
+
+
+def buffer_depth(comm_range: float, sound_speed: float, latency: float, period: float) -> float:
+    """Ring-buffer slots per (receiver, sender) pair, enough for the longest delay at this broadcast period:
+    ceil(((comm_range or UNLIMITED_RANGE_FOR_BUFFER) / sound_speed + latency) / period) + 1; inf when the
+    inputs give no finite count (the configuration's validation reports that)."""
+    reach = comm_range if math.isfinite(comm_range) else UNLIMITED_RANGE_FOR_BUFFER
+    with np.errstate(all="ignore"):
+        slots = (np.float64(reach) / sound_speed + latency) / period
+    return math.ceil(slots) + 1.0 if math.isfinite(slots) else math.inf
 
 
 @dataclass(frozen=True)
@@ -52,14 +64,11 @@ class ChannelParams:
     loss_grows_with_distance: bool
     graph: np.ndarray  # (N, N) bool, who may hear whom; diagonal False
     stagger: bool  # TDMA offsets j * period / N
-    max_range_for_buffer: float = 5000.0  # m used to size the buffer when comm_range is inf
 
     @property
     def depth(self) -> int:
-        """Ring-buffer slots per pair: enough for the longest propagation delay at this period."""
-        reach = self.comm_range if np.isfinite(self.comm_range) else self.max_range_for_buffer
-        max_delay = reach / self.sound_speed + self.latency
-        return int(np.ceil(max_delay / self.period)) + 1
+        """Ring-buffer slots per pair (:func:`buffer_depth`)."""
+        return int(buffer_depth(self.comm_range, self.sound_speed, self.latency, self.period))
 
     def offsets(self, n: int) -> np.ndarray:
         """(N,) s: broadcast phase of each vehicle within the period."""

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .jit import njit_copy
+from .jit import njit
 from .task import REWARD_TERMS
 
 __all__ = ["COLUMNS", "INFO_FIELDS", "N_COLUMNS", "PRIVILEGED_FIELDS", "PUBLIC_FIELDS", "InfoField",
@@ -90,7 +90,7 @@ C_REWARD, C_PAYLOAD, C_CURRENT, C_TRUTH_LEADER = _C["reward_tracking"], _C["trut
     _C["truth_current"], _C["truth_theta_leader"]
 
 
-@njit_copy
+@njit
 def info_copy(P, S, O, b: int) -> None:
     """Every per-agent info field of copy b into its packed rows O.info[b] (N, N_COLUMNS)."""
     info = O.info[b]

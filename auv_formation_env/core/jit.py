@@ -27,7 +27,7 @@ import numba
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["invalidate_stale_cache", "njit", "njit_copy", "njit_parallel", "prange", "unmanaged"]
+__all__ = ["invalidate_stale_cache", "njit", "njit_parallel", "prange", "unmanaged"]
 
 prange = numba.prange
 
@@ -35,17 +35,11 @@ _OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True
 
 
 def njit(fn: Callable) -> Callable:
-    """Compile ``fn`` for the CPU, cached, single-threaded."""
-    return numba.njit(**_OPTIONS)(fn)
+    """Compile ``fn`` for the CPU, cached, single-threaded.
 
-
-def njit_copy(fn: Callable) -> Callable:
-    """Compile a per-copy unit of the step (one that takes the ``core.state`` namedtuples, called once per
-    copy and step; helpers called in inner loops take scalars and single arrays instead: a call passes the
-    namedtuples' array structs by value, ~0.1 us).
-
-    Not inlined at numba's IR level: inside a parallel loop numba 0.68 loses the array writes of inlined
-    units (seen here).
+    Not ``inline="always"`` for the per-copy units: inside a parallel loop numba 0.68 loses the array writes
+    of inlined units (seen here). A real call passes the ``core.state`` namedtuples by value (~0.1 us), so
+    helpers that run in inner loops take scalars and single arrays instead.
     """
     return numba.njit(**_OPTIONS)(fn)
 

@@ -24,7 +24,7 @@ import numpy as np
 from . import channel
 from .consensus import consensus_rk4, law, law_accel, leader_rk4
 from .current import advance_fluctuation
-from .jit import njit, njit_copy
+from .jit import njit
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
 
@@ -33,7 +33,7 @@ __all__ = ["physics_copy", "sense_copy"]
 _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
 
 
-@njit_copy
+@njit
 def apply_action(P, S, b: int, action) -> None:
     """Clip the normalised action (N, A) to [-1, 1], lay it out as (X, Y, N) and scale it to tau (N, N m).
 
@@ -56,7 +56,7 @@ def apply_action(P, S, b: int, action) -> None:
             tau[i, k] = a * (P.tau_pos[k] if a >= 0.0 else P.tau_neg[k])
 
 
-@njit_copy
+@njit
 def apply_payload_events(P, S, b: int) -> None:
     """Add the payload of every event due at t to its vehicle and rebuild M~^-1 (spec §2, Eqs. 48-49)."""
     ev_time = S.ev_time[b]
@@ -70,7 +70,7 @@ def apply_payload_events(P, S, b: int) -> None:
         inverse_mass(P.m_diag, P.rp2, S.dm[b], S.minv[b])
 
 
-@njit_copy
+@njit
 def advance_leader(P, S, W, b: int) -> float:
     """theta_0 after one control step (Eq. 79): exact on constant-speed paths, else one RK4 step."""
     if P.const_rate == P.const_rate:  # not NaN: theta_0' is a constant
@@ -81,7 +81,7 @@ def advance_leader(P, S, W, b: int) -> float:
     return th0[0]
 
 
-@njit_copy
+@njit
 def advance_consensus(P, S, W, b: int, theta0_new: float) -> None:
     """RK4 sub-steps of Eq. 16 over one control step on what was heard at its start (core.consensus).
 
@@ -106,7 +106,7 @@ def advance_consensus(P, S, W, b: int, theta0_new: float) -> None:
         S.sender_rate[b, i] = law(deg[i] * theta[i] - (p[i] + q[i] * P.dt), P.gamma, P.beta, P.eps)
 
 
-@njit_copy
+@njit
 def physics_copy(P, S, W, b: int, action) -> None:
     """Steps 1-6 of the module docstring for copy b under the normalised action (N, A)."""
     apply_action(P, S, b, action)
@@ -140,7 +140,7 @@ def true_distances(x, dist) -> None:
             dist[i, j] = math.sqrt(dx * dx + dy * dy)
 
 
-@njit_copy
+@njit
 def exchange_messages(P, S, W, b: int) -> None:
     """Broadcast from the vehicles that are due and deliver what has arrived (core.channel)."""
     t = S.t[b]
@@ -168,7 +168,7 @@ def neighbour_rate(const_rate: float, kind: int, prm, speed: float, theta: float
     return nominal_rate(kind, prm, speed, theta, d8)
 
 
-@njit_copy
+@njit
 def consensus_state(P, S, W, b: int) -> None:
     """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16).
 
@@ -206,7 +206,7 @@ def consensus_state(P, S, W, b: int) -> None:
         S.theta_dot[b, i] = law(S.xi[b, i], P.gamma, P.beta, P.eps)
 
 
-@njit_copy
+@njit
 def feedforward(P, S, W, b: int) -> None:
     """theta_ddot_i = -(gamma + beta_c g'(xi)) xi_dot with the neighbours' rates from their messages.
 
@@ -231,7 +231,7 @@ def feedforward(P, S, W, b: int) -> None:
         S.theta_ddot[b, i] = law_accel(S.xi[b, i], xi_dot, P.gamma, P.beta, P.eps)
 
 
-@njit_copy
+@njit
 def sense_copy(P, S, W, b: int) -> None:
     """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
     exchange_messages(P, S, W, b)

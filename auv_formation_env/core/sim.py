@@ -28,7 +28,7 @@ from ..config import EnvConfig
 from . import channel, rng
 from .current import initial_current
 from .info import C_CURRENT, info_copy
-from .jit import njit, njit_copy, njit_parallel, prange, unmanaged
+from .jit import njit, njit_parallel, prange, unmanaged
 from .paths import path_derivs, reference_from_derivs, wrap
 from .physics import consensus_state, physics_copy, sense_copy
 from .state import (
@@ -43,6 +43,7 @@ from .state import (
     make_params,
     make_state,
     make_work,
+    restore,
 )
 from .task import REWARD_TERMS, observation_dim, task_copy
 from .vehicle import inverse_mass
@@ -96,7 +97,7 @@ def step_kernel(P, S, O, W, action, with_task: bool) -> None:
     _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
 
 
-@njit_copy
+@njit
 def _initial_payload(P, R, S, b: int) -> None:
     n = S.dm.shape[1]
     k = R.fixed_events.shape[0]
@@ -126,7 +127,7 @@ def _too_close(x, n: int, min_separation: float) -> bool:
     return False
 
 
-@njit_copy
+@njit
 def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
     """Fixed poses/velocities where given (eta/nu of shape (N, 3)), else uniform around the slots."""
     n = S.theta.shape[1]
@@ -161,7 +162,7 @@ def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
             x[6 * i + 5] = 0.0
 
 
-@njit_copy
+@njit
 def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     n = S.theta.shape[1]
     S.t[b] = 0.0
@@ -185,7 +186,7 @@ def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     sense_copy(P, S, W, b)
 
 
-@njit_copy
+@njit
 def sense_copy_rates(P, S, W, b: int) -> None:
     """The rate each vehicle broadcasts first: its consensus rate from the empty channel at reset."""
     consensus_state(P, S, W, b)
@@ -413,9 +414,8 @@ class FormationSim:
             self._finish()
         except BaseException:
             if before is not None:
-                self.state.copy_from(before[0])
-                for mine, saved in zip(self.outputs, before[1], strict=True):
-                    mine[...] = saved
+                restore(self.state, before[0])
+                restore(self.outputs, before[1])
             raise
         return self.out
 

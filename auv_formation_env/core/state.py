@@ -5,7 +5,7 @@
 * ``Outputs`` (O): what the task layer computes each step (reference, errors, observation, reward, flags).
 * ``Work`` (W): per-copy scratch, so a step allocates nothing.
 
-All are plain arrays; :meth:`State.copy_from` supports the transactional step (snapshot and restore).
+All are plain arrays; ``snapshot()`` and :func:`restore` support the transactional step.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from .task import REWARD_TERMS, observation_dim
 from .vehicle import hydro_coefficients, mass_diagonal
 
 __all__ = ["Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
-           "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work"]
+           "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work", "restore"]
 
 
 class Params(NamedTuple):
@@ -106,10 +106,6 @@ class State(NamedTuple):
     theta_dot: np.ndarray  # (B, N)
     theta_ddot: np.ndarray  # (B, N)
 
-    def copy_from(self, other: State) -> None:
-        for mine, theirs in zip(self, other, strict=True):
-            mine[...] = theirs
-
     def snapshot(self) -> State:
         return State(*(a.copy() for a in self))
 
@@ -152,6 +148,12 @@ class Work(NamedTuple):
     order: np.ndarray  # (B, K) int64
     feat: np.ndarray  # (B, D) float64
     ref9: np.ndarray  # (B, 9) one agent's reference (initial poses)
+
+
+def restore(target: State | Outputs, saved: State | Outputs) -> None:
+    """Copy a ``snapshot()`` back into the arrays it was taken from."""
+    for mine, theirs in zip(target, saved, strict=True):
+        mine[...] = theirs
 
 
 # ---------------------------------------------------------------------------------------------- builders

@@ -45,7 +45,7 @@ import math
 
 import numpy as np
 
-from .jit import njit, njit_copy
+from .jit import njit
 from .paths import path_derivs, reference_from_derivs, wrap
 
 __all__ = [
@@ -76,7 +76,7 @@ def observation_dim(n_neighbors: int) -> int:
     return OWN_DIM + PER_NEIGHBOR * n_neighbors
 
 
-@njit_copy
+@njit
 def reference_copy(P, S, O, W, b: int) -> None:
     """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into O.ref[b] (N, 9)."""
     d = W.d8[b]
@@ -86,7 +86,7 @@ def reference_copy(P, S, O, W, b: int) -> None:
         reference_from_derivs(d, S.theta_dot[b, i], S.theta_ddot[b, i], off[0], off[1], off[2], O.ref[b, i])
 
 
-@njit_copy
+@njit
 def errors_copy(P, S, O, W, b: int) -> None:
     """Tracking, heading and formation errors, nearest-vehicle distance and collision flags."""
     x, ref, dist = S.x[b], O.ref[b], W.dist[b]
@@ -116,7 +116,7 @@ def _body(c: float, s: float, vx: float, vy: float) -> tuple[float, float]:
     return c * vx + s * vy, c * vy - s * vx
 
 
-@njit_copy
+@njit
 def own_features(P, S, O, b: int, i: int, c: float, s: float, feat) -> None:
     """Indices 0:18 of agent i's observation (unclipped, float64) into feat."""
     x, ref = S.x[b], O.ref[b, i]
@@ -144,7 +144,7 @@ def _before(a: float, b: float) -> bool:
     return b != b or a < b
 
 
-@njit_copy
+@njit
 def nearest_neighbours(S, W, b: int, i: int, k: int, order) -> None:
     """The k senders nearest to agent i by last known position, valid ones first (ties: lower index)."""
     x, table, valid = S.x[b], S.table[b], S.valid[b]
@@ -169,7 +169,7 @@ def nearest_neighbours(S, W, b: int, i: int, k: int, order) -> None:
         order[slot] = best if best != i else -1  # -1: no neighbour for this slot (K > N - 1)
 
 
-@njit_copy
+@njit
 def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -> None:
     """Indices 18:18+8k of agent i's observation from its last received messages (invalid slots zero)."""
     x, table, valid, age = S.x[b], S.table[b], S.valid[b], S.age[b]
@@ -196,7 +196,7 @@ def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -
         feat[base + 7] = 1.0
 
 
-@njit_copy
+@njit
 def observation_copy(P, S, O, W, b: int) -> None:
     """Every agent's observation (module docstring) into O.obs[b] (N, D) float32."""
     feat = W.feat[b]
@@ -228,7 +228,7 @@ def costs_of(e: float, he: float, f: float, act, prev, collision: bool, tracking
     out[5] = 1.0 if collision else 0.0
 
 
-@njit_copy
+@njit
 def reward_copy(P, S, O, b: int) -> None:
     """The named costs O.costs[b], their weighted terms O.terms[b] (N, 6) = -w c, and the reward."""
     for i in range(S.action.shape[1]):
@@ -272,7 +272,7 @@ def reward_costs(
     return {name: out[:, k].reshape(shape) for k, name in enumerate(REWARD_TERMS)}
 
 
-@njit_copy
+@njit
 def termination_copy(P, S, O, b: int) -> None:
     """Fleet-wide termination (non-finite state, divergence, collision) and truncation flags."""
     total = 0.0
@@ -293,7 +293,7 @@ def termination_copy(P, S, O, b: int) -> None:
     O.truncated[b] = S.step[b] >= P.max_cycles and not O.terminated[b]
 
 
-@njit_copy
+@njit
 def messages_copy(P, S, O, b: int) -> None:
     """``infos["messages"]`` (N receiver, N sender, 10): valid, age (s; inf if not valid), theta ... r."""
     table, valid, age, msg = S.table[b], S.valid[b], S.age[b], O.messages[b]
@@ -307,7 +307,7 @@ def messages_copy(P, S, O, b: int) -> None:
                 msg[i, j, 2 + f] = table[i, j, f]
 
 
-@njit_copy
+@njit
 def task_copy(P, S, O, W, b: int) -> None:
     """The task layer of copy b after its physics: reference, errors, observation, reward, termination,
     and the message table of the infos."""
