@@ -16,9 +16,11 @@ import numpy as np
 from auv_formation_env.config import EnvConfig
 from auv_formation_env.core.task import observation_dim
 
+from .features import extra_dim
 from .vec_env import AUVFormationSB3VecEnv
 
-__all__ = ["DEFAULT_EVAL_SEEDS", "evaluate_actor", "evaluate_model", "evaluate_named", "slot_features"]
+__all__ = ["DEFAULT_EVAL_SEEDS", "evaluate_actor", "evaluate_checkpoint", "evaluate_model", "evaluate_named",
+           "slot_features"]
 
 #: the fixed evaluation seeds (10 episodes) used by training and by the checkpoint cards
 DEFAULT_EVAL_SEEDS = tuple(range(10_000, 10_010))
@@ -31,14 +33,16 @@ def evaluate_actor(
     base: str | Callable | None = None,
     residual_scale: float = 0.3,
     base_preset: str = "tuned",
+    features: str = "none",
 ) -> dict[str, Any]:
     """Run ``act(obs (B*N, D')) -> actions (B*N, A)`` on one episode per seed; returns summary figures.
 
-    With ``base`` the actor's action is a residual added to that controller's action (as in training).
+    With ``base`` the actor's action is a residual added to that controller's action (as in training);
+    ``features`` names the extra policy inputs (``agents.features``).
     """
     seeds = [int(s) for s in seeds]
     env = AUVFormationSB3VecEnv(len(seeds), config=config, base=base, residual_scale=residual_scale,
-                                base_preset=base_preset)
+                                base_preset=base_preset, features=features)
     n = env.n_agents
     env.set_copy_seeds(seeds)
     obs = env.reset()
@@ -83,18 +87,28 @@ def evaluate_actor(
 
 def evaluate_model(
     model: Any, config: EnvConfig, seeds: Sequence[int] = DEFAULT_EVAL_SEEDS, base: str | None = None,
-    residual_scale: float = 0.3, base_preset: str = "tuned",
+    residual_scale: float = 0.3, base_preset: str = "tuned", features: str = "none",
 ) -> dict[str, Any]:
-    """Deterministic evaluation of an SB3 model (residual over ``base`` if given); a model trained on fewer
-    neighbour slots than ``config`` offers reads the first ones (:func:`slot_features`)."""
-    extra = config.action_dim if base else 0
+    """Deterministic evaluation of an SB3 model (residual over ``base`` if given, with the extra inputs
+    ``features``); a model trained on fewer neighbour slots than ``config`` offers reads the first ones
+    (:func:`slot_features`)."""
+    extra = (config.action_dim if base else 0) + extra_dim(features)
     width = int(model.observation_space.shape[0]) - extra
 
     def act(obs: np.ndarray) -> np.ndarray:
         return model.predict(slot_features(obs, width, observation_dim(config.n_neighbors_observed)),
                              deterministic=True)[0]
 
-    return evaluate_actor(act, config, seeds, base=base, residual_scale=residual_scale, base_preset=base_preset)
+    return evaluate_actor(act, config, seeds, base=base, residual_scale=residual_scale, base_preset=base_preset,
+                          features=features)
+
+
+def evaluate_checkpoint(model: Any, meta: dict[str, Any], config: EnvConfig, seeds: Sequence[int]) -> dict[str, Any]:
+    """:func:`evaluate_model` with the residual setup and feature set recorded in the model's metadata."""
+    res = meta.get("residual")
+    return evaluate_model(model, config, seeds, base=res and res["base"], residual_scale=res["scale"] if res else 0.3,
+                          base_preset=res.get("preset", "tuned") if res else "tuned",
+                          features=meta.get("features", "none"))
 
 
 def slot_features(obs: np.ndarray, width: int, env_width: int) -> np.ndarray:

@@ -81,7 +81,7 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
     ``NAME.json`` (keeping the keys of ``extra`` and of an existing card)."""
     import torch
 
-    from .evaluate import evaluate_model, evaluate_named
+    from .evaluate import evaluate_checkpoint, evaluate_named
     from .policy import env_config_from_meta, load_model
     from .train import machine_description
 
@@ -95,8 +95,7 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
     card.update(extra or {})
     seeds = report_seeds(card)
     t0 = time.perf_counter()
-    ev = {"checkpoint": evaluate_model(model, config, seeds, base=res and res["base"],
-                                       residual_scale=res["scale"] if res else 0.3)}
+    ev = {"checkpoint": evaluate_checkpoint(model, meta, config, seeds)}
     compare = _baseline_names() if compare is None else compare
     names = ["zero", "random"] + sorted({*compare, *([res["base"]] if res else [])})
     for other in names:

@@ -23,6 +23,8 @@ from auv_formation_env.config import EnvConfig, make_config
 from auv_formation_env.core.task import OWN_DIM, PER_NEIGHBOR, observation_dim
 from auv_formation_env.policy import FleetPolicy, capabilities_allow
 
+from .features import FEATURE_SETS, extra_dim, policy_input
+
 __all__ = [
     "ALGOS",
     "META_KEYS",
@@ -44,7 +46,7 @@ META_FORMAT = 1
 ALGOS = ("ppo", "sac", "td3")
 #: every key ``auv_meta.json`` may hold (``agents.train`` writes them; ``name`` is optional)
 META_KEYS = ("format", "algo", "env", "train_env", "residual", "net_arch", "train_config", "obs_dim", "action_dim",
-             "obs_slots", "steps", "name")
+             "obs_slots", "steps", "name", "features", "mixture")
 RESIDUAL_KEYS = ("base", "scale", "preset")
 # the module of the SB3 policy class each algorithm saves (PPO's ActorCriticPolicy lives in common.policies)
 _POLICY_MODULES = {
@@ -104,7 +106,7 @@ def obs_slots(model_obs_dim: int, meta: dict[str, Any]) -> int:
     carries the base action, ``action_dim`` more). Uses ``meta["obs_slots"]`` when recorded."""
     if "obs_slots" in meta:
         return int(meta["obs_slots"])
-    extra = int(meta.get("action_dim", 0)) if meta.get("residual") else 0
+    extra = (int(meta.get("action_dim", 0)) if meta.get("residual") else 0) + extra_dim(meta.get("features", "none"))
     k, rest = divmod(model_obs_dim - extra - OWN_DIM, PER_NEIGHBOR)
     if rest or k < 0:
         raise CheckpointError(f"a model observation of size {model_obs_dim} is not {OWN_DIM} + {PER_NEIGHBOR} k"
@@ -180,7 +182,10 @@ def _meta_problem(meta: Any) -> str | None:
     arch = meta.get("net_arch")
     if arch is not None and not (isinstance(arch, list) and all(_is_int(n) and n > 0 for n in arch)):
         return f"'net_arch' must be a list of positive integers, got {arch!r}"
-    for key, kind in (("train_config", dict), ("name", str)):
+    if meta.get("features", "none") not in FEATURE_SETS:
+        return (f"'features' must be one of {', '.join(FEATURE_SETS)}, got {meta['features']!r}"
+                f"{did_you_mean(meta['features'], tuple(FEATURE_SETS))}")
+    for key, kind in (("train_config", dict), ("name", str), ("mixture", dict)):
         if key in meta and not isinstance(meta[key], kind):
             return f"{key!r} must be a{'n object' if kind is dict else ' string'}, got {type(meta[key]).__name__}"
     return _residual_problem(meta.get("residual"))
@@ -404,6 +409,7 @@ class SB3Policy(FleetPolicy):
         residual = meta.get("residual")
         self.residual_scale = float(residual["scale"]) if residual else 0.0
         self.base_name = residual["base"] if residual else None
+        self.features = meta.get("features", "none")
         self.action_dim = int(model.action_space.shape[0])
         if self.action_dim != self.trained.action_dim:
             raise ValueError(f"model {self.name!r} has actions of size {self.action_dim} but was trained for "
@@ -474,10 +480,10 @@ class SB3Policy(FleetPolicy):
             raise ValueError(f"residual policy {self.name!r} needs the env's infos dict (info=infos)")
         obs = self.adapt_observation(np.asarray(observation, dtype=np.float32).reshape(len(self.agents), -1))
         if self.base is None:
-            a, _ = self.model.predict(obs, deterministic=deterministic)
+            a, _ = self.model.predict(policy_input(obs, None, self.features), deterministic=deterministic)
             return self.converter.to_target(np.clip(a, -1.0, 1.0)).astype(np.float32)
         base = np.clip(self.base.act(None, infos).astype(np.float64), -1.0, 1.0)
-        a, _ = self.model.predict(np.concatenate([obs, base], axis=1).astype(np.float32), deterministic=deterministic)
+        a, _ = self.model.predict(policy_input(obs, base, self.features), deterministic=deterministic)
         total = np.clip(base + self.residual_scale * np.clip(a, -1.0, 1.0), -1.0, 1.0)
         return self.converter.to_target(total).astype(np.float32)
 

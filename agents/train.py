@@ -72,6 +72,9 @@ class TrainConfig:
     residual: str | None = None  # base controller name for residual RL ("asmc", "smc", ...), or None
     residual_scale: float = 0.3  # applied = clip(base + residual_scale * policy_action, -1, 1)
     base_preset: str = "tuned"  # gain preset of the residual base controller
+    mixture: str | None = None  # domain randomisation (agents.mixture.RANDOMIZATIONS: generalist, ...), or None
+    n_groups: int | None = None  # --mixture: fleets simulated together (None: two per fleet size); --copies unused
+    features: str = "none"  # extra policy inputs (agents.features.FEATURE_SETS: none, fine)
     max_cycles: int | None = None  # training episode horizon (steps); None: the scenario's
     eval_freq: int = 50_000  # agent-env transitions between evaluations (0: no periodic evaluation)
     eval_episodes: int = 10  # fixed-seed evaluation episodes
@@ -104,6 +107,17 @@ class TrainConfig:
         check_choice("--scenario", self.scenario, training_scenarios())
         if self.residual in ("", "none", "None"):
             self.residual = None
+        if self.mixture in ("", "none", "None"):
+            self.mixture = None
+        if self.mixture is not None:
+            from .mixture import RANDOMIZATIONS
+
+            check_choice("--mixture", self.mixture, list(RANDOMIZATIONS))
+            if self.n_groups is not None:
+                _check_int("n_groups", self.n_groups, 1)
+        from .features import FEATURE_SETS
+
+        check_choice("--features", self.features, list(FEATURE_SETS))
         for name in _POSITIVE + (("n_agents",) if self.n_agents is not None else ()):
             _check_int(name, getattr(self, name), 1)
         for name in _NON_NEGATIVE:
@@ -124,8 +138,13 @@ class TrainConfig:
         return sizes
 
     def env_kwargs(self, training: bool) -> dict[str, Any]:
-        """``parallel_env`` keywords of the training (``training=True``) or the evaluation env."""
+        """``parallel_env`` keywords of the training (``training=True``) or the evaluation env (with
+        ``--mixture``: the evaluation env, in the randomisation's action mode)."""
         kw, horizon = scenario_env_kwargs(self.scenario)
+        if self.mixture is not None:
+            from .mixture import RANDOMIZATIONS
+
+            kw["action_mode"] = RANDOMIZATIONS[self.mixture].action_mode
         if self.n_agents is not None:
             kw["n_agents"] = int(self.n_agents)
         if training and self.max_cycles:
@@ -136,7 +155,8 @@ class TrainConfig:
 
     def default_run_name(self) -> str:
         res = f"_res-{self.residual}" if self.residual else ""
-        return f"{self.scenario}_{self.algo}{res}_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+        where = f"mix-{self.mixture}" if self.mixture else self.scenario
+        return f"{where}_{self.algo}{res}_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 def _check_int(name: str, value: Any, low: int) -> None:
@@ -368,7 +388,8 @@ def _callbacks(cfg: TrainConfig, run_dir: Path, meta: dict[str, Any], eval_confi
 
         def evaluate(self) -> dict[str, Any]:
             res = evaluate_model(self.model, eval_config, self.seeds, base=cfg.residual,
-                                 residual_scale=cfg.residual_scale, base_preset=cfg.base_preset)
+                                 residual_scale=cfg.residual_scale, base_preset=cfg.base_preset,
+                                 features=cfg.features)
             entry = {"timesteps": int(self.model.num_timesteps), "wall_s": time.perf_counter() - T0[0], **res}
             if self.baseline is not None:
                 entry["baseline"] = cfg.eval_baseline
@@ -495,7 +516,6 @@ def train(cfg: TrainConfig) -> TrainResult:
     from auv_formation_env.config import make_config
 
     from .policy import load_model, read_meta, save_model
-    from .vec_env import AUVFormationSB3VecEnv
 
     torch.set_num_threads(cfg.threads)
     if cfg.resume:
@@ -519,10 +539,13 @@ def train(cfg: TrainConfig) -> TrainResult:
         if cfg.residual else None,
         "net_arch": cfg.arch(),
         "train_config": dataclasses.asdict(cfg),
+        "features": cfg.features,
     }
+    adapter = _training_adapter(cfg, train_config)
+    if cfg.mixture is not None:
+        meta["mixture"] = {"name": cfg.mixture, **adapter.randomization.as_dict()}
+        del meta["train_env"]  # every episode draws its own (see "mixture")
     (run_dir / "config.json").write_text(json.dumps(meta, indent=1))
-    adapter = AUVFormationSB3VecEnv(cfg.copies, config=train_config, base=cfg.residual,
-                                    residual_scale=cfg.residual_scale, base_preset=cfg.base_preset)
     _start_numba_pool()
     torch.set_num_threads(cfg.threads)  # numba's OpenMP pool, started above, resets torch's thread count
     env = VecMonitor(adapter)
@@ -574,6 +597,20 @@ def train(cfg: TrainConfig) -> TrainResult:
         print(f"[train] could not plot the training curve: {exc}", file=sys.stderr)
     return TrainResult(run_dir, final_path, evaluator.best_path, int(model.num_timesteps), wall, interrupted,
                        evaluator.history)
+
+
+def _training_adapter(cfg: TrainConfig, train_config: Any) -> Any:
+    """The SB3 VecEnv of the training: one config's copies, or the domain-randomised mixture."""
+    if cfg.mixture is not None:
+        from .mixture import MixtureVecEnv
+
+        return MixtureVecEnv(cfg.mixture, n_groups=cfg.n_groups, base=cfg.residual, residual_scale=cfg.residual_scale,
+                             base_preset=cfg.base_preset, features=cfg.features, seed=cfg.seed)
+    from .vec_env import AUVFormationSB3VecEnv
+
+    return AUVFormationSB3VecEnv(cfg.copies, config=train_config, base=cfg.residual,
+                                 residual_scale=cfg.residual_scale, base_preset=cfg.base_preset,
+                                 features=cfg.features)
 
 
 def machine_description(threads: int = 1) -> str:

@@ -17,7 +17,8 @@ continue their own seed sequence (a never-seeded copy draws one from OS entropy)
 Residual mode (``base=...``): one classical controller per copy (``baselines`` interface: ``reset(seed)``
 and ``__call__(observations, infos) -> {agent: action}``) computes a base action from PettingZoo-style
 per-copy dicts; the applied action is ``clip(base + residual_scale * policy_action, -1, 1)`` and the
-policy observes ``[obs, clip(base, -1, 1)]`` (``D + A`` entries). The per-copy dicts are built from the
+policy observes ``[obs, clip(base, -1, 1)]`` (``D + A`` entries), then the ``features`` set's entries
+(``agents.features``; none by default). The per-copy dicts are built from the
 batched arrays (``core.info.copy_infos``, the one info schema): ``observations = {agent: obs (D,)}`` and
 ``infos[agent]`` holds exactly the PettingZoo env's fields (``final_info`` for a finished episode's last
 state).
@@ -37,7 +38,9 @@ from auv_formation_env.core.info import copy_infos
 from auv_formation_env.core.task import REWARD_TERMS
 from auv_formation_env.vector import AUVFormationVectorEnv
 
-__all__ = ["AUVFormationSB3VecEnv", "batched_messages", "copy_dicts"]
+from .features import extra_dim, policy_input
+
+__all__ = ["AUVFormationSB3VecEnv", "batched_messages", "copy_dicts", "rows_action", "step_info_list"]
 
 def batched_messages(venv: AUVFormationVectorEnv) -> np.ndarray:
     """(B, N receiver, N sender, 10) of the vector env's current state (the ``infos["messages"]`` layout)."""
@@ -73,8 +76,10 @@ class AUVFormationSB3VecEnv(VecEnv):
         base: str | Callable[[EnvConfig], Any] | None = None,
         residual_scale: float = 0.3,
         base_preset: str = "tuned",
+        features: str = "none",
         **env_kwargs: Any,
     ) -> None:
+        self.features = features
         self.venv = AUVFormationVectorEnv(num_envs=num_copies, config=config, **env_kwargs)
         self.config = self.venv.config
         self.n_copies = self.venv.num_envs
@@ -89,7 +94,7 @@ class AUVFormationSB3VecEnv(VecEnv):
             factory = _controller_factory(base, base_preset)
             self.controllers = [factory(self.config) for _ in range(self.n_copies)]
         a_dim = self.config.action_dim
-        d = self.venv.single_observation_space.shape[0] + (a_dim if self.residual else 0)
+        d = self.venv.single_observation_space.shape[0] + (a_dim if self.residual else 0) + extra_dim(features)
         obs_space = gymnasium.spaces.Box(-10.0, 10.0, (d,), np.float32)
         act_space = gymnasium.spaces.Box(-1.0, 1.0, (a_dim,), np.float32)
         super().__init__(self.n_copies * self.n_agents, obs_space, act_space)
@@ -102,6 +107,11 @@ class AUVFormationSB3VecEnv(VecEnv):
     @property
     def residual(self) -> bool:
         return self.controllers is not None
+
+    @property
+    def per_vehicle(self) -> bool:
+        """The base law is per vehicle (``BaseController.per_vehicle``): one call serves all copies."""
+        return bool(self.controllers) and bool(getattr(self.controllers[0], "per_vehicle", False))
 
     # ------------------------------------------------------------------ core API
     def reset(self) -> np.ndarray:
@@ -120,7 +130,9 @@ class AUVFormationSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.last_infos = infos
-        if self.residual:
+        if self.residual and self.per_vehicle:
+            self._base[:] = rows_action(self.controllers[0], infos, self.n_copies, self.n_agents)
+        elif self.residual:
             messages = np.asarray(infos["messages"])
             for b, ctrl in enumerate(self.controllers):
                 ctrl.reset(None if seeds[b] is None else int(seeds[b]))
@@ -144,24 +156,14 @@ class AUVFormationSB3VecEnv(VecEnv):
         final = infos["_final"]
         done = np.repeat(final, n_)
         term_f, trunc_f = term.reshape(-1), trunc.reshape(-1)
-        src = infos["final_info"] if final.any() else infos  # finished copies: their final step
-        terms = {k: src[f"reward_{k}"].reshape(-1).tolist() for k in REWARD_TERMS}
-        pos = src["pos_error"].reshape(-1).tolist()
-        form = src["formation_error"].reshape(-1).tolist()
-        if final.any():  # copies still running: this step
-            live = np.repeat(~final, n_)
-            terms = {k: np.where(live, infos[f"reward_{k}"].reshape(-1), v).tolist() for k, v in terms.items()}
-            pos = np.where(live, infos["pos_error"].reshape(-1), pos).tolist()
-            form = np.where(live, infos["formation_error"].reshape(-1), form).tolist()
-        names = list(terms)
-        cols = [terms[k] for k in names]
-        info_list = [
-            {"reward_terms": dict(zip(names, row, strict=True)), "pos_error": p, "formation_error": f}
-            for row, p, f in zip(zip(*cols, strict=True), pos, form, strict=True)
-        ]
-        if self.residual:
+        info_list = step_info_list(infos, final, n_)
+        final_base = None
+        if self.residual and self.per_vehicle:  # one call for every vehicle of every copy
+            self._base[:] = rows_action(self.controllers[0], infos, b_, n_)
+            if final.any():
+                final_base = rows_action(self.controllers[0], infos["final_info"], b_, n_)
+        elif self.residual:
             messages = np.asarray(infos["messages"])
-            final_base = None
             if final.any():
                 final_base = np.zeros_like(self._base)
                 final_msgs = np.asarray(infos["final_info"]["messages"])
@@ -173,9 +175,7 @@ class AUVFormationSB3VecEnv(VecEnv):
                 self._base[b] = self._base_action(ctrl, obs, infos, b, messages)
         if final.any():
             final_obs = infos["final_obs"]
-            if self.residual:
-                final_obs = np.concatenate([final_obs, np.clip(final_base, -1.0, 1.0)], axis=-1)
-            final_obs = final_obs.reshape(b_ * n_, -1).astype(np.float32)
+            final_obs = policy_input(final_obs, final_base, self.features).reshape(b_ * n_, -1)
             for i in np.flatnonzero(done):
                 info_list[i]["terminal_observation"] = final_obs[i]
                 info_list[i]["TimeLimit.truncated"] = bool(trunc_f[i] and not term_f[i])
@@ -188,9 +188,7 @@ class AUVFormationSB3VecEnv(VecEnv):
         return np.stack([np.asarray(act[name], dtype=np.float64) for name in self.venv.agents])
 
     def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
-        if self.residual:
-            obs = np.concatenate([obs, np.clip(self._base, -1.0, 1.0)], axis=-1)
-        return obs.reshape(self.num_envs, -1).astype(np.float32)
+        return policy_input(obs, self._base if self.residual else None, self.features).reshape(self.num_envs, -1)
 
     def set_copy_seeds(self, seeds: Sequence[int]) -> None:
         """Seed copy ``b`` with ``seeds[b]`` at the next ``reset()`` (all its agents' sub-envs)."""
@@ -233,6 +231,33 @@ class AUVFormationSB3VecEnv(VecEnv):
         if isinstance(indices, (int, np.integer)):
             return [int(indices)]
         return indices
+
+
+def rows_action(ctrl: Any, infos: dict[str, Any], n_copies: int, n_agents: int) -> np.ndarray:
+    """(B, N, A) actions of a ``per_vehicle`` controller for every vehicle of a vector env's (B, N) infos."""
+    from baselines.base import PUBLIC_INFO_KEYS
+
+    m = n_copies * n_agents
+    fields = {k: np.asarray(infos[k]).reshape(m, *np.shape(infos[k])[2:]) for k in PUBLIC_INFO_KEYS}
+    return ctrl.act_rows(fields).reshape(n_copies, n_agents, -1)
+
+
+def step_info_list(infos: dict[str, Any], final: np.ndarray, n_agents: int) -> list[dict[str, Any]]:
+    """SB3's per-sub-env ``infos`` of one vector-env step: ``reward_terms`` (weighted terms, floats),
+    ``pos_error`` and ``formation_error`` (m) of each (copy, agent), from the finished episode's last step
+    for the copies that ended (``final`` (B,)) and from this step for the others."""
+    src = infos["final_info"] if final.any() else infos
+    cols = {k: src[f"reward_{k}"].reshape(-1) for k in REWARD_TERMS}
+    pos, form = src["pos_error"].reshape(-1), src["formation_error"].reshape(-1)
+    if final.any():
+        live = np.repeat(~final, n_agents)
+        cols = {k: np.where(live, infos[f"reward_{k}"].reshape(-1), v) for k, v in cols.items()}
+        pos = np.where(live, infos["pos_error"].reshape(-1), pos)
+        form = np.where(live, infos["formation_error"].reshape(-1), form)
+    names = list(cols)
+    rows = zip(*(cols[k].tolist() for k in names), strict=True)
+    return [{"reward_terms": dict(zip(names, row, strict=True)), "pos_error": p, "formation_error": f}
+            for row, p, f in zip(rows, pos.tolist(), form.tolist(), strict=True)]
 
 
 def _controller_factory(base: str | Callable[[EnvConfig], Any], preset: str) -> Callable[[EnvConfig], Any]:

@@ -90,6 +90,21 @@ class FleetState:
             setattr(self, key, np.array([np.asarray(r[key], dtype=float) for r in rows]))
         self.messages = np.array([r["messages"] for r in rows], dtype=float) if "messages" in rows[0] else None
         self.t = float(rows[0].get("t", 0.0))
+        self._derive()
+
+    @classmethod
+    def from_arrays(cls, fields: dict[str, np.ndarray]) -> FleetState:
+        """A state of M vehicles (M rows, possibly from several fleets) from arrays keyed like the infos
+        (``eta``, ``nu``, ``eta_d``, ``eta_d_dot``, ``eta_d_ddot`` (M, 3); ``theta*`` (M,)); no messages,
+        ``t`` = 0. For the controllers whose law is per vehicle (``BaseController.per_vehicle``)."""
+        st = cls.__new__(cls)
+        for key in PUBLIC_INFO_KEYS:
+            setattr(st, key, np.asarray(fields[key], dtype=float))
+        st.messages, st.t = None, 0.0
+        st._derive()
+        return st
+
+    def _derive(self) -> None:
         self.R = rotation(self.eta[:, 2])
         # eta~ = eta - eta_d with the heading wrapped; eta~_dot = R nu - eta_d_dot (spec §5, "Common")
         err = self.eta - self.eta_d
@@ -110,6 +125,9 @@ class BaseController(FleetPolicy):
     """
 
     name: ClassVar[str] = "base"
+    #: True when the law of each vehicle reads only its own state and reference (no messages, no
+    #: controller state): :meth:`act_rows` then evaluates it for many vehicles of many fleets at once
+    per_vehicle: ClassVar[bool] = False
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "tuned": {}}
     #: a classical law reads the infos, not the observation, computes a physical tau and maps it with the
     #: target config's own tau_scale(): any action mode, observation size, actuator envelope and fleet size
@@ -198,6 +216,14 @@ class BaseController(FleetPolicy):
         self.last_tau = tau
         self.last_state = st
         return self.tau_to_action(tau).astype(self.action_dtype)
+
+    def act_rows(self, fields: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions (M, A) for M vehicles of any fleets at once (:meth:`FleetState.from_arrays`); only for a
+        ``per_vehicle`` law, whose action of a vehicle does not depend on the others or on the past."""
+        if not self.per_vehicle:
+            raise TypeError(f"{type(self).__name__} couples the vehicles or keeps state: call act() per fleet")
+        tau = np.asarray(self.compute_tau(FleetState.from_arrays(fields)), dtype=float)
+        return self.tau_to_action(tau).astype(self.action_dtype)  # as act() returns them
 
     def __call__(self, observations: dict | None, infos: dict | None = None) -> dict[str, np.ndarray]:
         """PettingZoo parallel API: ``{agent: action}`` (float32 by default); only ``infos`` is read."""

@@ -50,6 +50,7 @@ class PDFeedforwardController(BaseController):
     """Guidance + feed-forward speed/heading controller (see the module docstring)."""
 
     name: ClassVar[str] = "pd"
+    per_vehicle: ClassVar[bool] = True  # each vehicle's law reads its own state and slot reference only
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": dict(_TUNED), "tuned": dict(_TUNED)}
 
     def compute_tau(self, st: FleetState) -> np.ndarray:
@@ -72,7 +73,7 @@ class PDFeedforwardController(BaseController):
         u_dot_ff = ad[:, 0] * c + ad[:, 1] * s
         C, D = self.model_terms(nu)
         hydro = np.einsum("nij,nj->ni", C + D, nu)
-        tau = np.empty((self.n, 3))
+        tau = np.empty((len(e), 3))
         tau[:, 0] = self.M[0] * (u_dot_ff - p["k_u"] * (u - u_cmd)) + hydro[:, 0]
         if self.action_mode == "force":
             tau[:, 1] = self.M[1] * (-p["k_v"] * (v - v_lat)) + hydro[:, 1]

@@ -18,7 +18,7 @@ torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
 import agents  # noqa: E402
-from agents.evaluate import DEFAULT_EVAL_SEEDS, evaluate_model  # noqa: E402
+from agents.evaluate import DEFAULT_EVAL_SEEDS, evaluate_checkpoint  # noqa: E402
 from agents.make_checkpoints import CARD_SEEDS, leaderboard_seeds, report_seeds, selection_seeds  # noqa: E402
 from agents.policy import env_config_from_meta, load_model  # noqa: E402
 
@@ -39,9 +39,7 @@ def test_card_figures_reproduce_on_two_of_its_seeds(name):
     stored = dict(zip(seeds, card["evaluation"]["returns_per_seed"]["checkpoint"], strict=True))
     picked = [seeds[0], seeds[-1]]
     model, meta = load_model(agents.CHECKPOINT_DIR / f"{name}.zip")
-    res = meta.get("residual")
-    ev = evaluate_model(model, env_config_from_meta(meta), picked, base=res and res["base"],
-                        residual_scale=res["scale"] if res else 0.3)
+    ev = evaluate_checkpoint(model, meta, env_config_from_meta(meta), picked)
     for seed, got in zip(picked, ev["returns"], strict=True):
         assert got == pytest.approx(stored[seed], abs=RETURN_TOL), (
             f"card {name}: seed {seed} gives return {got}, the card stores {stored[seed]}; regenerate the card "
