@@ -340,10 +340,12 @@ def _in_mode(a3: np.ndarray, mode: str) -> np.ndarray:
 Scales = tuple[np.ndarray, np.ndarray]  # EnvConfig.tau_scale(): force per unit action for a >= 0 and a < 0
 
 
-def _rescale(a3: np.ndarray, source: Scales, target: Scales) -> np.ndarray:
-    """Normalised force under the scales ``source`` -> tau (N, N, N m) -> normalised under ``target``, clipped."""
+def _rescale(a3: np.ndarray, source: Scales, target: Scales, clip: bool = True) -> np.ndarray:
+    """Normalised force under the scales ``source`` -> tau (N, N, N m) -> normalised under ``target``
+    (clipped to the box unless ``clip=False``)."""
     tau = np.where(a3 >= 0.0, a3 * source[0], a3 * source[1])
-    return np.clip(np.where(tau >= 0.0, tau / target[0], tau / target[1]), -1.0, 1.0)
+    out = np.where(tau >= 0.0, tau / target[0], tau / target[1])
+    return np.clip(out, -1.0, 1.0) if clip else out
 
 
 class ActionConverter:
@@ -366,6 +368,14 @@ class ActionConverter:
         a3 = _rescale(_force3(a, self.trained_mode), self.trained_scale, self.target_scale)
         return _in_mode(a3, self.target_mode)
 
+    def correction_to_target(self, r: np.ndarray) -> np.ndarray:
+        """(N, A_trained) force correction in training units -> the same force in the target's units, not
+        clipped (a residual's correction, added to a base action before the final clip)."""
+        if self.identity:
+            return np.asarray(r, dtype=np.float64)
+        a3 = _rescale(_force3(r, self.trained_mode), self.trained_scale, self.target_scale, clip=False)
+        return _in_mode(a3, self.target_mode)
+
     def to_trained3(self, a3: np.ndarray) -> np.ndarray:
         """(N, 3) normalised (X, Y, N) in the target's units -> the training units (Y = 0 for a thrust_yaw one)."""
         if self.identity:
@@ -380,8 +390,6 @@ class ActionConverter:
         return _in_mode(self.to_trained3(_force3(a, self.target_mode)), self.trained_mode)
 
 
-#: the config fields that set what a normalised action means
-_ENVELOPE_FIELDS = ("action_mode", "actuator_limits", "tau_max", "tau_min")
 #: observation entries of the last applied normalised action (X, Y, N)
 _LAST_ACTION = slice(15, 18)
 
@@ -398,6 +406,12 @@ class SB3Policy(FleetPolicy):
     through the first ``18 + 8 k`` entries (the k nearest neighbour slots; the layout is nearest-first), and
     under any actuator envelope and action mode through :class:`ActionConverter`. :meth:`can_run` says why
     not where it cannot (fewer slots than the model reads, a residual base that cannot run there).
+
+    A residual model's base controller runs on the target config itself (its action mode, its actuator
+    envelope: unlimited on the paper presets); the model sees that base action converted into its training
+    units (clipped to the box, as in training) and adds its correction ``residual_scale * a`` as the force it
+    meant in training (:meth:`ActionConverter.correction_to_target`), then the sum is clipped to the target's
+    box. Under the training envelope this is exactly the training rule ``clip(base + scale a, -1, 1)``.
     """
 
     def __init__(self, model: Any, meta: dict[str, Any], config: EnvConfig | None = None, name: str = "") -> None:
@@ -425,16 +439,11 @@ class SB3Policy(FleetPolicy):
         self.converter = ActionConverter(self.trained, self.config)
         self.base = self._make_base(residual) if residual else None
 
-    def _training_view(self, config: EnvConfig) -> EnvConfig:
-        """``config`` seen through the training actuator envelope and action mode: the residual's base
-        controller built on it produces its action in the units the model was trained with."""
-        return config.replace(**{k: getattr(self.trained, k) for k in _ENVELOPE_FIELDS})
-
     def _make_base(self, residual: dict[str, Any]) -> Any:
+        """The residual's base controller on the target config itself (its own action mode and envelope)."""
         import baselines
 
-        view = self._training_view(self.config)
-        return baselines.make_controller(residual["base"], view, preset=residual.get("preset", "tuned"))
+        return baselines.make_controller(residual["base"], self.config, preset=residual.get("preset", "tuned"))
 
     def can_run(self, config: Any) -> tuple[bool, str]:
         """``(ok, reason)``: the observation must offer at least the model's neighbour slots; any action mode
@@ -443,16 +452,12 @@ class SB3Policy(FleetPolicy):
         if not ok:
             return ok, why
         if self.meta.get("residual"):
-            try:
-                base_cfg = self._training_view(config)
-            except (TypeError, ValueError) as exc:
-                return False, f"the residual's base controller cannot see this config in the training units: {exc}"
             import baselines
 
             base_cls = baselines.REGISTRY[self.meta["residual"]["base"]]
             caps = getattr(base_cls, "capabilities", None)
             if caps:
-                ok, why = capabilities_allow(caps, base_cfg)
+                ok, why = capabilities_allow(caps, config)
                 if not ok:
                     return False, f"its base controller {self.base_name!r}: {why}"
         return True, ""
@@ -482,10 +487,11 @@ class SB3Policy(FleetPolicy):
         if self.base is None:
             a, _ = self.model.predict(policy_input(obs, None, self.features), deterministic=deterministic)
             return self.converter.to_target(np.clip(a, -1.0, 1.0)).astype(np.float32)
-        base = np.clip(self.base.act(None, infos).astype(np.float64), -1.0, 1.0)
-        a, _ = self.model.predict(policy_input(obs, base, self.features), deterministic=deterministic)
-        total = np.clip(base + self.residual_scale * np.clip(a, -1.0, 1.0), -1.0, 1.0)
-        return self.converter.to_target(total).astype(np.float32)
+        base = np.clip(self.base.act(None, infos).astype(np.float64), -1.0, 1.0)  # target units
+        seen = self.converter.to_trained(base)  # the base action as the model saw it in training
+        a, _ = self.model.predict(policy_input(obs, seen, self.features), deterministic=deterministic)
+        correction = self.converter.correction_to_target(self.residual_scale * np.clip(a, -1.0, 1.0))
+        return np.clip(base + correction, -1.0, 1.0).astype(np.float32)
 
     def __repr__(self) -> str:
         base = f", residual over {self.base_name!r} x {self.residual_scale}" if self.base_name else ""

@@ -117,6 +117,27 @@ def test_force_agent_on_a_paper_preset_applies_the_trained_force():
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-3)
 
 
+def test_residual_agent_on_a_paper_preset_adds_its_trained_force_to_the_unlimited_base():
+    paper = SCENARIOS["paper_circle"].config(horizon=5)
+    policy = agents.load("residual_ppo_asmc", config=paper)
+    base = baselines.make_controller("asmc", paper, preset="tuned")
+    env = auv_formation_v0.parallel_env(config=paper)
+    obs, infos = env.reset(seed=0)
+    policy.reset(0)
+    base_action = base.act(None, infos).astype(np.float64)
+    base_tau = base.last_tau  # the base's own force: unlimited actuators, not clipped to the training box
+    seen = policy.converter.to_trained(np.clip(base_action, -1, 1))
+    assert np.abs(base_tau).max() > 500.0, "the test needs a base force beyond the training envelope"
+    from agents.features import policy_input
+
+    raw = policy.model.predict(policy_input(policy.adapt_observation(policy._stack(obs)), seen), deterministic=True)[0]
+    corr = policy.residual_scale * np.clip(raw, -1, 1)
+    pos, neg = policy.trained.tau_scale()
+    _, _, _, _, infos = env.step(policy(obs, infos))
+    got = np.stack([infos[a]["tau"] for a in env.possible_agents])
+    np.testing.assert_allclose(got, base_tau + np.where(corr >= 0, corr * pos, corr * neg), rtol=1e-4, atol=1e-2)
+
+
 def test_classical_controllers_declare_they_run_anywhere():
     for cfg in (make_config(action_mode="thrust_yaw"), make_config(n_agents=10, n_neighbors=0),
                 make_config(actuator_limits=False)):
