@@ -7,6 +7,8 @@
 * ``agents.train`` (``auv-formation train``): PPO / SAC / TD3 training, residual RL over a baseline.
 * ``agents.vec_env.AUVFormationSB3VecEnv``: the SB3 ``VecEnv`` over the batched env.
 * ``agents.centralized.CentralizedAUVFormationEnv``: the whole fleet as one Gymnasium agent.
+* ``agents.rllib`` (``auv-formation train --backend rllib``): shared-policy PPO on RLlib / Ray; its exported
+  ``policy.pt`` (with ``policy.json``) loads with :func:`load` too (:mod:`agents.rllib_policy`).
 
 Each shipped checkpoint ``agents/checkpoints/<name>.zip`` has a card ``<name>.json`` (command, steps,
 wall time, machine, evaluation) and a training curve ``<name>.png``.
@@ -40,7 +42,7 @@ def available() -> list[str]:
 def _is_path(name_or_path: str | Path) -> bool:
     if isinstance(name_or_path, Path):
         return True
-    return name_or_path.endswith(".zip") or any(sep in name_or_path for sep in ("/", "\\"))
+    return name_or_path.endswith((".zip", ".pt")) or any(sep in name_or_path for sep in ("/", "\\"))
 
 
 def _resolve(name_or_path: Any) -> tuple[Path, str]:
@@ -61,7 +63,7 @@ def _resolve(name_or_path: Any) -> tuple[Path, str]:
 
 
 def load(name_or_path: str | Path, config: Any = None):
-    """A trained policy from a shipped checkpoint name or a ``.zip`` path.
+    """A trained policy from a shipped checkpoint name, a ``.zip`` path or an RLlib export's ``.pt`` path.
 
     ``config``: the :class:`~auv_formation_env.config.EnvConfig` the policy will act in (``env.config``);
     None uses the one the checkpoint was trained for. Its observation / action sizes must match the
@@ -81,6 +83,10 @@ def load(name_or_path: str | Path, config: Any = None):
     path, name = _resolve(name_or_path)
     if config is not None and not isinstance(config, EnvConfig):
         raise TypeError(f"config must be an EnvConfig (env.config) or None, got {type(config).__name__}")
+    if path.suffix == ".pt":  # an RLlib export (agents.rllib): policy.pt + policy.json, torch only
+        from .rllib_policy import load_rllib_policy
+
+        return load_rllib_policy(path, config)
     model, meta = load_model(path)
     try:
         return SB3Policy(model, meta, config=config, name=name)

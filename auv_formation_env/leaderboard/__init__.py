@@ -7,9 +7,10 @@
     print(summary["table"])
 
 Modules: :mod:`.scenarios` (the suite), :mod:`.policies` (the registry), :mod:`.metrics` (per-episode
-metrics from infos, bootstrap CIs, ranks), :mod:`.runner` (parallel, resumable execution, CLI) and
-:mod:`.report` (Markdown, CSV, plots). Importing this package imports the env (and so PettingZoo) only
-when an episode is run.
+metrics from infos, bootstrap CIs, ranks), :mod:`.runner` (parallel, resumable execution, CLI),
+:mod:`.ray_backend` (the same episodes as Ray tasks: ``run_leaderboard(..., backend="ray", address=None)``,
+``--backend ray [--address ADDR]``) and :mod:`.report` (Markdown, CSV, plots). Importing this package imports
+the env (and so PettingZoo) only when an episode is run, and ray only when the Ray backend runs.
 """
 
 from __future__ import annotations

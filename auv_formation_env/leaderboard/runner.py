@@ -745,6 +745,8 @@ def run_tasks(
     tol: float = DEFAULT_TOL,
     max_episodes: int | None = None,
     on_record: Callable[[dict], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict]:
     """Run the tasks not yet in ``out_dir/episodes.jsonl`` and return the records of *all* ``tasks``.
 
@@ -754,7 +756,12 @@ def run_tasks(
     are dropped with an :class:`EpisodeFileWarning` and their episodes rerun (see :func:`load_records`);
     Ctrl-C, SIGTERM or any error stops the workers before it propagates, and a worker never outlives
     this process, even after SIGKILL. One run at a time may use ``out_dir`` (:class:`LeaderboardBusyError`).
+    ``backend="ray"`` runs the episodes as Ray tasks (a local instance of ``workers`` CPUs, or the cluster at
+    ``address``) with the same records and file; see :mod:`.ray_backend`.
     """
+    from .ray_backend import check_backend, run_ray
+
+    check_backend(backend, address)
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, EPISODES_FILE)
     with _folder_lock(out_dir), _termination_signals():
@@ -781,7 +788,9 @@ def run_tasks(
                     bar.update(1)
 
             try:
-                if workers <= 1 or len(todo) <= 1:
+                if backend == "ray":
+                    run_ray(todo, out_dir, tol, finish, workers=workers, address=address)
+                elif workers <= 1 or len(todo) <= 1:
                     for t in todo:
                         finish(_run_task(t, out_dir, tol))
                 else:
@@ -813,15 +822,18 @@ def run_leaderboard(
     progress: bool = True,
     max_episodes: int | None = None,
     tol: float = DEFAULT_TOL,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict:
     """Run (or resume) the leaderboard and write ``leaderboard.md``, ``leaderboard.csv``, plots.
 
     Returns the summary (see :func:`.report.summarize`) with ``markdown``, ``table`` (the ranking table
     alone), ``paths``, ``records`` and ``elapsed_s`` added. Bad policy / scenario names raise before
-    anything runs.
+    anything runs. ``backend``: ``"local"`` (process pool) or ``"ray"`` (Ray tasks, at ``address`` if given).
     """
     from . import policies as pol
     from .metrics import METRICS
+    from .ray_backend import check_backend
     from .report import summarize, summary_markdown, to_markdown, write_csv, write_plots
     from .scenarios import resolve_scenarios
 
@@ -829,6 +841,7 @@ def run_leaderboard(
         raise ValueError(f"unknown primary metric {primary!r}; allowed: {', '.join(METRICS)}")
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    check_backend(backend, address)
     scen = resolve_scenarios(list(scenarios) if scenarios else None, quick=quick, n_seeds=seeds,
                              horizon_scale=horizon_scale)
     names = list(policies) if policies else pol.available_policies()
@@ -839,7 +852,7 @@ def run_leaderboard(
     t0 = time.perf_counter()
     tasks = make_tasks(names, scen)
     records = run_tasks(tasks, out_dir, workers=workers, resume=resume, progress=progress, tol=tol,
-                        max_episodes=max_episodes)
+                        max_episodes=max_episodes, backend=backend, address=address)
     elapsed = time.perf_counter() - t0
     summary = summarize(records, scen, names, primary=primary, skipped_sources=skipped)
     md = to_markdown(summary)
@@ -905,6 +918,10 @@ def build_parser():
     p.add_argument("--seeds", type=int, default=None, help="seeds per scenario (default: the scenario's)")
     p.add_argument("--horizon-scale", type=float, default=None, help="multiply every scenario horizon")
     p.add_argument("--workers", "-j", type=int, default=2, help="parallel worker processes (default 2)")
+    p.add_argument("--backend", default="local", help="local: a process pool on this machine (default); ray: "
+                   "Ray tasks on a local Ray instance of --workers CPUs, or on the cluster at --address")
+    p.add_argument("--address", default=None, help="Ray cluster to run on with --backend ray: auto, HOST:6379 "
+                   "or ray://HOST:10001 (default: start a local Ray instance)")
     p.add_argument("--out", "-o", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="skip episodes already in OUT/episodes.jsonl (default on)")
@@ -937,7 +954,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _split(args.policies), _split(args.scenarios), quick=args.quick, seeds=args.seeds,
                 horizon_scale=args.horizon_scale, workers=args.workers, out_dir=args.out, resume=args.resume,
                 primary=args.primary, plots=not args.no_plots, progress=not args.no_progress,
-                max_episodes=args.max_episodes,
+                max_episodes=args.max_episodes, backend=args.backend, address=args.address,
             )
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
