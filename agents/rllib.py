@@ -411,8 +411,16 @@ def train(cfg: RLlibConfig) -> RLlibResult:
             result = _train_and_export(algo, cfg, run_dir)
         finally:
             algo.stop()
+            _remove_empty_logdir(algo)
     _write_summary(result, cfg)
     return result
+
+
+def _remove_empty_logdir(algo: Any) -> None:
+    """RLlib's Algorithm makes an (unused, empty) ``~/ray_results/<date><random>`` folder: remove it."""
+    logdir = getattr(algo, "logdir", None)
+    if logdir and os.path.isdir(logdir) and not os.listdir(logdir):
+        os.rmdir(logdir)
 
 
 def _write_config(cfg: RLlibConfig, run_dir: Path, cluster_cpus: float | None) -> None:
