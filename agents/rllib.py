@@ -241,6 +241,7 @@ def build_algo_config(cfg: RLlibConfig) -> Any:
     hidden = cfg.arch()
     return (
         PPOConfig()
+        .api_stack(enable_rl_module_and_learner=True, enable_env_runner_and_connector_v2=True)  # RLlib's default
         .environment(ENV_NAME, env_config=cfg.env_kwargs())
         .framework("torch")
         .env_runners(num_env_runners=cfg.num_env_runners, num_envs_per_env_runner=cfg.envs_per_runner,
@@ -472,7 +473,7 @@ def _main(argv: list[str]) -> int:
     cfg = parse_args(argv)
     check_args(cfg)
     result = train(cfg)
-    print(f"[rllib] {result.iterations} iterations, {result.env_steps} env steps in {result.wall_s:.0f} s -> "
+    print(f"[rllib] {result.iterations} iteration(s), {result.env_steps} env steps in {result.wall_s:.0f} s -> "
           f"{result.run_dir}\n[rllib] policy: {result.policy_path} (agents.load / leaderboard --policies); "
           f"checkpoint: {result.checkpoint}")
     return 130 if result.interrupted else 0
