@@ -7,6 +7,9 @@ the evaluation on 10 *held-out* fixed seeds (:data:`CARD_SEEDS`, or a later bloc
 run: a card's ``run_selection_seeds``) of the checkpoint vs zero action, uniform
 random action and the base / reference controller, on the evaluation scenario (its default horizon).
 ``python -m agents.make_checkpoints --card NAME`` only re-evaluates an existing checkpoint.
+``python -m agents.make_checkpoints NAME --from-run RUN_DIR`` ships the checkpoint that ``agents.select``
+chose in a finished run (``RUN_DIR/selection.json``: on the leaderboard's metric and its own seeds 40000+,
+recorded as the card's ``run_selection_seeds``), with the run's command, curve, wall time and evaluations.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import json
 import shutil
 import sys
 import time
+from pathlib import Path
 
 from . import CHECKPOINT_DIR
 
@@ -57,8 +61,9 @@ def seed_provenance(card: dict, reported: tuple[int, ...]) -> dict:
     run_sel = card.get("run_selection_seeds")
     return {
         "selection": selection_seeds(card),
-        "selection_use": "the training evaluations (best.zip: best mean return on 10000-10009)"
-                         + (f"; the run was picked among several on {run_sel[0]}-{run_sel[-1]}" if run_sel else ""),
+        "selection_use": "the training evaluations (best mean return on 10000-10009)"
+                         + (f"; {card.get('run_selection_use', 'the run was picked among several')} on "
+                            f"{run_sel[0]}-{run_sel[-1]}" if run_sel else ""),
         "reported": list(reported),
         "reported_use": "this card's evaluation section (seen by neither training nor selection)",
         "leaderboard": lb,
@@ -132,7 +137,48 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
     return card
 
 
-USAGE = "usage: python -m agents.make_checkpoints NAME [agents.train flags ...] | --card NAME"
+USAGE = ("usage: python -m agents.make_checkpoints NAME [agents.train flags ...] | --card NAME | "
+         "NAME --from-run RUN_DIR")
+
+
+def ship_selected(name: str, run_dir: Path) -> dict:
+    """Copy the checkpoint ``agents.select`` chose in ``run_dir`` to ``agents/checkpoints/NAME.zip`` (with the
+    run's curve) and write its card: command, steps, wall time, the selection and the held-out evaluation."""
+    sel_path, summary_path = run_dir / "selection.json", run_dir / "summary.json"
+    for p in (sel_path, summary_path):
+        if not p.is_file():
+            raise SystemExit(f"error: {str(p)!r} is missing (run agents.train to the end, then agents.select)")
+    selection, summary = json.loads(sel_path.read_text()), json.loads(summary_path.read_text())
+    cfg = json.loads((run_dir / "config.json").read_text())["train_config"]
+    src = Path(selection["selected"])
+    CHECKPOINT_DIR.mkdir(exist_ok=True)
+    shutil.copyfile(src, CHECKPOINT_DIR / f"{name}.zip")
+    if (run_dir / "curve.png").exists():
+        shutil.copyfile(run_dir / "curve.png", CHECKPOINT_DIR / f"{name}.png")
+    evaluations = json.loads((run_dir / "evaluations.json").read_text())
+    flags = [f"--{k.replace('_', '-')} {v}" for k, v in cfg.items() if v is not None and k not in ("out", "run_name")]
+    chosen = selection["candidates"][str(src)]
+    extra = {
+        "command": "python -m agents.train " + " ".join(flags),
+        "produced_by": f"python -m agents.select {run_dir.name}; python -m agents.make_checkpoints {name} --from-run "
+                       f"{run_dir.name}",
+        "total_steps": summary["steps"],
+        "interrupted": summary["interrupted"],
+        "selected": f"{src.name} of the run, by agents.select: lowest geometric mean of rms_error / "
+                    f"{selection['reference']}'s over the non-deterministic leaderboard scenarios "
+                    f"(score {chosen['score']:.3f}; {len(selection['candidates'])} candidates)",
+        "selection_scores": {Path(k).name: round(v["score"], 4) for k, v in selection["candidates"].items()},
+        "run_selection_seeds": selection["seeds"],
+        "run_selection_use": "the checkpoint was picked among the run's by agents.select",
+        "train_wall_s": summary["wall_s"],
+        "train_steps_per_s": summary["steps_per_s"],
+        "machine": summary["machine"],
+        "training_evaluations": [{"timesteps": h["timesteps"], "mean_return": round(h["mean_return"], 2)}
+                                 for h in evaluations["history"]],
+        "training_baseline": {"name": cfg["eval_baseline"], "mean_return": evaluations["baseline"]
+                              and round(evaluations["baseline"]["mean_return"], 2)},
+    }
+    return write_card(name, extra)
 
 
 def _check_name(name: str) -> str:
@@ -153,6 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(card["evaluation"]["mean_return"], indent=1))
         return 0
     name, flags = _check_name(argv[0]), argv[1:]
+    if flags[:1] == ["--from-run"]:
+        if len(flags) != 2:
+            raise SystemExit(USAGE)
+        card = ship_selected(name, Path(flags[1]))
+        print(json.dumps(card["evaluation"]["mean_return"], indent=1))
+        return 0
     from .train import machine_description, parse_args, train
 
     cfg = parse_args(flags)

@@ -120,3 +120,20 @@ def test_fine_errors_resolve_centimetres_and_saturate():
     assert np.all(x[:, 42:45] == 1.0)  # the base action is clipped to the box
     meta = {"residual": {"base": "pd"}, "action_dim": 3, "features": "fine"}
     assert obs_slots(42 + 3 + FINE_DIM, meta) == 3
+
+
+def test_selection_score_is_a_geometric_mean_ratio_and_a_failure_is_infinite():
+    import math
+
+    from agents.select import all_selection_seeds, score, selection_scenarios
+
+    ref = {"a": [0.2, 0.2], "b": [1.0, 3.0]}
+    assert score({"a": [0.1, 0.1], "b": [2.0, 2.0]}, ref) == pytest.approx(math.sqrt(0.5 * 1.0))
+    assert score({"a": [0.1, None], "b": [2.0, 2.0]}, ref) == math.inf
+    assert all("deterministic" not in s.tags for s in selection_scenarios())
+    from agents.make_checkpoints import leaderboard_seeds
+
+    board = {x for v in leaderboard_seeds().values() for x in v}
+    seeds = all_selection_seeds(3)
+    assert len(seeds) == 3 * len(selection_scenarios()) and not board & set(seeds)
+    assert not set(seeds) & set(range(10_000, 30_010))  # training evaluations, card report blocks
