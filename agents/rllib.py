@@ -45,7 +45,7 @@ __all__ = ["ENV_NAME", "MODULE_ID", "RLlibConfig", "RLlibResult", "build_algo_co
 
 ENV_NAME = "auv_formation_v0"
 MODULE_ID = "shared"  # every agent maps to this one RLModule (parameter sharing)
-INSTALL_HINT = "pip install 'auv-formation-env[clients]' (ray[rllib]==2.61.0)"
+INSTALL_HINT = "pip install 'auv-formation-env[ray]' (ray[rllib]==2.61.0)"
 TB_PREFIX = "ray/tune"  # Tune's TensorBoard tag prefix
 
 

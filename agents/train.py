@@ -227,11 +227,16 @@ def _bool(value: str) -> bool:
 _OPTIONAL_INTS = ("n_agents", "max_cycles")  # None-default fields that take an integer
 
 
+BACKENDS = ("sb3", "rllib")  # --backend: this module's SB3 trainer, or agents.rllib (RLlib PPO on Ray)
+
+
 def build_parser() -> ArgumentParser:
-    """The ``auv-formation train`` parser: one flag per :class:`TrainConfig` field."""
+    """The ``auv-formation train`` parser: one flag per :class:`TrainConfig` field, and ``--backend``."""
     parser = ArgumentParser(
         prog="auv-formation train", description="Train an SB3 agent on auv_formation_v0 (parameter sharing)."
     )
+    parser.add_argument("--backend", default="sb3", help="sb3 (default): this trainer; rllib: shared-policy PPO on "
+                        "RLlib / Ray (agents.rllib; its flags: auv-formation train --backend rllib --help)")
     defaults = TrainConfig()
     comments = _field_comments()
     for f in dataclasses.fields(TrainConfig):
@@ -247,8 +252,17 @@ def build_parser() -> ArgumentParser:
 
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
     """Parse command-line flags into a :class:`TrainConfig` (``UserError`` for a bad flag or value)."""
-    ns = build_parser().parse_args(argv)
-    return TrainConfig(**vars(ns))
+    ns = vars(build_parser().parse_args(argv))
+    ns.pop("backend")
+    return TrainConfig(**ns)
+
+
+def backend_of(argv: list[str]) -> str:
+    """The ``--backend`` of ``argv`` (default ``sb3``; ``UserError`` naming the allowed ones otherwise)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--backend", default="sb3")
+    ns, _ = pre.parse_known_args(argv)
+    return check_choice("--backend", ns.backend, BACKENDS)
 
 
 def check_args(cfg: TrainConfig) -> None:
@@ -666,6 +680,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
+    if backend_of(argv) == "rllib":  # agents.rllib takes the common flags and --backend rllib itself
+        from .rllib import _main as rllib_main
+
+        return rllib_main(argv)
     cfg = parse_args(argv)
     check_args(cfg)
     result = train(cfg)

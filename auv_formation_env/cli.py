@@ -35,7 +35,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
              "summary table (and --gif PATH)"),
     "benchmark": ("scripts.benchmark", "throughput against MPE2 and VMAS (--train: SB3 training throughput)"),
     "reproduce": ("scripts.reproduce_paper", "the paper's runs, Table 7 side by side, claim-by-claim verdicts"),
-    "train": ("agents.train", "train an SB3 agent (PPO, SAC or TD3; optionally residual over a baseline)"),
+    "train": ("agents.train", "train an SB3 agent (PPO, SAC or TD3; optionally residual over a baseline, or "
+              "domain-randomised); --backend rllib: shared-policy PPO on RLlib / Ray"),
     "leaderboard": ("scripts.leaderboard", "every policy on the seeded scenario suite: tables and plots"),
     "reward-report": ("scripts.reward_report", "per-term breakdown of the reward for a policy and scenario"),
 }

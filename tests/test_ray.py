@@ -34,7 +34,7 @@ torch = pytest.importorskip("torch", reason="the RLlib policy export needs torch
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 KILL_DIR_ENV = "AUV_TEST_RAY_KILL_DIR"  # set in the Ray workers only (runtime_env), never in this process
-NO_RAY = "ray is not installed (pip install 'auv-formation-env[clients]' brings ray[rllib]==2.61.0)"
+NO_RAY = "ray is not installed (pip install 'auv-formation-env[ray]' brings ray[rllib]==2.61.0)"
 ACT = 3  # action entries of the default scenario
 KILL_STEP = 3  # the policy call at which a killing policy's worker dies
 
@@ -143,7 +143,7 @@ def test_without_ray_both_commands_say_how_to_install_it(tmp_path, capsys):
     from agents import rllib
     from auv_formation_env.leaderboard.ray_backend import RayUnavailableError
 
-    with pytest.raises(RayUnavailableError, match=r"backend 'ray' needs the ray package.*auv-formation-env\[clients\]"):
+    with pytest.raises(RayUnavailableError, match=r"backend 'ray' needs the ray package.*auv-formation-env\[ray\]"):
         check_backend("ray")
     assert rllib.main(["--iterations", "1", "--out", str(tmp_path)]) == 2
     assert "--backend rllib needs ray[rllib], which cannot be imported" in capsys.readouterr().err

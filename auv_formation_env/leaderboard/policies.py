@@ -207,7 +207,7 @@ def _kind(name: str) -> tuple[str, str, str]:
         raise ValueError(f"policy name must be a non-empty string, got {name!r}")
     if name in BUILTIN:
         return "builtin", name, ""
-    if name.endswith(".zip") or os.sep in name or name.startswith("."):
+    if name.endswith((".zip", ".pt")) or os.sep in name or name.startswith("."):
         return "checkpoint", name, ""
     if ":" in name:
         a, b = name.split(":", 1)

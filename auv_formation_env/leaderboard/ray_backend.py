@@ -41,7 +41,7 @@ __all__ = ["BACKENDS", "DEFAULT_MAX_RETRIES", "RayUnavailableError", "check_back
 
 BACKENDS = ("local", "ray")
 DEFAULT_MAX_RETRIES = 3  # Ray's own default for tasks: a task is retried this many times after a worker death
-INSTALL_HINT = "pip install 'auv-formation-env[clients]' (ray[rllib]==2.61.0)"
+INSTALL_HINT = "pip install 'auv-formation-env[ray]' (ray[rllib]==2.61.0)"
 
 
 class RayUnavailableError(ValueError):

@@ -308,7 +308,7 @@ def _run_task(task: Task, out_dir: str | None, tol: float) -> dict:
     # built afresh per episode so no state can leak from one episode into the next
     key = (task.policy, task.scenario.fingerprint())  # by content: works for unhashable keyword values too
     policy = _POLICY_CACHE.get(key)
-    if policy is None and (task.policy.startswith("agent:") or task.policy.endswith(".zip")):
+    if policy is None and (task.policy.startswith("agent:") or task.policy.endswith((".zip", ".pt"))):
         try:
             policy = make_policy(task.policy, task.scenario.config())
         except Exception:  # noqa: BLE001 - run_episode turns the same failure into a "skipped" record
