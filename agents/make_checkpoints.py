@@ -1,13 +1,15 @@
 """Produce a shipped checkpoint: train, copy the best model into ``agents/checkpoints/``, write its card.
 
-``python -m agents.make_checkpoints NAME [train flags...]`` runs ``agents.train`` with the flags, copies the
+``python -m auv_formation_env.agents.make_checkpoints NAME [train flags...]`` runs ``agents.train`` with the
+flags, copies the
 run's ``best.zip`` (best on the training evaluation seeds 10000-10009) to ``agents/checkpoints/NAME.zip``
 and its ``curve.png`` to ``NAME.png``, and writes ``NAME.json``: the command, steps, wall time, machine and
 the evaluation on 10 *held-out* fixed seeds (:data:`CARD_SEEDS`, or a later block of 10 when those chose the
 run: a card's ``run_selection_seeds``) of the checkpoint vs zero action, uniform
 random action and the base / reference controller, on the evaluation scenario (its default horizon).
-``python -m agents.make_checkpoints --card NAME`` only re-evaluates an existing checkpoint.
-``python -m agents.make_checkpoints NAME --from-run RUN_DIR`` ships the checkpoint that ``agents.select``
+``python -m auv_formation_env.agents.make_checkpoints --card NAME`` only re-evaluates an existing checkpoint.
+``python -m auv_formation_env.agents.make_checkpoints NAME --from-run RUN_DIR`` ships the checkpoint that
+``agents.select``
 chose in a finished run (``RUN_DIR/selection.json``: on the leaderboard's metric and its own seeds 40000+,
 recorded as the card's ``run_selection_seeds``), with the run's command, curve, wall time and evaluations.
 """
@@ -73,7 +75,7 @@ def seed_provenance(card: dict, reported: tuple[int, ...]) -> dict:
 
 def _baseline_names() -> tuple[str, ...]:
     try:
-        import baselines
+        from auv_formation_env import baselines
 
         return tuple(baselines.REGISTRY)
     except (ImportError, AttributeError):
@@ -137,7 +139,7 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
     return card
 
 
-USAGE = ("usage: python -m agents.make_checkpoints NAME [agents.train flags ...] | --card NAME | "
+USAGE = ("usage: python -m auv_formation_env.agents.make_checkpoints NAME [agents.train flags ...] | --card NAME | "
          "NAME --from-run RUN_DIR")
 
 
@@ -159,9 +161,9 @@ def ship_selected(name: str, run_dir: Path) -> dict:
     flags = [f"--{k.replace('_', '-')} {v}" for k, v in cfg.items() if v is not None and k not in ("out", "run_name")]
     chosen = selection["candidates"][str(src)]
     extra = {
-        "command": "python -m agents.train " + " ".join(flags),
-        "produced_by": f"python -m agents.select {run_dir.name}; python -m agents.make_checkpoints {name} --from-run "
-                       f"{run_dir.name}",
+        "command": "python -m auv_formation_env.agents.train " + " ".join(flags),
+        "produced_by": f"python -m auv_formation_env.agents.select {run_dir.name}; "
+                       f"python -m auv_formation_env.agents.make_checkpoints {name} --from-run {run_dir.name}",
         "total_steps": summary["steps"],
         "interrupted": summary["interrupted"],
         "selected": f"{src.name} of the run, by agents.select: lowest geometric mean of rms_error / "
@@ -217,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = json.loads((result.run_dir / "summary.json").read_text())
     base_eval = summary["baseline_eval"]
     extra = {
-        "command": "python -m agents.train " + " ".join(flags),
-        "produced_by": "python -m agents.make_checkpoints " + " ".join(argv),
+        "command": "python -m auv_formation_env.agents.train " + " ".join(flags),
+        "produced_by": "python -m auv_formation_env.agents.make_checkpoints " + " ".join(argv),
         "total_steps": result.steps,
         "interrupted": result.interrupted,
         "selected": "best.zip (best mean return on the training evaluation seeds 10000-10009)"

@@ -41,11 +41,11 @@ from typing import Any
 
 import gymnasium
 import numpy as np
+from auv_formation_env.baselines.base import PUBLIC_INFO_KEYS
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from auv_formation_env.config import PATH_NAMES, EnvConfig, make_config
 from auv_formation_env.vector import AUVFormationVectorEnv
-from baselines.base import PUBLIC_INFO_KEYS
 
 from .features import extra_dim, policy_input
 from .vec_env import _controller_factory, copy_dicts, step_info_list

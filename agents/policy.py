@@ -146,7 +146,7 @@ def _residual_problem(res: Any) -> str | None:
     scale = res.get("scale")
     if not (isinstance(scale, (int, float)) and not isinstance(scale, bool) and math.isfinite(scale) and scale > 0):
         return f"'residual.scale' must be a positive finite number, got {scale!r}"
-    import baselines
+    from auv_formation_env import baselines
 
     base, preset = res.get("base"), res.get("preset", "tuned")
     if base not in baselines.REGISTRY:
@@ -239,8 +239,8 @@ def _read_archive(path: Path) -> tuple[dict[str, Any], Any]:
         raise CheckpointError(f"{not_sb3}: its member {bad!r} is corrupt (CRC mismatch)")
     if META_NAME not in names:
         raise CheckpointError(
-            f"{str(path)!r} is an SB3 model without {META_NAME}: it was not saved by agents.train "
-            "(save it with agents.policy.save_model to attach the environment metadata)"
+            f"{str(path)!r} is an SB3 model without {META_NAME}: it was not saved by auv-formation train "
+            "(save it with auv_formation_env.agents.policy.save_model to attach the environment metadata)"
         )
     try:
         meta = _parse_json(members[META_NAME])
@@ -441,7 +441,7 @@ class SB3Policy(FleetPolicy):
 
     def _make_base(self, residual: dict[str, Any]) -> Any:
         """The residual's base controller on the target config itself (its own action mode and envelope)."""
-        import baselines
+        from auv_formation_env import baselines
 
         return baselines.make_controller(residual["base"], self.config, preset=residual.get("preset", "tuned"))
 
@@ -452,7 +452,7 @@ class SB3Policy(FleetPolicy):
         if not ok:
             return ok, why
         if self.meta.get("residual"):
-            import baselines
+            from auv_formation_env import baselines
 
             base_cls = baselines.REGISTRY[self.meta["residual"]["base"]]
             caps = getattr(base_cls, "capabilities", None)

@@ -1,4 +1,5 @@
-"""Shared-policy multi-agent PPO on RLlib (Ray): ``auv-formation train --backend rllib`` / ``python -m agents.rllib``.
+"""Shared-policy multi-agent PPO on RLlib (Ray): ``auv-formation train --backend rllib``
+(``python -m auv_formation_env.agents.rllib``).
 
 Every AUV of the fleet maps to one RLlib module (``shared``): parameter sharing, as the SB3 trainer. The
 env is the PettingZoo parallel env through RLlib's ``ParallelPettingZooEnv``; sampling runs on
@@ -464,8 +465,8 @@ def _write_summary(result: RLlibResult, cfg: RLlibConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``auv-formation train --backend rllib`` / ``python -m agents.rllib``: 0, 130 when
-    interrupted (checkpoint and policy saved), 2 with one line on stderr for a mistake in the flags."""
+    """Entry point of ``auv-formation train --backend rllib`` (``python -m auv_formation_env.agents.rllib``): 0,
+    130 when interrupted (checkpoint and policy saved), 2 with one line on stderr for a mistake in the flags."""
     return run_cli("auv-formation train --backend rllib", _main, argv)
 
 

@@ -1,6 +1,7 @@
 """Pick a checkpoint on the leaderboard's own metric, on seeds the leaderboard and the cards never use.
 
-``python -m agents.select RUN_DIR_OR_ZIP [...] [--reference pd:tuned] [--seeds 2] [--out FILE]`` plays every
+``python -m auv_formation_env.agents.select RUN_DIR_OR_ZIP [...] [--reference pd:tuned] [--seeds 2] [--out FILE]``
+plays every
 candidate (each ``*.zip`` of a run's ``checkpoints/`` folder, its ``best.zip`` and ``final.zip``, or the
 files given) and the reference controller on the leaderboard scenarios that are not deterministic, each with
 :func:`selection_seeds` (40000 + 100 s + i for the s-th scenario: disjoint from the leaderboard's seeds, the
@@ -110,7 +111,8 @@ def _write(path: Path, data: dict) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m agents.select", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m auv_formation_env.agents.select",
+                                     description=__doc__.split("\n\n")[0])
     parser.add_argument("paths", nargs="+", help="run folders or checkpoint files")
     parser.add_argument("--reference", default="pd:tuned", help="the controller scores are relative to")
     parser.add_argument("--seeds", type=int, default=2, help="seeds per scenario")

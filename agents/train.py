@@ -1,6 +1,7 @@
 """Train SB3 agents (PPO, SAC, TD3) on the AUV formation env with parameter sharing across agents.
 
-CLI: ``auv-formation train --algo ppo --copies 16 --total-steps 300000`` (or ``python -m agents.train``).
+CLI: ``auv-formation train --algo ppo --copies 16 --total-steps 300000``
+(or ``python -m auv_formation_env.agents.train``).
 Every option is a field of :class:`TrainConfig`; ``--help`` lists them. ``--scenario`` is an env preset
 (``auv_formation_env.config.SCENARIOS``: default, paper_circle, ...) or a leaderboard scenario
 (``auv_formation_env.leaderboard.scenarios``: lossy_acoustics, fleet_wedge_10, ...), which trains on that
@@ -259,10 +260,15 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
 
 def backend_of(argv: list[str]) -> str:
     """The ``--backend`` of ``argv`` (default ``sb3``; ``UserError`` naming the allowed ones otherwise)."""
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--backend", default="sb3")
-    ns, _ = pre.parse_known_args(argv)
-    return check_choice("--backend", ns.backend, BACKENDS)
+    value = "sb3"
+    for i, arg in enumerate(argv):
+        if arg == "--backend":
+            if i + 1 >= len(argv):
+                raise UserError(f"--backend needs a value: one of {', '.join(BACKENDS)}")
+            value = argv[i + 1]
+        elif arg.startswith("--backend="):
+            value = arg.split("=", 1)[1]
+    return check_choice("--backend", value, BACKENDS)
 
 
 def check_args(cfg: TrainConfig) -> None:
@@ -286,14 +292,14 @@ def check_args(cfg: TrainConfig) -> None:
 
 def _controller_names() -> list[str]:
     try:
-        from baselines import REGISTRY
+        from auv_formation_env.baselines import REGISTRY
     except ImportError:  # pragma: no cover - baselines ship with the package
         return []
     return list(REGISTRY)
 
 
 def _presets(controller: str) -> list[str]:
-    from baselines import REGISTRY
+    from auv_formation_env.baselines import REGISTRY
 
     return list(REGISTRY[controller].PRESETS)
 

@@ -235,7 +235,7 @@ class AUVFormationSB3VecEnv(VecEnv):
 
 def rows_action(ctrl: Any, infos: dict[str, Any], n_copies: int, n_agents: int) -> np.ndarray:
     """(B, N, A) actions of a ``per_vehicle`` controller for every vehicle of a vector env's (B, N) infos."""
-    from baselines.base import PUBLIC_INFO_KEYS
+    from auv_formation_env.baselines.base import PUBLIC_INFO_KEYS
 
     m = n_copies * n_agents
     fields = {k: np.asarray(infos[k]).reshape(m, *np.shape(infos[k])[2:]) for k in PUBLIC_INFO_KEYS}
@@ -266,7 +266,7 @@ def _controller_factory(base: str | Callable[[EnvConfig], Any], preset: str) -> 
     if not isinstance(base, str):
         raise TypeError(f"base must be a baseline name, a factory or None, got {type(base).__name__}")
     try:
-        import baselines
+        from auv_formation_env import baselines
     except ImportError as exc:  # pragma: no cover - the package ships baselines
         raise ImportError("residual mode with a named base needs the 'baselines' package") from exc
     known = tuple(getattr(baselines, "REGISTRY", ()))

@@ -33,12 +33,16 @@ PROG = "auv-formation"
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("auv_formation_env.cli", "one episode of the default scenario with a classical controller, "
              "summary table (and --gif PATH)"),
-    "benchmark": ("scripts.benchmark", "throughput against MPE2 and VMAS (--train: SB3 training throughput)"),
-    "reproduce": ("scripts.reproduce_paper", "the paper's runs, Table 7 side by side, claim-by-claim verdicts"),
-    "train": ("agents.train", "train an SB3 agent (PPO, SAC or TD3; optionally residual over a baseline, or "
-              "domain-randomised); --backend rllib: shared-policy PPO on RLlib / Ray"),
-    "leaderboard": ("scripts.leaderboard", "every policy on the seeded scenario suite: tables and plots"),
-    "reward-report": ("scripts.reward_report", "per-term breakdown of the reward for a policy and scenario"),
+    "benchmark": ("auv_formation_env.scripts.benchmark",
+                  "throughput against MPE2 and VMAS (--train: SB3 training throughput)"),
+    "reproduce": ("auv_formation_env.scripts.reproduce_paper",
+                  "the paper's runs, Table 7 side by side, claim-by-claim verdicts"),
+    "train": ("auv_formation_env.agents.train", "train an SB3 agent (PPO, SAC or TD3; optionally residual over a "
+              "baseline, or domain-randomised); --backend rllib: shared-policy PPO on RLlib / Ray"),
+    "leaderboard": ("auv_formation_env.scripts.leaderboard",
+                    "every policy on the seeded scenario suite: tables and plots"),
+    "reward-report": ("auv_formation_env.scripts.reward_report",
+                      "per-term breakdown of the reward for a policy and scenario"),
 }
 GLOBAL_OPTIONS = {"-h": "show this help and exit", "--help": "show this help and exit",
                   "--debug": f"show the full traceback of an error (or set {DEBUG_ENV}=1)"}
@@ -78,7 +82,7 @@ def _controller_spec(spec: str) -> tuple[str, str]:
     if name == "zero":
         return name, ""
     try:
-        from baselines import REGISTRY
+        from auv_formation_env.baselines import REGISTRY
     except ImportError as exc:
         raise UserError(f"--controller {spec!r}: the baselines package is not available ({exc}); "
                         "use --controller zero") from exc
@@ -159,7 +163,7 @@ def demo(argv: list[str]) -> int:
 def _demo_policy(name: str, preset: str, env: Any) -> Callable:
     if name == "zero":
         return lambda obs, infos: {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents}
-    from baselines import make_controller
+    from auv_formation_env.baselines import make_controller
 
     controller = make_controller(name, env.config, preset=preset)
     controller.reset()

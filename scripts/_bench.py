@@ -7,7 +7,7 @@
 * Timing (:func:`time_loop`), machine description and load (:func:`machine_info`, :func:`machine_load`),
   an argparse parser whose errors are one line and exit 2 (:class:`BenchParser`), atomic JSON output
   (:func:`write_json_atomic`) and Markdown tables (:func:`markdown_table`).
-* ``python -m scripts._bench probe SPEC``: the start-up probe the benchmark runs in fresh subprocesses
+* ``python -m auv_formation_env.scripts._bench probe SPEC``: the start-up probe the benchmark runs in fresh subprocesses
   (:func:`startup_probe`); this module imports only the standard library at the top so the probe's
   ``import auv_formation_env`` time is the package's own.
 """
@@ -288,5 +288,6 @@ def _compiler() -> str:
 
 if __name__ == "__main__":
     if len(sys.argv) != 3 or sys.argv[1] != "probe":
-        raise SystemExit("usage: python -m scripts._bench probe '{\"kind\": \"parallel\", \"n_agents\": 3}'")
+        raise SystemExit("usage: python -m auv_formation_env.scripts._bench probe "
+                         "'{\"kind\": \"parallel\", \"n_agents\": 3}'")
     print(json.dumps(startup_probe(json.loads(sys.argv[2]))))

@@ -44,13 +44,9 @@ from typing import Any
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-if __package__ in (None, ""):  # run as a file: python scripts/benchmark.py
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import numpy as np  # noqa: E402
-
-from scripts import _bench  # noqa: E402
-from scripts._bench import Peer, PeerMissing  # noqa: E402
+from auv_formation_env.scripts import _bench  # noqa: E402
+from auv_formation_env.scripts._bench import Peer, PeerMissing  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = Path("outputs/benchmark/benchmark.json")
@@ -222,7 +218,7 @@ def bench_split(plan: Plan) -> dict[str, Any]:
 def run_probe(spec: dict[str, Any], cache_dir: Path) -> dict[str, Any]:
     """Run :func:`scripts._bench.startup_probe` in a fresh interpreter with ``NUMBA_CACHE_DIR=cache_dir``."""
     env = {**os.environ, **PROBE_ENV, "NUMBA_CACHE_DIR": str(cache_dir)}
-    cmd = [sys.executable, "-m", "scripts._bench", "probe", json.dumps(spec)]
+    cmd = [sys.executable, "-m", "auv_formation_env.scripts._bench", "probe", json.dumps(spec)]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"start-up probe {spec} failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
@@ -438,7 +434,7 @@ def build_parser() -> _bench.BenchParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--train" in argv:
-        from scripts.benchmark_train import main as train_main
+        from auv_formation_env.scripts.benchmark_train import main as train_main
 
         return train_main([a for a in argv if a != "--train"])
     args = build_parser().parse_args(argv)

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -34,11 +33,8 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-if __package__ in (None, ""):  # run as a file: python scripts/benchmark_train.py
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from scripts import _bench  # noqa: E402
-from scripts._bench import Peer, PeerMissing  # noqa: E402
+from auv_formation_env.scripts import _bench  # noqa: E402
+from auv_formation_env.scripts._bench import Peer, PeerMissing  # noqa: E402
 
 DEFAULT_OUT = Path("outputs/benchmark/benchmark_train.json")
 OURS_CASE = "auv_formation_v0 PPO (agents.vec_env)"
@@ -71,7 +67,7 @@ class PPOSettings:
 
 def recommended_settings() -> PPOSettings:
     """The defaults of ``auv-formation train --algo ppo`` (plain RL), read from ``agents.train.TrainConfig``."""
-    from agents.train import TrainConfig
+    from auv_formation_env.agents.train import TrainConfig
 
     cfg = {f.name: f.default for f in fields(TrainConfig)}  # the defaults, without TrainConfig's validation
     return PPOSettings(n_steps=cfg["n_steps"], batch_size=cfg["batch_size"], n_epochs=cfg["n_epochs"],
@@ -105,7 +101,7 @@ def make_plan(copies: int | None, steps: int | None, repeats: int | None, seed: 
 
 
 def make_ours(copies: int, seed: int) -> Any:
-    from agents.vec_env import AUVFormationSB3VecEnv
+    from auv_formation_env.agents.vec_env import AUVFormationSB3VecEnv
 
     env = AUVFormationSB3VecEnv(copies, max_cycles=OURS_EPISODE_STEPS)
     env.seed(seed)

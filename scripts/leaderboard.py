@@ -17,10 +17,6 @@ import sys
 import time
 from collections.abc import Sequence
 
-_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if _ROOT not in sys.path:  # run from a checkout: find baselines/ and agents/ beside the package
-    sys.path.insert(0, _ROOT)
-
 from auv_formation_env.leaderboard.html import PAGE_FILE  # noqa: E402
 from auv_formation_env.leaderboard.runner import DEFAULT_OUT, build_parser  # noqa: E402
 from auv_formation_env.leaderboard.runner import main as _main  # noqa: E402

@@ -1,6 +1,7 @@
 """A small mutation-testing pass over ``auv_formation_env/core/``: do the tests notice a wrong physics line?
 
-``python -m scripts.mutation_test [--mutants 40] [--seed 0] [--timeout 240] [--out FILE] [-- pytest args]``
+``python -m auv_formation_env.scripts.mutation_test [--mutants 40] [--seed 0] [--timeout 240] [--out FILE]
+[-- pytest args]``
 
 1. Copies the repository (tracked files) into a temporary folder.
 2. Lists every mutation site of the core's model source (``ast``; not ``jit.py``/``warmup.py``): arithmetic
@@ -182,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     extra = argv[argv.index("--") + 1:] if "--" in argv else []
     argv = argv[: argv.index("--")] if "--" in argv else argv
-    parser = argparse.ArgumentParser(prog="python -m scripts.mutation_test", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m auv_formation_env.scripts.mutation_test",
+                                     description=__doc__.split("\n\n")[0])
     parser.add_argument("--mutants", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=240.0, help="seconds per mutant's test run")

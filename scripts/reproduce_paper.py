@@ -26,7 +26,6 @@ import json
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -36,8 +35,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # allow ``python scripts/reproduce_paper.py`` from a checkout
-    sys.path.insert(0, str(ROOT))
 
 from auv_formation_env.errors import ArgumentParser, UserError, check_writable_dir, run_cli  # noqa: E402
 
@@ -90,8 +87,9 @@ def all_specs(horizon: float = 1800.0, include_pd: bool = True) -> list[RunSpec]
 
 # -------------------------------------------------------------------------------------------------- running
 def _build(spec: RunSpec):
+    from auv_formation_env.baselines import make_controller
+
     from auv_formation_env import auv_formation_v0
-    from baselines import make_controller
 
     kw = {"scenario": spec.scenario, "formation": spec.formation, "privileged_info": True}
     if spec.controller != "asmc":

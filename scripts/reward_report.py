@@ -33,10 +33,6 @@ from typing import Any
 
 import numpy as np
 
-_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if _ROOT not in sys.path:  # run from a checkout: find baselines/ and agents/ beside the package
-    sys.path.insert(0, _ROOT)
-
 from auv_formation_env.config import REWARD_TERMS, EnvConfig  # noqa: E402
 from auv_formation_env.core.task import reward_costs  # noqa: E402
 from auv_formation_env.errors import (  # noqa: E402

@@ -16,10 +16,6 @@ import re
 import sys
 from collections.abc import Sequence
 
-_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if _ROOT not in sys.path:
-    sys.path.insert(0, _ROOT)
-
 from auv_formation_env.leaderboard.html import PAGE_FILE, headless_chromium  # noqa: E402
 from auv_formation_env.leaderboard.runner import DEFAULT_OUT  # noqa: E402
 

@@ -13,10 +13,13 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-import agents  # noqa: E402
-from agents.centralized import CentralizedAUVFormationEnv  # noqa: E402
-from agents.vec_env import AUVFormationSB3VecEnv, batched_messages, copy_dicts  # noqa: E402
-from auv_formation_env import auv_formation_v0  # noqa: E402
+from auv_formation_env.agents.centralized import CentralizedAUVFormationEnv  # noqa: E402
+from auv_formation_env.agents.vec_env import AUVFormationSB3VecEnv, batched_messages, copy_dicts  # noqa: E402
+
+from auv_formation_env import (  # noqa: E402
+    agents,  # noqa: E402
+    auv_formation_v0,  # noqa: E402
+)
 from auv_formation_env.config import make_config  # noqa: E402
 from auv_formation_env.core.task import observation_dim  # noqa: E402
 from auv_formation_env.vector import AUVFormationVectorEnv  # noqa: E402
@@ -242,7 +245,7 @@ TRAIN_FLAGS = ["--copies", "4", "--n-steps", "64", "--batch-size", "256", "--n-e
 
 
 def test_train_end_to_end_load_and_resume(tmp_path):
-    from agents.train import main
+    from auv_formation_env.agents.train import main
 
     assert main(TRAIN_FLAGS + ["--total-steps", "3000", "--out", str(tmp_path), "--run-name", "run"]) == 0
     run = tmp_path / "run"
@@ -262,7 +265,7 @@ def test_train_end_to_end_load_and_resume(tmp_path):
 
 def test_residual_training_starts_near_base_and_loads(tmp_path):
     pytest.importorskip("baselines")
-    from agents.train import TrainConfig, _build_model, main
+    from auv_formation_env.agents.train import TrainConfig, _build_model, main
 
     cfg = TrainConfig(residual="pd", copies=2, n_steps=32, batch_size=64)
     env = AUVFormationSB3VecEnv(2, base="pd")
@@ -282,8 +285,7 @@ def test_residual_training_starts_near_base_and_loads(tmp_path):
 
 def test_keyboard_interrupt_saves_model(tmp_path, monkeypatch):
     import stable_baselines3
-
-    from agents.train import main
+    from auv_formation_env.agents.train import main
 
     def interrupted(self, *args, **kwargs):
         self.num_timesteps = 123

@@ -5,20 +5,20 @@ from __future__ import annotations
 
 import ast
 import copy
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
-import baselines  # noqa: E402
-from auv_formation_env import auv_formation_v0  # noqa: E402
+from auv_formation_env.baselines import REGISTRY, BaseController, make_controller  # noqa: E402
+
+from auv_formation_env import (  # noqa: E402
+    auv_formation_v0,  # noqa: E402
+    baselines,  # noqa: E402
+)
 from auv_formation_env.config import SCENARIOS  # noqa: E402
-from baselines import REGISTRY, BaseController, make_controller  # noqa: E402
 
 CIRCLE_PAYLOAD = SCENARIOS["paper_circle"]["payload_events"]
 

@@ -17,8 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from scripts import _bench, benchmark, benchmark_train
+from auv_formation_env.scripts import _bench, benchmark, benchmark_train
 
 QUICK_BATCHES = (16, 64)
 THROUGHPUT_FIELDS = ("steps_per_s", "agent_steps_per_s", "us_per_agent_step")
@@ -231,7 +230,7 @@ def test_train_benchmark_missing_mpe2_is_loud(monkeypatch: pytest.MonkeyPatch, t
 
 
 def test_train_defaults_follow_the_recommended_ppo_settings() -> None:
-    from agents.train import TrainConfig
+    from auv_formation_env.agents.train import TrainConfig
 
     cfg = {f.name: f.default for f in fields(TrainConfig)}
     plan = benchmark_train.make_plan(None, None, None, 0, quick=False)

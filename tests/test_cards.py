@@ -17,10 +17,11 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-import agents  # noqa: E402
-from agents.evaluate import DEFAULT_EVAL_SEEDS, evaluate_checkpoint  # noqa: E402
-from agents.make_checkpoints import CARD_SEEDS, leaderboard_seeds, report_seeds, selection_seeds  # noqa: E402
-from agents.policy import env_config_from_meta, load_model  # noqa: E402
+from auv_formation_env.agents.evaluate import DEFAULT_EVAL_SEEDS, evaluate_checkpoint  # noqa: E402
+from auv_formation_env.agents.make_checkpoints import CARD_SEEDS, leaderboard_seeds, report_seeds, selection_seeds  # noqa: E402
+from auv_formation_env.agents.policy import env_config_from_meta, load_model  # noqa: E402
+
+from auv_formation_env import agents  # noqa: E402
 
 CARDS = agents.available()
 #: absolute tolerance on an episode return (a return is a sum of ~500-600 per-step rewards, each in [-7, 0];
@@ -43,7 +44,7 @@ def test_card_figures_reproduce_on_two_of_its_seeds(name):
     for seed, got in zip(picked, ev["returns"], strict=True):
         assert got == pytest.approx(stored[seed], abs=RETURN_TOL), (
             f"card {name}: seed {seed} gives return {got}, the card stores {stored[seed]}; regenerate the card "
-            f"(python -m agents.make_checkpoints --card {name}) if the env changed on purpose")
+            f"(python -m auv_formation_env.agents.make_checkpoints --card {name}) if the env changed on purpose")
 
 
 @pytest.mark.parametrize("name", CARDS)

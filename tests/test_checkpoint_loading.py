@@ -17,9 +17,12 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-import agents  # noqa: E402
-from agents.policy import META_NAME, CheckpointError, CheckpointNotFoundError, read_meta  # noqa: E402
-from auv_formation_env import auv_formation_v0  # noqa: E402
+from auv_formation_env.agents.policy import META_NAME, CheckpointError, CheckpointNotFoundError, read_meta  # noqa: E402
+
+from auv_formation_env import (  # noqa: E402
+    agents,  # noqa: E402
+    auv_formation_v0,  # noqa: E402
+)
 from auv_formation_env.config import make_config  # noqa: E402
 
 SHIPPED = agents.CHECKPOINT_DIR / "ppo.zip"
@@ -151,7 +154,7 @@ CASES: dict[str, tuple[Callable[[Path], None], list[str]]] = {
     "meta_not_json": (_set_member(META_NAME, b'{"algo": "ppo",'), [r"auv_meta.json is corrupt \(not UTF-8 JSON"]),
     "meta_bad_utf8": (_set_member(META_NAME, b'{"algo": "\xff"}'), [r"auv_meta.json is corrupt \(not UTF-8 JSON"]),
     "meta_missing": (_set_member(META_NAME, None), [r"is an SB3 model without auv_meta.json: it was not saved by "
-                                                    r"agents.train"]),
+                                                    r"auv-formation train"]),
     # the SB3 members
     "garbage_policy_pth": (_set_member("policy.pth", b"garbage" * 20),
                            [NOT_SB3 + r": its weights cannot be read \(UnpicklingError"]),

@@ -138,7 +138,8 @@ def test_debug_env_zero_means_off(monkeypatch, capsys):
 
 def test_train_accepts_leaderboard_scenarios(capsys, a_file):
     """A leaderboard scenario name trains on that scenario's env keywords and its horizon."""
-    from agents.train import TrainConfig, parse_args
+    from auv_formation_env.agents.train import TrainConfig, parse_args
+
     from auv_formation_env.config import make_config
     from auv_formation_env.leaderboard.scenarios import get_scenario
 

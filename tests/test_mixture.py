@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 pytest.importorskip("stable_baselines3")
 
-from agents.features import FINE_DIM, fine_errors, policy_input  # noqa: E402
-from agents.mixture import GENERALIST, DomainRandomization, MixtureVecEnv  # noqa: E402
-from agents.policy import obs_slots  # noqa: E402
-from agents.vec_env import AUVFormationSB3VecEnv  # noqa: E402
+from auv_formation_env.agents.features import FINE_DIM, fine_errors, policy_input  # noqa: E402
+from auv_formation_env.agents.mixture import GENERALIST, DomainRandomization, MixtureVecEnv  # noqa: E402
+from auv_formation_env.agents.policy import obs_slots  # noqa: E402
+from auv_formation_env.agents.vec_env import AUVFormationSB3VecEnv  # noqa: E402
+
 from auv_formation_env.config import PATH_NAMES  # noqa: E402
 
 SMALL = DomainRandomization(fleet_sizes=(2, 3), episode_s=10.0, dts=(0.5,), dt_probs=(1.0,))  # 20-step episodes
@@ -125,13 +121,13 @@ def test_fine_errors_resolve_centimetres_and_saturate():
 def test_selection_score_is_a_geometric_mean_ratio_and_a_failure_is_infinite():
     import math
 
-    from agents.select import all_selection_seeds, score, selection_scenarios
+    from auv_formation_env.agents.select import all_selection_seeds, score, selection_scenarios
 
     ref = {"a": [0.2, 0.2], "b": [1.0, 3.0]}
     assert score({"a": [0.1, 0.1], "b": [2.0, 2.0]}, ref) == pytest.approx(math.sqrt(0.5 * 1.0))
     assert score({"a": [0.1, None], "b": [2.0, 2.0]}, ref) == math.inf
     assert all("deterministic" not in s.tags for s in selection_scenarios())
-    from agents.make_checkpoints import leaderboard_seeds
+    from auv_formation_env.agents.make_checkpoints import leaderboard_seeds
 
     board = {x for v in leaderboard_seeds().values() for x in v}
     seeds = all_selection_seeds(3)

@@ -17,10 +17,13 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-import agents  # noqa: E402
-import baselines  # noqa: E402
-from agents.policy import ActionConverter, CheckpointError, obs_slots  # noqa: E402
-from auv_formation_env import auv_formation_v0  # noqa: E402
+from auv_formation_env.agents.policy import ActionConverter, CheckpointError, obs_slots  # noqa: E402
+
+from auv_formation_env import (  # noqa: E402
+    agents,  # noqa: E402
+    auv_formation_v0,  # noqa: E402
+    baselines,  # noqa: E402
+)
 from auv_formation_env.config import make_config  # noqa: E402
 from auv_formation_env.core.task import observation_dim  # noqa: E402
 from auv_formation_env.leaderboard import policies as P  # noqa: E402
@@ -128,7 +131,7 @@ def test_residual_agent_on_a_paper_preset_adds_its_trained_force_to_the_unlimite
     base_tau = base.last_tau  # the base's own force: unlimited actuators, not clipped to the training box
     seen = policy.converter.to_trained(np.clip(base_action, -1, 1))
     assert np.abs(base_tau).max() > 500.0, "the test needs a base force beyond the training envelope"
-    from agents.features import policy_input
+    from auv_formation_env.agents.features import policy_input
 
     raw = policy.model.predict(policy_input(policy.adapt_observation(policy._stack(obs)), seen), deterministic=True)[0]
     corr = policy.residual_scale * np.clip(raw, -1, 1)
@@ -164,7 +167,7 @@ def test_leaderboard_records_the_policy_reason_when_it_cannot_run():
 
 
 def test_save_model_records_the_slot_count_and_old_checkpoints_still_load(tmp_path):
-    from agents.policy import load_model, read_meta, save_model
+    from auv_formation_env.agents.policy import load_model, read_meta, save_model
 
     for name in SHIPPED:
         model, meta = load_model(agents.CHECKPOINT_DIR / f"{name}.zip")

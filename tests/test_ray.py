@@ -120,7 +120,7 @@ def test_leaderboard_cli_rejects_a_misspelt_backend(tmp_path, capsys):
 
 
 def test_rllib_cli_rejects_bad_flags_before_starting_ray(tmp_path, capsys):
-    from agents import rllib
+    from auv_formation_env.agents import rllib
 
     assert rllib.main(["--num-env-runners", "-1", "--out", str(tmp_path)]) == 2
     assert "--num-env-runners must be an integer >= 0, got -1" in capsys.readouterr().err
@@ -140,7 +140,8 @@ def _ray_importable() -> bool:
 
 @pytest.mark.skipif(_ray_importable(), reason="ray is installed here: the install hint is not shown")
 def test_without_ray_both_commands_say_how_to_install_it(tmp_path, capsys):
-    from agents import rllib
+    from auv_formation_env.agents import rllib
+
     from auv_formation_env.leaderboard.ray_backend import RayUnavailableError
 
     with pytest.raises(RayUnavailableError, match=r"backend 'ray' needs the ray package.*auv-formation-env\[ray\]"):
@@ -171,7 +172,7 @@ class _FakePPOModule(torch.nn.Module):
 
 @pytest.fixture
 def exported(tmp_path):
-    from agents.rllib_policy import export_actor
+    from auv_formation_env.agents.rllib_policy import export_actor
 
     module = _FakePPOModule()
     path = export_actor(module, tmp_path / "run" / "policy.pt", {"env": {}, "action_dim": ACT, "name": "fake"})
@@ -179,7 +180,7 @@ def exported(tmp_path):
 
 
 def test_export_loads_as_a_fleet_policy_with_the_modules_actions(exported):
-    import agents
+    from auv_formation_env import agents
     from auv_formation_env.policy import FleetPolicy
 
     module, path = exported
@@ -228,8 +229,9 @@ def _rewrite_meta(path: Path, **changes) -> None:
     ({"format": 2}, r"'format', 'kind', 'algo' must be 1, 'rllib-ppo-actor', 'ppo'"),
 ])
 def test_bad_export_metadata_names_the_file_and_the_key(exported, changes, message):
-    import agents
-    from agents import CheckpointError
+    from auv_formation_env.agents import CheckpointError
+
+    from auv_formation_env import agents
 
     _, path = exported
     _rewrite_meta(path, **changes)
@@ -239,8 +241,9 @@ def test_bad_export_metadata_names_the_file_and_the_key(exported, changes, messa
 
 
 def test_missing_files_and_unrunnable_configs_are_clear_errors(exported):
-    import agents
-    from agents import CheckpointError, CheckpointNotFoundError
+    from auv_formation_env.agents import CheckpointError, CheckpointNotFoundError
+
+    from auv_formation_env import agents
 
     _, path = exported
     with pytest.raises(CheckpointError, match=r"policy reads 3; use n_neighbors >= 3"):
@@ -257,10 +260,10 @@ def test_missing_files_and_unrunnable_configs_are_clear_errors(exported):
 
 def test_rllib_two_iterations_export_a_policy_the_leaderboard_runs(ray_local, tmp_path):
     pytest.importorskip("ray.rllib", reason=NO_RAY)
+    from auv_formation_env.agents import rllib
     from ray.rllib.core.rl_module.rl_module import RLModule
 
-    import agents
-    from agents import rllib
+    from auv_formation_env import agents
 
     out = tmp_path / "runs"
     common = ["--train-batch", "200", "--minibatch", "100", "--epochs", "1", "--max-cycles", "50", "--num-env-runners",

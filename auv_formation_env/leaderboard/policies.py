@@ -26,7 +26,6 @@ from __future__ import annotations
 import importlib
 import inspect
 import os
-import sys
 from typing import Any
 
 import numpy as np
@@ -89,16 +88,9 @@ class RandomPolicy:
 
 
 def _import_repo_package(name: str) -> Any:
-    """Import ``name``; if that finds only a namespace package (an editable install made before the
-    package had its ``__init__.py``) but the repository holds the real package, import that one."""
-    mod = importlib.import_module(name)
-    if getattr(mod, "__file__", None) is None and os.path.isfile(os.path.join(_ROOT, name, "__init__.py")):
-        for key in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
-            del sys.modules[key]
-        if _ROOT not in sys.path:
-            sys.path.insert(0, _ROOT)
-        mod = importlib.import_module(name)
-    return mod
+    """``auv_formation_env.<name>``: the repository's top-level ``baselines/`` and ``agents/`` folders, which
+    the package installs under its own namespace (pyproject ``package-dir``)."""
+    return importlib.import_module(f"auv_formation_env.{name}")
 
 
 def _baselines() -> tuple[Any | None, str | None]:
