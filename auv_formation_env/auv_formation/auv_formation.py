@@ -155,8 +155,8 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 ### Version History
 
 * v0, auv-formation-env 0.2.0: compiled core (numba; same physics: the 0.1.0 reference trajectories are
-  reproduced to 1e-9, see `tests/test_reference_trajectories.py`). Three interface changes, asked for by
-  issues 8 and 10:
+  reproduced to 1e-9, see `tests/test_reference_trajectories.py`). Interface changes, asked for by
+  issues 8, 10 and 12:
   * the observation has K = `n_neighbors` neighbour slots at every fleet size (0.1.0:
     min(n_neighbors, N - 1)), so a policy trained with N vehicles runs with any other N; unused slots are
     zero. Default size 42 (was 34 for N = 3); the first 18 + 8 k entries are the 0.1.0 layout with k slots;
@@ -165,6 +165,11 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
     new `leader_access`, `leader_theta`, `leader_theta_dot`;
   * new keywords `privileged_info` and `render_camera`; a custom `core.paths.Path` other than the built-in
     classes is no longer accepted by the env (the compiled core evaluates the built-in paths only).
+  * packaging (issue 12): the repository's `baselines/`, `agents/` and `scripts/` folders install as
+    `auv_formation_env.baselines`, `auv_formation_env.agents` and `auv_formation_env.scripts` (0.1.0:
+    top-level `baselines`, `agents`, `scripts`); `import baselines` becomes
+    `from auv_formation_env import baselines`, `python -m agents.train` becomes `auv-formation train`
+    (or `python -m auv_formation_env.agents.train`). The env's own API is unchanged by this.
 * v0: initial release (auv-formation-env 0.1.0).
 """
 
