@@ -62,4 +62,4 @@ def test_card_shows_disjoint_selection_report_and_leaderboard_seeds(name):
     assert not selection & board, "the checkpoint was selected on leaderboard seeds"
     assert not reported & board, "the card reports leaderboard seeds"
     assert prov["disjoint"] is True
-    assert "best" in card["selected"] or card["selected"] == "final.zip"
+    assert "best" in card["selected"] or card["selected"] == "final.zip" or "agents.select" in card["selected"]

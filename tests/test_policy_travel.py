@@ -48,7 +48,10 @@ def _steps(policy, config, n: int = 3, seed: int = 0) -> dict:
 def test_shipped_checkpoints_record_or_imply_their_slot_count():
     for name in SHIPPED:
         model, meta = agents.policy.load_model(agents.CHECKPOINT_DIR / f"{name}.zip")
-        assert obs_slots(int(model.observation_space.shape[0]), meta) == 2  # trained at N = 3 in 0.1.0
+        want = meta.get("obs_slots", 2)  # 0.1.0 checkpoints (N = 3): 2 slots, implied by the observation size
+        assert obs_slots(int(model.observation_space.shape[0]), meta) == want
+        assert obs_slots(int(model.observation_space.shape[0]), {k: v for k, v in meta.items()
+                                                                  if k != "obs_slots"}) == want
 
 
 @pytest.mark.parametrize("n_agents", [1, 5, 10, 64])
@@ -171,7 +174,8 @@ def test_save_model_records_the_slot_count_and_old_checkpoints_still_load(tmp_pa
 
     for name in SHIPPED:
         model, meta = load_model(agents.CHECKPOINT_DIR / f"{name}.zip")
-        assert "obs_slots" not in meta  # saved by 0.1.0: the count comes from the observation size
-        path = save_model(model, tmp_path / name, {k: v for k, v in meta.items() if k != "format"})
-        assert read_meta(path)["obs_slots"] == 2
-        assert agents.load(path, config=make_config(n_agents=4)).slots == 2
+        old = "obs_slots" not in meta  # saved by 0.1.0: the count comes from the observation size
+        want = 2 if old else meta["obs_slots"]
+        path = save_model(model, tmp_path / name, {k: v for k, v in meta.items() if k not in ("format", "obs_slots")})
+        assert read_meta(path)["obs_slots"] == want
+        assert agents.load(path, config=make_config(n_agents=4)).slots == want

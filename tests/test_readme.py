@@ -174,3 +174,41 @@ def test_block_parsing():
     assert shell_commands(blocks[1].code) == [["make", "demo"], ["auv-formation", "train", "--algo", "ppo"]]
     assert inline_commands("run `make test` or `auv-formation demo --steps 5`; `x`") == [
         ["make", "test"], ["auv-formation", "demo", "--steps", "5"]]
+
+
+# ---------------------------------------------------------------------------------------------------
+# the training example: its budget runs for minutes, so CI runs a smoke version of the same command
+
+
+def training_example() -> list[str]:
+    """The README's training example: the first ``auv-formation train`` command of the "RL agents" section."""
+    section = TEXT[TEXT.index("## RL agents"):]
+    for b in readme_blocks(section):
+        for words in shell_commands(b.code) if b.lang in ("bash", "sh") else ():
+            if words[:2] == ["auv-formation", "train"]:
+                return words
+    pytest.fail("the RL agents section has no `auv-formation train` example")
+
+
+def _with(words: list[str], flag: str, value: str) -> list[str]:
+    out = list(words)
+    if flag in out:
+        out[out.index(flag) + 1] = value
+    else:
+        out += [flag, value]
+    return out
+
+
+def test_training_example_runs_as_a_smoke_version(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from auv_formation_env.agents.train import main
+
+    words = training_example()
+    assert "--total-steps" in words, "the training example must state its budget"
+    argv = words[2:]
+    for flag, value in (("--total-steps", "4096"), ("--eval-freq", "4096"), ("--eval-episodes", "2"),
+                        ("--out", str(tmp_path)), ("--run-name", "smoke")):
+        argv = _with(argv, flag, value)
+    assert main(argv + ["--progress-bar", "false"]) == 0
+    summary = tmp_path / "smoke" / "summary.json"
+    assert summary.is_file() and (tmp_path / "smoke" / "final.zip").is_file()
