@@ -91,40 +91,56 @@ C_REWARD, C_PAYLOAD, C_CURRENT, C_TRUTH_LEADER = _C["reward_tracking"], _C["trut
 
 
 @njit
+def info_rows(x, tau, act, offsets, ref, theta, theta_dot, theta_ddot, xi, n_heard, cons, dm, errors: tuple,
+              terms, leader: tuple, current: tuple, info) -> None:
+    """Every per-agent info field of one copy into its packed rows info (N, N_COLUMNS).
+
+    ``errors`` = (pos_error, heading_error, formation_error, min_distance, collision) (N,) each; ``leader`` =
+    (t, theta_0, theta_0_dot); ``current`` = the true earth-frame current (2 floats, zero without one).
+    """
+    pos_error, heading_error, formation_error, min_distance, collision = errors
+    t, theta0, theta0_dot = leader
+    for i in range(info.shape[0]):
+        for k in range(3):
+            info[i, C_ETA + k] = x[6 * i + k]
+            info[i, C_NU + k] = x[6 * i + 3 + k]
+            info[i, C_TAU + k] = tau[i, k]
+            info[i, C_ACTION + k] = act[i, k]
+            info[i, C_OFFSET + k] = offsets[i, k]
+        for k in range(9):
+            info[i, C_REF + k] = ref[i, k]
+        info[i, C_THETA] = theta[i]
+        info[i, C_THETA_DOT] = theta_dot[i]
+        info[i, C_THETA_DDOT] = theta_ddot[i]
+        info[i, C_POS] = pos_error[i]
+        info[i, C_HEADING] = heading_error[i]
+        info[i, C_FORMATION] = formation_error[i]
+        info[i, C_XI] = xi[i]
+        info[i, C_HEARD] = n_heard[i]
+        info[i, C_COLLISION] = 1.0 if collision[i] else 0.0
+        info[i, C_MIN_DIST] = min_distance[i]
+        access = cons[i, 0] > 0.0
+        info[i, C_ACCESS] = 1.0 if access else 0.0
+        info[i, C_LEADER] = theta0 if access else 0.0
+        info[i, C_LEADER_DOT] = theta0_dot if access else 0.0
+        info[i, C_T] = t
+        for k in range(6):
+            info[i, C_REWARD + k] = terms[i, k]
+        info[i, C_PAYLOAD] = dm[i]
+        info[i, C_CURRENT] = current[0]
+        info[i, C_CURRENT + 1] = current[1]
+        info[i, C_TRUTH_LEADER] = theta0
+
+
+@njit
 def info_copy(P, S, O, b: int) -> None:
     """Every per-agent info field of copy b into its packed rows O.info[b] (N, N_COLUMNS)."""
-    info = O.info[b]
-    for i in range(info.shape[0]):
-        row = info[i]
-        for k in range(3):
-            row[C_ETA + k] = S.x[b, 6 * i + k]
-            row[C_NU + k] = S.x[b, 6 * i + 3 + k]
-            row[C_TAU + k] = S.tau[b, i, k]
-            row[C_ACTION + k] = S.action[b, i, k]
-            row[C_OFFSET + k] = P.offsets[i, k]
-        for k in range(9):
-            row[C_REF + k] = O.ref[b, i, k]
-        row[C_THETA] = S.theta[b, i]
-        row[C_THETA_DOT] = S.theta_dot[b, i]
-        row[C_THETA_DDOT] = S.theta_ddot[b, i]
-        row[C_POS] = O.pos_error[b, i]
-        row[C_HEADING] = O.heading_error[b, i]
-        row[C_FORMATION] = O.formation_error[b, i]
-        row[C_XI] = S.xi[b, i]
-        row[C_HEARD] = S.n_heard[b, i]
-        row[C_COLLISION] = 1.0 if O.collision[b, i] else 0.0
-        row[C_MIN_DIST] = O.min_distance[b, i]
-        access = S.cons[b, i, 0] > 0.0
-        row[C_ACCESS] = 1.0 if access else 0.0
-        row[C_LEADER] = S.theta0[b] if access else 0.0
-        row[C_LEADER_DOT] = S.theta0_dot[b] if access else 0.0
-        row[C_T] = S.t[b]
-        for k in range(6):
-            row[C_REWARD + k] = O.terms[b, i, k]
-        row[C_PAYLOAD] = S.dm[b, i]
-        row[C_CURRENT] = S.cur_mean[b, 0] + S.cur_w[b, 0] if P.has_current else 0.0
-        row[C_CURRENT + 1] = S.cur_mean[b, 1] + S.cur_w[b, 1] if P.has_current else 0.0
-        row[C_TRUTH_LEADER] = S.theta0[b]
+    cx = S.cur_mean[b, 0] + S.cur_w[b, 0] if P.has_current else 0.0
+    cy = S.cur_mean[b, 1] + S.cur_w[b, 1] if P.has_current else 0.0
+    info_rows(S.x[b], S.tau[b], S.action[b], P.offsets, O.ref[b], S.theta[b], S.theta_dot[b], S.theta_ddot[b],
+              S.xi[b], S.n_heard[b], S.cons[b], S.dm[b],
+              (O.pos_error[b], O.heading_error[b], O.formation_error[b], O.min_distance[b], O.collision[b]),
+              O.terms[b], (S.t[b], S.theta0[b], S.theta0_dot[b]), (cx, cy), O.info[b])
 
 
 def _fields(privileged: bool) -> tuple[InfoField, ...]:

@@ -8,6 +8,11 @@ functions, so the same code runs uncompiled (slowly) under a debugger or a cover
   processes, so only the first start after an install or an edit pays for compilation.
 * ``error_model="numpy"``: a division by zero gives inf/NaN as in NumPy instead of raising.
 * no ``fastmath``: results are IEEE-exact and reproducible bit for bit.
+* no reference counting in :func:`njit` functions (numba's ``_nrt=False``): they never allocate, they only
+  read and write the arrays they are given in place, so counting the references of every array they
+  receive, take from a namedtuple or slice is pure overhead. It was most of the cost of a step: a unit
+  taking the ``core.state`` namedtuples made ~140 calls to the runtime's incref/decref on entry and exit.
+  The loops over copies (:func:`njit_parallel`) keep the runtime (the thread pool needs it).
 
 numba keys a cached function on its own source file only, not on the files of the functions it calls, so
 after an edit of, say, ``physics.py`` the cached step kernel of ``sim.py`` would still run the old physics.
@@ -35,13 +40,14 @@ _OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True
 
 
 def njit(fn: Callable) -> Callable:
-    """Compile ``fn`` for the CPU, cached, single-threaded.
+    """Compile ``fn`` for the CPU, cached, single-threaded, without reference counting (module docstring):
+    ``fn`` must not allocate arrays (no ``np.empty``, no array expressions) nor return one.
 
     Not ``inline="always"`` for the per-copy units: inside a parallel loop numba 0.68 loses the array writes
-    of inlined units (seen here). A real call passes the ``core.state`` namedtuples by value (~0.1 us), so
-    helpers that run in inner loops take scalars and single arrays instead.
+    of inlined units (seen here). A real call passes the ``core.state`` namedtuples by value, so the units
+    below the per-copy orchestrators take the copy's arrays and scalars instead.
     """
-    return numba.njit(**_OPTIONS)(fn)
+    return numba.njit(_nrt=False, **_OPTIONS)(fn)
 
 
 def _strip_meminfo(context, builder, ty, value):

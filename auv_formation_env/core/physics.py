@@ -11,8 +11,10 @@ Per control step of length dt (spec §5.5, with the acoustic channel added), for
     6. the consensus state of what each vehicle has heard: xi_i, theta_dot_i, theta_ddot_i
 
 Steps 5-6 (:func:`sense_copy`) also run at reset. The task layer (``core.task``) then turns the result
-into reference, observation, reward, termination and info. Every function takes the namedtuples of
-``core.state`` (``P`` parameters, ``S`` state, ``W`` scratch) and the copy index ``b``, and works in place.
+into reference, observation, reward, termination and info. The ``*_copy`` functions (and the wrappers
+``consensus_state``, ``feedforward``) take the namedtuples of ``core.state`` (``P`` parameters, ``S`` state,
+``W`` scratch) and the copy index ``b``; the units they call take that copy's arrays and scalars explicitly
+(a namedtuple argument costs far more than the unit's work) and work in place.
 """
 
 from __future__ import annotations
@@ -34,17 +36,17 @@ _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
 
 
 @njit
-def apply_action(P, S, b: int, action) -> None:
+def apply_action(action, act, prev, tau, tau_pos, tau_neg, action_dim: int) -> None:
     """Clip the normalised action (N, A) to [-1, 1], lay it out as (X, Y, N) and scale it to tau (N, N m).
 
     ``a_j >= 0`` is scaled by ``tau_pos[j]``, ``a_j < 0`` by ``tau_neg[j]`` (actuator envelope, spec §1.6);
-    in ``thrust_yaw`` mode (A = 2) the sway force is zero.
+    in ``thrust_yaw`` mode (A = 2) the sway force is zero. ``act``/``prev``/``tau`` (N, 3): the applied action,
+    the previous one and the force of one copy.
     """
-    act, prev, tau = S.action[b], S.prev_action[b], S.tau[b]
     for i in range(act.shape[0]):
         for k in range(3):
             prev[i, k] = act[i, k]
-        if P.action_dim == 3:
+        if action_dim == 3:
             for k in range(3):
                 act[i, k] = min(max(action[i, k], -1.0), 1.0)
         else:
@@ -53,74 +55,77 @@ def apply_action(P, S, b: int, action) -> None:
             act[i, 2] = min(max(action[i, 1], -1.0), 1.0)
         for k in range(3):
             a = act[i, k]
-            tau[i, k] = a * (P.tau_pos[k] if a >= 0.0 else P.tau_neg[k])
+            tau[i, k] = a * (tau_pos[k] if a >= 0.0 else tau_neg[k])
 
 
 @njit
-def apply_payload_events(P, S, b: int) -> None:
+def apply_payload_events(t: float, ev_time, ev_agent, ev_mass, dm, minv, m_diag, rp2: float) -> None:
     """Add the payload of every event due at t to its vehicle and rebuild M~^-1 (spec §2, Eqs. 48-49)."""
-    ev_time = S.ev_time[b]
     changed = False
     for e in range(ev_time.shape[0]):
-        if ev_time[e] <= S.t[b] + _EVENT_SLACK:
-            S.dm[b, S.ev_agent[b, e]] += S.ev_mass[b, e]
+        if ev_time[e] <= t + _EVENT_SLACK:
+            dm[ev_agent[e]] += ev_mass[e]
             ev_time[e] = np.inf
             changed = True
     if changed:
-        inverse_mass(P.m_diag, P.rp2, S.dm[b], S.minv[b])
+        inverse_mass(m_diag, rp2, dm, minv)
 
 
 @njit
-def advance_leader(P, S, W, b: int) -> float:
+def advance_leader(theta0: float, dt: float, const_rate: float, kind: int, prm, speed: float, d8, th0, rk) -> float:
     """theta_0 after one control step (Eq. 79): exact on constant-speed paths, else one RK4 step."""
-    if P.const_rate == P.const_rate:  # not NaN: theta_0' is a constant
-        return S.theta0[b] + P.dt * P.const_rate
-    th0 = W.leader[b]
-    th0[0] = S.theta0[b]
-    leader_rk4(th0, 0.0, P.dt, (P.path_kind, P.path_prm, P.speed, W.d8[b]), W.rk[b])
+    if const_rate == const_rate:  # not NaN: theta_0' is a constant
+        return theta0 + dt * const_rate
+    th0[0] = theta0
+    leader_rk4(th0, 0.0, dt, (kind, prm, speed, d8), rk)
     return th0[0]
 
 
 @njit
-def advance_consensus(P, S, W, b: int, theta0_new: float) -> None:
+def advance_consensus(cons, theta, sender_rate, theta0: float, theta0_new: float, dt: float, n_sub: int,
+                      gains: tuple, deg, p, q, rk) -> None:
     """RK4 sub-steps of Eq. 16 over one control step on what was heard at its start (core.consensus).
 
     The neighbour sum is linear in time over the step (received theta_j advanced at their nominal rates)
     and so is the leader term, theta_0 interpolated along its chord: p + q tau, tau in [0, dt].
-    Also stores the rate each vehicle will broadcast: its own at the end of the step.
+    Also stores the rate each vehicle will broadcast: its own at the end of the step. ``gains`` =
+    (gamma, beta_c, eps).
     """
-    cons, theta = S.cons[b], S.theta[b]
+    gamma, beta, eps = gains
     n = theta.shape[0]
-    deg, p, q = W.deg[b], W.p[b], W.q[b]
-    leader_slope = (theta0_new - S.theta0[b]) / P.dt
+    leader_slope = (theta0_new - theta0) / dt
     for i in range(n):
         a0 = cons[i, 0]
         deg[i] = cons[i, 3]
-        p[i] = cons[i, 1] + a0 * S.theta0[b]
+        p[i] = cons[i, 1] + a0 * theta0
         q[i] = cons[i, 2] + a0 * leader_slope
-    h = P.dt / P.n_sub_consensus
-    args = (deg, p, q, P.gamma, P.beta, P.eps)
-    for k in range(P.n_sub_consensus):
-        consensus_rk4(theta, k * h, h, args, W.rk[b])
+    h = dt / n_sub
+    args = (deg, p, q, gamma, beta, eps)
+    for k in range(n_sub):
+        consensus_rk4(theta, k * h, h, args, rk)
     for i in range(n):
-        S.sender_rate[b, i] = law(deg[i] * theta[i] - (p[i] + q[i] * P.dt), P.gamma, P.beta, P.eps)
+        sender_rate[i] = law(deg[i] * theta[i] - (p[i] + q[i] * dt), gamma, beta, eps)
 
 
 @njit
 def physics_copy(P, S, W, b: int, action) -> None:
     """Steps 1-6 of the module docstring for copy b under the normalised action (N, A)."""
-    apply_action(P, S, b, action)
-    apply_payload_events(P, S, b)
+    rk = W.rk[b]
+    apply_action(action, S.action[b], S.prev_action[b], S.tau[b], P.tau_pos, P.tau_neg, P.action_dim)
+    apply_payload_events(S.t[b], S.ev_time[b], S.ev_agent[b], S.ev_mass[b], S.dm[b], S.minv[b], P.m_diag, P.rp2)
     current = W.current[b]
     for c in range(2):
         current[c] = S.cur_mean[b, c] + S.cur_w[b, c]
-    theta0_new = advance_leader(P, S, W, b)
-    advance_consensus(P, S, W, b, theta0_new)
+    theta0 = S.theta0[b]
+    theta0_new = advance_leader(theta0, P.dt, P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b], W.leader[b],
+                                rk)
+    advance_consensus(S.cons[b], S.theta[b], S.sender_rate[b], theta0, theta0_new, P.dt, P.n_sub_consensus,
+                      (P.gamma, P.beta, P.eps), W.deg[b], W.p[b], W.q[b], rk)
     S.theta0[b] = theta0_new
     x = S.x[b]
     args = (S.tau[b], S.minv[b], S.dm[b], P.hc, current, P.has_current)
     for _ in range(P.substeps):
-        plant_rk4(x, 0.0, P.h_plant, args, W.rk[b])
+        plant_rk4(x, 0.0, P.h_plant, args, rk)
     S.t[b] += P.dt
     S.step[b] += 1
     if P.gauss_markov:
@@ -141,22 +146,30 @@ def true_distances(x, dist) -> None:
 
 
 @njit
-def exchange_messages(P, S, W, b: int) -> None:
-    """Broadcast from the vehicles that are due and deliver what has arrived (core.channel)."""
-    t = S.t[b]
-    x, fire, msg, dist = S.x[b], W.fire[b], W.msg[b], W.dist[b]
+def exchange_messages(t: float, key, step, x, theta, sender_rate, graph, link: tuple, next_send, count, pending,
+                      arrival, table, n_heard, fire, msg, dist) -> None:
+    """Broadcast from the vehicles that are due and deliver what has arrived (core.channel).
+
+    ``link`` = (period, comm_range, distance_rule, sound_speed, latency, loss_prob, loss_grows), the
+    channel's scalars of ``ChannelParams``; ``fire``, ``msg``, ``dist`` are scratch.
+    """
+    period, comm_range, distance_rule, sound_speed, latency, loss, loss_grows = link
     true_distances(x, dist)
-    if channel.due_senders(S.next_send[b], t, P.ch_period, fire):
-        n = fire.shape[0]
-        for j in range(n):
-            msg[j, 0] = S.theta[b, j]
-            msg[j, 1] = S.sender_rate[b, j]
-            for k in range(6):
-                msg[j, 2 + k] = x[6 * j + k]
-        channel.broadcast(fire, msg, dist, t, S.keys[b], S.step[b], P.graph, P.ch_range, P.ch_distance_rule,
-                          P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows, S.count[b], S.pending[b],
-                          S.arrival[b])
-    channel.deliver(t, S.arrival[b], S.pending[b], S.table[b], S.n_heard[b])
+    if channel.due_senders(next_send, t, period, fire):
+        load_messages(theta, sender_rate, x, msg)
+        channel.broadcast(fire, msg, dist, t, key, step, graph, comm_range, distance_rule, sound_speed, latency,
+                          loss, loss_grows, count, pending, arrival)
+    channel.deliver(t, arrival, pending, table, n_heard)
+
+
+@njit
+def load_messages(theta, sender_rate, x, msg) -> None:
+    """msg (N, F - 1): what every vehicle would broadcast now (theta, its rate, pose and velocity)."""
+    for j in range(theta.shape[0]):
+        msg[j, 0] = theta[j]
+        msg[j, 1] = sender_rate[j]
+        for k in range(6):
+            msg[j, 2 + k] = x[6 * j + k]
 
 
 @njit
@@ -169,32 +182,35 @@ def neighbour_rate(const_rate: float, kind: int, prm, speed: float, theta: float
 
 
 @njit
-def consensus_state(P, S, W, b: int) -> None:
-    """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16).
+def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, rule: tuple, gains: tuple,
+                    valid, age, cons, xi, theta_dot) -> None:
+    """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16) of one copy.
 
     Neighbour estimate: the received theta_j advanced at the nominal path rate U_0/|p'(theta_j)|, which
     every vehicle can compute onboard (extrapolating with the sender's own fast consensus rate instead
     feeds the rate back across vehicles and is unstable at acoustic update periods). Stores
-    cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and S.valid, S.age, S.xi, S.theta_dot.
+    cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age, xi, theta_dot.
+    ``path`` = (const_rate, kind, prm, U_0, d8 scratch), ``rule`` = (theta_rule, consensus_range, timeout),
+    ``gains`` = (gamma, beta_c, eps).
     """
-    t, theta0 = S.t[b], S.theta0[b]
-    table, valid, age = S.table[b], S.valid[b], S.age[b]
-    theta, cons = S.theta[b], S.cons[b]
-    path_prm, d8, access = P.path_prm, W.d8[b], P.access
+    const_rate, kind, prm, speed, d8 = path
+    theta_rule, consensus_range, timeout = rule
+    gamma, beta, eps = gains
     n = theta.shape[0]
     for i in range(n):
         th = theta[i]
         a0 = access[i]
-        if P.theta_rule and not abs(th - theta0) < P.consensus_range:
+        if theta_rule and not abs(th - theta0) < consensus_range:
             a0 = 0.0
         s0 = s1 = w_sum = 0.0
         for j in range(n):
-            age[i, j] = t - table[i, j, channel.T_SEND]
-            ok = age[i, j] <= P.timeout
-            rate_hat = neighbour_rate(P.const_rate, P.path_kind, path_prm, P.speed, table[i, j, 0], d8)
-            theta_hat = table[i, j, 0] + rate_hat * (age[i, j] if ok else 0.0)
-            if P.theta_rule:
-                ok = ok and abs(th - theta_hat) < P.consensus_range
+            age_ij = t - table[i, j, channel.T_SEND]
+            age[i, j] = age_ij
+            ok = age_ij <= timeout
+            rate_hat = neighbour_rate(const_rate, kind, prm, speed, table[i, j, 0], d8)
+            theta_hat = table[i, j, 0] + rate_hat * (age_ij if ok else 0.0)
+            if theta_rule:
+                ok = ok and abs(th - theta_hat) < consensus_range
             valid[i, j] = ok
             w = 1.0 if ok else 0.0
             s0 += w * theta_hat
@@ -202,12 +218,23 @@ def consensus_state(P, S, W, b: int) -> None:
             w_sum += w
         deg = w_sum + a0
         cons[i, 0], cons[i, 1], cons[i, 2], cons[i, 3] = a0, s0, s1, deg
-        S.xi[b, i] = deg * th - s0 - a0 * theta0
-        S.theta_dot[b, i] = law(S.xi[b, i], P.gamma, P.beta, P.eps)
+        xi_i = deg * th - s0 - a0 * theta0
+        xi[i] = xi_i
+        theta_dot[i] = law(xi_i, gamma, beta, eps)
 
 
 @njit
-def feedforward(P, S, W, b: int) -> None:
+def consensus_state(P, S, W, b: int) -> None:
+    """:func:`consensus_terms` of copy b (spec §3.3, Eq. 16) into S.cons, S.valid, S.age, S.xi, S.theta_dot."""
+    consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
+                    (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b]),
+                    (P.theta_rule, P.consensus_range, P.timeout), (P.gamma, P.beta, P.eps),
+                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b])
+
+
+@njit
+def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot, xi, gains: tuple,
+                      theta_ddot) -> None:
     """theta_ddot_i = -(gamma + beta_c g'(xi)) xi_dot with the neighbours' rates from their messages.
 
     A message delivered in the step it was sent (zero delay, e.g. perfect comms) carries the sender's
@@ -215,25 +242,32 @@ def feedforward(P, S, W, b: int) -> None:
     sender had when it sent it. (The nominal path rate instead misses the neighbours' lag dynamics:
     theta_ddot was 25 % off on the sinusoid with it.)
     """
-    t = S.t[b]
-    table, valid, cons = S.table[b], S.valid[b], S.cons[b]
+    gamma, beta, eps = gains
     n = valid.shape[0]
-    theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b], W.d8[b])
-    S.theta0_dot[b] = theta0_dot
     for i in range(n):
         rates_heard = 0.0
         for j in range(n):
             if valid[i, j] and table[i, j, channel.T_SEND] == t:
-                table[i, j, 1] = S.theta_dot[b, j]
+                table[i, j, 1] = theta_dot[j]
             w = 1.0 if valid[i, j] else 0.0
             rates_heard += w * (table[i, j, 1] if valid[i, j] else 0.0)
-        xi_dot = cons[i, 3] * S.theta_dot[b, i] - rates_heard - cons[i, 0] * theta0_dot
-        S.theta_ddot[b, i] = law_accel(S.xi[b, i], xi_dot, P.gamma, P.beta, P.eps)
+        xi_dot = cons[i, 3] * theta_dot[i] - rates_heard - cons[i, 0] * theta0_dot
+        theta_ddot[i] = law_accel(xi[i], xi_dot, gamma, beta, eps)
 
 
 @njit
 def sense_copy(P, S, W, b: int) -> None:
     """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
-    exchange_messages(P, S, W, b)
-    consensus_state(P, S, W, b)
-    feedforward(P, S, W, b)
+    link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
+    exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.theta[b], S.sender_rate[b], P.graph, link,
+                      S.next_send[b], S.count[b], S.pending[b], S.arrival[b], S.table[b], S.n_heard[b], W.fire[b],
+                      W.msg[b], W.dist[b])
+    gains = (P.gamma, P.beta, P.eps)
+    consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
+                    (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b]),
+                    (P.theta_rule, P.consensus_range, P.timeout), gains,
+                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b])
+    theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b], W.d8[b])
+    S.theta0_dot[b] = theta0_dot  # the leader's rate U_0 / |p'(theta_0)|
+    feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], S.xi[b], gains,
+                      S.theta_ddot[b])

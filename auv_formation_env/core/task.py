@@ -77,26 +77,26 @@ def observation_dim(n_neighbors: int) -> int:
 
 
 @njit
-def reference_copy(P, S, O, W, b: int) -> None:
-    """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into O.ref[b] (N, 9)."""
-    d = W.d8[b]
-    for i in range(S.theta.shape[1]):
-        path_derivs(P.path_kind, P.path_prm, S.theta[b, i], d)
-        off = P.offsets[i]
-        reference_from_derivs(d, S.theta_dot[b, i], S.theta_ddot[b, i], off[0], off[1], off[2], O.ref[b, i])
+def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, d8, ref) -> None:
+    """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into ref (N, 9); d8 (8,) is scratch."""
+    for i in range(theta.shape[0]):
+        path_derivs(kind, prm, theta[i], d8)
+        reference_from_derivs(d8, theta_dot[i], theta_ddot[i], offsets[i, 0], offsets[i, 1], offsets[i, 2], ref[i])
 
 
 @njit
-def errors_copy(P, S, O, W, b: int) -> None:
-    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags."""
-    x, ref, dist = S.x[b], O.ref[b], W.dist[b]
+def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error, formation_error, min_distance,
+           collision) -> None:
+    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of one copy.
+
+    ``dist`` (N, N) m: the centre distances of the exchange; ``ex``, ``ey`` (N,) are scratch.
+    """
     n = ref.shape[0]
-    ex, ey = W.p[b], W.q[b]  # scratch (N,)
     for i in range(n):
         ex[i] = x[6 * i] - ref[i, 0]
         ey[i] = x[6 * i + 1] - ref[i, 1]
-        O.pos_error[b, i] = math.sqrt(ex[i] * ex[i] + ey[i] * ey[i])
-        O.heading_error[b, i] = wrap(x[6 * i + 2] - ref[i, 2])
+        pos_error[i] = math.sqrt(ex[i] * ex[i] + ey[i] * ey[i])
+        heading_error[i] = wrap(x[6 * i + 2] - ref[i, 2])
     for i in range(n):
         f = 0.0
         nearest = np.inf
@@ -105,9 +105,9 @@ def errors_copy(P, S, O, W, b: int) -> None:
             f += math.sqrt(dx * dx + dy * dy)
             if j != i and nearest == nearest and not dist[i, j] >= nearest:  # NaN sticks, as in NumPy's min
                 nearest = dist[i, j]
-        O.formation_error[b, i] = f / (n - 1) if n > 1 else 0.0
-        O.min_distance[b, i] = nearest
-        O.collision[b, i] = O.min_distance[b, i] < P.safety_radius
+        formation_error[i] = f / (n - 1) if n > 1 else 0.0
+        min_distance[i] = nearest
+        collision[i] = nearest < safety_radius
 
 
 @njit
@@ -117,12 +117,11 @@ def _body(c: float, s: float, vx: float, vy: float) -> tuple[float, float]:
 
 
 @njit
-def own_features(P, S, O, b: int, i: int, c: float, s: float, feat) -> None:
-    """Indices 0:18 of agent i's observation (unclipped, float64) into feat."""
-    x, ref = S.x[b], O.ref[b, i]
+def own_features(x, i: int, ref, he: float, xi: float, theta_dot: float, act, c: float, s: float, feat) -> None:
+    """Indices 0:18 of agent i's observation (unclipped, float64) into feat; ``ref`` (9,) and ``act`` (3,) are
+    agent i's reference and applied action, ``he`` its heading error, (c, s) the cosine and sine of its heading."""
     ex, ey = _body(c, s, x[6 * i] - ref[0], x[6 * i + 1] - ref[1])
     feat[0], feat[1] = ex * (1.0 / POS_SCALE), ey * (1.0 / POS_SCALE)
-    he = O.heading_error[b, i]
     feat[2], feat[3] = math.sin(he), math.cos(he)
     for k in range(3):
         feat[4 + k] = x[6 * i + 3 + k] / VEL_SCALE[k]
@@ -130,10 +129,10 @@ def own_features(P, S, O, b: int, i: int, c: float, s: float, feat) -> None:
     feat[7], feat[8], feat[9] = vx * (1.0 / VEL_SCALE[0]), vy * (1.0 / VEL_SCALE[1]), ref[5] * (1.0 / VEL_SCALE[2])
     ax, ay = _body(c, s, ref[6], ref[7])
     feat[10], feat[11], feat[12] = ax * (1.0 / ACC_SCALE[0]), ay * (1.0 / ACC_SCALE[0]), ref[8] * (1.0 / ACC_SCALE[2])
-    feat[13] = S.xi[b, i]
-    feat[14] = S.theta_dot[b, i]
+    feat[13] = xi
+    feat[14] = theta_dot
     for k in range(3):
-        feat[15 + k] = S.action[b, i, k]
+        feat[15 + k] = act[k]
 
 
 @njit
@@ -145,11 +144,10 @@ def _before(a: float, b: float) -> bool:
 
 
 @njit
-def nearest_neighbours(S, W, b: int, i: int, k: int, order) -> None:
-    """The k senders nearest to agent i by last known position, valid ones first (ties: lower index)."""
-    x, table, valid = S.x[b], S.table[b], S.valid[b]
+def nearest_neighbours(x, table, valid, i: int, k: int, key, taken, order) -> None:
+    """The k senders nearest to agent i by last known position, valid ones first (ties: lower index), into
+    order (K,); ``key`` (N,) and ``taken`` (N,) are scratch."""
     n = valid.shape[0]
-    key, taken = W.key[b], W.taken[b]
     for j in range(n):
         taken[j] = False
         if j == i:
@@ -170,14 +168,12 @@ def nearest_neighbours(S, W, b: int, i: int, k: int, order) -> None:
 
 
 @njit
-def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -> None:
-    """Indices 18:18+8k of agent i's observation from its last received messages (invalid slots zero)."""
-    x, table, valid, age = S.x[b], S.table[b], S.valid[b], S.age[b]
-    order = W.order[b]
-    nearest_neighbours(S, W, b, i, k, order)
+def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, feat) -> None:
+    """Indices 18:18+8K of agent i's observation from its last received messages (invalid slots zero), the
+    slots in ``order`` (K,) (:func:`nearest_neighbours`)."""
     u, v = x[6 * i + 3], x[6 * i + 4]
     own_vx, own_vy = c * u - s * v, s * u + c * v
-    for slot in range(k):
+    for slot in range(order.shape[0]):
         j = order[slot]
         base = 18 + 8 * slot
         if j < 0 or not valid[i, j]:
@@ -197,16 +193,17 @@ def neighbour_features(S, W, b: int, i: int, c: float, s: float, k: int, feat) -
 
 
 @njit
-def observation_copy(P, S, O, W, b: int) -> None:
-    """Every agent's observation (module docstring) into O.obs[b] (N, D) float32."""
-    feat = W.feat[b]
-    obs = O.obs[b]
+def observation(x, ref, heading_error, xi, theta_dot, act, table, valid, age, n_obs: int, key, taken, order, feat,
+                obs) -> None:
+    """Every agent's observation (module docstring) of one copy into obs (N, D) float32; ``key``, ``taken``,
+    ``order`` (K,) and ``feat`` (D,) float64 are scratch."""
     for i in range(obs.shape[0]):
-        psi = S.x[b, 6 * i + 2]
+        psi = x[6 * i + 2]
         c, s = math.cos(psi), math.sin(psi)
-        own_features(P, S, O, b, i, c, s, feat)
-        if P.n_obs > 0:
-            neighbour_features(S, W, b, i, c, s, P.n_obs, feat)
+        own_features(x, i, ref[i], heading_error[i], xi[i], theta_dot[i], act[i], c, s, feat)
+        if n_obs > 0:  # order has n_obs slots then
+            nearest_neighbours(x, table, valid, i, n_obs, key, taken, order)
+            neighbour_features(x, table, valid, age, i, c, s, order, feat)
         for f in range(obs.shape[1]):
             obs[i, f] = min(max(feat[f], -OBS_CLIP), OBS_CLIP)
 
@@ -229,17 +226,18 @@ def costs_of(e: float, he: float, f: float, act, prev, collision: bool, tracking
 
 
 @njit
-def reward_copy(P, S, O, b: int) -> None:
-    """The named costs O.costs[b], their weighted terms O.terms[b] (N, 6) = -w c, and the reward."""
-    for i in range(S.action.shape[1]):
-        costs = O.costs[b, i]
-        costs_of(O.pos_error[b, i], O.heading_error[b, i], O.formation_error[b, i], S.action[b, i],
-                 S.prev_action[b, i], O.collision[b, i], P.tracking_scale, P.formation_scale, costs)
+def rewards(pos_error, heading_error, formation_error, act, prev, collision, weights, tracking_scale: float,
+            formation_scale: float, costs, terms, reward) -> None:
+    """The named costs (N, 6) of one copy, their weighted terms (N, 6) = -w c, and the reward (N,)."""
+    for i in range(act.shape[0]):
+        c = costs[i]
+        costs_of(pos_error[i], heading_error[i], formation_error[i], act[i], prev[i], collision[i], tracking_scale,
+                 formation_scale, c)
         total = 0.0
         for k in range(6):
-            O.terms[b, i, k] = -P.weights[k] * costs[k]
-            total += O.terms[b, i, k]
-        O.reward[b, i] = total
+            terms[i, k] = -weights[k] * c[k]
+            total += terms[i, k]
+        reward[i] = total
 
 
 @njit
@@ -273,34 +271,36 @@ def reward_costs(
 
 
 @njit
-def termination_copy(P, S, O, b: int) -> None:
-    """Fleet-wide termination (non-finite state, divergence, collision) and truncation flags."""
+def termination(x, pos_error, min_distance, step: int, divergence_bound: float, safety_radius: float,
+                terminate_on_collision: bool, max_cycles: int) -> tuple[bool, bool, bool, bool]:
+    """Fleet-wide (nonfinite, diverged, terminated, truncated) flags of one copy: a non-finite state,
+    divergence, collision, and truncation at max_cycles."""
     total = 0.0
-    for v in S.x[b]:
+    for v in x:
         total += v
     diverged = collided = False
     nan_error = nan_distance = False  # a NaN makes the fleet max/min NaN, which compares False (NumPy)
-    for i in range(O.pos_error.shape[1]):
-        e, d = O.pos_error[b, i], O.min_distance[b, i]
+    for i in range(pos_error.shape[0]):
+        e, d = pos_error[i], min_distance[i]
         nan_error |= e != e
         nan_distance |= d != d
-        diverged |= e > P.divergence_bound
-        collided |= d < P.safety_radius
-    O.nonfinite[b] = not math.isfinite(total)
-    O.diverged[b] = diverged and not nan_error
+        diverged |= e > divergence_bound
+        collided |= d < safety_radius
+    nonfinite = not math.isfinite(total)
+    diverged = diverged and not nan_error
     collided = collided and not nan_distance
-    O.terminated[b] = O.nonfinite[b] or O.diverged[b] or (collided and P.terminate_on_collision)
-    O.truncated[b] = S.step[b] >= P.max_cycles and not O.terminated[b]
+    terminated = nonfinite or diverged or (collided and terminate_on_collision)
+    return nonfinite, diverged, terminated, step >= max_cycles and not terminated
 
 
 @njit
-def messages_copy(P, S, O, b: int) -> None:
-    """``infos["messages"]`` (N receiver, N sender, 10): valid, age (s; inf if not valid), theta ... r."""
-    table, valid, age, msg = S.table[b], S.valid[b], S.age[b], O.messages[b]
-    n = valid.shape[0]
+def message_table(table, age, timeout: float, msg) -> None:
+    """``infos["messages"]`` (N receiver, N sender, 10) of one copy: valid, age (s; inf if not valid),
+    theta ... r."""
+    n = age.shape[0]
     for i in range(n):
         for j in range(n):
-            ok = age[i, j] <= P.timeout
+            ok = age[i, j] <= timeout
             msg[i, j, 0] = 1.0 if ok else 0.0
             msg[i, j, 1] = age[i, j] if ok else np.inf
             for f in range(8):
@@ -311,10 +311,18 @@ def messages_copy(P, S, O, b: int) -> None:
 def task_copy(P, S, O, W, b: int) -> None:
     """The task layer of copy b after its physics: reference, errors, observation, reward, termination,
     and the message table of the infos."""
-    reference_copy(P, S, O, W, b)
-    errors_copy(P, S, O, W, b)
-    observation_copy(P, S, O, W, b)
-    reward_copy(P, S, O, b)
-    termination_copy(P, S, O, b)
-    messages_copy(P, S, O, b)
-
+    x, ref = S.x[b], O.ref[b]
+    pos_error, heading_error, formation_error = O.pos_error[b], O.heading_error[b], O.formation_error[b]
+    min_distance, collision = O.min_distance[b], O.collision[b]
+    table, valid, age, act = S.table[b], S.valid[b], S.age[b], S.action[b]
+    reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm, W.d8[b], ref)
+    errors(x, ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], pos_error, heading_error, formation_error,
+           min_distance, collision)
+    observation(x, ref, heading_error, S.xi[b], S.theta_dot[b], act, table, valid, age, P.n_obs, W.key[b],
+                W.taken[b], W.order[b], W.feat[b], O.obs[b])
+    rewards(pos_error, heading_error, formation_error, act, S.prev_action[b], collision, P.weights,
+            P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
+    flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
+                        P.terminate_on_collision, P.max_cycles)
+    O.nonfinite[b], O.diverged[b], O.terminated[b], O.truncated[b] = flags
+    message_table(table, age, P.timeout, O.messages[b])
