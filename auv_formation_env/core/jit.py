@@ -13,6 +13,12 @@ functions, so the same code runs uncompiled (slowly) under a debugger or a cover
   receive, take from a namedtuple or slice is pure overhead. It was most of the cost of a step: a unit
   taking the ``core.state`` namedtuples made ~140 calls to the runtime's incref/decref on entry and exit.
   The loops over copies (:func:`njit_parallel`) keep the runtime (the thread pool needs it).
+* idle pool threads sleep (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets a policy): by default
+  OpenMP spins its idle threads for a while after every parallel kernel. On a machine whose cores are busy
+  (two trainings beside a benchmark on 2 cores) the spinning thread competes with the one doing the work,
+  and a batched step at B = 1024 took 3x, at B = 64 40x, as long on 2 threads as on 1; sleeping, 2 threads
+  are never slower than 1. The variable must be set before OpenMP is loaded (numba loads it with its thread
+  pool, at the first parallel kernel); a process that loaded it earlier keeps its own policy.
 
 numba keys a cached function on its own source file only, not on the files of the functions it calls, so
 after an edit of, say, ``physics.py`` the cached step kernel of ``sim.py`` would still run the old physics.
@@ -23,6 +29,7 @@ source file of ``core/`` and drops the cached machine code when the hash changes
 from __future__ import annotations
 
 import hashlib
+import os
 import pathlib
 import warnings
 from collections.abc import Callable
@@ -35,6 +42,7 @@ from numba.extending import intrinsic
 __all__ = ["invalidate_stale_cache", "njit", "njit_parallel", "prange", "unmanaged"]
 
 prange = numba.prange
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # module docstring
 
 _OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True}
 

@@ -219,6 +219,24 @@ def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
 _THREADS = threading.local()  # numba thread count this module last set on each calling thread
 
 
+def entry_point(kernel: Any, args: tuple) -> Any:
+    """The compiled ``kernel`` for the types of ``args``, callable without numba's dispatch.
+
+    numba's dispatcher types every argument on every call: ~10 us for the core's namedtuples, three times
+    the work of a B = 1 step. A simulator's arguments keep their types, so :meth:`FormationSim.step` resolves
+    the overload once (compiling or loading it) and calls it directly. Under ``NUMBA_DISABLE_JIT`` the
+    plain Python function.
+    """
+    if not isinstance(kernel, numba.core.dispatcher.Dispatcher):
+        return kernel
+    return kernel.compile(tuple(numba.typeof(a) for a in args))
+
+
+def _plain_array(a: np.ndarray, ndim: int) -> bool:
+    """``a`` (C-contiguous float64 already) has the type the resolved step kernel was compiled for."""
+    return a.ndim == ndim and a.flags.writeable and a.flags.aligned
+
+
 def use_threads(serial: bool) -> None:
     """Run the next kernels of the calling thread on 1 thread (``serial``) or on numba's whole pool.
 
@@ -288,11 +306,13 @@ class FormationSim:
         self.seeds = np.zeros(self.B, dtype=np.uint64)
         self.episode = np.full(self.B, -1, dtype=np.int64)
         self._no_pose = np.zeros((0, 3))
+        self._step_entry: Any = None  # step_kernel resolved for this simulator's argument types (entry_point)
         self.out: dict[str, Any] = self._views()
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         del state["out"]  # views: rebuilt on the unpickled arrays
+        state["_step_entry"] = None  # compiled code: resolved again on the first step
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -407,7 +427,13 @@ class FormationSim:
         before = (self.state.snapshot(), self.outputs.snapshot()) if guarded else None
         try:
             use_threads(self.serial)
-            step_kernel(self.params, self.state, self.outputs, self.work, a, self.task.compiled)
+            args = (self.params, self.state, self.outputs, self.work, a, bool(self.task.compiled))
+            if not _plain_array(a, 3):
+                step_kernel(*args)
+            else:
+                if self._step_entry is None:
+                    self._step_entry = entry_point(step_kernel, args)
+                self._step_entry(*args)
             if not self.task.compiled:
                 self.task.evaluate(self)
                 info_kernel(self.params, self.state, self.outputs)
