@@ -47,6 +47,8 @@ __all__ = [
     "consensus_substeps",
     "law",
     "law_accel",
+    "law_of",
+    "law_slope",
     "leader_rhs",
     "leader_rk4",
     "steady_lag",
@@ -59,14 +61,25 @@ _STABILITY_MARGIN = 0.9
 @njit
 def law(xi: float, gamma: float, beta_c: float, eps: float) -> float:
     """theta_dot = -gamma xi - beta_c tanh(xi / eps) (Eq. 16 with the boundary layer, spec §3.4)."""
-    return -gamma * xi - beta_c * math.tanh(xi * (1.0 / eps))
+    return law_of(xi, math.tanh(xi * (1.0 / eps)), gamma, beta_c)
+
+
+@njit
+def law_of(xi: float, g: float, gamma: float, beta_c: float) -> float:
+    """:func:`law` from xi and g = tanh(xi / eps), when g is needed again (:func:`law_slope`)."""
+    return -gamma * xi - beta_c * g
+
+
+@njit
+def law_slope(g: float, gamma: float, beta_c: float, eps: float) -> float:
+    """d theta_dot / d xi = -(gamma + beta_c g'(xi)) from g = tanh(xi / eps) (spec §3.3)."""
+    return -(gamma + (beta_c / eps) * (1.0 - g * g))
 
 
 @njit
 def law_accel(xi: float, xi_dot: float, gamma: float, beta_c: float, eps: float) -> float:
     """theta_ddot = -(gamma + beta_c g'(xi)) xi_dot with g = tanh(./eps) (spec §3.3)."""
-    th = math.tanh(xi * (1.0 / eps))
-    return -(gamma + (beta_c / eps) * (1.0 - th * th)) * xi_dot
+    return law_slope(math.tanh(xi * (1.0 / eps)), gamma, beta_c, eps) * xi_dot
 
 
 @njit

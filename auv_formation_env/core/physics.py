@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from . import channel
-from .consensus import consensus_rk4, law, law_accel, leader_rk4
+from .consensus import consensus_rk4, law, law_of, law_slope, leader_rk4
 from .current import advance_fluctuation
 from .jit import njit
 from .paths import nominal_rate
@@ -183,13 +183,14 @@ def neighbour_rate(const_rate: float, kind: int, prm, speed: float, theta: float
 
 @njit
 def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, rule: tuple, gains: tuple,
-                    valid, age, cons, xi, theta_dot) -> None:
+                    valid, age, cons, xi, theta_dot, slope) -> None:
     """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16) of one copy.
 
     Neighbour estimate: the received theta_j advanced at the nominal path rate U_0/|p'(theta_j)|, which
     every vehicle can compute onboard (extrapolating with the sender's own fast consensus rate instead
     feeds the rate back across vehicles and is unstable at acoustic update periods). Stores
-    cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age, xi, theta_dot.
+    cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age, xi, theta_dot, and the
+    law's slope d theta_dot / d xi for the feed-forward (one tanh per vehicle for both).
     ``path`` = (const_rate, kind, prm, U_0, d8 scratch), ``rule`` = (theta_rule, consensus_range, timeout),
     ``gains`` = (gamma, beta_c, eps).
     """
@@ -220,7 +221,9 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
         cons[i, 0], cons[i, 1], cons[i, 2], cons[i, 3] = a0, s0, s1, deg
         xi_i = deg * th - s0 - a0 * theta0
         xi[i] = xi_i
-        theta_dot[i] = law(xi_i, gamma, beta, eps)
+        g = math.tanh(xi_i * (1.0 / eps))
+        theta_dot[i] = law_of(xi_i, g, gamma, beta)
+        slope[i] = law_slope(g, gamma, beta, eps)
 
 
 @njit
@@ -229,20 +232,19 @@ def consensus_state(P, S, W, b: int) -> None:
     consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
                     (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b]),
                     (P.theta_rule, P.consensus_range, P.timeout), (P.gamma, P.beta, P.eps),
-                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b])
+                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b], W.slope[b])
 
 
 @njit
-def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot, xi, gains: tuple,
-                      theta_ddot) -> None:
+def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot, slope, theta_ddot) -> None:
     """theta_ddot_i = -(gamma + beta_c g'(xi)) xi_dot with the neighbours' rates from their messages.
 
     A message delivered in the step it was sent (zero delay, e.g. perfect comms) carries the sender's
     rate after this same exchange, as in the spec's coupled law; a delayed one carries the rate the
     sender had when it sent it. (The nominal path rate instead misses the neighbours' lag dynamics:
-    theta_ddot was 25 % off on the sinusoid with it.)
+    theta_ddot was 25 % off on the sinusoid with it.) ``slope`` (N,): the law's d theta_dot / d xi
+    (:func:`consensus_terms`).
     """
-    gamma, beta, eps = gains
     n = valid.shape[0]
     for i in range(n):
         rates_heard = 0.0
@@ -252,7 +254,7 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
             w = 1.0 if valid[i, j] else 0.0
             rates_heard += w * (table[i, j, 1] if valid[i, j] else 0.0)
         xi_dot = cons[i, 3] * theta_dot[i] - rates_heard - cons[i, 0] * theta0_dot
-        theta_ddot[i] = law_accel(xi[i], xi_dot, gamma, beta, eps)
+        theta_ddot[i] = slope[i] * xi_dot  # law_accel
 
 
 @njit
@@ -266,8 +268,8 @@ def sense_copy(P, S, W, b: int) -> None:
     consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
                     (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b]),
                     (P.theta_rule, P.consensus_range, P.timeout), gains,
-                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b])
+                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b], W.slope[b])
     theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b], W.d8[b])
     S.theta0_dot[b] = theta0_dot  # the leader's rate U_0 / |p'(theta_0)|
-    feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], S.xi[b], gains,
+    feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], W.slope[b],
                       S.theta_ddot[b])

@@ -148,6 +148,8 @@ class Work(NamedTuple):
     order: np.ndarray  # (B, K) int64
     feat: np.ndarray  # (B, D) float64
     ref9: np.ndarray  # (B, 9) one agent's reference (initial poses)
+    slope: np.ndarray  # (B, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
+    trig: np.ndarray  # (B, N, 5) own cos, sin psi; a heading, its cos, sin (observation's cache per sender)
 
 
 def restore(target: State | Outputs, saved: State | Outputs) -> None:
@@ -263,5 +265,6 @@ def make_work(b: int, n: int, n_obs: int) -> Work:
         deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((b, n), dtype=bool),
         msg=np.zeros((b, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((b, n)),
         taken=np.zeros((b, n), dtype=bool), order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
-        feat=np.zeros((b, observation_dim(n_obs))), ref9=np.zeros((b, 9)),
+        feat=np.zeros((b, observation_dim(n_obs))), ref9=np.zeros((b, 9)), slope=np.zeros((b, n)),
+        trig=np.zeros((b, n, 5)),
     )

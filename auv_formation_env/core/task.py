@@ -168,9 +168,20 @@ def nearest_neighbours(x, table, valid, i: int, k: int, key, taken, order) -> No
 
 
 @njit
-def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, feat) -> None:
+def _heading_trig(trig, j: int, psi: float) -> tuple[float, float]:
+    """cos, sin of sender j's heading psi as received, from the cache trig (N, 5) when it holds that very
+    value (same bits: one broadcast reaches several receivers), else computed and cached."""
+    if psi == trig[j, 2] and math.copysign(1.0, psi) == math.copysign(1.0, trig[j, 2]):
+        return trig[j, 3], trig[j, 4]
+    c, s = math.cos(psi), math.sin(psi)
+    trig[j, 2], trig[j, 3], trig[j, 4] = psi, c, s
+    return c, s
+
+
+@njit
+def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, trig, feat) -> None:
     """Indices 18:18+8K of agent i's observation from its last received messages (invalid slots zero), the
-    slots in ``order`` (K,) (:func:`nearest_neighbours`)."""
+    slots in ``order`` (K,) (:func:`nearest_neighbours`); ``trig`` the heading cache of :func:`observation`."""
     u, v = x[6 * i + 3], x[6 * i + 4]
     own_vx, own_vy = c * u - s * v, s * u + c * v
     for slot in range(order.shape[0]):
@@ -182,7 +193,7 @@ def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, 
             continue
         m = table[i, j]
         bx, by = _body(c, s, m[2] - x[6 * i], m[3] - x[6 * i + 1])
-        cj, sj = math.cos(m[4]), math.sin(m[4])
+        cj, sj = _heading_trig(trig, j, m[4])
         feat[base], feat[base + 1] = bx * (1.0 / NB_POS_SCALE), by * (1.0 / NB_POS_SCALE)
         feat[base + 2] = sj * c - cj * s  # sin(psi_j - psi_i)
         feat[base + 3] = cj * c + sj * s  # cos(psi_j - psi_i)
@@ -193,17 +204,25 @@ def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, 
 
 
 @njit
-def observation(x, ref, heading_error, xi, theta_dot, act, table, valid, age, n_obs: int, key, taken, order, feat,
-                obs) -> None:
+def observation(x, ref, heading_error, xi, theta_dot, act, table, valid, age, n_obs: int, key, taken, order, trig,
+                feat, obs) -> None:
     """Every agent's observation (module docstring) of one copy into obs (N, D) float32; ``key``, ``taken``,
-    ``order`` (K,) and ``feat`` (D,) float64 are scratch."""
-    for i in range(obs.shape[0]):
-        psi = x[6 * i + 2]
+    ``order`` (K,), ``trig`` (N, 5) and ``feat`` (D,) float64 are scratch.
+
+    ``trig[j]`` holds cos and sin of vehicle j's own heading, then a heading of j as received and its cos,
+    sin (first its own: with perfect comms every receiver holds exactly that).
+    """
+    n = obs.shape[0]
+    for j in range(n):
+        psi = x[6 * j + 2]
         c, s = math.cos(psi), math.sin(psi)
+        trig[j, 0], trig[j, 1], trig[j, 2], trig[j, 3], trig[j, 4] = c, s, psi, c, s
+    for i in range(n):
+        c, s = trig[i, 0], trig[i, 1]
         own_features(x, i, ref[i], heading_error[i], xi[i], theta_dot[i], act[i], c, s, feat)
         if n_obs > 0:  # order has n_obs slots then
             nearest_neighbours(x, table, valid, i, n_obs, key, taken, order)
-            neighbour_features(x, table, valid, age, i, c, s, order, feat)
+            neighbour_features(x, table, valid, age, i, c, s, order, trig, feat)
         for f in range(obs.shape[1]):
             obs[i, f] = min(max(feat[f], -OBS_CLIP), OBS_CLIP)
 
@@ -319,7 +338,7 @@ def task_copy(P, S, O, W, b: int) -> None:
     errors(x, ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], pos_error, heading_error, formation_error,
            min_distance, collision)
     observation(x, ref, heading_error, S.xi[b], S.theta_dot[b], act, table, valid, age, P.n_obs, W.key[b],
-                W.taken[b], W.order[b], W.feat[b], O.obs[b])
+                W.taken[b], W.order[b], W.trig[b], W.feat[b], O.obs[b])
     rewards(pos_error, heading_error, formation_error, act, S.prev_action[b], collision, P.weights,
             P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
