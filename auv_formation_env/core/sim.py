@@ -18,6 +18,8 @@ step is rolled back: the simulator is exactly as before the call (transactional 
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import threading
 from typing import Any, NamedTuple
 
@@ -237,6 +239,29 @@ def _plain_array(a: np.ndarray, ndim: int) -> bool:
     return a.ndim == ndim and a.flags.writeable and a.flags.aligned
 
 
+_M_TOP_PAD = -2  # glibc mallopt parameter
+_HEAP_PAD = [0]  # bytes of heap-top padding this module last asked glibc for
+
+
+def keep_heap_pages(nbytes: int) -> None:
+    """Ask glibc to keep ``nbytes`` of freed memory at the top of the heap instead of returning it at once.
+
+    A batched env hands out fresh arrays of its outputs every step (the vector env's ``copy=True``): about
+    2.4 MB at B = 1024, N = 3. glibc gives the freed top of its heap back to the OS as soon as it exceeds
+    about twice the largest block freed so far, so every step faulted the same pages back in (562 minor
+    faults, 0.7 ms of a 4 ms step at B = 1024; 40 % of the step at B = 4096). ``M_TOP_PAD`` keeps that much
+    memory with the process; nothing else changes. Only raises the padding; other C libraries are left alone.
+    """
+    if nbytes <= _HEAP_PAD[0] or not sys.platform.startswith("linux"):
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    if mallopt(_M_TOP_PAD, min(int(nbytes), 2**30)) == 1:
+        _HEAP_PAD[0] = int(nbytes)
+
+
 def use_threads(serial: bool) -> None:
     """Run the next kernels of the calling thread on 1 thread (``serial``) or on numba's whole pool.
 
@@ -303,6 +328,8 @@ class FormationSim:
         self.outputs: Outputs = make_outputs(self.B, self.N, observation_dim(self.n_obs))
         self.work = make_work(self.B, self.N, self.n_obs)
         self.serial = self.B < PARALLEL_MIN_BATCH
+        if not self.serial:  # the per-step fresh output arrays of a batched env, twice (keep_heap_pages)
+            keep_heap_pages(2 * sum(a.nbytes for a in self.outputs))
         self.seeds = np.zeros(self.B, dtype=np.uint64)
         self.episode = np.full(self.B, -1, dtype=np.int64)
         self._no_pose = np.zeros((0, 3))
