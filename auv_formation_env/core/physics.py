@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from . import channel
-from .consensus import consensus_rk4, law, law_of, law_slope, leader_rk4
+from .consensus import consensus_rk4, law, law_of, law_slope, leader_rk4, tanh
 from .current import advance_fluctuation
 from .jit import njit
 from .paths import nominal_rate
@@ -221,7 +221,7 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
         cons[i, 0], cons[i, 1], cons[i, 2], cons[i, 3] = a0, s0, s1, deg
         xi_i = deg * th - s0 - a0 * theta0
         xi[i] = xi_i
-        g = math.tanh(xi_i * (1.0 / eps))
+        g = tanh(xi_i * (1.0 / eps))
         theta_dot[i] = law_of(xi_i, g, gamma, beta)
         slope[i] = law_slope(g, gamma, beta, eps)
 
