@@ -25,6 +25,10 @@ row says ``missing: <reason>`` and a line goes to stderr. Ratios are ours / peer
 (agent-steps/s over agent-steps/s). Markdown goes to stdout, JSON to ``--out`` (written atomically).
 ``--quick`` runs tiny sizes (B = 16 and 64, a few steps, one repeat, the start-up of the parallel env
 only) to check that everything runs.
+
+OpenMP's idle threads sleep in this run (``OMP_WAIT_POLICY=PASSIVE`` unless set), as ``auv_formation_env``
+asks on import: the peers load torch, and with it OpenMP, before ours is imported, and numba's pool shares
+that runtime; spinning idle threads made a batched step at B = 64 about 40x slower on a busy machine.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # module docstring
 
 if __package__ in (None, ""):  # run as a file: python scripts/benchmark.py
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
