@@ -11,10 +11,10 @@ Per control step of length dt (spec §5.5, with the acoustic channel added), for
     6. the consensus state of what each vehicle has heard: xi_i, theta_dot_i, theta_ddot_i
 
 Steps 5-6 (:func:`sense_copy`) also run at reset. The task layer (``core.task``) then turns the result
-into reference, observation, reward, termination and info. The ``*_copy`` functions (and the wrappers
-``consensus_state``, ``feedforward``) take the namedtuples of ``core.state`` (``P`` parameters, ``S`` state,
-``W`` scratch) and the copy index ``b``; the units they call take that copy's arrays and scalars explicitly
-(a namedtuple argument costs far more than the unit's work) and work in place.
+into reference, observation, reward, termination and info. The ``*_copy`` functions (and the wrapper
+``consensus_state``) take the namedtuples of ``core.state`` (``P`` parameters, ``S`` state, ``W`` scratch)
+and the copy index ``b``; the units they call take that copy's arrays and scalars explicitly (a namedtuple
+argument is passed by value, field by field) and work in place.
 """
 
 from __future__ import annotations
