@@ -18,6 +18,8 @@ step is rolled back: the simulator is exactly as before the call (transactional 
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import threading
 from typing import Any, NamedTuple
 
@@ -219,6 +221,47 @@ def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
 _THREADS = threading.local()  # numba thread count this module last set on each calling thread
 
 
+def entry_point(kernel: Any, args: tuple) -> Any:
+    """The compiled ``kernel`` for the types of ``args``, callable without numba's dispatch.
+
+    numba's dispatcher types every argument on every call: ~10 us for the core's namedtuples, three times
+    the work of a B = 1 step. A simulator's arguments keep their types, so :meth:`FormationSim.step` resolves
+    the overload once (compiling or loading it) and calls it directly. Under ``NUMBA_DISABLE_JIT`` the
+    plain Python function.
+    """
+    if not isinstance(kernel, numba.core.dispatcher.Dispatcher):
+        return kernel
+    return kernel.compile(tuple(numba.typeof(a) for a in args))
+
+
+def _plain_array(a: np.ndarray, ndim: int) -> bool:
+    """``a`` (C-contiguous float64 already) has the type the resolved step kernel was compiled for."""
+    return a.ndim == ndim and a.flags.writeable and a.flags.aligned
+
+
+_M_TOP_PAD = -2  # glibc mallopt parameter
+_HEAP_PAD = [0]  # bytes of heap-top padding this module last asked glibc for
+
+
+def keep_heap_pages(nbytes: int) -> None:
+    """Ask glibc to keep ``nbytes`` of freed memory at the top of the heap instead of returning it at once.
+
+    A batched env hands out fresh arrays of its outputs every step (the vector env's ``copy=True``): about
+    2.4 MB at B = 1024, N = 3. glibc gives the freed top of its heap back to the OS as soon as it exceeds
+    about twice the largest block freed so far, so every step faulted the same pages back in (562 minor
+    faults, 0.7 ms of a 4 ms step at B = 1024; 40 % of the step at B = 4096). ``M_TOP_PAD`` keeps that much
+    memory with the process; nothing else changes. Only raises the padding; other C libraries are left alone.
+    """
+    if nbytes <= _HEAP_PAD[0] or not sys.platform.startswith("linux"):
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    if mallopt(_M_TOP_PAD, min(int(nbytes), 2**30)) == 1:
+        _HEAP_PAD[0] = int(nbytes)
+
+
 def use_threads(serial: bool) -> None:
     """Run the next kernels of the calling thread on 1 thread (``serial``) or on numba's whole pool.
 
@@ -285,14 +328,18 @@ class FormationSim:
         self.outputs: Outputs = make_outputs(self.B, self.N, observation_dim(self.n_obs))
         self.work = make_work(self.B, self.N, self.n_obs)
         self.serial = self.B < PARALLEL_MIN_BATCH
+        if not self.serial:  # the per-step fresh output arrays of a batched env, twice (keep_heap_pages)
+            keep_heap_pages(2 * sum(a.nbytes for a in self.outputs))
         self.seeds = np.zeros(self.B, dtype=np.uint64)
         self.episode = np.full(self.B, -1, dtype=np.int64)
         self._no_pose = np.zeros((0, 3))
+        self._step_entry: Any = None  # step_kernel resolved for this simulator's argument types (entry_point)
         self.out: dict[str, Any] = self._views()
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         del state["out"]  # views: rebuilt on the unpickled arrays
+        state["_step_entry"] = None  # compiled code: resolved again on the first step
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -407,7 +454,13 @@ class FormationSim:
         before = (self.state.snapshot(), self.outputs.snapshot()) if guarded else None
         try:
             use_threads(self.serial)
-            step_kernel(self.params, self.state, self.outputs, self.work, a, self.task.compiled)
+            args = (self.params, self.state, self.outputs, self.work, a, bool(self.task.compiled))
+            if not _plain_array(a, 3):
+                step_kernel(*args)
+            else:
+                if self._step_entry is None:
+                    self._step_entry = entry_point(step_kernel, args)
+                self._step_entry(*args)
             if not self.task.compiled:
                 self.task.evaluate(self)
                 info_kernel(self.params, self.state, self.outputs)
