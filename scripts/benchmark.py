@@ -223,7 +223,9 @@ def bench_split(plan: Plan) -> dict[str, Any]:
 def run_probe(spec: dict[str, Any], cache_dir: Path) -> dict[str, Any]:
     """Run :func:`scripts._bench.startup_probe` in a fresh interpreter with ``NUMBA_CACHE_DIR=cache_dir``."""
     env = {**os.environ, **PROBE_ENV, "NUMBA_CACHE_DIR": str(cache_dir)}
-    cmd = [sys.executable, "-m", "auv_formation_env.scripts._bench", "probe", json.dumps(spec)]
+    # run _bench.py as a file: ``-m auv_formation_env.scripts._bench`` would import the package before the probe
+    # starts its clock (the import time would read 0)
+    cmd = [sys.executable, str(Path(_bench.__file__)), "probe", json.dumps(spec)]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"start-up probe {spec} failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
