@@ -46,7 +46,6 @@ __all__ = [
     "consensus_rk4",
     "consensus_substeps",
     "law",
-    "law_accel",
     "law_of",
     "law_slope",
     "leader_rhs",
@@ -103,12 +102,6 @@ def law_of(xi: float, g: float, gamma: float, beta_c: float) -> float:
 def law_slope(g: float, gamma: float, beta_c: float, eps: float) -> float:
     """d theta_dot / d xi = -(gamma + beta_c g'(xi)) from g = tanh(xi / eps) (spec §3.3)."""
     return -(gamma + (beta_c / eps) * (1.0 - g * g))
-
-
-@njit
-def law_accel(xi: float, xi_dot: float, gamma: float, beta_c: float, eps: float) -> float:
-    """theta_ddot = -(gamma + beta_c g'(xi)) xi_dot with g = tanh(./eps) (spec §3.3)."""
-    return law_slope(tanh(xi * (1.0 / eps)), gamma, beta_c, eps) * xi_dot
 
 
 @njit

@@ -254,7 +254,7 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
             w = 1.0 if valid[i, j] else 0.0
             rates_heard += w * (table[i, j, 1] if valid[i, j] else 0.0)
         xi_dot = cons[i, 3] * theta_dot[i] - rates_heard - cons[i, 0] * theta0_dot
-        theta_ddot[i] = slope[i] * xi_dot  # law_accel
+        theta_ddot[i] = slope[i] * xi_dot  # -(gamma + beta_c g'(xi)) xi_dot (spec §3.3)
 
 
 @njit
