@@ -305,8 +305,9 @@ def test_shipped_checkpoints_load_and_act():
         card = json.loads((agents.CHECKPOINT_DIR / f"{name}.json").read_text())
         assert card["evaluation"]["mean_return"]["checkpoint"] is not None
         assert (agents.CHECKPOINT_DIR / f"{name}.png").exists()
-        policy = agents.load(name)
-        _run_policy(policy, make_config(), steps=10)
+        policy = agents.load(name)  # on the config it was trained for (its action mode)
+        _run_policy(policy, policy.config, steps=10)
+        _run_policy(agents.load(name, config=make_config()), make_config(), steps=10)  # and on the default one
 
 
 def test_load_errors_are_clear(tmp_path):

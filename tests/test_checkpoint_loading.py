@@ -225,8 +225,8 @@ def test_folder_is_not_a_checkpoint(tmp_path):
 
 
 def test_unknown_shipped_name_suggests_the_closest():
-    with pytest.raises(CheckpointError, match=r"unknown checkpoint 'ppp'; shipped: ppo, residual_ppo_asmc; did you "
-                                              r"mean 'ppo'\?"):
+    shipped = ", ".join(agents.available())
+    with pytest.raises(CheckpointError, match=rf"unknown checkpoint 'ppp'; shipped: {shipped}; did you mean 'ppo'\?"):
         agents.load("ppp")
     assert agents.CheckpointError is CheckpointError  # also reachable from the package
 

@@ -136,7 +136,8 @@ def test_residual_agent_on_a_paper_preset_adds_its_trained_force_to_the_unlimite
     assert np.abs(base_tau).max() > 500.0, "the test needs a base force beyond the training envelope"
     from auv_formation_env.agents.features import policy_input
 
-    raw = policy.model.predict(policy_input(policy.adapt_observation(policy._stack(obs)), seen), deterministic=True)[0]
+    model_in = policy_input(policy.adapt_observation(policy._stack(obs)), seen, policy.features)
+    raw = policy.model.predict(model_in, deterministic=True)[0]
     corr = policy.residual_scale * np.clip(raw, -1, 1)
     pos, neg = policy.trained.tau_scale()
     _, _, _, _, infos = env.step(policy(obs, infos))
