@@ -143,13 +143,19 @@ USAGE = ("usage: python -m auv_formation_env.agents.make_checkpoints NAME [agent
          "NAME --from-run RUN_DIR")
 
 
+def _fail(message: str) -> None:
+    """One line on stderr and exit status 2 (a mistake in the arguments)."""
+    print(f"make_checkpoints: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def ship_selected(name: str, run_dir: Path) -> dict:
     """Copy the checkpoint ``agents.select`` chose in ``run_dir`` to ``agents/checkpoints/NAME.zip`` (with the
     run's curve) and write its card: command, steps, wall time, the selection and the held-out evaluation."""
     sel_path, summary_path = run_dir / "selection.json", run_dir / "summary.json"
     for p in (sel_path, summary_path):
         if not p.is_file():
-            raise SystemExit(f"error: {str(p)!r} is missing (run agents.train to the end, then agents.select)")
+            _fail(f"{str(p)!r} is missing (run agents.train to the end, then agents.select)")
     selection, summary = json.loads(sel_path.read_text()), json.loads(summary_path.read_text())
     cfg = json.loads((run_dir / "config.json").read_text())["train_config"]
     src = Path(selection["selected"])

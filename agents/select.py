@@ -16,7 +16,6 @@ the candidates already in it when rerun (resume).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -25,6 +24,8 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from auv_formation_env.errors import ArgumentParser, UserError, run_cli
 
 __all__ = ["SELECTION_BASE", "candidates", "main", "score", "selection_scenarios", "selection_seeds"]
 
@@ -60,12 +61,12 @@ def candidates(paths: Sequence[str]) -> list[Path]:
             found = sorted((p / "checkpoints").glob("*.zip"), key=_step_of)
             found += [p / n for n in ("best.zip", "final.zip", "interrupted.zip") if (p / n).is_file()]
             if not found:
-                raise SystemExit(f"error: {str(p)!r} holds no checkpoint (checkpoints/*.zip, best.zip, final.zip)")
+                raise UserError(f"{str(p)!r} holds no checkpoint (checkpoints/*.zip, best.zip, final.zip)")
             out += found
         elif p.is_file():
             out.append(p)
         else:
-            raise SystemExit(f"error: no checkpoint file or run folder at {str(p)!r}")
+            raise UserError(f"no checkpoint file or run folder at {str(p)!r}")
     return out
 
 
@@ -111,7 +112,12 @@ def _write(path: Path, data: dict) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m auv_formation_env.agents.select",
+    """Exit status 0; 2 with one line on stderr for a mistake in the arguments."""
+    return run_cli("python -m auv_formation_env.agents.select", _main, argv)
+
+
+def _main(argv: Sequence[str]) -> int:
+    parser = ArgumentParser(prog="python -m auv_formation_env.agents.select",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("paths", nargs="+", help="run folders or checkpoint files")
     parser.add_argument("--reference", default="pd:tuned", help="the controller scores are relative to")
@@ -119,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="selection file (default RUN_DIR/selection.json)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
-        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+        raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     import torch
 
     torch.set_num_threads(1)

@@ -53,7 +53,19 @@ class ArgumentParser(argparse.ArgumentParser):
     instead of printing the usage block and exiting; ``--help`` still prints and exits 0."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        raise UserError(f"{message} (see '{self.prog} --help')")
+        raise UserError(f"{message}{self._flag_hint(message)} (see '{self.prog} --help')")
+
+    def _flag_hint(self, message: str) -> str:
+        """``; did you mean '--seeds'?`` for the first misspelt flag of an "unrecognized arguments" message."""
+        if not message.startswith("unrecognized arguments:"):
+            return ""
+        flags = [f for f in self._option_string_actions if f.startswith("--")]
+        for word in message.split(":", 1)[1].split():
+            if word.startswith("--"):
+                hint = did_you_mean(word.split("=", 1)[0], flags)
+                if hint:
+                    return hint
+        return ""
 
 
 def debug_enabled() -> bool:

@@ -72,6 +72,13 @@ USER_ERRORS = [
     (["reward-report", "--horizon", "0"], "auv-formation reward-report", ["--horizon", ">= 1"]),
     (["reproduce", "--workers", "0"], "auv-formation reproduce", ["--workers", ">= 1"]),
     (["reproduce", "--horizon", "-5"], "auv-formation reproduce", ["--horizon", "positive"]),
+    (["train", "--algoo", "ppo"], "auv-formation train", ["unrecognized arguments: --algoo", "did you mean '--algo'"]),
+    (["train", "--mixture", "generalst"], "auv-formation train", ["--mixture", "did you mean 'generalist'"]),
+    (["train", "--features", "fin"], "auv-formation train", ["--features", "none, fine", "did you mean 'fine'"]),
+    (["train", "--backend", "rlib"], "auv-formation train", ["--backend", "sb3, rllib", "did you mean 'rllib'"]),
+    (["leaderboard", "--polices", "pd:tuned"], "auv-formation leaderboard",
+     ["unrecognized arguments: --polices", "did you mean '--policies'"]),
+    (["leaderboard", "--workers", "x"], "auv-formation leaderboard", ["--workers", "invalid int value"]),
 ]
 
 

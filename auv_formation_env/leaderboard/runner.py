@@ -901,9 +901,10 @@ def _split(values: Sequence[str] | None) -> list[str] | None:
 def build_parser():
     import argparse
 
+    from ..errors import ArgumentParser
     from .metrics import METRICS
 
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="auv-formation leaderboard",
         description="Run policies x scenarios x seeds of auv_formation_v0 and rank them on metrics computed from "
         "the infos (not the shaped reward). Writes episodes.jsonl (resumable), leaderboard.md/.csv and plots.",
