@@ -42,13 +42,12 @@ from typing import Any
 import gymnasium
 import numpy as np
 from auv_formation_env.baselines.base import PUBLIC_INFO_KEYS
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from auv_formation_env.config import PATH_NAMES, EnvConfig, make_config
 from auv_formation_env.vector import AUVFormationVectorEnv
 
 from .features import extra_dim, policy_input
-from .vec_env import _controller_factory, copy_dicts, step_info_list
+from .vec_env import SharedVecEnv, _controller_factory, copy_dicts, step_info_list
 
 __all__ = ["GENERALIST", "RANDOMIZATIONS", "DomainRandomization", "MixtureVecEnv"]
 
@@ -170,7 +169,7 @@ class _Group:
         self.obs: np.ndarray | None = None
 
 
-class MixtureVecEnv(VecEnv):
+class MixtureVecEnv(SharedVecEnv):
     """SB3 ``VecEnv`` over fleets whose configuration is redrawn every episode (module docstring).
 
     :param randomization: the distribution, or the name of one in :data:`RANDOMIZATIONS`.
@@ -312,35 +311,6 @@ class MixtureVecEnv(VecEnv):
         for g in self.groups:
             if g.venv is not None:
                 g.venv.close()
-
-    # ------------------------------------------------------------------ SB3 plumbing
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        n = len(list(self._get_indices(indices)))
-        if attr_name == "render_mode":
-            return [None] * n
-        if hasattr(self, attr_name):
-            return [getattr(self, attr_name)] * n
-        raise AttributeError(f"{type(self).__name__} sub-envs have no attribute {attr_name!r}")
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        n = len(list(self._get_indices(indices)))
-        return [getattr(self, method_name)(*method_args, **method_kwargs)] * n
-
-    def env_is_wrapped(self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [False] * len(list(self._get_indices(indices)))
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        return [None] * self.num_envs
-
-    def _get_indices(self, indices: VecEnvIndices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return list(indices)
 
 
 def _is_per_vehicle(ctrl: Any) -> bool:

@@ -158,13 +158,21 @@ def _residual_problem(res: Any) -> str | None:
     return None
 
 
-def _meta_problem(meta: Any) -> str | None:
-    """The first thing wrong with a parsed ``auv_meta.json``, or None."""
+def object_problem(meta: Any, allowed: Sequence[str]) -> str | None:
+    """Why a parsed metadata file is not a JSON object holding only the ``allowed`` keys, or None."""
     if not isinstance(meta, dict):
         return f"must be a JSON object, got {type(meta).__name__}"
-    unknown = [k for k in meta if k not in META_KEYS]
+    unknown = [k for k in meta if k not in allowed]
     if unknown:
-        return f"unknown key {unknown[0]!r}; allowed: {', '.join(META_KEYS)}{did_you_mean(unknown[0], META_KEYS)}"
+        return f"unknown key {unknown[0]!r}; allowed: {', '.join(allowed)}{did_you_mean(unknown[0], allowed)}"
+    return None
+
+
+def _meta_problem(meta: Any) -> str | None:
+    """The first thing wrong with a parsed ``auv_meta.json``, or None."""
+    problem = object_problem(meta, META_KEYS)
+    if problem:
+        return problem
     if meta.get("format", META_FORMAT) != META_FORMAT or not _is_int(meta.get("format", META_FORMAT)):
         return f"'format' must be {META_FORMAT} (this version of agents), got {meta['format']!r}"
     algo = meta.get("algo")

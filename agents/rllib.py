@@ -41,12 +41,14 @@ from pathlib import Path
 from typing import Any
 
 from auv_formation_env.errors import ArgumentParser, UserError, as_user_error, check_choice, check_writable_dir, run_cli
+from auv_formation_env.leaderboard.ray_backend import INSTALL_HINT
+
+from .train import check_int, check_positive, parse_net_arch
 
 __all__ = ["ENV_NAME", "MODULE_ID", "RLlibConfig", "RLlibResult", "build_algo_config", "main", "parse_args", "train"]
 
 ENV_NAME = "auv_formation_v0"
 MODULE_ID = "shared"  # every agent maps to this one RLModule (parameter sharing)
-INSTALL_HINT = "pip install 'auv-formation-env[ray]' (ray[rllib]==2.61.0)"
 TB_PREFIX = "ray/tune"  # Tune's TensorBoard tag prefix
 
 
@@ -81,26 +83,20 @@ class RLlibConfig:
         check_choice("--scenario", self.scenario, _training_scenarios())
         for name, low in (("iterations", 1), ("num_env_runners", 0), ("envs_per_runner", 1), ("train_batch", 2),
                           ("minibatch", 1), ("epochs", 1), ("checkpoint_freq", 0), ("threads", 1)):
-            _check_int(name, getattr(self, name), low)
+            check_int(name, getattr(self, name), low)
         for name in ("n_agents", "max_cycles"):
             if getattr(self, name) is not None:
-                _check_int(name, getattr(self, name), 1)
+                check_int(name, getattr(self, name), 1)
         if self.minibatch > self.train_batch:
             raise UserError(f"--minibatch ({self.minibatch}) must be <= --train-batch ({self.train_batch})")
         for name, high in (("learning_rate", None), ("gamma", 1.0)):
-            _check_positive(name, getattr(self, name), high)
+            check_positive(name, getattr(self, name), high)
         if self.address is not None and not self.address.strip():
             raise UserError("--address must be a Ray cluster address such as auto, HOST:6379 or ray://HOST:10001")
         self.arch()
 
     def arch(self) -> list[int]:
-        try:
-            sizes = [int(x) for x in str(self.net_arch).split(",") if x.strip()]
-        except ValueError as exc:
-            raise UserError(f"--net-arch must be comma-separated integers like '64,64', got {self.net_arch!r}") from exc
-        if not sizes or min(sizes) < 1:
-            raise UserError(f"--net-arch needs at least one positive layer size, got {self.net_arch!r}")
-        return sizes
+        return parse_net_arch(self.net_arch)
 
     def env_kwargs(self, training: bool = True) -> dict[str, Any]:
         """``parallel_env`` keywords of the training env (``training=True``: the scenario's, ``--n-agents``,
@@ -124,18 +120,6 @@ def _training_scenarios() -> list[str]:
     from .train import training_scenarios
 
     return training_scenarios()
-
-
-def _check_int(name: str, value: Any, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise UserError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")
-
-
-def _check_positive(name: str, value: Any, high: float | None = None) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
-    if not ok or (high is not None and value > high):
-        bound = f"in (0, {high:g}]" if high is not None else "> 0"
-        raise UserError(f"--{name.replace('_', '-')} must be a number {bound}, got {value!r}")
 
 
 @dataclass

@@ -28,7 +28,7 @@ import numpy as np
 
 from auv_formation_env.config import EnvConfig, make_config
 
-from .policy import CheckpointError, CheckpointNotFoundError, SB3Policy, did_you_mean, obs_slots
+from .policy import CheckpointError, CheckpointNotFoundError, SB3Policy, did_you_mean, object_problem, obs_slots
 
 __all__ = ["ACTIVATIONS", "EXPORT_FORMAT", "META_KEYS", "OUTPUTS", "RLlibPolicy", "TorchActor", "build_actor",
            "export_actor", "load_rllib_policy", "meta_path", "read_rllib_meta"]
@@ -167,11 +167,9 @@ def _network_problem(meta: dict[str, Any]) -> str | None:
 
 def _meta_problem(meta: Any) -> str | None:
     """The first thing wrong with a parsed ``policy.json``, or None."""
-    if not isinstance(meta, dict):
-        return f"must be a JSON object, got {type(meta).__name__}"
-    unknown = [k for k in meta if k not in META_KEYS]
-    if unknown:
-        return f"unknown key {unknown[0]!r}; allowed: {', '.join(META_KEYS)}{did_you_mean(unknown[0], META_KEYS)}"
+    problem = object_problem(meta, META_KEYS)
+    if problem:
+        return problem
     missing = [k for k in REQUIRED_KEYS if k not in meta]
     if missing:
         return f"missing key(s) {', '.join(map(repr, missing))} (an RLlib export has {', '.join(REQUIRED_KEYS)})"

@@ -115,28 +115,22 @@ class TrainConfig:
 
             check_choice("--mixture", self.mixture, list(RANDOMIZATIONS))
             if self.n_groups is not None:
-                _check_int("n_groups", self.n_groups, 1)
+                check_int("n_groups", self.n_groups, 1)
         from .features import FEATURE_SETS
 
         check_choice("--features", self.features, list(FEATURE_SETS))
         for name in _POSITIVE + (("n_agents",) if self.n_agents is not None else ()):
-            _check_int(name, getattr(self, name), 1)
+            check_int(name, getattr(self, name), 1)
         for name in _NON_NEGATIVE:
-            _check_int(name, getattr(self, name), 0)
+            check_int(name, getattr(self, name), 0)
         if self.max_cycles is not None:
-            _check_int("max_cycles", self.max_cycles, 1)
+            check_int("max_cycles", self.max_cycles, 1)
         for name, high in (("learning_rate", None), ("gamma", 1.0), ("residual_scale", None)):
-            _check_positive(name, getattr(self, name), high)
+            check_positive(name, getattr(self, name), high)
         self.arch()  # validates net_arch
 
     def arch(self) -> list[int]:
-        try:
-            sizes = [int(x) for x in str(self.net_arch).split(",") if x.strip()]
-        except ValueError as exc:
-            raise UserError(f"--net-arch must be comma-separated integers like '64,64', got {self.net_arch!r}") from exc
-        if not sizes or min(sizes) < 1:
-            raise UserError(f"--net-arch needs at least one positive layer size, got {self.net_arch!r}")
-        return sizes
+        return parse_net_arch(self.net_arch)
 
     def env_kwargs(self, training: bool) -> dict[str, Any]:
         """``parallel_env`` keywords of the training (``training=True``) or the evaluation env (with
@@ -160,16 +154,30 @@ class TrainConfig:
         return f"{where}_{self.algo}{res}_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def _check_int(name: str, value: Any, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+def check_int(name: str, value: Any, low: int) -> None:
+    """``UserError`` naming the flag ``--name`` unless ``value`` is an integer (not a bool) >= ``low``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
         raise UserError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")
 
 
-def _check_positive(name: str, value: Any, high: float | None = None) -> None:
-    ok = isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0
+def check_positive(name: str, value: Any, high: float | None = None) -> None:
+    """``UserError`` naming the flag ``--name`` unless ``value`` is a finite number (not a bool) in (0, high]."""
+    ok = (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+          and np.isfinite(value) and value > 0)
     if not ok or (high is not None and value > high):
         bound = f"in (0, {high:g}]" if high is not None else "> 0"
         raise UserError(f"--{name.replace('_', '-')} must be a number {bound}, got {value!r}")
+
+
+def parse_net_arch(text: Any) -> list[int]:
+    """Hidden layer sizes from ``--net-arch`` (comma-separated positive integers, e.g. ``"64,64"``)."""
+    try:
+        sizes = [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError as exc:
+        raise UserError(f"--net-arch must be comma-separated integers like '64,64', got {text!r}") from exc
+    if not sizes or min(sizes) < 1:
+        raise UserError(f"--net-arch needs at least one positive layer size, got {text!r}")
+    return sizes
 
 
 def training_scenarios() -> list[str]:

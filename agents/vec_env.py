@@ -26,7 +26,7 @@ state).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium
@@ -40,7 +40,7 @@ from auv_formation_env.vector import AUVFormationVectorEnv
 
 from .features import extra_dim, policy_input
 
-__all__ = ["AUVFormationSB3VecEnv", "batched_messages", "copy_dicts", "rows_action", "step_info_list"]
+__all__ = ["AUVFormationSB3VecEnv", "SharedVecEnv", "batched_messages", "copy_dicts", "rows_action", "step_info_list"]
 
 def batched_messages(venv: AUVFormationVectorEnv) -> np.ndarray:
     """(B, N receiver, N sender, 10) of the vector env's current state (the ``infos["messages"]`` layout)."""
@@ -58,7 +58,50 @@ def copy_dicts(
     return observations, copy_infos(infos, venv.agents, b)
 
 
-class AUVFormationSB3VecEnv(VecEnv):
+class SharedVecEnv(VecEnv):
+    """SB3 plumbing of a ``VecEnv`` whose sub-envs are one shared simulation: ``get_attr`` reads the first of
+    :meth:`_attr_owners` that has the attribute, ``set_attr`` / ``env_method`` act on :meth:`_shared` once
+    (whatever ``indices``) and repeat the result per index; no sub-env is wrapped or renders."""
+
+    def _attr_owners(self) -> tuple[Any, ...]:
+        return (self,)
+
+    def _shared(self) -> Any:
+        return self
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        n = len(self._get_indices(indices))
+        if attr_name == "render_mode":
+            return [None] * n
+        for owner in self._attr_owners():
+            if hasattr(owner, attr_name):
+                return [getattr(owner, attr_name)] * n
+        raise AttributeError(f"{type(self).__name__} sub-envs have no attribute {attr_name!r}")
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set an attribute of the shared simulation (it applies to every sub-env, whatever ``indices``)."""
+        setattr(self._shared(), attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        """Call a method of the shared simulation once; its result is repeated for each index."""
+        n = len(self._get_indices(indices))
+        return [getattr(self._shared(), method_name)(*method_args, **method_kwargs)] * n
+
+    def env_is_wrapped(self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs
+
+    def _get_indices(self, indices: VecEnvIndices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, (int, np.integer)):
+            return [int(indices)]
+        return list(indices)
+
+
+class AUVFormationSB3VecEnv(SharedVecEnv):
     """``B`` copies x ``N`` agents of the AUV formation env as ``B * N`` parameter-sharing SB3 sub-envs.
 
     :param num_copies: ``B``, fleet copies simulated together.
@@ -199,38 +242,12 @@ class AUVFormationSB3VecEnv(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
-    # ------------------------------------------------------------------ SB3 plumbing
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        n = len(list(self._get_indices(indices)))
-        if attr_name == "render_mode":
-            return [None] * n
-        for owner in (self.venv, self.config):
-            if hasattr(owner, attr_name):
-                return [getattr(owner, attr_name)] * n
-        raise AttributeError(f"{type(self).__name__} sub-envs have no attribute {attr_name!r}")
+    # ------------------------------------------------------------------ SB3 plumbing (SharedVecEnv)
+    def _attr_owners(self) -> tuple[Any, ...]:
+        return (self.venv, self.config)
 
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set an attribute of the shared vector env (it applies to every sub-env, whatever ``indices``)."""
-        setattr(self.venv, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        """Call a method of the shared vector env once; its result is repeated for each index."""
-        n = len(list(self._get_indices(indices)))
-        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
-        return [result] * n
-
-    def env_is_wrapped(self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [False] * len(list(self._get_indices(indices)))
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        return [None] * self.num_envs
-
-    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        if indices is None:
-            return range(self.num_envs)
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return indices
+    def _shared(self) -> Any:
+        return self.venv
 
 
 def rows_action(ctrl: Any, infos: dict[str, Any], n_copies: int, n_agents: int) -> np.ndarray:

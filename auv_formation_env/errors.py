@@ -133,8 +133,8 @@ def closest(value: str, allowed: Iterable[str]) -> str | None:
     lowered = {a.lower(): a for a in options}
     if str(value).lower() in lowered:
         return lowered[str(value).lower()]
-    matches = difflib.get_close_matches(str(value), options, n=1, cutoff=0.5)
-    return matches[0] if matches else None
+    matches = difflib.get_close_matches(str(value).lower(), list(lowered), n=1, cutoff=0.5)  # case-insensitive
+    return lowered[matches[0]] if matches else None
 
 
 def did_you_mean(value: str, allowed: Iterable[str]) -> str:

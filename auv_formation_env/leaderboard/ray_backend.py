@@ -34,6 +34,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from ..errors import did_you_mean
 from .runner import Task, WorkerCrashed, _run_task, trajectory_path
 
 __all__ = ["BACKENDS", "DEFAULT_MAX_RETRIES", "RayUnavailableError", "check_backend", "import_ray", "local_runtime_env",
@@ -46,15 +47,6 @@ INSTALL_HINT = "pip install 'auv-formation-env[ray]' (ray[rllib]==2.61.0)"
 
 class RayUnavailableError(ValueError):
     """``backend="ray"`` was asked for but ``ray`` cannot be imported."""
-
-
-def _closest(value: Any, allowed: Sequence[str]) -> str:
-    import difflib
-
-    if not isinstance(value, str):
-        return ""
-    match = next(iter(difflib.get_close_matches(value.lower(), list(allowed), n=1, cutoff=0.5)), None)
-    return f"; did you mean {match!r}?" if match else ""
 
 
 def import_ray() -> Any:
@@ -71,7 +63,8 @@ def check_backend(backend: Any, address: Any = None) -> str:
     """``backend`` if it is one of :data:`BACKENDS` and usable here; else a ``ValueError`` naming the
     argument, the allowed values and the closest spelling (:class:`RayUnavailableError` without ray)."""
     if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}{_closest(backend, BACKENDS)}")
+        hint = did_you_mean(backend, BACKENDS) if isinstance(backend, str) else ""
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}{hint}")
     if address is not None and not (isinstance(address, str) and address.strip()):
         raise ValueError(f"address must be a Ray cluster address such as 'auto' or 'HOST:6379', got {address!r}")
     if address is not None and backend != "ray":
