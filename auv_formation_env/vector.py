@@ -16,9 +16,11 @@ k-th plain ``reset()``).
 
 A rejected call (a bad action, a failing ``reward_fn``) raises and leaves every copy as it was.
 
-``copy=True`` (default) hands out fresh arrays. ``copy=False`` (as in Gymnasium's vector envs) hands out
-``obs`` and the info arrays as views of the simulator's buffers, overwritten by the next ``step``/``reset``:
-for loops that consume each step's arrays at once, it saves the copies (about half the step at B = 1024).
+``copy=True`` (default) hands out arrays that the env never writes again: ``obs`` and the flags are copies,
+and the info arrays are views of packed buffers that the simulator renews before each step instead of
+copying them afterwards (``FormationSim.renew_info_arrays``). ``copy=False`` (as in Gymnasium's vector envs)
+hands out ``obs`` and the info arrays as views of the simulator's buffers, overwritten by the next
+``step``/``reset``; it saves the ``obs`` copy and the new buffers.
 """
 
 from __future__ import annotations
@@ -79,6 +81,8 @@ class AUVFormationVectorEnv:
     def reset(self, seed: int | list[int] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every copy; an int seed s gives copy b the seed s + b, a list gives one per copy."""
         seeds = None if seed is None else self._seeds(seed)
+        if self.copy:  # the infos of the last step were handed out as the simulator's arrays
+            self.sim.renew_info_arrays(keep=np.ones(self.num_envs, dtype=bool))
         out = self.sim.reset(seeds=seeds)
         return self._obs(out), self._infos(out)
 
@@ -106,7 +110,8 @@ class AUVFormationVectorEnv:
         if a.shape != self.action_shape:
             raise ValueError(f"actions must have shape {self.action_shape} (copies, agents, action), got {a.shape}")
         validate_actions(a, self.agents, self.config.action_dim)
-        out = self.sim.step(a)
+        # copy=True: the step writes its infos into new arrays, handed out as they are (no copy)
+        out = self.sim.step(a, renew_infos=self.copy)
         rewards = out["reward"].copy()
         term = np.repeat(out["terminated"][:, None], self.n_agents, axis=1)
         trunc = np.repeat(out["truncated"][:, None], self.n_agents, axis=1)
@@ -114,12 +119,16 @@ class AUVFormationVectorEnv:
         done = out["terminated"] | out["truncated"]  # a fresh array: the reset below changes out in place
         infos["_final"] = done
         if done.any():
-            infos["final_obs"] = out["obs"].copy()
-            infos["final_info"] = {k: v for k, v in infos.items() if k != "_final"}
-            fresh = self._infos(self.sim.reset(mask=done))
-            infos = {**_merge(fresh, infos, done), "_final": done, "final_obs": infos["final_obs"],
-                     "final_info": infos["final_info"]}
-            obs = np.where(done[:, None, None], self.sim.out["obs"], infos["final_obs"])
+            final_obs = out["obs"].copy()
+            final_info = {k: v for k, v in infos.items() if k != "_final"}
+            if self.copy:  # new arrays with the continuing copies' rows; the reset fills the others
+                self.sim.renew_info_arrays(keep=~done)
+                fresh = self._infos(self.sim.reset(mask=done))
+                infos = {**fresh, **_merge({k: fresh[k] for k in _FLAG_KEYS}, infos, done)}
+            else:
+                infos = _merge(self._infos(self.sim.reset(mask=done)), infos, done)
+            infos.update(_final=done, final_obs=final_obs, final_info=final_info)
+            obs = np.where(done[:, None, None], self.sim.out["obs"], final_obs)
         else:
             obs = self._obs(out)
         return obs, rewards, term, trunc, infos
@@ -128,7 +137,9 @@ class AUVFormationVectorEnv:
         return out["obs"].copy() if self.copy else out["obs"]
 
     def _infos(self, out: dict[str, Any]) -> dict[str, Any]:
-        infos = batched_infos(out["info"], out["messages"], self.config.privileged_info, copy=self.copy)
+        """The infos of ``out``: with ``copy=True`` views of arrays the simulator renewed before writing them
+        (``FormationSim.renew_info_arrays``: it never writes them again), else views of its buffers."""
+        infos = batched_infos(out["info"], out["messages"], self.config.privileged_info, copy=False)
         for k in _FLAG_KEYS:
             infos[k] = np.array(out[k], copy=True)
         return infos

@@ -194,3 +194,64 @@ def test_bad_seed(seed):
     venv = AUVFormationVectorEnv(num_envs=3)
     with pytest.raises(ValueError, match="seed"):
         venv.reset(seed=seed)
+
+
+def test_chunked_step_gives_every_copy_its_single_env_bits():
+    """The batched step integrates the plant and the consensus of CHUNK copies in one loop (core.sim); a copy
+    must get exactly the numbers it gets alone, wherever it sits in its chunk, also in a short last chunk
+    and on the thread pool (B >= PARALLEL_MIN_BATCH)."""
+    from auv_formation_env.core.sim import PARALLEL_MIN_BATCH
+    from auv_formation_env.core.state import CHUNK
+
+    b = max(PARALLEL_MIN_BATCH, 4 * CHUNK) + CHUNK // 2 + 1
+    kw = STOCHASTIC | {"max_cycles": 1000}
+    venv = AUVFormationVectorEnv(num_envs=b, **kw)
+    vobs, _ = venv.reset(seed=SEED)
+    envs, first = _singles(kw, b=b)
+    rng = np.random.default_rng(5)
+    for _ in range(12):
+        actions = rng.uniform(-1.0, 1.0, (b, venv.n_agents, venv.config.action_dim))
+        vobs, vrew, _, _, vinfos = venv.step(actions)
+        for c, env in enumerate(envs):
+            obs, rew, _, _, infos = env.step({a: actions[c, i] for i, a in enumerate(env.possible_agents)})
+            assert np.array_equal(vobs[c], _stack_obs(env, obs)), c
+            assert np.array_equal(vrew[c], [rew[a] for a in env.possible_agents]), c
+            for key in ("eta", "nu", "theta", "theta_dot", "theta_ddot", "tau"):
+                assert np.array_equal(vinfos[key][c], _info_array(env, infos, key)), (c, key)
+
+
+def _deep_copy(infos: dict) -> dict:
+    return {k: _deep_copy(v) if isinstance(v, dict) else np.array(v, copy=True) for k, v in infos.items()}
+
+
+def _assert_same(held: dict, kept: dict) -> None:
+    for k, v in kept.items():
+        if isinstance(v, dict):
+            _assert_same(held[k], v)
+        else:
+            np.testing.assert_array_equal(held[k], v, err_msg=k)
+
+
+def test_handed_out_infos_are_never_written_again():
+    """copy=True hands out the arrays the step wrote (renewed before it) instead of copies: later steps,
+    same-step auto-resets and reset() must leave every array handed out before untouched."""
+    venv = AUVFormationVectorEnv(num_envs=8, **ENDS_AT_RANDOM)
+    _, first = venv.reset(seed=SEED)
+    held = [first]
+    rng = np.random.default_rng(7)
+    ended = 0
+    for _ in range(30):
+        *_, infos = venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
+        ended += int(infos["_final"].sum())
+        held.append(infos)
+    assert ended > 0  # auto-resets happened
+    kept = [_deep_copy(h) for h in held]
+    for _ in range(25):
+        venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
+    *_, last = venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
+    held.append(last)
+    kept.append(_deep_copy(last))
+    venv.reset(seed=SEED + 1)
+    venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
+    for h, k in zip(held, kept, strict=True):
+        _assert_same(h, k)

@@ -154,6 +154,14 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 
 ### Version History
 
+* v0, auv-formation-env 0.2.1 (issue 9): a faster batched step, no interface change. The core computes
+  tanh, sin and cos itself (`core.mathfn`: plain float arithmetic within 3 and 2 ulp, which the compiler
+  vectorises) instead of calling the C library, and integrates the plant and the consensus of 16
+  consecutive copies in one loop (`core.physics.physics_chunk`). Episodes therefore differ from 0.2.0's in
+  the last bits (the reference trajectories still agree to 1e-9, the one documented sensitive case to
+  1e-5, as before; copy b of a batched env still equals a single env bit for bit), and these three
+  functions now give the same bits on every machine and C library (atan2 and the random draws' log and cos
+  still come from the C library).
 * v0, auv-formation-env 0.2.0: compiled core (numba; same physics: the 0.1.0 reference trajectories are
   reproduced to 1e-9, see `tests/test_reference_trajectories.py`). Interface changes, asked for by
   issues 8, 10 and 12:
@@ -202,6 +210,8 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         raise ValueError(
             f"actions must have shape (..., {len(agent_names)}, {action_dim}) as (agents, action), got {actions.shape}"
         )
+    if np.isfinite(np.sum(actions)):  # fast path: a NaN or inf makes the sum non-finite (so may a huge sum)
+        return
     finite = np.isfinite(actions).all(axis=-1)
     if not finite.all():
         where = np.argwhere(~finite)

@@ -27,7 +27,9 @@ linearises tanh at the step start, and from a large disagreement the saturated s
 boundary layer into a +-beta_c/gamma limit cycle (N = 10, dt = 1 s never converged; RK4 does).
 
 The compiled right-hand sides (:func:`consensus_rhs`, :func:`leader_rhs`) are stepped by the core's one RK4
-(``core.rk4``); ``core.physics`` assembles deg, p and q from the channel each step.
+(``core.rk4``); ``core.physics`` assembles deg, p and q from the channel each step. The followers' ODEs are
+independent given deg, p and q, so the batched step integrates a whole chunk of copies' followers in one
+:func:`consensus_rhs` loop, which vectorises with the core's own ``tanh`` (``core.mathfn``).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import math
 import numpy as np
 
 from .jit import njit
+from .mathfn import tanh
 from .paths import nominal_rate
 from .rk4 import make_rk4
 
@@ -56,34 +59,6 @@ __all__ = [
 
 RK4_STABILITY_LIMIT = 2.785  # |lambda h| on the negative real axis
 _STABILITY_MARGIN = 0.9
-
-
-_TANH_ONE = 22.0  # |x| from which tanh(x) rounds to +-1
-_TANH_TINY = 2.0**-55  # |x| below which tanh(x) = x (1 + x)
-
-
-@njit
-def tanh(x: float) -> float:
-    """tanh(x) by fdlibm's algorithm, the one of glibc's ``tanh``, written out: one ``expm1`` and a division.
-
-    Bit-identical to ``math.tanh`` on glibc (checked on 24 million samples from 1e-18 to 1e3 and the edge
-    cases +-0, +-inf, NaN, +-22, +-1, 2^-55), without the calls through numba's helper and libm's wrapper:
-    13.6 instead of 17.4 ns, and the consensus evaluates it 42 times per copy and step at N = 3.
-    """
-    a = abs(x)
-    if not a < _TANH_ONE:
-        if a != a:
-            return x + x  # NaN
-        return 1.0 if x > 0.0 else -1.0
-    if a < _TANH_TINY:
-        return x * (1.0 + x)
-    if a >= 1.0:
-        t = math.expm1(2.0 * a)
-        z = 1.0 - 2.0 / (t + 2.0)
-    else:
-        t = math.expm1(-2.0 * a)
-        z = -t / (t + 2.0)
-    return z if x >= 0.0 else -z
 
 
 @njit

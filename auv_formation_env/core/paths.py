@@ -29,6 +29,7 @@ from typing import ClassVar
 import numpy as np
 
 from .jit import njit
+from .mathfn import sincos
 
 __all__ = [
     "PATH_NAMES",
@@ -123,7 +124,7 @@ def path_derivs(kind: int, prm: np.ndarray, theta: float, d: np.ndarray) -> None
     """
     if kind == KIND_CIRCLE:
         a, k = prm[0], prm[1]
-        c, s = math.cos(k * theta), math.sin(k * theta)
+        s, c = sincos(k * theta)
         ak, ak2, ak3 = a * k, a * k * k, a * k * k * k
         d[0], d[1] = a * s, a * c
         d[2], d[3] = ak * c, -(ak * s)
@@ -132,7 +133,7 @@ def path_derivs(kind: int, prm: np.ndarray, theta: float, d: np.ndarray) -> None
     elif kind == KIND_SINUSOID_COS or kind == KIND_SINUSOID_SIN:
         a, k = prm[0], prm[1]
         kt = theta * k
-        c, s = math.cos(kt), math.sin(kt)
+        s, c = sincos(kt)
         if kind == KIND_SINUSOID_COS:
             g0, g1, sign = c, s, -1.0
         else:
@@ -152,7 +153,7 @@ def path_derivs(kind: int, prm: np.ndarray, theta: float, d: np.ndarray) -> None
         d[7] = 0.0
     else:  # KIND_LEMNISCATE
         a, k = prm[0], prm[1]
-        c1, s1 = math.cos(k * theta), math.sin(k * theta)
+        s1, c1 = sincos(k * theta)
         c2, s2 = c1 * c1 - s1 * s1, c1 * s1 + s1 * c1  # cos 2k theta, sin 2k theta
         d[0], d[2], d[4], d[6] = a * s1, a * k * c1, -a * k * k * s1, -a * k * k * k * c1
         d[1], d[3], d[5], d[7] = 0.5 * a * s2, a * k * c2, -2.0 * a * k * k * s2, -4.0 * a * k * k * k * c2

@@ -1,11 +1,12 @@
 """The batched formation simulator: one compiled code path for a single env (B = 1) and B copies.
 
-``FormationSim(cfg, B)`` owns the arrays of ``core.state`` and steps them with one fused kernel that runs,
-per copy, :func:`physics.physics_copy`, :func:`task.task_copy` and :func:`info.info_copy` (see those
-modules for the order of a step). Copies run in parallel over numba's threads (``prange``) from
-``PARALLEL_MIN_BATCH`` copies on, on the calling thread alone below; the same kernel serves B = 1
-(measured faster than a plain loop even there: the per-copy units compile better as the body of a
-parallel loop).
+``FormationSim(cfg, B)`` owns the arrays of ``core.state`` and steps them with one fused kernel. The copies
+are cut into chunks of ``core.state.CHUNK`` consecutive copies; per chunk it runs the physics
+(``core.physics``: per copy, then the plant and consensus integrations of the whole chunk in one loop), then
+per copy :func:`task.task_copy` and :func:`info.info_copy` (see those modules for the order of a step).
+Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BATCH`` copies on, on the
+calling thread alone below; the same kernel serves B = 1 (one chunk of one copy; measured faster than a
+plain loop even there: the units compile better as the body of a parallel loop).
 
 A user task replaces the compiled task layer without editing the simulator: pass ``task=`` a
 :class:`Task` subclass whose ``evaluate(sim)`` is called after the physics (and may call
@@ -32,8 +33,9 @@ from .current import initial_current
 from .info import C_CURRENT, info_copy
 from .jit import njit, njit_parallel, prange, unmanaged
 from .paths import path_derivs, reference_from_derivs, wrap
-from .physics import consensus_state, physics_copy, sense_copy
+from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_copy
 from .state import (
+    CHUNK,
     Outputs,
     Params,
     State,
@@ -79,18 +81,25 @@ class ResetParams(NamedTuple):
 
 # ---------------------------------------------------------------------------------------------- kernels
 @njit
-def _step_copy(P, S, O, W, b: int, action, with_task: bool) -> None:
-    """Copy b's step: the physics, then (unless a user task replaces it) the task layer and the infos."""
-    physics_copy(P, S, W, b, action)
-    if with_task:
-        task_copy(P, S, O, W, b)
-        info_copy(P, S, O, b)
+def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk) -> None:
+    """Copies lo..hi-1's step: the physics (per copy, then the chunk's integrations at once, core.physics),
+    then (unless a user task replaces it) the task layer and the infos."""
+    for b in range(lo, hi):
+        physics_head(P, S, W, b, action[b])
+    physics_chunk(P, S, W, lo, hi, rk)
+    for b in range(lo, hi):
+        physics_tail(P, S, W, b)
+        if with_task:
+            task_copy(P, S, O, W, b)
+            info_copy(P, S, O, b)
 
 
 @njit_parallel
 def _step_copies(P, S, O, W, action, with_task: bool) -> None:
-    for b in prange(S.t.shape[0]):
-        _step_copy(P, S, O, W, b, action[b], with_task)
+    n_copies = S.t.shape[0]
+    for c in prange(W.rkc.shape[0]):
+        lo = c * CHUNK
+        _step_chunk(P, S, O, W, lo, min(lo + CHUNK, n_copies), action, with_task, W.rkc[c])
 
 
 @njit
@@ -443,15 +452,19 @@ class FormationSim:
         return self._no_pose if value is None else np.ascontiguousarray(np.asarray(value, dtype=float))
 
     # ------------------------------------------------------------------ step
-    def step(self, action: np.ndarray) -> dict[str, Any]:
+    def step(self, action: np.ndarray, renew_infos: bool = False) -> dict[str, Any]:
         """Advance every copy by one control period under ``action`` (B, N, A), normalised to [-1, 1].
 
         Non-finite actions must be rejected by the caller; out-of-range actions are clipped here. If the
-        user task or ``reward_fn`` fails, the simulator is restored and the error re-raised.
+        user task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_infos``:
+        write the packed infos and the message tables into new arrays (:meth:`renew_info_arrays`).
         """
         a = np.ascontiguousarray(action, dtype=np.float64)
         guarded = not self.task.compiled or self.cfg.reward_fn is not None
         before = (self.state.snapshot(), self.outputs.snapshot()) if guarded else None
+        previous = self.outputs
+        if renew_infos:
+            self.renew_info_arrays()
         try:
             use_threads(self.serial)
             args = (self.params, self.state, self.outputs, self.work, a, bool(self.task.compiled))
@@ -466,11 +479,32 @@ class FormationSim:
                 info_kernel(self.params, self.state, self.outputs)
             self._finish()
         except BaseException:
+            self._use_outputs(previous)
             if before is not None:
                 restore(self.state, before[0])
                 restore(self.outputs, before[1])
             raise
         return self.out
+
+    def renew_info_arrays(self, keep: np.ndarray | None = None) -> None:
+        """Give ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new arrays, so that the
+        old ones can be handed out without a copy: the simulator never writes them again.
+
+        Every step writes every row of both; ``keep`` (B,) bool copies those copies' rows over (for a reset
+        of the other copies, which writes only theirs). Without ``keep`` the new arrays hold garbage until
+        the next step.
+        """
+        o = self.outputs
+        info, messages = np.empty_like(o.info), np.empty_like(o.messages)
+        if keep is not None:
+            info[keep] = o.info[keep]
+            messages[keep] = o.messages[keep]
+        self._use_outputs(o._replace(info=info, messages=messages))
+
+    def _use_outputs(self, outputs: Outputs) -> None:
+        self.outputs = outputs
+        self.out.update(info=outputs.info, messages=outputs.messages,
+                        truth_current=outputs.info[:, 0, C_CURRENT:C_CURRENT + 2])
 
     def default_task(self) -> None:
         """Run the compiled task layer over every copy (for a user Task that starts from the defaults)."""

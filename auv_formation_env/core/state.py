@@ -3,7 +3,8 @@
 * ``Params`` (P): constants of one configuration, shared by every copy (SI units).
 * ``State`` (S): everything that evolves, copy-first ``(B, ...)``; one copy's slices are contiguous.
 * ``Outputs`` (O): what the task layer computes each step (reference, errors, observation, reward, flags).
-* ``Work`` (W): per-copy scratch, so a step allocates nothing.
+* ``Work`` (W): per-copy scratch (and per chunk of ``CHUNK`` copies, for the chunk-wide plant and consensus
+  integration of ``core.sim``), so a step allocates nothing.
 
 All are plain arrays; ``snapshot()`` and :func:`restore` support the transactional step.
 """
@@ -24,8 +25,10 @@ from .paths import BuiltinPath, leader_rate, make_path
 from .task import REWARD_TERMS, observation_dim
 from .vehicle import hydro_coefficients, mass_diagonal
 
-__all__ = ["Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
-           "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work", "restore"]
+__all__ = ["CHUNK", "Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
+           "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work", "n_chunks", "restore"]
+
+CHUNK = 16  # consecutive copies whose plant and consensus a batched step integrates in one loop (core.sim)
 
 
 class Params(NamedTuple):
@@ -136,7 +139,7 @@ class Work(NamedTuple):
     rk: np.ndarray  # (B, 5, 6 N) RK4 stages
     d8: np.ndarray  # (B, 8) path derivatives
     leader: np.ndarray  # (B, 1)
-    current: np.ndarray  # (B, 2)
+    current: np.ndarray  # (B, N, 2) earth-frame current at each vehicle over the step (m/s)
     deg: np.ndarray  # (B, N)
     p: np.ndarray
     q: np.ndarray
@@ -150,6 +153,7 @@ class Work(NamedTuple):
     ref9: np.ndarray  # (B, 9) one agent's reference (initial poses)
     slope: np.ndarray  # (B, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
     trig: np.ndarray  # (B, N, 5) own cos, sin psi; a heading, its cos, sin (observation's cache per sender)
+    rkc: np.ndarray  # (chunks, 5, CHUNK 6 N) RK4 stages of a chunk's plant, and of its consensus
 
 
 def restore(target: State | Outputs, saved: State | Outputs) -> None:
@@ -259,12 +263,17 @@ def make_outputs(b: int, n: int, obs_dim: int) -> Outputs:
     )
 
 
+def n_chunks(b: int) -> int:
+    """Chunks of at most ``CHUNK`` consecutive copies that a batched step of b copies is cut into."""
+    return -(-b // CHUNK)
+
+
 def make_work(b: int, n: int, n_obs: int) -> Work:
     return Work(
-        rk=np.zeros((b, 5, 6 * n)), d8=np.zeros((b, 8)), leader=np.zeros((b, 1)), current=np.zeros((b, 2)),
+        rk=np.zeros((b, 5, 6 * n)), d8=np.zeros((b, 8)), leader=np.zeros((b, 1)), current=np.zeros((b, n, 2)),
         deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((b, n), dtype=bool),
         msg=np.zeros((b, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((b, n)),
         taken=np.zeros((b, n), dtype=bool), order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
         feat=np.zeros((b, observation_dim(n_obs))), ref9=np.zeros((b, 9)), slope=np.zeros((b, n)),
-        trig=np.zeros((b, n, 5)),
+        trig=np.zeros((b, n, 5)), rkc=np.zeros((n_chunks(b), 5, CHUNK * 6 * n)),
     )

@@ -46,6 +46,7 @@ import math
 import numpy as np
 
 from .jit import njit
+from .mathfn import sincos
 from .paths import path_derivs, reference_from_derivs, wrap
 
 __all__ = [
@@ -122,7 +123,7 @@ def own_features(x, i: int, ref, he: float, xi: float, theta_dot: float, act, c:
     agent i's reference and applied action, ``he`` its heading error, (c, s) the cosine and sine of its heading."""
     ex, ey = _body(c, s, x[6 * i] - ref[0], x[6 * i + 1] - ref[1])
     feat[0], feat[1] = ex * (1.0 / POS_SCALE), ey * (1.0 / POS_SCALE)
-    feat[2], feat[3] = math.sin(he), math.cos(he)
+    feat[2], feat[3] = sincos(he)
     for k in range(3):
         feat[4 + k] = x[6 * i + 3 + k] / VEL_SCALE[k]
     vx, vy = _body(c, s, ref[3], ref[4])
@@ -173,7 +174,7 @@ def _heading_trig(trig, j: int, psi: float) -> tuple[float, float]:
     value (same bits: one broadcast reaches several receivers), else computed and cached."""
     if psi == trig[j, 2] and math.copysign(1.0, psi) == math.copysign(1.0, trig[j, 2]):
         return trig[j, 3], trig[j, 4]
-    c, s = math.cos(psi), math.sin(psi)
+    s, c = sincos(psi)
     trig[j, 2], trig[j, 3], trig[j, 4] = psi, c, s
     return c, s
 
@@ -215,7 +216,7 @@ def observation(x, ref, heading_error, xi, theta_dot, act, table, valid, age, n_
     n = obs.shape[0]
     for j in range(n):
         psi = x[6 * j + 2]
-        c, s = math.cos(psi), math.sin(psi)
+        s, c = sincos(psi)
         trig[j, 0], trig[j, 1], trig[j, 2], trig[j, 3], trig[j, 4] = c, s, psi, c, s
     for i in range(n):
         c, s = trig[i, 0], trig[i, 1]
@@ -237,7 +238,7 @@ def costs_of(e: float, he: float, f: float, act, prev, collision: bool, tracking
         da = act[k] - prev[k]
         rate += da * da
     out[0] = e / (e + tracking_scale)
-    out[1] = 0.5 * (1.0 - math.cos(he))
+    out[1] = 0.5 * (1.0 - sincos(he)[1])
     out[2] = f / (f + formation_scale)
     out[3] = effort * (1.0 / 3.0)
     out[4] = rate * (0.25 / 3.0)

@@ -15,9 +15,11 @@ Prestero's total-coefficient convention, so Fossen's C_A is *not* added on top o
 A payload ``dm`` (kg) rigidly attached at the CG changes ``M -> M + diag(dm, dm, dm r_p^2)`` and adds
 its rigid-body Coriolis ``dm C_B(nu)`` (spec §2, corrected paper Eqs. 48-51).
 
-The compiled right-hand side :func:`plant_rhs` works on one copy's fleet state, flat (6 N,) with rows
-``x, y, psi, u, v, r`` (m, m, rad, m/s, m/s, rad/s) per vehicle, and forces ``tau`` (N, 3) = ``X, Y, N``
-(N, N, N m); :data:`plant_rk4` is its stepper from the core's one RK4 (``core.rk4``). The array functions
+The compiled right-hand side :func:`plant_rhs` works on a flat state of V vehicles (6 V,) with rows
+``x, y, psi, u, v, r`` (m, m, rad, m/s, m/s, rad/s) per vehicle, and forces ``tau`` (V, 3) = ``X, Y, N``
+(N, N, N m): one copy's fleet, or the fleets of a chunk of copies at once (the batched step, ``core.sim``;
+the loop over vehicles vectorises with the core's own sin/cos, ``core.mathfn``); :data:`plant_rk4` is its
+stepper from the core's one RK4 (``core.rk4``). The array functions
 ``state_derivative``/``rk4_step`` evaluate the same kernels on component-first (6, B, N) arrays, and the
 matrix helpers (``coriolis_matrix`` ...) take ``nu`` as ``(..., 3)`` (baselines, tests).
 """
@@ -31,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .jit import njit
+from .mathfn import sincos
 from .rk4 import make_rk4
 
 __all__ = [
@@ -222,10 +225,10 @@ def inverse_mass(m_diag: np.ndarray, rp2: float, dm: np.ndarray, minv: np.ndarra
 
 @njit
 def plant_rhs(x: np.ndarray, t: float, args: tuple, out: np.ndarray) -> None:
-    """d/dt of the fleet state x (6 N,) = per vehicle [x, y, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s).
+    """d/dt of the state x (6 V,) of V vehicles = per vehicle [x, y, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s).
 
-    ``args`` = (tau (N, 3) N/N m, minv (N, 3), dm (N,) kg, hc (9,) from ``hydro_coefficients``,
-    current (2,) earth-frame m/s, has_current). Kinematics (Eq. 2) use the velocity over ground nu;
+    ``args`` = (tau (V, 3) N/N m, minv (V, 3), dm (V,) kg, hc (9,) from ``hydro_coefficients``,
+    current (V, 2) earth-frame m/s at each vehicle, has_current). Kinematics (Eq. 2) use the velocity over ground nu;
     kinetics (Eq. 1) use nu_r = nu - R^T v_c, nu_dot = nu_r_dot - r S nu_c, and the Table-6 force sum::
 
         X = Xuu u|u| + (Xvr + m) v r                       (+ dm v r, payload Coriolis)
@@ -236,16 +239,15 @@ def plant_rhs(x: np.ndarray, t: float, args: tuple, out: np.ndarray) -> None:
     for i in range(tau.shape[0]):
         o = 6 * i
         psi, u, v, r = x[o + 2], x[o + 3], x[o + 4], x[o + 5]
-        c = math.cos(psi)
-        s = math.sin(psi)
+        s, c = sincos(psi)
         out[o] = c * u - s * v
         out[o + 1] = s * u + c * v
         out[o + 2] = r
         ur, vr = u, v
         nuc_u = nuc_v = 0.0
         if has_current:
-            nuc_u = c * current[0] + s * current[1]
-            nuc_v = c * current[1] - s * current[0]
+            nuc_u = c * current[i, 0] + s * current[i, 1]
+            nuc_v = c * current[i, 1] - s * current[i, 0]
             ur = u - nuc_u
             vr = v - nuc_v
         uu, vv, rr = ur * abs(ur), vr * abs(vr), r * abs(r)
@@ -295,7 +297,8 @@ def _batch_args(x: np.ndarray, tau: np.ndarray, k: DynamicsCoefficients, current
     taub = np.ascontiguousarray(tau.transpose(1, 2, 0))
     minv = np.ascontiguousarray(np.broadcast_to(k.minv, (b, n, 3)))
     dm = np.ascontiguousarray(np.broadcast_to(k.dm, (b, n)))
-    cur = np.zeros((b, 2)) if current is None else np.ascontiguousarray(current[:, :, 0].T)
+    cur = np.zeros((b, n, 2)) if current is None else np.ascontiguousarray(
+        np.broadcast_to(current[:, :, 0].T[:, None, :], (b, n, 2)))
     return xb, taub, minv, dm, k.hc, cur, current is not None
 
 
