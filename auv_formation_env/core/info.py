@@ -143,8 +143,12 @@ def info_copy(P, S, O, b: int) -> None:
               O.terms[b], (S.t[b], S.theta0[b], S.theta0_dot[b]), (cx, cy), O.info[b])
 
 
+_FIELDS = {p: tuple(f for f in INFO_FIELDS if p or not f.privileged) for p in (False, True)}
+
+
 def _fields(privileged: bool) -> tuple[InfoField, ...]:
-    return tuple(f for f in INFO_FIELDS if privileged or not f.privileged)
+    """The info fields handed out (the privileged ones only with ``privileged_info``), built once."""
+    return _FIELDS[bool(privileged)]
 
 
 def batched_infos(info: np.ndarray, messages: np.ndarray, privileged: bool, copy: bool = True) -> dict:
