@@ -123,10 +123,7 @@ class AUVFormationVectorEnv:
             final_info = {k: v for k, v in infos.items() if k != "_final"}
             if self.copy:  # new arrays with the continuing copies' rows; the reset fills the others
                 self.sim.renew_info_arrays(keep=~done)
-                fresh = self._infos(self.sim.reset(mask=done))
-                infos = {**fresh, **_merge({k: fresh[k] for k in _FLAG_KEYS}, infos, done)}
-            else:
-                infos = _merge(self._infos(self.sim.reset(mask=done)), infos, done)
+            infos = _merge(self._infos(self.sim.reset(mask=done)), infos, done)
             infos.update(_final=done, final_obs=final_obs, final_info=final_info)
             obs = np.where(done[:, None, None], self.sim.out["obs"], final_obs)
         else:
