@@ -73,9 +73,10 @@ MAX_MESSAGE_TIMEOUT = 1.0e6  # s: finite, or messages never received (age inf) w
 MAX_PAYLOAD_MASS = 1.0e4  # kg, per event and for payload_random_mass
 MAX_PAYLOAD_EVENTS = 1000
 MAX_WEIGHT = 1.0e6  # largest reward weight
-# Acoustic channel buffers (core/channel.py): per (receiver, sender) pair and slot, 9 message fields and an
-# arrival time, float64; the buffer is sized for BUFFER_RANGE_WHEN_UNLIMITED when comm_range is inf.
-CHANNEL_BYTES_PER_SLOT = 10 * 8
+# Acoustic channel buffers (core/channel.py), float64: per sender and slot the 9 message fields, per
+# (receiver, sender) pair and slot an arrival time; sized for BUFFER_RANGE_WHEN_UNLIMITED when comm_range is inf.
+CHANNEL_BYTES_PER_MESSAGE = 9 * 8
+CHANNEL_BYTES_PER_ARRIVAL = 8
 BUFFER_RANGE_WHEN_UNLIMITED = UNLIMITED_RANGE_FOR_BUFFER  # m
 MAX_CHANNEL_BUFFER_BYTES = 64 * 2**20  # per env copy (a vector env holds num_envs of them)
 # Plant integrator (see max_stable_plant_step): RK4 is stable inside the left half-disc |lambda h| <= 2.6;
@@ -772,7 +773,8 @@ def message_buffer_depth(cfg: EnvConfig) -> float:
 
 def channel_buffer_bytes(cfg: EnvConfig, n_copies: int = 1) -> float:
     """Bytes of the channel's in-flight message buffers for ``n_copies`` env copies."""
-    return CHANNEL_BYTES_PER_SLOT * cfg.n_agents**2 * message_buffer_depth(cfg) * n_copies
+    n = cfg.n_agents
+    return (CHANNEL_BYTES_PER_MESSAGE * n + CHANNEL_BYTES_PER_ARRIVAL * n**2) * message_buffer_depth(cfg) * n_copies
 
 
 def _check_channel_buffer(cfg: EnvConfig) -> None:
@@ -783,8 +785,9 @@ def _check_channel_buffer(cfg: EnvConfig) -> None:
     reach = "comm_range" if math.isfinite(cfg.comm_range) else f"{BUFFER_RANGE_WHEN_UNLIMITED:g} m (comm_range=inf)"
     raise ValueError(
         f"the acoustic channel would need {size / 2**20:.4g} MiB of message buffers per env copy (limit "
-        f"{MAX_CHANNEL_BUFFER_BYTES / 2**20:g} MiB): n_agents^2 = {cfg.n_agents**2} pairs x {depth:.4g} slots x "
-        f"{CHANNEL_BYTES_PER_SLOT} B, where slots = ceil(({reach} / sound_speed + modem_latency) / comm_period) + 1 "
+        f"{MAX_CHANNEL_BUFFER_BYTES / 2**20:g} MiB): {depth:.4g} slots x ({CHANNEL_BYTES_PER_MESSAGE} B x n_agents "
+        f"= {cfg.n_agents} senders + {CHANNEL_BYTES_PER_ARRIVAL} B x n_agents^2 = {cfg.n_agents**2} pairs), where "
+        f"slots = ceil(({reach} / sound_speed + modem_latency) / comm_period) + 1 "
         f"with comm_range = {cfg.comm_range:g} m, sound_speed = {cfg.sound_speed:g} m/s, modem_latency = "
         f"{cfg.modem_latency:g} s, comm_period = {cfg.comm_period:g} s; lower n_agents, comm_range or modem_latency, "
         "or raise comm_period or sound_speed"

@@ -222,3 +222,31 @@ def test_stale_cache_is_dropped_when_a_source_changes(tmp_path):
     (tmp_path / "b.py").write_text("y = 2\n")  # another file of the package changed
     assert jit.invalidate_stale_cache(tmp_path)
     assert not (cache / "a.f-1.py311.nbi").exists()
+
+
+# ---------------------------------------------------------------------------------------------- units
+def test_nearest_neighbours_is_a_stable_sort_with_invalid_and_nan_last():
+    """The branch-free ranking of ``task.nearest_neighbours`` against Python's stable sort: valid senders by
+    squared distance (NaN positions after everything), then the ones without a valid message, ties by index,
+    the agent itself never a neighbour, slots beyond the other vehicles -1."""
+    from auv_formation_env.core.task import nearest_neighbours
+
+    rng = np.random.default_rng(3)
+    for _ in range(400):
+        n = int(rng.integers(1, 7))
+        k, i = int(rng.integers(1, n + 3)), int(rng.integers(n))
+        x = np.zeros(6 * n)
+        x[6 * i:6 * i + 2] = rng.integers(-2, 3, 2)
+        table = np.zeros((n, n, 9))
+        pos = rng.integers(-2, 3, (n, 2)).astype(float)  # integer grid: many equal distances
+        pos[rng.random(n) < 0.15] = np.nan
+        table[i, :, 2:4] = pos
+        valid = rng.random((n, n)) < 0.6
+        order = np.full(k, 99, dtype=np.int64)
+        nearest_neighbours(x, table, valid, i, k, np.empty(n), order)
+
+        own = x[6 * i:6 * i + 2]
+        dist = [np.inf if j == i else (np.sum((pos[j] - own) ** 2) if valid[i, j] else 1e200) for j in range(n)]
+        ranked = sorted(range(n), key=lambda j: (bool(np.isnan(dist[j])), 0.0 if np.isnan(dist[j]) else dist[j]))[:k]
+        expect = [j if j != i else -1 for j in ranked] + [-1] * (k - len(ranked))
+        assert order.tolist() == expect, (n, k, i)

@@ -186,7 +186,7 @@ class _Channel:
                     float(params.latency), float(params.loss_prob), bool(params.loss_grows_with_distance))
         d, f = params.depth, len(MSG_FIELDS)
         self.tab = np.zeros((b, n, n, f))
-        self.pending = np.zeros((b, n, n, d, f))
+        self.pending = np.zeros((b, n, d, f))
         self.arrival = np.full((b, n, n, d), np.inf)
         self.next_send = np.zeros((b, n))
         self.count = np.zeros((b, n), dtype=np.int64)
@@ -268,6 +268,45 @@ def test_out_of_range_pair_never_hears():
         t = np.array([float(k)])
         ch.broadcast(ch.due_senders(t), _messages([0.0, 150.0], [0.0, 0.0]), t, keys, np.array([k]))
         assert ch.deliver(t + 0.5).sum() == 0
+
+
+def test_a_broadcast_is_stored_once_per_sender_and_reaches_each_receiver_at_its_own_delay():
+    ch = _channel(n=3)
+    keys = core_rng.episode_keys(np.array([1], np.uint64), np.array([0]))
+    t0 = np.array([0.0])
+    ch.broadcast(ch.due_senders(t0), _messages([0.0, 300.0, 1500.0], [0.0, 0.0, 0.0]), t0, keys, np.array([0]))
+    assert ch.pending.shape == (1, 3, ch.p.depth, len(MSG_FIELDS))  # (copy, sender, slot, field): no copy per receiver
+    # receiver 0 hears sender 1 (300 m) after 0.3 s, sender 2 (1500 m) after 1.1 s
+    assert ch.deliver(np.array([0.31])).tolist() == [[1, 1, 0]]  # receivers 0 and 1 (300 m apart) hear each other
+    assert ch.deliver(np.array([1.11])).tolist() == [[1, 1, 2]]  # 1200 m and 1500 m: after 0.9 s and 1.1 s
+    assert ch.table[0, 0, 0].tolist() == [0.0, 11.0, 12.0] and ch.table[0, 0, 2].tolist() == [10.0, 11.0, 0.0]
+
+
+def test_a_message_still_in_flight_when_its_slot_is_reused_is_lost():
+    """Only past the range the ring is sized for (module docstring of core.channel): a ring of one slot, a
+    receiver 2900 m away (2.03 s) and a broadcast every second. The first message never arrives; the second,
+    sent while the first was in flight, does."""
+    ch = _channel(n=2, graph=np.ones((2, 2), bool))
+    ch.arrival = np.full((1, 2, 2, 1), np.inf)
+    ch.pending = np.zeros((1, 2, 1, len(MSG_FIELDS)))
+    keys = core_rng.episode_keys(np.array([1], np.uint64), np.array([0]))
+    far = _messages([0.0, 2900.0], [0.0, 0.0])
+    ch.broadcast(np.array([[False, True]]), far, np.array([0.0]), keys, np.array([0]))
+    assert ch.deliver(np.array([1.0])).sum() == 0
+    far[0] = [20.0, 21.0]  # the second message's theta
+    ch.broadcast(np.array([[False, True]]), far, np.array([1.0]), keys, np.array([1]))
+    assert ch.deliver(np.array([2.2])).sum() == 0  # the first message's arrival time has passed: it was dropped
+    assert ch.deliver(np.array([3.2])).tolist() == [[1, 0]]
+    assert ch.table[0, 0, 0, 1] == 21.0 and ch.table[MSG_FIELDS.index("t_send"), 0, 0, 1] == 1.0
+
+
+def test_the_channel_buffer_estimate_is_the_simulator_arrays():
+    from auv_formation_env.config import channel_buffer_bytes
+
+    for kw in ({}, {"n_agents": 10, "comm_period": 0.5, "comm_range": 4000.0}, {"comms": "perfect", "n_agents": 5}):
+        cfg = make_config(**kw)
+        sim = FormationSim(cfg, 4)
+        assert sim.state.pending.nbytes + sim.state.arrival.nbytes == channel_buffer_bytes(cfg, 4)
 
 
 def _loss_fraction(distance: float, **kw) -> tuple[float, int]:

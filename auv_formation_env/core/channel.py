@@ -10,13 +10,18 @@ For every receiver the channel decides, seeded and per copy:
   ``p0 + (1 - p0) (d / comm_range)^2``);
 * when it arrives: ``t_send + d / sound_speed + modem_latency`` (propagation delay of sound in water).
 
-Messages in flight wait in a small ring buffer per (receiver, sender) pair; on delivery the receiver
-keeps the newest message from each sender. Consumers see only the table of last received messages and
-its age. "Perfect" communication is the same machinery with every vehicle sending every step, no delay
-and no loss.
+Messages in flight wait in a small ring buffer of D slots per sender: a broadcast is stored once, in its
+sender's next slot, with one arrival time per receiver (inf: not coming, or delivered). On delivery the
+receiver keeps the newest message from each sender. Consumers see only the table of last received
+messages and its age. "Perfect" communication is the same machinery with every vehicle sending every
+step, no delay and no loss. D (``buffer_depth``) covers the longest delay in range, so a slot's message
+has reached every receiver before the slot is used again; with an unlimited range a receiver farther than
+the ``UNLIMITED_RANGE_FOR_BUFFER`` the ring is sized for loses a message still in flight when its slot is
+reused (until 0.2.1, with a ring per (receiver, sender) pair, such a message was lost only by the
+receivers that heard the new one).
 
-Layout of one copy: ``table`` (N receiver, N sender, F), ``pending`` (N, N, D, F) and ``arrival``
-(N, N, D) s, ``next_send`` (N,) s, ``count`` (N,) messages sent; F = len(MSG_FIELDS), D = ring depth.
+Layout of one copy: ``table`` (N receiver, N sender, F), ``pending`` (N sender, D, F) and ``arrival``
+(N receiver, N sender, D) s, ``next_send`` (N,) s, ``count`` (N,) messages sent; F = len(MSG_FIELDS).
 """
 
 from __future__ import annotations
@@ -118,7 +123,11 @@ def broadcast(
             continue
         slot = count[j] % depth
         count[j] += 1
+        for f in range(T_SEND):
+            pending[j, slot, f] = msg[j, f]
+        pending[j, slot, T_SEND] = t
         for i in range(n):
+            arrival[i, j, slot] = np.inf  # a message of this slot still in flight (module docstring) is lost
             d = dist[i, j]
             ok = graph[i, j]
             if distance_rule and math.isfinite(comm_range):
@@ -131,9 +140,6 @@ def broadcast(
                 ok = ok and u >= loss
             if ok:
                 arrival[i, j, slot] = t + d / sound_speed + latency
-                for f in range(T_SEND):
-                    pending[i, j, slot, f] = msg[j, f]
-                pending[i, j, slot, T_SEND] = t
 
 
 @njit
@@ -153,9 +159,9 @@ def deliver(t: float, arrival, pending, table, heard) -> None:
                 if arrival[i, j, s] <= t + _ARRIVAL_SLACK:
                     heard[i] += 1
                     arrival[i, j, s] = np.inf
-                    sent = pending[i, j, s, T_SEND]
+                    sent = pending[j, s, T_SEND]
                     if sent > table[i, j, T_SEND] and (best < 0 or sent >= best_sent):
                         best, best_sent = s, sent
             if best >= 0:
                 for f in range(table.shape[2]):
-                    table[i, j, f] = pending[i, j, best, f]
+                    table[i, j, f] = pending[j, best, f]

@@ -20,6 +20,14 @@ functions, so the same code runs uncompiled (slowly) under a debugger or a cover
   are never slower than 1. The variable must be set before OpenMP is loaded (numba loads it with its thread
   pool, at the first parallel kernel); a process that loaded it earlier keeps its own policy.
 
+* LLVM's loop vectoriser may emit more run-time checks that a loop's arrays do not overlap (numba cannot
+  tell LLVM that they never do): :data:`LLVM_OPTIONS`, set on import, before anything is compiled. By
+  default it gives up on a loop that needs more than 8 such checks, which left the plant's loop over a
+  chunk's vehicles (``vehicle.plant_rhs``: 6 state components in, 6 out, tau, 1/M~, current) scalar; the
+  plant's RK4 step over a chunk took half the time vectorised. The checks only choose between a loop's
+  vectorised and scalar versions, which compute the same bits (no fast-math, so no reassociation). The
+  options are LLVM's, for the whole process: other numba code compiled in it may vectorise more loops.
+
 numba keys a cached function on its own source file only, not on the files of the functions it calls, so
 after an edit of, say, ``physics.py`` the cached step kernel of ``sim.py`` would still run the old physics.
 :func:`invalidate_stale_cache` (run on import) therefore stamps the core's cache with a hash of every
@@ -45,6 +53,22 @@ prange = numba.prange
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # module docstring
 
 _OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True}
+LLVM_OPTIONS = (  # module docstring; LLVM's defaults are 8, 128 and 100
+    "-runtime-memory-check-threshold=64",
+    "-vectorize-memory-check-threshold=512",
+    "-memory-check-merge-threshold=512",
+    # "-inline-threshold=3000",
+)
+
+
+def _set_llvm_options() -> None:
+    import llvmlite.binding as llvm
+
+    for option in LLVM_OPTIONS:
+        llvm.set_option("auv_formation_env", option)
+
+
+_set_llvm_options()
 
 
 def njit(fn: Callable) -> Callable:

@@ -148,17 +148,48 @@ def physics_head(P, S, W, b: int, action) -> None:
 
 
 @njit
-def physics_chunk(P, S, W, lo: int, hi: int, rk) -> None:
+def to_components(rows, width: int, out) -> None:
+    """out (width V,) component by component from rows (V width,) vehicle by vehicle:
+    out[k V + i] = rows[width i + k]."""
+    n = rows.shape[0] // width
+    for k in range(width):
+        for i in range(n):
+            out[k * n + i] = rows[width * i + k]
+
+
+@njit
+def from_components(comps, width: int, out) -> None:
+    """The inverse of :func:`to_components`: out (V width,) = rows of comps (width V,)."""
+    n = comps.shape[0] // width
+    for i in range(n):
+        for k in range(width):
+            out[width * i + k] = comps[k * n + i]
+
+
+@njit
+def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
     """Steps 2-3 for copies lo..hi-1 together (after :func:`physics_head` of each): the followers'
-    consensus and the plant, each one loop over all the chunk's vehicles (``rk`` the chunk's scratch)."""
+    consensus and the plant, each one loop over all the chunk's vehicles (``rk`` the chunk's RK4 scratch).
+
+    The plant integrates the chunk's state component by component (``core.vehicle.plant_rhs``): ``plant``
+    (>= 14 V,) is the chunk's scratch for that layout of the state, tau, 1 / diag(M~) and the current, V
+    the chunk's vehicles."""
     nb, n = S.theta.shape  # the (B, N, ...) arrays as flat views over all vehicles (all are C-contiguous)
     v0, v1, nv = lo * n, hi * n, nb * n
     advance_consensus(S.theta.reshape(nv)[v0:v1], S.sender_rate.reshape(nv)[v0:v1], W.deg.reshape(nv)[v0:v1],
                       W.p.reshape(nv)[v0:v1], W.q.reshape(nv)[v0:v1], P.dt, P.n_sub_consensus,
                       (P.gamma, P.beta, P.eps), rk)
-    advance_plant(S.x.reshape(6 * nv)[6 * v0:6 * v1], S.tau.reshape(nv, 3)[v0:v1], S.minv.reshape(nv, 3)[v0:v1],
-                  S.dm.reshape(nv)[v0:v1], P.hc, W.current.reshape(nv, 2)[v0:v1], P.has_current, P.h_plant,
-                  P.substeps, rk)
+    v = v1 - v0
+    x, tau, minv, current = plant[:6 * v], plant[6 * v:9 * v], plant[9 * v:12 * v], plant[12 * v:14 * v]
+    rows = S.x.reshape(6 * nv)[6 * v0:6 * v1]
+    to_components(rows, 6, x)
+    to_components(S.tau.reshape(3 * nv)[3 * v0:3 * v1], 3, tau)
+    to_components(S.minv.reshape(3 * nv)[3 * v0:3 * v1], 3, minv)
+    if P.has_current:
+        to_components(W.current.reshape(2 * nv)[2 * v0:2 * v1], 2, current)
+    advance_plant(x, tau, minv, S.dm.reshape(nv)[v0:v1], P.hc, current, P.has_current, P.h_plant, P.substeps,
+                  rk)
+    from_components(x, 6, rows)
 
 
 @njit

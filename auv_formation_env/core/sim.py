@@ -81,12 +81,12 @@ class ResetParams(NamedTuple):
 
 # ---------------------------------------------------------------------------------------------- kernels
 @njit
-def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk) -> None:
+def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant) -> None:
     """Copies lo..hi-1's step: the physics (per copy, then the chunk's integrations at once, core.physics),
     then (unless a user task replaces it) the task layer and the infos."""
     for b in range(lo, hi):
         physics_head(P, S, W, b, action[b])
-    physics_chunk(P, S, W, lo, hi, rk)
+    physics_chunk(P, S, W, lo, hi, rk, plant)
     for b in range(lo, hi):
         physics_tail(P, S, W, b)
         if with_task:
@@ -99,7 +99,7 @@ def _step_copies(P, S, O, W, action, with_task: bool) -> None:
     n_copies = S.t.shape[0]
     for c in prange(W.rkc.shape[0]):
         lo = c * CHUNK
-        _step_chunk(P, S, O, W, lo, min(lo + CHUNK, n_copies), action, with_task, W.rkc[c])
+        _step_chunk(P, S, O, W, lo, min(lo + CHUNK, n_copies), action, with_task, W.rkc[c], W.plant[c])
 
 
 @njit

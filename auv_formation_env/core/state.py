@@ -97,7 +97,7 @@ class State(NamedTuple):
     prev_action: np.ndarray  # (B, N, 3)
     tau: np.ndarray  # (B, N, 3)
     table: np.ndarray  # (B, N, N, F) last received messages
-    pending: np.ndarray  # (B, N, N, D, F)
+    pending: np.ndarray  # (B, N sender, D, F)
     arrival: np.ndarray  # (B, N, N, D) s
     next_send: np.ndarray  # (B, N) s
     count: np.ndarray  # (B, N) int64
@@ -147,13 +147,14 @@ class Work(NamedTuple):
     msg: np.ndarray  # (B, N, F - 1)
     dist: np.ndarray  # (B, N, N)
     key: np.ndarray  # (B, N)
-    taken: np.ndarray  # (B, N) bool
     order: np.ndarray  # (B, K) int64
     feat: np.ndarray  # (B, D) float64
     ref9: np.ndarray  # (B, 9) one agent's reference (initial poses)
     slope: np.ndarray  # (B, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
     trig: np.ndarray  # (B, N, 5) own cos, sin psi; a heading, its cos, sin (observation's cache per sender)
+    he_trig: np.ndarray  # (B, N, 2) sin, cos of each heading error (task.errors -> observation, reward)
     rkc: np.ndarray  # (chunks, 5, CHUNK 6 N) RK4 stages of a chunk's plant, and of its consensus
+    plant: np.ndarray  # (chunks, CHUNK 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
 
 
 def restore(target: State | Outputs, saved: State | Outputs) -> None:
@@ -244,7 +245,7 @@ def make_state(b: int, n: int, n_events: int, depth: int) -> State:
         ev_agent=np.zeros((b, n_events), dtype=np.int64), ev_mass=np.zeros((b, n_events)),
         cur_mean=np.zeros((b, 2)), cur_w=np.zeros((b, 2)), action=np.zeros((b, n, 3)),
         prev_action=np.zeros((b, n, 3)), tau=np.zeros((b, n, 3)), table=np.zeros((b, n, n, f)),
-        pending=np.zeros((b, n, n, depth, f)), arrival=np.full((b, n, n, depth), np.inf),
+        pending=np.zeros((b, n, depth, f)), arrival=np.full((b, n, n, depth), np.inf),
         next_send=np.zeros((b, n)), count=np.zeros((b, n), dtype=np.int64), cons=np.zeros((b, n, 4)),
         valid=np.zeros((b, n, n), dtype=bool), age=np.zeros((b, n, n)), n_heard=np.zeros((b, n), dtype=np.int64),
         xi=np.zeros((b, n)), theta_dot=np.zeros((b, n)), theta_ddot=np.zeros((b, n)),
@@ -273,7 +274,8 @@ def make_work(b: int, n: int, n_obs: int) -> Work:
         rk=np.zeros((b, 5, 1)), d8=np.zeros((b, 8)), leader=np.zeros((b, 1)), current=np.zeros((b, n, 2)),
         deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((b, n), dtype=bool),
         msg=np.zeros((b, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((b, n)),
-        taken=np.zeros((b, n), dtype=bool), order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
+        order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
         feat=np.zeros((b, observation_dim(n_obs))), ref9=np.zeros((b, 9)), slope=np.zeros((b, n)),
-        trig=np.zeros((b, n, 5)), rkc=np.zeros((n_chunks(b), 5, CHUNK * 6 * n)),
+        trig=np.zeros((b, n, 5)), he_trig=np.zeros((b, n, 2)), rkc=np.zeros((n_chunks(b), 5, CHUNK * 6 * n)),
+        plant=np.zeros((n_chunks(b), CHUNK * 14 * n)),
     )

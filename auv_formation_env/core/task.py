@@ -86,9 +86,10 @@ def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, d8, r
 
 
 @njit
-def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error, formation_error, min_distance,
-           collision) -> None:
-    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of one copy.
+def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error, he_trig, formation_error,
+           min_distance, collision) -> None:
+    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of one copy, and
+    he_trig (N, 2) = sin, cos of each heading error (for the observation and the heading cost).
 
     ``dist`` (N, N) m: the centre distances of the exchange; ``ex``, ``ey`` (N,) are scratch.
     """
@@ -98,6 +99,7 @@ def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error,
         ey[i] = x[6 * i + 1] - ref[i, 1]
         pos_error[i] = math.sqrt(ex[i] * ex[i] + ey[i] * ey[i])
         heading_error[i] = wrap(x[6 * i + 2] - ref[i, 2])
+        he_trig[i, 0], he_trig[i, 1] = sincos(heading_error[i])
     for i in range(n):
         f = 0.0
         nearest = np.inf
@@ -118,12 +120,13 @@ def _body(c: float, s: float, vx: float, vy: float) -> tuple[float, float]:
 
 
 @njit
-def own_features(x, i: int, ref, he: float, xi: float, theta_dot: float, act, c: float, s: float, feat) -> None:
+def own_features(x, i: int, ref, he_trig, xi: float, theta_dot: float, act, c: float, s: float, feat) -> None:
     """Indices 0:18 of agent i's observation (unclipped, float64) into feat; ``ref`` (9,) and ``act`` (3,) are
-    agent i's reference and applied action, ``he`` its heading error, (c, s) the cosine and sine of its heading."""
+    agent i's reference and applied action, ``he_trig`` (2,) sin and cos of its heading error, (c, s) the cosine
+    and sine of its heading."""
     ex, ey = _body(c, s, x[6 * i] - ref[0], x[6 * i + 1] - ref[1])
     feat[0], feat[1] = ex * (1.0 / POS_SCALE), ey * (1.0 / POS_SCALE)
-    feat[2], feat[3] = sincos(he)
+    feat[2], feat[3] = he_trig[0], he_trig[1]
     for k in range(3):
         feat[4 + k] = x[6 * i + 3 + k] / VEL_SCALE[k]
     vx, vy = _body(c, s, ref[3], ref[4])
@@ -145,12 +148,16 @@ def _before(a: float, b: float) -> bool:
 
 
 @njit
-def nearest_neighbours(x, table, valid, i: int, k: int, key, taken, order) -> None:
+def nearest_neighbours(x, table, valid, i: int, k: int, key, order) -> None:
     """The k senders nearest to agent i by last known position, valid ones first (ties: lower index), into
-    order (K,); ``key`` (N,) and ``taken`` (N,) are scratch."""
+    order (K,); ``key`` (N,) is scratch.
+
+    Each sender's slot is its rank in that order (how many senders sort before it), counted without
+    data-dependent branches: a selection sort's branches followed the random packet losses and were
+    mispredicted.
+    """
     n = valid.shape[0]
     for j in range(n):
-        taken[j] = False
         if j == i:
             key[j] = np.inf
         elif valid[i, j]:
@@ -159,13 +166,14 @@ def nearest_neighbours(x, table, valid, i: int, k: int, key, taken, order) -> No
         else:
             key[j] = _INVALID_KEY
     for slot in range(k):
-        best = -1
-        for j in range(n):
-            if not taken[j] and (best < 0 or _before(key[j], key[best])):
-                best = j
-        if best >= 0:
-            taken[best] = True
-        order[slot] = best if best != i else -1  # -1: no neighbour for this slot (K > N - 1)
+        order[slot] = -1  # no neighbour for this slot (K > N - 1)
+    for j in range(n):
+        rank = 0
+        for m in range(n):
+            first = _before(key[m], key[j]) or (m < j and not _before(key[j], key[m]))
+            rank += 1 if first else 0
+        if rank < k and j != i:
+            order[rank] = j
 
 
 @njit
@@ -205,10 +213,10 @@ def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, 
 
 
 @njit
-def observation(x, ref, heading_error, xi, theta_dot, act, table, valid, age, n_obs: int, key, taken, order, trig,
-                feat, obs) -> None:
-    """Every agent's observation (module docstring) of one copy into obs (N, D) float32; ``key``, ``taken``,
-    ``order`` (K,), ``trig`` (N, 5) and ``feat`` (D,) float64 are scratch.
+def observation(x, ref, he_trig, xi, theta_dot, act, table, valid, age, n_obs: int, key, order, trig, feat,
+                obs) -> None:
+    """Every agent's observation (module docstring) of one copy into obs (N, D) float32; ``he_trig`` (N, 2) sin,
+    cos of the heading errors; ``key`` (N,), ``order`` (K,), ``trig`` (N, 5) and ``feat`` (D,) float64 are scratch.
 
     ``trig[j]`` holds cos and sin of vehicle j's own heading, then a heading of j as received and its cos,
     sin (first its own: with perfect comms every receiver holds exactly that).
@@ -220,25 +228,26 @@ def observation(x, ref, heading_error, xi, theta_dot, act, table, valid, age, n_
         trig[j, 0], trig[j, 1], trig[j, 2], trig[j, 3], trig[j, 4] = c, s, psi, c, s
     for i in range(n):
         c, s = trig[i, 0], trig[i, 1]
-        own_features(x, i, ref[i], heading_error[i], xi[i], theta_dot[i], act[i], c, s, feat)
+        own_features(x, i, ref[i], he_trig[i], xi[i], theta_dot[i], act[i], c, s, feat)
         if n_obs > 0:  # order has n_obs slots then
-            nearest_neighbours(x, table, valid, i, n_obs, key, taken, order)
+            nearest_neighbours(x, table, valid, i, n_obs, key, order)
             neighbour_features(x, table, valid, age, i, c, s, order, trig, feat)
         for f in range(obs.shape[1]):
             obs[i, f] = min(max(feat[f], -OBS_CLIP), OBS_CLIP)
 
 
 @njit
-def costs_of(e: float, he: float, f: float, act, prev, collision: bool, tracking_scale: float,
+def costs_of(e: float, cos_he: float, f: float, act, prev, collision: bool, tracking_scale: float,
              formation_scale: float, out) -> None:
-    """The six named costs (module docstring) of one agent into out (6,), REWARD_TERMS order."""
+    """The six named costs (module docstring) of one agent into out (6,), REWARD_TERMS order; ``cos_he`` the
+    cosine of its heading error."""
     effort = rate = 0.0
     for k in range(3):
         effort += act[k] * act[k]
         da = act[k] - prev[k]
         rate += da * da
     out[0] = e / (e + tracking_scale)
-    out[1] = 0.5 * (1.0 - sincos(he)[1])
+    out[1] = 0.5 * (1.0 - cos_he)
     out[2] = f / (f + formation_scale)
     out[3] = effort * (1.0 / 3.0)
     out[4] = rate * (0.25 / 3.0)
@@ -246,12 +255,13 @@ def costs_of(e: float, he: float, f: float, act, prev, collision: bool, tracking
 
 
 @njit
-def rewards(pos_error, heading_error, formation_error, act, prev, collision, weights, tracking_scale: float,
+def rewards(pos_error, he_trig, formation_error, act, prev, collision, weights, tracking_scale: float,
             formation_scale: float, costs, terms, reward) -> None:
-    """The named costs (N, 6) of one copy, their weighted terms (N, 6) = -w c, and the reward (N,)."""
+    """The named costs (N, 6) of one copy, their weighted terms (N, 6) = -w c, and the reward (N,);
+    ``he_trig`` (N, 2) sin, cos of the heading errors."""
     for i in range(act.shape[0]):
         c = costs[i]
-        costs_of(pos_error[i], heading_error[i], formation_error[i], act[i], prev[i], collision[i], tracking_scale,
+        costs_of(pos_error[i], he_trig[i, 1], formation_error[i], act[i], prev[i], collision[i], tracking_scale,
                  formation_scale, c)
         total = 0.0
         for k in range(6):
@@ -263,7 +273,7 @@ def rewards(pos_error, heading_error, formation_error, act, prev, collision, wei
 @njit
 def _costs_batch(e, he, f, act, prev, collision, tracking_scale, formation_scale, out) -> None:
     for r in range(e.shape[0]):
-        costs_of(e[r], he[r], f[r], act[r], prev[r], collision[r], tracking_scale, formation_scale, out[r])
+        costs_of(e[r], sincos(he[r])[1], f[r], act[r], prev[r], collision[r], tracking_scale, formation_scale, out[r])
 
 
 def reward_costs(
@@ -336,11 +346,12 @@ def task_copy(P, S, O, W, b: int) -> None:
     min_distance, collision = O.min_distance[b], O.collision[b]
     table, valid, age, act = S.table[b], S.valid[b], S.age[b], S.action[b]
     reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm, W.d8[b], ref)
-    errors(x, ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], pos_error, heading_error, formation_error,
+    he_trig = W.he_trig[b]
+    errors(x, ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], pos_error, heading_error, he_trig, formation_error,
            min_distance, collision)
-    observation(x, ref, heading_error, S.xi[b], S.theta_dot[b], act, table, valid, age, P.n_obs, W.key[b],
-                W.taken[b], W.order[b], W.trig[b], W.feat[b], O.obs[b])
-    rewards(pos_error, heading_error, formation_error, act, S.prev_action[b], collision, P.weights,
+    observation(x, ref, he_trig, S.xi[b], S.theta_dot[b], act, table, valid, age, P.n_obs, W.key[b],
+                W.order[b], W.trig[b], W.feat[b], O.obs[b])
+    rewards(pos_error, he_trig, formation_error, act, S.prev_action[b], collision, P.weights,
             P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
                         P.terminate_on_collision, P.max_cycles)

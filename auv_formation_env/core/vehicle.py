@@ -15,10 +15,11 @@ Prestero's total-coefficient convention, so Fossen's C_A is *not* added on top o
 A payload ``dm`` (kg) rigidly attached at the CG changes ``M -> M + diag(dm, dm, dm r_p^2)`` and adds
 its rigid-body Coriolis ``dm C_B(nu)`` (spec §2, corrected paper Eqs. 48-51).
 
-The compiled right-hand side :func:`plant_rhs` works on a flat state of V vehicles (6 V,) with rows
-``x, y, psi, u, v, r`` (m, m, rad, m/s, m/s, rad/s) per vehicle, and forces ``tau`` (V, 3) = ``X, Y, N``
-(N, N, N m): one copy's fleet, or the fleets of a chunk of copies at once (the batched step, ``core.sim``;
-the loop over vehicles vectorises with the core's own sin/cos, ``core.mathfn``); :data:`plant_rk4` is its
+The compiled right-hand side :func:`plant_rhs` works on a flat state of V vehicles (6 V,) laid out
+component by component, ``x, y, psi, u, v, r`` (m, m, rad, m/s, m/s, rad/s) each over all V vehicles, and
+forces ``tau`` (3 V,) = ``X, Y, N`` (N, N, N m) likewise: one copy's fleet, or the fleets of a chunk of
+copies at once (the batched step, ``core.physics``; the loop over vehicles vectorises with the core's own
+sin/cos, ``core.mathfn``); :data:`plant_rk4` is its
 stepper from the core's one RK4 (``core.rk4``). The array functions
 ``state_derivative``/``rk4_step`` evaluate the same kernels on component-first (6, B, N) arrays, and the
 matrix helpers (``coriolis_matrix`` ...) take ``nu`` as ``(..., 3)`` (baselines, tests).
@@ -225,10 +226,14 @@ def inverse_mass(m_diag: np.ndarray, rp2: float, dm: np.ndarray, minv: np.ndarra
 
 @njit
 def plant_rhs(x: np.ndarray, t: float, args: tuple, out: np.ndarray) -> None:
-    """d/dt of the state x (6 V,) of V vehicles = per vehicle [x, y, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s).
+    """d/dt of the state x (6 V,) of V vehicles, component by component: x[k V + i] is component k of
+    vehicle i, k over [x, y, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s); out has the same layout.
 
-    ``args`` = (tau (V, 3) N/N m, minv (V, 3), dm (V,) kg, hc (9,) from ``hydro_coefficients``,
-    current (V, 2) earth-frame m/s at each vehicle, has_current). Kinematics (Eq. 2) use the velocity over ground nu;
+    ``args`` = (tau (3 V,) N/N m, minv (3 V,), dm (V,) kg, hc (9,) from ``hydro_coefficients``,
+    current (2 V,) earth-frame m/s at each vehicle, has_current), tau, minv and current component by
+    component too. (With each vehicle's components together LLVM left the loop scalar: the stride-6
+    accesses did not pay in its cost model; the runtime row length of a (V, 3) tau made it version the
+    loop on that length being 1.) Kinematics (Eq. 2) use the velocity over ground nu;
     kinetics (Eq. 1) use nu_r = nu - R^T v_c, nu_dot = nu_r_dot - r S nu_c, and the Table-6 force sum::
 
         X = Xuu u|u| + (Xvr + m) v r                       (+ dm v r, payload Coriolis)
@@ -236,28 +241,26 @@ def plant_rhs(x: np.ndarray, t: float, args: tuple, out: np.ndarray) -> None:
         N = Nvv v|v| + Nrr r|r| + Nuv u v + Nur u r
     """
     tau, minv, dm, hc, current, has_current = args
-    for i in range(tau.shape[0]):
-        o = 6 * i
-        psi, u, v, r = x[o + 2], x[o + 3], x[o + 4], x[o + 5]
+    n = dm.shape[0]
+    for i in range(n):
+        psi, u, v, r = x[2 * n + i], x[3 * n + i], x[4 * n + i], x[5 * n + i]
         s, c = sincos(psi)
-        out[o] = c * u - s * v
-        out[o + 1] = s * u + c * v
-        out[o + 2] = r
-        ur, vr = u, v
-        nuc_u = nuc_v = 0.0
-        if has_current:
-            nuc_u = c * current[i, 0] + s * current[i, 1]
-            nuc_v = c * current[i, 1] - s * current[i, 0]
-            ur = u - nuc_u
-            vr = v - nuc_v
+        out[i] = c * u - s * v
+        out[n + i] = s * u + c * v
+        out[2 * n + i] = r
+        cx, cy = current[i], current[n + i]  # loaded unconditionally: a conditional load blocks vectorising
+        nuc_u = c * cx + s * cy if has_current else 0.0
+        nuc_v = c * cy - s * cx if has_current else 0.0
+        ur = u - nuc_u if has_current else u
+        vr = v - nuc_v if has_current else v
         uu, vv, rr = ur * abs(ur), vr * abs(vr), r * abs(r)
         f_vr, f_uv, f_ur = vr * r, ur * vr, ur * r
-        fx = hc[0] * uu + hc[1] * f_vr + tau[i, 0] + dm[i] * f_vr
-        fy = hc[2] * vv + hc[3] * f_uv + hc[4] * f_ur + tau[i, 1] - dm[i] * f_ur
-        fn = hc[5] * vv + hc[6] * rr + hc[7] * f_uv + hc[8] * f_ur + tau[i, 2]
-        out[o + 3] = fx * minv[i, 0] + r * nuc_v
-        out[o + 4] = fy * minv[i, 1] - r * nuc_u
-        out[o + 5] = fn * minv[i, 2]
+        fx = hc[0] * uu + hc[1] * f_vr + tau[i] + dm[i] * f_vr
+        fy = hc[2] * vv + hc[3] * f_uv + hc[4] * f_ur + tau[n + i] - dm[i] * f_ur
+        fn = hc[5] * vv + hc[6] * rr + hc[7] * f_uv + hc[8] * f_ur + tau[2 * n + i]
+        out[3 * n + i] = fx * minv[i] + r * nuc_v
+        out[4 * n + i] = fy * minv[n + i] - r * nuc_u
+        out[5 * n + i] = fn * minv[2 * n + i]
 
 
 plant_rk4 = make_rk4(plant_rhs)
@@ -291,15 +294,22 @@ def _rk4_batch(x, tau, minv, dm, hc, current, has_current, h, work) -> None:
 
 
 def _batch_args(x: np.ndarray, tau: np.ndarray, k: DynamicsCoefficients, current: np.ndarray | None) -> tuple:
-    """Component-first (6, B, N) / (3, B, N) / (2, B, 1) arrays to the kernels' copy-first layout."""
+    """Component-first (6, B, N) / (3, B, N) / (2, B, 1) arrays to the kernels' per-copy layout (B, c N):
+    copy by copy, component by component (``plant_rhs``)."""
     b, n = x.shape[1], x.shape[2]
-    xb = np.ascontiguousarray(x.transpose(1, 2, 0)).reshape(b, 6 * n)
-    taub = np.ascontiguousarray(tau.transpose(1, 2, 0))
-    minv = np.ascontiguousarray(np.broadcast_to(k.minv, (b, n, 3)))
+
+    def per_copy(a: np.ndarray) -> np.ndarray:  # (c, B, N) -> (B, c N)
+        return np.ascontiguousarray(np.asarray(a, dtype=float).transpose(1, 0, 2)).reshape(b, -1)
+
+    minv = per_copy(np.broadcast_to(k.minv, (b, n, 3)).transpose(2, 0, 1))
     dm = np.ascontiguousarray(np.broadcast_to(k.dm, (b, n)))
-    cur = np.zeros((b, n, 2)) if current is None else np.ascontiguousarray(
-        np.broadcast_to(current[:, :, 0].T[:, None, :], (b, n, 2)))
-    return xb, taub, minv, dm, k.hc, cur, current is not None
+    cur = np.zeros((b, 2 * n)) if current is None else per_copy(np.broadcast_to(current, (2, b, n)))
+    return per_copy(x), per_copy(tau), minv, dm, k.hc, cur, current is not None
+
+
+def _from_copies(xb: np.ndarray, b: int, n: int) -> np.ndarray:
+    """(B, 6 N) per-copy state back to component-first (6, B, N)."""
+    return xb.reshape(b, 6, n).transpose(1, 0, 2).copy()
 
 
 def state_derivative(
@@ -310,7 +320,7 @@ def state_derivative(
     args = _batch_args(x, tau, k, current)
     out = np.empty_like(args[0])
     _rhs_batch(*args, out)
-    return out.reshape(x.shape[1], x.shape[2], 6).transpose(2, 0, 1).copy()
+    return _from_copies(out, x.shape[1], x.shape[2])
 
 
 def rk4_step(
@@ -325,4 +335,4 @@ def rk4_step(
     args = _batch_args(x, tau, k, current)
     xb = args[0]
     _rk4_batch(*args, float(h), np.empty((5, xb.shape[1])))
-    return xb.reshape(x.shape[1], x.shape[2], 6).transpose(2, 0, 1).copy()
+    return _from_copies(xb, x.shape[1], x.shape[2])
