@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -255,3 +258,33 @@ def test_handed_out_infos_are_never_written_again():
     venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
     for h, k in zip(held, kept, strict=True):
         _assert_same(h, k)
+
+
+_FAULTS_SCRIPT = """
+import resource, sys
+import subprocess
+import sys
+
+import numpy as np
+from auv_formation_env.vector import AUVFormationVectorEnv
+v = AUVFormationVectorEnv(num_envs=4096, max_cycles=10**9, terminate_on_collision=False, divergence_bound=1e9)
+v.reset(seed=0)
+a = np.zeros(v.action_shape)
+for _ in range(3):
+    v.step(a)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    v.step(a)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc allocator settings (core.sim.keep_heap_pages)")
+def test_a_batched_step_does_not_fault_its_fresh_output_arrays_in_again():
+    """copy=True hands out new arrays every step (4.7 MB of packed infos at B = 4096): they must come from
+    memory the process keeps, not from fresh pages (930 page faults per step before 0.2.2). A fresh process,
+    so that no earlier allocation has moved glibc's thresholds."""
+    done = subprocess.run([sys.executable, "-c", _FAULTS_SCRIPT], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    faults = int(done.stdout.split()[-1])
+    assert faults < 200, f"{faults} minor page faults in 10 steps"

@@ -248,27 +248,37 @@ def _plain_array(a: np.ndarray, ndim: int) -> bool:
     return a.ndim == ndim and a.flags.writeable and a.flags.aligned
 
 
-_M_TOP_PAD = -2  # glibc mallopt parameter
-_HEAP_PAD = [0]  # bytes of heap-top padding this module last asked glibc for
+_M_TOP_PAD = -2  # glibc mallopt parameters
+_M_MMAP_THRESHOLD = -3
+_MAX_MMAP_THRESHOLD = 32 * 2**20  # glibc's upper limit on 64-bit systems
+_HEAP = {"pad": 0, "mmap_threshold": 0}  # what this module last asked glibc for (bytes)
 
 
-def keep_heap_pages(nbytes: int) -> None:
-    """Ask glibc to keep ``nbytes`` of freed memory at the top of the heap instead of returning it at once.
+def keep_heap_pages(nbytes: int, largest: int) -> None:
+    """Ask glibc to keep ``nbytes`` of freed memory with the process, and to serve blocks of up to ``largest``
+    bytes from its heap instead of fresh ``mmap`` pages.
 
     A batched env hands out fresh arrays of its outputs every step (the vector env's ``copy=True``): about
-    2.4 MB at B = 1024, N = 3. glibc gives the freed top of its heap back to the OS as soon as it exceeds
-    about twice the largest block freed so far, so every step faulted the same pages back in (562 minor
-    faults, 0.7 ms of a 4 ms step at B = 1024; 40 % of the step at B = 4096). ``M_TOP_PAD`` keeps that much
-    memory with the process; nothing else changes. Only raises the padding; other C libraries are left alone.
+    2.4 MB at B = 1024, N = 3, the largest the 1.2 MB of packed infos. glibc gives the freed top of its heap
+    back to the OS as soon as it exceeds about twice the largest block freed so far, so every step faulted
+    the same pages back in (562 minor faults, 0.7 ms of a 4 ms step at B = 1024; 40 % of the step at
+    B = 4096): ``M_TOP_PAD`` keeps that much memory. Setting it also freezes glibc's mmap threshold (the
+    size from which a block gets its own fresh pages, normally raised to the largest block freed), so blocks
+    above the threshold of the moment, 2-5 MB at B = 4096, were mapped and faulted in anew on every step
+    (930 faults, 2 ms of system time per step): ``M_MMAP_THRESHOLD`` goes above ``largest`` (at most glibc's
+    32 MiB). Only raises either setting; nothing else changes; other C libraries are left alone.
     """
-    if nbytes <= _HEAP_PAD[0] or not sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux"):
         return
     try:
         mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):  # not glibc
         return
-    if mallopt(_M_TOP_PAD, min(int(nbytes), 2**30)) == 1:
-        _HEAP_PAD[0] = int(nbytes)
+    threshold = min(2 * int(largest), _MAX_MMAP_THRESHOLD)
+    if threshold > _HEAP["mmap_threshold"] and mallopt(_M_MMAP_THRESHOLD, threshold) == 1:
+        _HEAP["mmap_threshold"] = threshold
+    if nbytes > _HEAP["pad"] and mallopt(_M_TOP_PAD, min(int(nbytes), 2**30)) == 1:
+        _HEAP["pad"] = int(nbytes)
 
 
 def use_threads(serial: bool) -> None:
@@ -338,7 +348,7 @@ class FormationSim:
         self.work = make_work(self.B, self.N, self.n_obs)
         self.serial = self.B < PARALLEL_MIN_BATCH
         if not self.serial:  # the per-step fresh output arrays of a batched env, twice (keep_heap_pages)
-            keep_heap_pages(2 * sum(a.nbytes for a in self.outputs))
+            keep_heap_pages(2 * sum(a.nbytes for a in self.outputs), max(a.nbytes for a in self.outputs))
         self.seeds = np.zeros(self.B, dtype=np.uint64)
         self.episode = np.full(self.B, -1, dtype=np.int64)
         self._no_pose = np.zeros((0, 3))
