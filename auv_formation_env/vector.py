@@ -16,11 +16,11 @@ k-th plain ``reset()``).
 
 A rejected call (a bad action, a failing ``reward_fn``) raises and leaves every copy as it was.
 
-``copy=True`` (default) hands out arrays that the env never writes again: ``obs`` and the flags are copies,
-and the info arrays are views of packed buffers that the simulator renews before each step instead of
-copying them afterwards (``FormationSim.renew_info_arrays``). ``copy=False`` (as in Gymnasium's vector envs)
-hands out ``obs`` and the info arrays as views of the simulator's buffers, overwritten by the next
-``step``/``reset``; it saves the ``obs`` copy and the new buffers.
+``copy=True`` (default) hands out arrays that the env never writes again: ``obs`` and the packed buffers
+behind the info arrays are arrays that the simulator renews before each step instead of copying them
+afterwards (``FormationSim.renew_outputs``), the flags and the integer and boolean info fields are copies.
+``copy=False`` (as in Gymnasium's vector envs) hands out ``obs`` and the info arrays as views of the
+simulator's buffers, overwritten by the next ``step``/``reset``; it saves the new buffers.
 """
 
 from __future__ import annotations
@@ -81,10 +81,10 @@ class AUVFormationVectorEnv:
     def reset(self, seed: int | list[int] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every copy; an int seed s gives copy b the seed s + b, a list gives one per copy."""
         seeds = None if seed is None else self._seeds(seed)
-        if self.copy:  # the infos of the last step were handed out as the simulator's arrays
-            self.sim.renew_info_arrays(keep=np.ones(self.num_envs, dtype=bool))
+        if self.copy:  # the obs and infos of the last step were handed out as the simulator's arrays
+            self.sim.renew_outputs(keep=np.ones(self.num_envs, dtype=bool))
         out = self.sim.reset(seeds=seeds)
-        return self._obs(out), self._infos(out)
+        return out["obs"], self._infos(out)
 
     def _seeds(self, seed: int | list[int]) -> np.ndarray:
         allowed = f"a non-negative int or {self.num_envs} non-negative ints, each <= 2**64 - 1"
@@ -110,8 +110,8 @@ class AUVFormationVectorEnv:
         if a.shape != self.action_shape:
             raise ValueError(f"actions must have shape {self.action_shape} (copies, agents, action), got {a.shape}")
         validate_actions(a, self.agents, self.config.action_dim)
-        # copy=True: the step writes its infos into new arrays, handed out as they are (no copy)
-        out = self.sim.step(a, renew_infos=self.copy)
+        # copy=True: the step writes its obs and infos into new arrays, handed out as they are (no copy)
+        out = self.sim.step(a, renew_outputs=self.copy)
         rewards = out["reward"].copy()
         term = np.repeat(out["terminated"][:, None], self.n_agents, axis=1)
         trunc = np.repeat(out["truncated"][:, None], self.n_agents, axis=1)
@@ -119,24 +119,25 @@ class AUVFormationVectorEnv:
         done = out["terminated"] | out["truncated"]  # a fresh array: the reset below changes out in place
         infos["_final"] = done
         if done.any():
-            final_obs = out["obs"].copy()
+            final_obs = out["obs"] if self.copy else out["obs"].copy()
             final_info = {k: v for k, v in infos.items() if k != "_final"}
             if self.copy:  # new arrays with the continuing copies' rows; the reset fills the others
-                self.sim.renew_info_arrays(keep=~done)
+                self.sim.renew_outputs(keep=~done)
             infos = _merge(self._infos(self.sim.reset(mask=done)), infos, done)
             infos.update(_final=done, final_obs=final_obs, final_info=final_info)
-            obs = np.where(done[:, None, None], self.sim.out["obs"], final_obs)
+            obs = self.sim.out["obs"] if self.copy else np.where(done[:, None, None], self.sim.out["obs"], final_obs)
         else:
-            obs = self._obs(out)
+            obs = out["obs"]
         return obs, rewards, term, trunc, infos
-
-    def _obs(self, out: dict[str, Any]) -> np.ndarray:
-        return out["obs"].copy() if self.copy else out["obs"]
 
     def _infos(self, out: dict[str, Any]) -> dict[str, Any]:
         """The infos of ``out``: with ``copy=True`` views of arrays the simulator renewed before writing them
-        (``FormationSim.renew_info_arrays``: it never writes them again), else views of its buffers."""
-        infos = batched_infos(out["info"], out["messages"], self.config.privileged_info, copy=False)
+        (``FormationSim.renew_outputs``: it never writes them again), else views of its buffers. The integer
+        and boolean fields are new arrays from the simulator's own (contiguous) arrays: converting the packed
+        columns gathered one value from every 384-byte row (a quarter of the env layer's time at B = 4096)."""
+        typed = {"n_heard": np.array(out["n_heard"]), "collision": np.array(out["collision"]),
+                 "leader_access": self.sim.state.cons[..., 0] > 0.0}
+        infos = batched_infos(out["info"], out["messages"], self.config.privileged_info, copy=False, typed=typed)
         for k in _FLAG_KEYS:
             infos[k] = np.array(out[k], copy=True)
         return infos

@@ -235,25 +235,25 @@ def _assert_same(held: dict, kept: dict) -> None:
             np.testing.assert_array_equal(held[k], v, err_msg=k)
 
 
-def test_handed_out_infos_are_never_written_again():
+def test_handed_out_obs_and_infos_are_never_written_again():
     """copy=True hands out the arrays the step wrote (renewed before it) instead of copies: later steps,
     same-step auto-resets and reset() must leave every array handed out before untouched."""
     venv = AUVFormationVectorEnv(num_envs=8, **ENDS_AT_RANDOM)
-    _, first = venv.reset(seed=SEED)
-    held = [first]
+    obs, first = venv.reset(seed=SEED)
+    held = [{"obs": obs, "infos": first}]
     rng = np.random.default_rng(7)
     ended = 0
     for _ in range(30):
-        *_, infos = venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
+        obs, rew, term, trunc, infos = venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
         ended += int(infos["_final"].sum())
-        held.append(infos)
+        held.append({"obs": obs, "rew": rew, "term": term, "trunc": trunc, "infos": infos})
     assert ended > 0  # auto-resets happened
     kept = [_deep_copy(h) for h in held]
     for _ in range(25):
         venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
-    *_, last = venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
-    held.append(last)
-    kept.append(_deep_copy(last))
+    obs, *_, last = venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
+    held.append({"obs": obs, "infos": last})
+    kept.append(_deep_copy(held[-1]))
     venv.reset(seed=SEED + 1)
     venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
     for h, k in zip(held, kept, strict=True):
@@ -261,10 +261,7 @@ def test_handed_out_infos_are_never_written_again():
 
 
 _FAULTS_SCRIPT = """
-import resource, sys
-import subprocess
-import sys
-
+import resource
 import numpy as np
 from auv_formation_env.vector import AUVFormationVectorEnv
 v = AUVFormationVectorEnv(num_envs=4096, max_cycles=10**9, terminate_on_collision=False, divergence_bound=1e9)

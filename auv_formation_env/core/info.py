@@ -151,15 +151,20 @@ def _fields(privileged: bool) -> tuple[InfoField, ...]:
     return _FIELDS[bool(privileged)]
 
 
-def batched_infos(info: np.ndarray, messages: np.ndarray, privileged: bool, copy: bool = True) -> dict:
+def batched_infos(info: np.ndarray, messages: np.ndarray, privileged: bool, copy: bool = True,
+                  typed: dict[str, np.ndarray] | None = None) -> dict:
     """The vector env's infos from the packed rows (B, N, N_COLUMNS) and messages (B, N, N, 10): (B, N, ...)
     arrays per field (``t`` and ``truth_current`` per copy: (B,) and (B, 2)); fresh arrays, or with
-    ``copy=False`` views of ``info``/``messages`` where the type allows."""
+    ``copy=False`` views of ``info``/``messages`` where the type allows. ``typed``: arrays of the right
+    type that the caller already holds for some fields, taken as they are instead of their columns."""
     rows = info.copy() if copy else info
     out: dict[str, np.ndarray] = {}
     for f in _fields(privileged):
         if not f.width:
             out[f.name] = messages.copy() if copy else messages
+            continue
+        if typed is not None and f.name in typed:
+            out[f.name] = typed[f.name]
             continue
         cols = rows[..., COLUMNS[f.name]]
         value = cols[..., 0] if f.width == 1 else cols

@@ -56,6 +56,7 @@ __all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "Task", "build_path", "comm_gra
            "leader_access_vector"]
 
 PARALLEL_MIN_BATCH = 64  # copies from which a step spreads over numba's thread pool
+_RENEWED = ("obs", "info", "messages")  # the outputs FormationSim.renew_outputs gives new arrays
 MAX_INIT_TRIES = 64  # rejection-sampling rounds for initial poses at least 2 safety radii apart
 _INIT_STREAM = rng.STREAMS["init"]
 _PAYLOAD_STREAM = rng.STREAMS["payload"]
@@ -462,19 +463,20 @@ class FormationSim:
         return self._no_pose if value is None else np.ascontiguousarray(np.asarray(value, dtype=float))
 
     # ------------------------------------------------------------------ step
-    def step(self, action: np.ndarray, renew_infos: bool = False) -> dict[str, Any]:
+    def step(self, action: np.ndarray, renew_outputs: bool = False) -> dict[str, Any]:
         """Advance every copy by one control period under ``action`` (B, N, A), normalised to [-1, 1].
 
         Non-finite actions must be rejected by the caller; out-of-range actions are clipped here. If the
-        user task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_infos``:
-        write the packed infos and the message tables into new arrays (:meth:`renew_info_arrays`).
+        user task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_outputs``:
+        write the observations, the packed infos and the message tables into new arrays
+        (:meth:`renew_outputs`).
         """
         a = np.ascontiguousarray(action, dtype=np.float64)
         guarded = not self.task.compiled or self.cfg.reward_fn is not None
         before = (self.state.snapshot(), self.outputs.snapshot()) if guarded else None
         previous = self.outputs
-        if renew_infos:
-            self.renew_info_arrays()
+        if renew_outputs:  # a user task need not write every row: it then starts from the old values
+            self.renew_outputs(keep=None if self.task.compiled else np.ones(self.B, dtype=bool))
         try:
             use_threads(self.serial)
             args = (self.params, self.state, self.outputs, self.work, a, bool(self.task.compiled))
@@ -496,24 +498,24 @@ class FormationSim:
             raise
         return self.out
 
-    def renew_info_arrays(self, keep: np.ndarray | None = None) -> None:
-        """Give ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new arrays, so that the
-        old ones can be handed out without a copy: the simulator never writes them again.
+    def renew_outputs(self, keep: np.ndarray | None = None) -> None:
+        """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new
+        arrays, so that the old ones can be handed out without a copy: the simulator never writes them again.
 
-        Every step writes every row of both; ``keep`` (B,) bool copies those copies' rows over (for a reset
-        of the other copies, which writes only theirs). Without ``keep`` the new arrays hold garbage until
-        the next step.
+        Every step of the compiled task writes every row of the three; ``keep`` (B,) bool copies those copies'
+        rows over (for a reset of the other copies, which writes only theirs). Without ``keep`` the new arrays
+        hold garbage until the next step.
         """
         o = self.outputs
-        info, messages = np.empty_like(o.info), np.empty_like(o.messages)
+        new = {k: np.empty_like(getattr(o, k)) for k in _RENEWED}
         if keep is not None:
-            info[keep] = o.info[keep]
-            messages[keep] = o.messages[keep]
-        self._use_outputs(o._replace(info=info, messages=messages))
+            for k, a in new.items():
+                a[keep] = getattr(o, k)[keep]
+        self._use_outputs(o._replace(**new))
 
     def _use_outputs(self, outputs: Outputs) -> None:
         self.outputs = outputs
-        self.out.update(info=outputs.info, messages=outputs.messages,
+        self.out.update(obs=outputs.obs, info=outputs.info, messages=outputs.messages,
                         truth_current=outputs.info[:, 0, C_CURRENT:C_CURRENT + 2])
 
     def default_task(self) -> None:
