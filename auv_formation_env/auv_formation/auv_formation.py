@@ -154,6 +154,16 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 
 ### Version History
 
+* v0, auv-formation-env 0.2.2 (issue 9): a faster batched step, no interface change; episodes are 0.2.1's
+  bit for bit (checked on four configurations, 37 copies, 150 steps each), except that with an unlimited
+  `comm_range` a receiver more than 5000 m away can now lose a message still in flight (below). The
+  plant's loop over a chunk's vehicles vectorises (state laid out component by component; LLVM allowed
+  more run-time overlap checks, `core.jit.LLVM_OPTIONS`). The acoustic channel stores a message once per
+  sender instead of once per (receiver, sender) pair: its ring of in-flight messages is 1/N the size
+  (`channel_buffer_bytes`), and a message still in flight when its sender's slot is reused is lost by
+  every receiver (the ring is sized for the delay at `comm_range`, or at 5000 m when it is unlimited).
+  The vector env with `copy=True` hands out observations renewed like the infos instead of copying them,
+  and its outputs no longer fault in fresh memory pages every step at large B.
 * v0, auv-formation-env 0.2.1 (issue 9): a faster batched step, no interface change. The core computes
   tanh, sin and cos itself (`core.mathfn`: plain float arithmetic within 3 and 2 ulp, which the compiler
   vectorises) instead of calling the C library, and integrates the plant and the consensus of 16
