@@ -134,7 +134,7 @@ class AUVFormationVectorEnv:
         """The infos of ``out``: with ``copy=True`` views of arrays the simulator renewed before writing them
         (``FormationSim.renew_outputs``: it never writes them again), else views of its buffers. The integer
         and boolean fields are new arrays from the simulator's own (contiguous) arrays: converting the packed
-        columns gathered one value from every 384-byte row (a quarter of the env layer's time at B = 4096)."""
+        columns gathered one value from every 384-byte row (the infos took 250 us per step at B = 4096, now 120)."""
         typed = {"n_heard": np.array(out["n_heard"]), "collision": np.array(out["collision"]),
                  "leader_access": self.sim.state.cons[..., 0] > 0.0}
         infos = batched_infos(out["info"], out["messages"], self.config.privileged_info, copy=False, typed=typed)

@@ -153,8 +153,7 @@ def nearest_neighbours(x, table, valid, i: int, k: int, key, order) -> None:
     order (K,); ``key`` (N,) is scratch.
 
     Each sender's slot is its rank in that order (how many senders sort before it), counted without
-    data-dependent branches: a selection sort's branches followed the random packet losses and were
-    mispredicted.
+    data-dependent branches (those of the selection sort it replaces follow the random packet losses).
     """
     n = valid.shape[0]
     for j in range(n):

@@ -231,9 +231,10 @@ def plant_rhs(x: np.ndarray, t: float, args: tuple, out: np.ndarray) -> None:
 
     ``args`` = (tau (3 V,) N/N m, minv (3 V,), dm (V,) kg, hc (9,) from ``hydro_coefficients``,
     current (2 V,) earth-frame m/s at each vehicle, has_current), tau, minv and current component by
-    component too. (With each vehicle's components together LLVM left the loop scalar: the stride-6
-    accesses did not pay in its cost model; the runtime row length of a (V, 3) tau made it version the
-    loop on that length being 1.) Kinematics (Eq. 2) use the velocity over ground nu;
+    component too. The loop over vehicles vectorises in this layout, with the current loaded whatever
+    ``has_current`` says and LLVM allowed enough run-time overlap checks (``core.jit.LLVM_OPTIONS``); laid
+    out vehicle by vehicle, with tau (V, 3), it ran scalar (LLVM versioned it on the run-time row length
+    being 1). Kinematics (Eq. 2) use the velocity over ground nu;
     kinetics (Eq. 1) use nu_r = nu - R^T v_c, nu_dot = nu_r_dot - r S nu_c, and the Table-6 force sum::
 
         X = Xuu u|u| + (Xvr + m) v r                       (+ dm v r, payload Coriolis)
