@@ -26,9 +26,9 @@ row says ``missing: <reason>`` and a line goes to stderr. Ratios are ours / peer
 ``--quick`` runs tiny sizes (B = 16 and 64, a few steps, one repeat, the start-up of the parallel env
 only) to check that everything runs.
 
-OpenMP's idle threads sleep in this run (``OMP_WAIT_POLICY=PASSIVE`` unless set), as ``auv_formation_env``
-asks on import: the peers load torch, and with it OpenMP, before ours is imported, and numba's pool shares
-that runtime; spinning idle threads made a batched step at B = 64 about 40x slower on a busy machine.
+OpenMP's idle threads wait in this run as ``auv_formation_env`` asks on import (a short spin, then sleep:
+``core.jit.set_openmp_wait_default``), set here before anything loads OpenMP: the peers load torch, and
+with it OpenMP, before ours runs, and numba's pool shares that runtime.
 """
 
 from __future__ import annotations
@@ -47,7 +47,9 @@ from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # module docstring
+from auv_formation_env.core.jit import set_openmp_wait_default  # noqa: E402
+
+set_openmp_wait_default()  # module docstring (also run by that import)
 
 import numpy as np  # noqa: E402
 from auv_formation_env.scripts import _bench  # noqa: E402

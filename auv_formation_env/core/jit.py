@@ -13,13 +13,16 @@ functions, so the same code runs uncompiled (slowly) under a debugger or a cover
   receive, take from a namedtuple or slice is pure overhead. It was most of the cost of a step: a unit
   taking the ``core.state`` namedtuples made ~140 calls to the runtime's incref/decref on entry and exit.
   The loops over copies (:func:`njit_parallel`) keep the runtime (the thread pool needs it).
-* idle pool threads sleep (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets a policy): by default
-  OpenMP spins its idle threads for a while after every parallel kernel. On a machine whose cores are busy
-  (two trainings beside a benchmark on 2 cores) the spinning thread competes with the one doing the work,
-  and a batched step at B = 1024 took 3x, at B = 64 40x, as long on 2 threads as on 1; sleeping, 2 threads
-  are never slower than 1. The variable must be set before OpenMP is loaded (numba loads it with its thread
-  pool, at the first parallel kernel); a process that loaded it earlier keeps its own policy.
-
+* idle pool threads spin briefly, then sleep (``GOMP_SPINCOUNT=10000``, unless the environment sets
+  ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT``). OpenMP's default spins for much longer after every parallel
+  kernel: on a machine whose cores are busy (two trainings beside a benchmark on 2 cores) the spinning
+  thread competed with the ones doing the work, and a batched step at B = 1024 took 3x, at B = 64 40x, as
+  long on 2 threads as on 1. Sleeping at once (``OMP_WAIT_POLICY=PASSIVE``, 0.2.0-0.2.1) instead made
+  every step wait for the sleeping thread to wake up. Measured on 2 cores (full vector-env steps, N = 3),
+  the short spin against sleeping at once: with the second core free 2.4x as fast at B = 64, 1.5x at
+  B = 256, 1.2x at B = 1024; with two busy processes beside it 0.7x at B = 64, 1.6x at B = 256, 0.85x at
+  B = 1024. The variables must be set before OpenMP is loaded (numba loads it with its thread pool, at the
+  first parallel kernel); a process that loaded it earlier keeps its own settings.
 * LLVM's loop vectoriser may emit more run-time checks that a loop's arrays do not overlap (numba cannot
   tell LLVM that they never do): :data:`LLVM_OPTIONS`, set on import, before anything is compiled. By
   default it gives up on a loop that needs more than 8 such checks, which left the plant's loop over a
@@ -50,7 +53,17 @@ from numba.extending import intrinsic
 __all__ = ["invalidate_stale_cache", "njit", "njit_parallel", "prange", "unmanaged"]
 
 prange = numba.prange
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # module docstring
+OPENMP_SPIN_COUNT = "10000"  # GOMP_SPINCOUNT of numba's pool threads (module docstring)
+
+
+def set_openmp_wait_default() -> None:
+    """Let OpenMP's idle threads spin ``OPENMP_SPIN_COUNT`` times before sleeping, unless the environment
+    already says how they wait (module docstring). Run on import; must precede the loading of OpenMP."""
+    if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+        os.environ["GOMP_SPINCOUNT"] = OPENMP_SPIN_COUNT
+
+
+set_openmp_wait_default()
 
 _OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True}
 LLVM_OPTIONS = (  # module docstring; LLVM's defaults are 8, 128 and 100
