@@ -20,7 +20,8 @@ env. Over a chunk the loops vectorise and, more importantly, the independent veh
 one copy's three dependent RK4 chains left idle (the consensus alone evaluates tanh 36 times per copy and
 step at N = 3). Measured in one sitting on one thread at B = 1024, the simulator step took 2.7-2.9 us per
 copy with per-copy integration and the C library's tanh/sin/cos (0.2.0), 1.65-1.8 us chunked with
-``core.mathfn`` (0.2.1).
+``core.mathfn`` (0.2.1); in another sitting 1.40-1.44 us for 0.2.1 against 1.29-1.30 us with the plant's
+loop vectorised over the chunk's vehicles (0.2.2: :func:`physics_chunk`).
 
 Steps 5-6 (:func:`sense_copy`) also run at reset. The task layer (``core.task``) then turns the result
 into reference, observation, reward, termination and info. The per-copy functions (and the wrapper
