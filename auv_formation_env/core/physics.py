@@ -133,14 +133,10 @@ def advance_plant(x, tau, minv, dm, hc, current, has_current: bool, h: float, su
 
 @njit
 def physics_head(P, S, W, b: int, action) -> None:
-    """Steps 1-2 of copy b up to the followers' integration: tau, payload events, the current over the
-    step, the leader's new theta_0, and the deg, p, q of the followers' ODE (into W)."""
+    """Steps 1-2 of copy b up to the followers' integration: tau, payload events, the leader's new
+    theta_0, and the deg, p, q of the followers' ODE (into W)."""
     apply_action(action, S.action[b], S.prev_action[b], S.tau[b], P.tau_pos, P.tau_neg, P.action_dim)
     apply_payload_events(S.t[b], S.ev_time[b], S.ev_agent[b], S.ev_mass[b], S.dm[b], S.minv[b], P.m_diag, P.rp2)
-    current = W.current[b]
-    for i in range(current.shape[0]):
-        for c in range(2):
-            current[i, c] = S.cur_mean[b, c] + S.cur_w[b, c]
     theta0 = S.theta0[b]
     theta0_new = advance_leader(theta0, P.dt, P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b], W.leader[b],
                                 W.rk[b])
@@ -168,6 +164,17 @@ def from_components(comps, width: int, out) -> None:
 
 
 @njit
+def current_components(cur_mean, cur_w, n: int, out) -> None:
+    """out (2 V,) = the earth-frame current over the step (m/s) at each of the V = C n vehicles of C copies,
+    component by component: every vehicle of copy c feels cur_mean[c] + cur_w[c] (C, 2)."""
+    v = cur_mean.shape[0] * n
+    for c in range(cur_mean.shape[0]):
+        for i in range(c * n, (c + 1) * n):
+            out[i] = cur_mean[c, 0] + cur_w[c, 0]
+            out[v + i] = cur_mean[c, 1] + cur_w[c, 1]
+
+
+@njit
 def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
     """Steps 2-3 for copies lo..hi-1 together (after :func:`physics_head` of each): the followers'
     consensus and the plant, each one loop over all the chunk's vehicles (``rk`` the chunk's RK4 scratch).
@@ -186,8 +193,8 @@ def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
     to_components(rows, 6, x)
     to_components(S.tau.reshape(3 * nv)[3 * v0:3 * v1], 3, tau)
     to_components(S.minv.reshape(3 * nv)[3 * v0:3 * v1], 3, minv)
-    if P.has_current:
-        to_components(W.current.reshape(2 * nv)[2 * v0:2 * v1], 2, current)
+    if P.has_current:  # else plant_rhs reads the scratch's zeros and ignores them
+        current_components(S.cur_mean[lo:hi], S.cur_w[lo:hi], n, current)
     advance_plant(x, tau, minv, S.dm.reshape(nv)[v0:v1], P.hc, current, P.has_current, P.h_plant, P.substeps,
                   rk)
     from_components(x, 6, rows)

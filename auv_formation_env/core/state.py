@@ -139,7 +139,6 @@ class Work(NamedTuple):
     rk: np.ndarray  # (B, 5, 1) RK4 stages of the leader's theta_0 (the plant and consensus use rkc)
     d8: np.ndarray  # (B, 8) path derivatives
     leader: np.ndarray  # (B, 1)
-    current: np.ndarray  # (B, N, 2) earth-frame current at each vehicle over the step (m/s)
     deg: np.ndarray  # (B, N)
     p: np.ndarray
     q: np.ndarray
@@ -271,7 +270,7 @@ def n_chunks(b: int) -> int:
 
 def make_work(b: int, n: int, n_obs: int) -> Work:
     return Work(
-        rk=np.zeros((b, 5, 1)), d8=np.zeros((b, 8)), leader=np.zeros((b, 1)), current=np.zeros((b, n, 2)),
+        rk=np.zeros((b, 5, 1)), d8=np.zeros((b, 8)), leader=np.zeros((b, 1)),
         deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((b, n), dtype=bool),
         msg=np.zeros((b, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((b, n)),
         order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
