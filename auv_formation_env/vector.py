@@ -20,7 +20,8 @@ A rejected call (a bad action, a failing ``reward_fn``) raises and leaves every 
 behind the info arrays are arrays that the simulator renews before each step instead of copying them
 afterwards (``FormationSim.renew_outputs``), the flags and the integer and boolean info fields are copies.
 ``copy=False`` (as in Gymnasium's vector envs) hands out ``obs`` and the info arrays as views of the
-simulator's buffers, overwritten by the next ``step``/``reset``; it saves the new buffers.
+simulator's buffers, overwritten by the next ``step``/``reset``; it saves the new buffers. ``final_obs`` and
+``final_info`` are copies in either mode (the same-step reset rewrites the buffers they were read from).
 """
 
 from __future__ import annotations
@@ -120,7 +121,8 @@ class AUVFormationVectorEnv:
         infos["_final"] = done
         if done.any():
             final_obs = out["obs"] if self.copy else out["obs"].copy()
-            final_info = {k: v for k, v in infos.items() if k != "_final"}
+            # copy=False: the info arrays are views of buffers that the reset below rewrites
+            final_info = {k: v if self.copy else np.array(v) for k, v in infos.items() if k != "_final"}
             if self.copy:  # new arrays with the continuing copies' rows; the reset fills the others
                 self.sim.renew_outputs(keep=~done)
             infos = _merge(self._infos(self.sim.reset(mask=done)), infos, done)

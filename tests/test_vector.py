@@ -285,3 +285,30 @@ def test_a_batched_step_does_not_fault_its_fresh_output_arrays_in_again():
     assert done.returncode == 0, done.stderr
     faults = int(done.stdout.split()[-1])
     assert faults < 200, f"{faults} minor page faults in 10 steps"
+
+
+@pytest.mark.parametrize("copy", [True, False])
+def test_final_info_holds_the_finished_episodes_values(copy):
+    """final_info and final_obs are the last step's values in both copy modes (with copy=False the arrays
+    behind them are rewritten by the same-step reset: until 0.2.3 its packed fields showed the new episode's)."""
+    kw = {**ENDS_AT_RANDOM}
+    venv = AUVFormationVectorEnv(num_envs=B, copy=copy, **kw)
+    venv.reset(seed=SEED)
+    envs, _ = _singles(kw)
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(N_STEPS):
+        actions = rng.uniform(-1.0, 1.0, (B, venv.n_agents, 3))
+        _, _, _, _, vinfos = venv.step(actions)
+        for b, env in enumerate(envs):
+            obs, _, term, trunc, infos = env.step({a: actions[b, i] for i, a in enumerate(env.possible_agents)})
+            if vinfos["_final"][b]:
+                assert np.array_equal(vinfos["final_obs"][b], _stack_obs(env, obs))
+                for key in ("pos_error", "eta", "theta", "n_heard", "collision"):
+                    assert np.array_equal(vinfos["final_info"][key][b], _info_array(env, infos, key)), (key, b)
+                assert vinfos["final_info"]["t"][b] == infos["auv_0"]["t"]
+                assert vinfos["final_info"]["terminated"][b] == all(term.values())
+                assert vinfos["final_info"]["truncated"][b] == all(trunc.values())
+                checked += 1
+                env.reset()
+    assert checked >= 2 * B
