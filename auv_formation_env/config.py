@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .core.channel import UNLIMITED_RANGE_FOR_BUFFER, buffer_depth
+from .core.channel import N_FIELDS, UNLIMITED_RANGE_FOR_BUFFER, buffer_depth
 from .core.consensus import consensus_substeps
 from .core.formation import FORMATION_SHAPES, formation_offsets
 from .core.paths import PATH_NAMES, BuiltinPath, Path
@@ -75,7 +75,7 @@ MAX_PAYLOAD_EVENTS = 1000
 MAX_WEIGHT = 1.0e6  # largest reward weight
 # Acoustic channel buffers (core/channel.py), float64: per sender and slot the 9 message fields, per
 # (receiver, sender) pair and slot an arrival time; sized for BUFFER_RANGE_WHEN_UNLIMITED when comm_range is inf.
-CHANNEL_BYTES_PER_MESSAGE = 9 * 8
+CHANNEL_BYTES_PER_MESSAGE = N_FIELDS * 8
 CHANNEL_BYTES_PER_ARRIVAL = 8
 BUFFER_RANGE_WHEN_UNLIMITED = UNLIMITED_RANGE_FOR_BUFFER  # m
 MAX_CHANNEL_BUFFER_BYTES = 64 * 2**20  # per env copy (a vector env holds num_envs of them)

@@ -561,3 +561,26 @@ def test_theta_ddot_is_the_derivative_of_eq16_during_the_transient(kw, graph, ac
         assert np.allclose(got, expected, rtol=1e-9, atol=1e-12)
         largest = max(largest, float(np.abs(expected).max()))
     assert largest > 1.0, "there must be a transient for the check to mean anything"
+
+
+def test_a_message_carries_the_cosine_and_sine_of_the_heading_it_carries():
+    """Each held message's cos_psi, sin_psi are those of its own psi (sent with it, since 0.2.3), not of the
+    sender's current heading: delayed, lossy channel, vehicles turning."""
+    from auv_formation_env.core.mathfn import sincos
+
+    sim = FormationSim(make_config(n_agents=5, packet_loss=0.3, sound_speed=50.0, init_pos_noise=30.0), 4)
+    sim.reset(seeds=np.arange(4, dtype=np.uint64))
+    rng = np.random.default_rng(3)
+    f_psi, f_cos, f_sin, f_t = (MSG_FIELDS.index(k) for k in ("psi", "cos_psi", "sin_psi", "t_send"))
+    stale = checked = 0
+    for _ in range(30):
+        sim.step(rng.uniform(-1.0, 1.0, (4, 5, 3)))
+        table = sim.state.table
+        held = np.isfinite(table[..., f_t])
+        checked += int(held.sum())
+        for psi, c, s in zip(table[held][:, f_psi], table[held][:, f_cos], table[held][:, f_sin], strict=True):
+            assert (s, c) == sincos(psi)
+        now = sim.state.x.reshape(4, 1, 5, 6)[..., 2]  # (copy, 1, sender) current heading
+        stale += int((held & (table[..., f_psi] != now)).sum())
+    assert checked > 1000
+    assert stale > 0.5 * checked  # the messages' headings really are older than the senders' current ones

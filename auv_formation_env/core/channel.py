@@ -1,7 +1,9 @@
 """Acoustic communication channel between the vehicles: compiled per-copy kernels.
 
 Each vehicle broadcasts a message at its own period, staggered by ``j * period / N`` (TDMA-like). A message
-carries the sender's path parameter and rate, pose and velocity and its send time (fields ``MSG_FIELDS``).
+carries the sender's path parameter and rate, pose and velocity, its send time, and the cosine and sine of its
+heading (fields ``MSG_FIELDS``; the receiver could compute the last two itself: they are sent so that the
+sender's one evaluation, vectorised over a chunk of copies, serves every receiver's observation).
 For every receiver the channel decides, seeded and per copy:
 
 * whether the pair may talk at all (``graph`` mask, and ``distance < comm_range`` under the distance
@@ -37,7 +39,7 @@ from .jit import njit
 __all__ = ["MSG_FIELDS", "N_FIELDS", "T_SEND", "UNLIMITED_RANGE_FOR_BUFFER", "ChannelParams", "broadcast",
            "buffer_depth", "deliver", "due_senders", "reset"]
 
-MSG_FIELDS = ("theta", "theta_dot", "x", "y", "psi", "u", "v", "r", "t_send")
+MSG_FIELDS = ("theta", "theta_dot", "x", "y", "psi", "u", "v", "r", "t_send", "cos_psi", "sin_psi")
 T_SEND = MSG_FIELDS.index("t_send")
 N_FIELDS = len(MSG_FIELDS)
 _LOSS_STREAM = rng.STREAMS["packet_loss"]
@@ -110,7 +112,8 @@ def broadcast(
     fire, msg, dist, t: float, key, step, graph, comm_range: float, distance_rule: bool, sound_speed: float,
     latency: float, loss_prob: float, loss_grows: bool, count, pending, arrival,
 ) -> None:
-    """Send ``msg`` (N, F - 1) from every vehicle in ``fire`` (N,) at time t to every receiver allowed.
+    """Send ``msg`` (N, F - 1) (the fields of ``MSG_FIELDS`` but t_send) from every vehicle in ``fire`` (N,) at
+    time t to every receiver allowed.
 
     ``dist`` (N, N) m: the vehicles' centre distances; ``graph`` (N, N) bool (receiver, sender); the
     scalars as in :class:`ChannelParams`. The loss draw of pair (receiver i, sender j) at step k is
@@ -126,6 +129,8 @@ def broadcast(
         for f in range(T_SEND):
             pending[j, slot, f] = msg[j, f]
         pending[j, slot, T_SEND] = t
+        for f in range(T_SEND + 1, pending.shape[2]):
+            pending[j, slot, f] = msg[j, f - 1]
         for i in range(n):
             arrival[i, j, slot] = np.inf  # a message of this slot still in flight (module docstring) is lost
             d = dist[i, j]

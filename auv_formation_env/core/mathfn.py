@@ -30,7 +30,7 @@ import numpy as np
 
 from .jit import njit
 
-__all__ = ["MAX_ANGLE", "sincos", "tanh"]
+__all__ = ["MAX_ANGLE", "sincos", "sincos_array", "tanh"]
 
 # tanh -------------------------------------------------------------------------------------------------
 _LN2_HI = 6.93147180369123816490e-01  # ln 2, its upper 32 bits (fdlibm)
@@ -122,3 +122,13 @@ def sincos(x: float) -> tuple[float, float]:
     if q == 1.0 or q == 2.0:
         cos_x = -cos_x
     return sin_x, cos_x
+
+
+@njit
+def sincos_array(x, sin_out, cos_out) -> None:
+    """sin_out, cos_out (V,) = :func:`sincos` of each x (V,): one loop that vectorises (measured 2.2 ns per angle
+    over 144 angles against 10 ns with the two results interleaved in one (V, 2) array, which does not)."""
+    for v in range(x.shape[0]):
+        s, c = sincos(x[v])
+        sin_out[v] = s
+        cos_out[v] = c

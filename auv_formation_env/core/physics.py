@@ -7,7 +7,7 @@ Per control step of length dt (spec §5.5, with the acoustic channel added), for
        neighbour estimates received so far                                               (core.consensus)
     3. plant: ``substeps`` RK4 steps of the 3-DOF model with tau and the current held     (core.vehicle)
     4. t += dt; the Gauss-Markov current moves                                           (core.current)
-    5. due vehicles broadcast; messages that have arrived are delivered                  (core.channel)
+    5. due vehicles broadcast (with cos, sin of their heading); arrived messages are delivered (core.channel)
     6. the consensus state of what each vehicle has heard: xi_i, theta_dot_i, theta_ddot_i
 
 The step runs in three parts so that the two integrations, the costliest work, run over many vehicles at
@@ -40,6 +40,7 @@ from . import channel
 from .consensus import consensus_rk4, law, law_of, law_slope, leader_rk4, tanh
 from .current import advance_fluctuation
 from .jit import njit
+from .mathfn import sincos_array
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
 
@@ -177,7 +178,9 @@ def current_components(cur_mean, cur_w, n: int, out) -> None:
 @njit
 def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
     """Steps 2-3 for copies lo..hi-1 together (after :func:`physics_head` of each): the followers'
-    consensus and the plant, each one loop over all the chunk's vehicles (``rk`` the chunk's RK4 scratch).
+    consensus and the plant, each one loop over all the chunk's vehicles (``rk`` the chunk's RK4 scratch),
+    then the sine and cosine of every new heading (``S.sin_psi``, ``S.cos_psi``), which the vehicles broadcast
+    with their pose and their observations rotate by.
 
     The plant integrates the chunk's state component by component (``core.vehicle.plant_rhs``): ``plant``
     (>= 14 V,) is the chunk's scratch for that layout of the state, tau, 1 / diag(M~) and the current, V
@@ -198,6 +201,7 @@ def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
     advance_plant(x, tau, minv, S.dm.reshape(nv)[v0:v1], P.hc, current, P.has_current, P.h_plant, P.substeps,
                   rk)
     from_components(x, 6, rows)
+    sincos_array(x[2 * v:3 * v], S.sin_psi.reshape(nv)[v0:v1], S.cos_psi.reshape(nv)[v0:v1])
 
 
 @njit
@@ -224,30 +228,34 @@ def true_distances(x, dist) -> None:
 
 
 @njit
-def exchange_messages(t: float, key, step, x, theta, sender_rate, graph, link: tuple, next_send, count, pending,
-                      arrival, table, n_heard, fire, msg, dist) -> None:
+def exchange_messages(t: float, key, step, x, cos_psi, sin_psi, theta, sender_rate, graph, link: tuple, next_send,
+                      count, pending, arrival, table, n_heard, fire, msg, dist) -> None:
     """Broadcast from the vehicles that are due and deliver what has arrived (core.channel).
 
-    ``link`` = (period, comm_range, distance_rule, sound_speed, latency, loss_prob, loss_grows), the
-    channel's scalars of ``ChannelParams``; ``fire``, ``msg``, ``dist`` are scratch.
+    ``cos_psi``, ``sin_psi`` (N,): of each heading (:func:`physics_chunk`); ``link`` = (period, comm_range,
+    distance_rule, sound_speed, latency, loss_prob, loss_grows), the channel's scalars of ``ChannelParams``;
+    ``fire``, ``msg``, ``dist`` are scratch.
     """
     period, comm_range, distance_rule, sound_speed, latency, loss, loss_grows = link
     true_distances(x, dist)
     if channel.due_senders(next_send, t, period, fire):
-        load_messages(theta, sender_rate, x, msg)
+        load_messages(theta, sender_rate, x, cos_psi, sin_psi, msg)
         channel.broadcast(fire, msg, dist, t, key, step, graph, comm_range, distance_rule, sound_speed, latency,
                           loss, loss_grows, count, pending, arrival)
     channel.deliver(t, arrival, pending, table, n_heard)
 
 
 @njit
-def load_messages(theta, sender_rate, x, msg) -> None:
-    """msg (N, F - 1): what every vehicle would broadcast now (theta, its rate, pose and velocity)."""
+def load_messages(theta, sender_rate, x, cos_psi, sin_psi, msg) -> None:
+    """msg (N, F - 1): what every vehicle would broadcast now (theta, its rate, pose and velocity, cos and sin
+    of its heading; ``channel.MSG_FIELDS`` without t_send)."""
     for j in range(theta.shape[0]):
         msg[j, 0] = theta[j]
         msg[j, 1] = sender_rate[j]
         for k in range(6):
             msg[j, 2 + k] = x[6 * j + k]
+        msg[j, 8] = cos_psi[j]
+        msg[j, 9] = sin_psi[j]
 
 
 @njit
@@ -339,9 +347,9 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
 def sense_copy(P, S, W, b: int) -> None:
     """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
-    exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.theta[b], S.sender_rate[b], P.graph, link,
-                      S.next_send[b], S.count[b], S.pending[b], S.arrival[b], S.table[b], S.n_heard[b], W.fire[b],
-                      W.msg[b], W.dist[b])
+    exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
+                      S.sender_rate[b], P.graph, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
+                      S.table[b], S.n_heard[b], W.fire[b], W.msg[b], W.dist[b])
     gains = (P.gamma, P.beta, P.eps)
     consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
                     (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b]),

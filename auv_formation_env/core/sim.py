@@ -32,6 +32,7 @@ from . import channel, rng
 from .current import initial_current
 from .info import C_CURRENT, info_copy
 from .jit import njit, njit_parallel, prange, unmanaged
+from .mathfn import sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
 from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_copy
 from .state import (
@@ -49,7 +50,7 @@ from .state import (
     make_work,
     restore,
 )
-from .task import REWARD_TERMS, observation_dim, task_copy
+from .task import REWARD_TERMS, observation_dim, task_chunk, task_copy
 from .vehicle import inverse_mass
 
 __all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "Task", "build_path", "comm_graph_matrix",
@@ -90,8 +91,9 @@ def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant
     physics_chunk(P, S, W, lo, hi, rk, plant)
     for b in range(lo, hi):
         physics_tail(P, S, W, b)
-        if with_task:
-            task_copy(P, S, O, W, b)
+    if with_task:
+        task_chunk(P, S, O, W, lo, hi)
+        for b in range(lo, hi):
             info_copy(P, S, O, b)
 
 
@@ -194,6 +196,7 @@ def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     S.prev_action[b] = 0.0
     S.tau[b] = 0.0
     channel.reset(S.table[b], S.pending[b], S.arrival[b], S.next_send[b], S.count[b], 0.0, P.ch_offsets)
+    sincos_array(S.x[b][2::6], S.sin_psi[b], S.cos_psi[b])
     sense_copy_rates(P, S, W, b)
     sense_copy(P, S, W, b)
 
@@ -297,9 +300,7 @@ def use_threads(serial: bool) -> None:
 
 @njit
 def task_kernel(P, S, O, W) -> None:
-    pu, su, ou, wu = unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W)
-    for b in range(su.t.shape[0]):
-        task_copy(pu, su, ou, wu, b)
+    task_chunk(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), 0, S.t.shape[0])
 
 
 @njit

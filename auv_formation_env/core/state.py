@@ -79,6 +79,8 @@ class Params(NamedTuple):
 
 class State(NamedTuple):
     x: np.ndarray  # (B, 6 N) per vehicle x, y, psi, u, v, r
+    cos_psi: np.ndarray  # (B, N) cos, sin of each heading psi (physics_chunk -> broadcast, observation)
+    sin_psi: np.ndarray  # (B, N)
     theta: np.ndarray  # (B, N)
     theta0: np.ndarray  # (B,)
     theta0_dot: np.ndarray  # (B,) U_0 / |p'(theta_0)| (1/s)
@@ -150,8 +152,8 @@ class Work(NamedTuple):
     feat: np.ndarray  # (B, D) float64
     ref9: np.ndarray  # (B, 9) one agent's reference (initial poses)
     slope: np.ndarray  # (B, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
-    trig: np.ndarray  # (B, N, 5) own cos, sin psi; a heading, its cos, sin (observation's cache per sender)
-    he_trig: np.ndarray  # (B, N, 2) sin, cos of each heading error (task.errors -> observation, reward)
+    he_sin: np.ndarray  # (B, N) sin, cos of each heading error (task.task_chunk -> observation, reward)
+    he_cos: np.ndarray  # (B, N)
     rkc: np.ndarray  # (chunks, 5, CHUNK 6 N) RK4 stages of a chunk's plant, and of its consensus
     plant: np.ndarray  # (chunks, CHUNK 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
 
@@ -237,7 +239,9 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
 def make_state(b: int, n: int, n_events: int, depth: int) -> State:
     f = N_FIELDS
     return State(
-        x=np.zeros((b, 6 * n)), theta=np.zeros((b, n)), theta0=np.zeros(b), theta0_dot=np.zeros(b),
+        x=np.zeros((b, 6 * n)), cos_psi=np.zeros((b, n)), sin_psi=np.zeros((b, n)),
+        theta=np.zeros((b, n)), theta0=np.zeros(b),
+        theta0_dot=np.zeros(b),
         sender_rate=np.zeros((b, n)),
         t=np.zeros(b), step=np.zeros(b, dtype=np.int64), keys=np.zeros(b, dtype=np.uint64),
         dm=np.zeros((b, n)), minv=np.zeros((b, n, 3)), ev_time=np.full((b, n_events), np.inf),
@@ -275,6 +279,6 @@ def make_work(b: int, n: int, n_obs: int) -> Work:
         msg=np.zeros((b, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((b, n)),
         order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
         feat=np.zeros((b, observation_dim(n_obs))), ref9=np.zeros((b, 9)), slope=np.zeros((b, n)),
-        trig=np.zeros((b, n, 5)), he_trig=np.zeros((b, n, 2)), rkc=np.zeros((n_chunks(b), 5, CHUNK * 6 * n)),
+        he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)), rkc=np.zeros((n_chunks(b), 5, CHUNK * 6 * n)),
         plant=np.zeros((n_chunks(b), CHUNK * 14 * n)),
     )

@@ -45,8 +45,9 @@ import math
 
 import numpy as np
 
+from .channel import MSG_FIELDS
 from .jit import njit
-from .mathfn import sincos
+from .mathfn import sincos, sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
 
 __all__ = [
@@ -56,6 +57,7 @@ __all__ = [
     "REWARD_TERMS",
     "observation_dim",
     "reward_costs",
+    "task_chunk",
     "task_copy",
 ]
 
@@ -71,6 +73,7 @@ OWN_DIM = 18
 PER_NEIGHBOR = 8
 REWARD_TERMS = ("tracking", "heading", "formation", "effort", "rate", "collision")
 _INVALID_KEY = 1e200  # sort key of a neighbour slot without a valid message (after every valid one)
+_COS_PSI, _SIN_PSI = MSG_FIELDS.index("cos_psi"), MSG_FIELDS.index("sin_psi")  # a message's heading trig
 
 
 def observation_dim(n_neighbors: int) -> int:
@@ -86,10 +89,9 @@ def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, d8, r
 
 
 @njit
-def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error, he_trig, formation_error,
-           min_distance, collision) -> None:
-    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of one copy, and
-    he_trig (N, 2) = sin, cos of each heading error (for the observation and the heading cost).
+def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error, formation_error, min_distance,
+           collision) -> None:
+    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of one copy.
 
     ``dist`` (N, N) m: the centre distances of the exchange; ``ex``, ``ey`` (N,) are scratch.
     """
@@ -99,7 +101,6 @@ def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error,
         ey[i] = x[6 * i + 1] - ref[i, 1]
         pos_error[i] = math.sqrt(ex[i] * ex[i] + ey[i] * ey[i])
         heading_error[i] = wrap(x[6 * i + 2] - ref[i, 2])
-        he_trig[i, 0], he_trig[i, 1] = sincos(heading_error[i])
     for i in range(n):
         f = 0.0
         nearest = np.inf
@@ -120,13 +121,14 @@ def _body(c: float, s: float, vx: float, vy: float) -> tuple[float, float]:
 
 
 @njit
-def own_features(x, i: int, ref, he_trig, xi: float, theta_dot: float, act, c: float, s: float, feat) -> None:
+def own_features(x, i: int, ref, he_sin: float, he_cos: float, xi: float, theta_dot: float, act, c: float, s: float,
+                 feat) -> None:
     """Indices 0:18 of agent i's observation (unclipped, float64) into feat; ``ref`` (9,) and ``act`` (3,) are
-    agent i's reference and applied action, ``he_trig`` (2,) sin and cos of its heading error, (c, s) the cosine
-    and sine of its heading."""
+    agent i's reference and applied action, (he_sin, he_cos) of its heading error, (c, s) the cosine and sine of
+    its heading."""
     ex, ey = _body(c, s, x[6 * i] - ref[0], x[6 * i + 1] - ref[1])
     feat[0], feat[1] = ex * (1.0 / POS_SCALE), ey * (1.0 / POS_SCALE)
-    feat[2], feat[3] = he_trig[0], he_trig[1]
+    feat[2], feat[3] = he_sin, he_cos
     for k in range(3):
         feat[4 + k] = x[6 * i + 3 + k] / VEL_SCALE[k]
     vx, vy = _body(c, s, ref[3], ref[4])
@@ -176,20 +178,9 @@ def nearest_neighbours(x, table, valid, i: int, k: int, key, order) -> None:
 
 
 @njit
-def _heading_trig(trig, j: int, psi: float) -> tuple[float, float]:
-    """cos, sin of sender j's heading psi as received, from the cache trig (N, 5) when it holds that very
-    value (same bits: one broadcast reaches several receivers), else computed and cached."""
-    if psi == trig[j, 2] and math.copysign(1.0, psi) == math.copysign(1.0, trig[j, 2]):
-        return trig[j, 3], trig[j, 4]
-    s, c = sincos(psi)
-    trig[j, 2], trig[j, 3], trig[j, 4] = psi, c, s
-    return c, s
-
-
-@njit
-def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, trig, feat) -> None:
+def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, feat) -> None:
     """Indices 18:18+8K of agent i's observation from its last received messages (invalid slots zero), the
-    slots in ``order`` (K,) (:func:`nearest_neighbours`); ``trig`` the heading cache of :func:`observation`."""
+    slots in ``order`` (K,) (:func:`nearest_neighbours`); (c, s) the cosine and sine of agent i's heading."""
     u, v = x[6 * i + 3], x[6 * i + 4]
     own_vx, own_vy = c * u - s * v, s * u + c * v
     for slot in range(order.shape[0]):
@@ -201,7 +192,7 @@ def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, 
             continue
         m = table[i, j]
         bx, by = _body(c, s, m[2] - x[6 * i], m[3] - x[6 * i + 1])
-        cj, sj = _heading_trig(trig, j, m[4])
+        cj, sj = m[_COS_PSI], m[_SIN_PSI]  # of the heading m[4] the sender had
         feat[base], feat[base + 1] = bx * (1.0 / NB_POS_SCALE), by * (1.0 / NB_POS_SCALE)
         feat[base + 2] = sj * c - cj * s  # sin(psi_j - psi_i)
         feat[base + 3] = cj * c + sj * s  # cos(psi_j - psi_i)
@@ -212,25 +203,19 @@ def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, 
 
 
 @njit
-def observation(x, ref, he_trig, xi, theta_dot, act, table, valid, age, n_obs: int, key, order, trig, feat,
-                obs) -> None:
-    """Every agent's observation (module docstring) of one copy into obs (N, D) float32; ``he_trig`` (N, 2) sin,
-    cos of the heading errors; ``key`` (N,), ``order`` (K,), ``trig`` (N, 5) and ``feat`` (D,) float64 are scratch.
-
-    ``trig[j]`` holds cos and sin of vehicle j's own heading, then a heading of j as received and its cos,
-    sin (first its own: with perfect comms every receiver holds exactly that).
+def observation(x, cos_psi, sin_psi, ref, he_sin, he_cos, xi, theta_dot, act, table, valid, age, n_obs: int, key,
+                order, feat, obs) -> None:
+    """Every agent's observation (module docstring) of one copy into obs (N, D) float32; ``cos_psi``, ``sin_psi``
+    (N,) of the headings (``physics.physics_chunk``), ``he_sin``, ``he_cos`` (N,) of the heading errors; ``key``
+    (N,), ``order`` (K,) and ``feat`` (D,) float64 are scratch.
     """
     n = obs.shape[0]
-    for j in range(n):
-        psi = x[6 * j + 2]
-        s, c = sincos(psi)
-        trig[j, 0], trig[j, 1], trig[j, 2], trig[j, 3], trig[j, 4] = c, s, psi, c, s
     for i in range(n):
-        c, s = trig[i, 0], trig[i, 1]
-        own_features(x, i, ref[i], he_trig[i], xi[i], theta_dot[i], act[i], c, s, feat)
+        c, s = cos_psi[i], sin_psi[i]
+        own_features(x, i, ref[i], he_sin[i], he_cos[i], xi[i], theta_dot[i], act[i], c, s, feat)
         if n_obs > 0:  # order has n_obs slots then
             nearest_neighbours(x, table, valid, i, n_obs, key, order)
-            neighbour_features(x, table, valid, age, i, c, s, order, trig, feat)
+            neighbour_features(x, table, valid, age, i, c, s, order, feat)
         for f in range(obs.shape[1]):
             obs[i, f] = min(max(feat[f], -OBS_CLIP), OBS_CLIP)
 
@@ -254,13 +239,13 @@ def costs_of(e: float, cos_he: float, f: float, act, prev, collision: bool, trac
 
 
 @njit
-def rewards(pos_error, he_trig, formation_error, act, prev, collision, weights, tracking_scale: float,
+def rewards(pos_error, he_cos, formation_error, act, prev, collision, weights, tracking_scale: float,
             formation_scale: float, costs, terms, reward) -> None:
     """The named costs (N, 6) of one copy, their weighted terms (N, 6) = -w c, and the reward (N,);
-    ``he_trig`` (N, 2) sin, cos of the heading errors."""
+    ``he_cos`` (N,) the cosines of the heading errors."""
     for i in range(act.shape[0]):
         c = costs[i]
-        costs_of(pos_error[i], he_trig[i, 1], formation_error[i], act[i], prev[i], collision[i], tracking_scale,
+        costs_of(pos_error[i], he_cos[i], formation_error[i], act[i], prev[i], collision[i], tracking_scale,
                  formation_scale, c)
         total = 0.0
         for k in range(6):
@@ -337,22 +322,45 @@ def message_table(table, age, timeout: float, msg) -> None:
 
 
 @njit
-def task_copy(P, S, O, W, b: int) -> None:
-    """The task layer of copy b after its physics: reference, errors, observation, reward, termination,
-    and the message table of the infos."""
-    x, ref = S.x[b], O.ref[b]
-    pos_error, heading_error, formation_error = O.pos_error[b], O.heading_error[b], O.formation_error[b]
-    min_distance, collision = O.min_distance[b], O.collision[b]
-    table, valid, age, act = S.table[b], S.valid[b], S.age[b], S.action[b]
+def task_head(P, S, O, W, b: int) -> None:
+    """Reference and errors of copy b after its physics."""
+    ref = O.ref[b]
     reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm, W.d8[b], ref)
-    he_trig = W.he_trig[b]
-    errors(x, ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], pos_error, heading_error, he_trig, formation_error,
-           min_distance, collision)
-    observation(x, ref, he_trig, S.xi[b], S.theta_dot[b], act, table, valid, age, P.n_obs, W.key[b],
-                W.order[b], W.trig[b], W.feat[b], O.obs[b])
-    rewards(pos_error, he_trig, formation_error, act, S.prev_action[b], collision, P.weights,
+    errors(S.x[b], ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], O.pos_error[b], O.heading_error[b],
+           O.formation_error[b], O.min_distance[b], O.collision[b])
+
+
+@njit
+def task_tail(P, S, O, W, b: int) -> None:
+    """Observation, reward, termination and the infos' message table of copy b (after :func:`task_head` and the
+    heading errors' sin and cos in ``W.he_sin``, ``W.he_cos``)."""
+    x, pos_error, min_distance, collision = S.x[b], O.pos_error[b], O.min_distance[b], O.collision[b]
+    table, age, act = S.table[b], S.age[b], S.action[b]
+    observation(x, S.cos_psi[b], S.sin_psi[b], O.ref[b], W.he_sin[b], W.he_cos[b], S.xi[b], S.theta_dot[b], act,
+                table, S.valid[b], age, P.n_obs, W.key[b], W.order[b], W.feat[b], O.obs[b])
+    rewards(pos_error, W.he_cos[b], O.formation_error[b], act, S.prev_action[b], collision, P.weights,
             P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
                         P.terminate_on_collision, P.max_cycles)
     O.nonfinite[b], O.diverged[b], O.terminated[b], O.truncated[b] = flags
     message_table(table, age, P.timeout, O.messages[b])
+
+
+@njit
+def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
+    """The task layer of copies lo..hi-1 after their physics: reference and errors per copy, the sin and cos of
+    every heading error of the chunk in one loop (which vectorises), then observation, reward, termination and
+    the message table of the infos per copy."""
+    for b in range(lo, hi):
+        task_head(P, S, O, W, b)
+    nb, n = O.heading_error.shape  # flat views over the chunk's vehicles (C-contiguous (B, N) arrays)
+    v0, v1, nv = lo * n, hi * n, nb * n
+    sincos_array(O.heading_error.reshape(nv)[v0:v1], W.he_sin.reshape(nv)[v0:v1], W.he_cos.reshape(nv)[v0:v1])
+    for b in range(lo, hi):
+        task_tail(P, S, O, W, b)
+
+
+@njit
+def task_copy(P, S, O, W, b: int) -> None:
+    """The task layer of copy b alone (:func:`task_chunk`)."""
+    task_chunk(P, S, O, W, b, b + 1)
