@@ -109,17 +109,6 @@ def missing_row(case: str, reason: str, **meta: Any) -> dict[str, Any]:
     return {"case": case, **meta, "missing": reason}
 
 
-def peer_row(case: str, peer: Peer | PeerMissing, run: Callable[[Peer], dict[str, Any]], **meta: Any) -> dict:
-    """Run a peer's case; a missing peer, or one that fails while running, gives a ``missing`` row."""
-    if isinstance(peer, PeerMissing):
-        return missing_row(case, peer.reason, **meta)
-    try:
-        measured = run(peer)
-    except Exception as exc:  # noqa: BLE001 - a peer's own failure must not take our rows down with it
-        return missing_row(case, f"{peer.label} failed ({type(exc).__name__}: {exc})", impl=peer.label, **meta)
-    return {"case": case, **meta, "impl": peer.label, **measured}
-
-
 # ------------------------------------------------------------------------------------------ timing
 
 

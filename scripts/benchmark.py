@@ -4,7 +4,9 @@
     auv-formation benchmark --train ...        SB3 PPO timesteps/s and where the time goes (benchmark_train.py)
 
 Rows (one run, one machine; the median of R timed loops of S steps each, after a warm-up loop, with
-pre-drawn random actions; the load average is printed at the start and the end):
+pre-drawn random actions; the load average is printed at the start and the end). The cases that a ratio
+compares (ours and the peers at one N, or at one B) are timed interleaved, repeat by repeat, so that a
+change of the machine's load hits each alike (until 0.2.2 each case ran its R loops in turn):
 
 * parallel PettingZoo API: ours at N = 3 and 10 vs mpe2 ``simple_spread_v4`` (mpe2 >= 1.2) or
   ``simple_spread_v3`` (mpe2 1.1), continuous actions, at the same N;
@@ -40,7 +42,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -56,6 +58,7 @@ from auv_formation_env.scripts import _bench  # noqa: E402
 from auv_formation_env.scripts._bench import Peer, PeerMissing  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+Loop = Callable[[int], None]  # run(n): n steps of one case
 DEFAULT_OUT = Path("outputs/benchmark/benchmark.json")
 # Default scenario, but random actions must not end episodes inside the timed window (the peers never do).
 THROUGHPUT_KW: dict[str, Any] = {"max_cycles": 10**9, "terminate_on_collision": False, "divergence_bound": 1e9}
@@ -111,8 +114,8 @@ def make_plan(repeats: int | None, steps: int | None, quick: bool) -> Plan:
 # ------------------------------------------------------------------------------------------ parallel API
 
 
-def _parallel_rates(env: Any, n_agents: int, steps: int, repeats: int) -> dict[str, Any]:
-    """Time ``env.step`` of a PettingZoo parallel env under pre-drawn uniform random actions."""
+def _parallel_loop(env: Any) -> Loop:
+    """``run(n)``: n steps of a PettingZoo parallel env under pre-drawn uniform random actions."""
     env.reset(seed=0)
     pool = _action_pool(env)
 
@@ -122,7 +125,7 @@ def _parallel_rates(env: Any, n_agents: int, steps: int, repeats: int) -> dict[s
                 env.reset()
             env.step(pool[k % ACTION_POOL])
 
-    return _bench.rates(_bench.time_loop(run, steps, repeats), n_agents)
+    return run
 
 
 def _action_pool(env: Any) -> list[dict[str, np.ndarray]]:
@@ -131,24 +134,23 @@ def _action_pool(env: Any) -> list[dict[str, np.ndarray]]:
     return [{a: rng.uniform(s.low, s.high).astype(s.dtype) for a, s in spaces.items()} for _ in range(ACTION_POOL)]
 
 
-def bench_ours_parallel(n_agents: int, plan: Plan) -> dict[str, Any]:
+def ours_parallel_loop(n_agents: int) -> Loop:
     from auv_formation_env import auv_formation_v0
 
-    env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)
-    return _parallel_rates(env, n_agents, plan.parallel_steps, plan.repeats)
+    return _parallel_loop(auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW))
 
 
-def bench_mpe2(peer: Peer, n_agents: int, plan: Plan) -> dict[str, Any]:
+def mpe2_loop(peer: Peer, n_agents: int) -> Loop:
     env = peer.module.parallel_env(N=n_agents, continuous_actions=True, max_cycles=10**9)
     if len(env.possible_agents) != n_agents:
         raise ValueError(f"N={n_agents} gave {len(env.possible_agents)} agents")
-    return _parallel_rates(env, n_agents, plan.parallel_steps, plan.repeats)
+    return _parallel_loop(env)
 
 
 # ------------------------------------------------------------------------------------------ batched
 
 
-def bench_ours_batched(batch: int, plan: Plan) -> dict[str, Any]:
+def ours_batched_loop(batch: int) -> Loop:
     from auv_formation_env.vector import AUVFormationVectorEnv
 
     venv = AUVFormationVectorEnv(num_envs=batch, n_agents=BATCHED_AGENTS, **THROUGHPUT_KW)
@@ -161,13 +163,12 @@ def bench_ours_batched(batch: int, plan: Plan) -> dict[str, Any]:
         for k in range(n):
             venv.step(pool[k % 4])
 
-    return _bench.rates(_bench.time_loop(run, plan.steps_for_batch(batch), plan.repeats), batch * BATCHED_AGENTS)
+    return run
 
 
-def bench_vmas(peer: Peer, scenario: str, batch: int, plan: Plan) -> dict[str, Any]:
+def vmas_loop(peer: Peer, scenario: str, batch: int) -> Loop:
     import torch
 
-    torch.set_num_threads(1)  # here, not once: numba's OpenMP pool can change torch's count in between
     env = peer.module.make_env(scenario, num_envs=batch, device="cpu", continuous_actions=True, seed=0,
                                n_agents=BATCHED_AGENTS)
     if env.n_agents != BATCHED_AGENTS:
@@ -176,10 +177,81 @@ def bench_vmas(peer: Peer, scenario: str, batch: int, plan: Plan) -> dict[str, A
     pool = [[env.get_random_action(agent) for agent in env.agents] for _ in range(4)]
 
     def run(n: int) -> None:
+        torch.set_num_threads(1)  # every loop: numba's OpenMP pool can change torch's count in between
         for k in range(n):
             env.step(pool[k % 4])
 
-    return _bench.rates(_bench.time_loop(run, plan.steps_for_batch(batch), plan.repeats), batch * BATCHED_AGENTS)
+    return run
+
+
+# ------------------------------------------------------------------------------------------ timed groups
+
+
+@dataclass(frozen=True)
+class Case:
+    """One row of a group timed together: ``make()`` builds its loop (or raises :class:`PeerMissing`, or fails)."""
+
+    row: dict[str, Any]  # case, group, side, ... (impl of a peer: its label)
+    agents_per_step: int
+    make: Callable[[], Loop]
+
+
+class _Guarded:
+    """A case's loop that stops running after its first failure (a peer's failure must not stop the others)."""
+
+    def __init__(self, run: Loop) -> None:
+        self.run, self.error = run, ""
+
+    def __call__(self, n: int) -> None:
+        if self.error:
+            return
+        try:
+            self.run(n)
+        except Exception as exc:  # noqa: BLE001 - reported in the row
+            self.error = f"failed while running ({type(exc).__name__}: {exc})"
+
+
+def timed_group(cases: Sequence[Case], n_steps: int, repeats: int) -> list[dict[str, Any]]:
+    """Rows of cases that are compared with each other: every loop is built first, then they are timed
+    interleaved, repeat by repeat (``_bench.time_loops``), so that a change of the machine's load hits each
+    alike. A case whose peer is missing, or that fails, gives a ``missing`` row and the others still run."""
+    rows: list[dict[str, Any] | None] = []
+    loops: list[tuple[int, _Guarded]] = []
+    for case in cases:
+        try:
+            loops.append((len(rows), _Guarded(case.make())))
+            rows.append(None)
+        except PeerMissing as exc:
+            rows.append(_bench.missing_row(case.row["case"], exc.reason, **_meta(case.row)))
+        except Exception as exc:  # noqa: BLE001 - a peer's own failure must not take our rows down with it
+            reason = f"{case.row.get('impl', case.row['case'])} failed ({type(exc).__name__}: {exc})"
+            rows.append(_bench.missing_row(case.row["case"], reason, **_meta(case.row)))
+    times = _bench.time_loops([g for _, g in loops], n_steps, repeats) if loops else []
+    together = [cases[k].row["case"] for k, _ in loops]
+    for (k, guard), seconds in zip(loops, times, strict=True):
+        row = cases[k].row
+        if guard.error:
+            rows[k] = _bench.missing_row(row["case"], f"{row.get('impl', row['case'])} {guard.error}", **_meta(row))
+        else:
+            rows[k] = {**row, **_bench.rates(seconds, cases[k].agents_per_step), "interleaved_with": together}
+    return [r for r in rows if r is not None]
+
+
+def _meta(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in row.items() if k != "case"}
+
+
+def _peer_make(peer: Peer | PeerMissing, build: Callable[[Peer], Loop]) -> Callable[[], Loop]:
+    def make() -> Loop:
+        if isinstance(peer, PeerMissing):
+            raise peer
+        return build(peer)
+
+    return make
+
+
+def _impl(peer: Peer | PeerMissing) -> dict[str, str]:
+    return {} if isinstance(peer, PeerMissing) else {"impl": peer.label}
 
 
 # ------------------------------------------------------------------------------------------ step split
@@ -268,22 +340,26 @@ def bench_startup(plan: Plan) -> list[dict[str, Any]]:
 
 
 def throughput_rows(plan: Plan, mpe2: Peer | PeerMissing, vmas: Peer | PeerMissing) -> list[dict[str, Any]]:
+    """Ours and the peers at each size, each size one :func:`timed_group`."""
     rows: list[dict[str, Any]] = []
     for n in plan.parallel_agents:
         meta = {"group": "parallel", "n_agents": n}
-        rows.append({"case": f"auv_formation_v0 parallel N={n}", **meta, "side": "ours",
-                     "impl": "auv_formation_v0", **bench_ours_parallel(n, plan)})
-        rows.append(_bench.peer_row(f"mpe2 simple_spread parallel N={n}", mpe2,
-                                    lambda p, n=n: bench_mpe2(p, n, plan), **meta, side="mpe2",
-                                    scenario="simple_spread"))
+        rows += timed_group([
+            Case({"case": f"auv_formation_v0 parallel N={n}", **meta, "side": "ours", "impl": "auv_formation_v0"},
+                 n, lambda n=n: ours_parallel_loop(n)),
+            Case({"case": f"mpe2 simple_spread parallel N={n}", **meta, "side": "mpe2", "scenario": "simple_spread",
+                  **_impl(mpe2)}, n, _peer_make(mpe2, lambda p, n=n: mpe2_loop(p, n))),
+        ], plan.parallel_steps, plan.repeats)
     for b in plan.batches:
         meta = {"group": "batched", "n_agents": BATCHED_AGENTS, "batch": b}
-        rows.append({"case": f"auv_formation_v0 batched B={b} N={BATCHED_AGENTS}", **meta, "side": "ours",
-                     "impl": "auv_formation_v0 AUVFormationVectorEnv", **bench_ours_batched(b, plan)})
-        for scenario in VMAS_SCENARIOS:
-            rows.append(_bench.peer_row(f"vmas {scenario} B={b} N={BATCHED_AGENTS} (CPU)", vmas,
-                                        lambda p, s=scenario, b=b: bench_vmas(p, s, b, plan), **meta, side="vmas",
-                                        scenario=scenario))
+        agents = b * BATCHED_AGENTS
+        cases = [Case({"case": f"auv_formation_v0 batched B={b} N={BATCHED_AGENTS}", **meta, "side": "ours",
+                       "impl": "auv_formation_v0 AUVFormationVectorEnv"}, agents, lambda b=b: ours_batched_loop(b))]
+        cases += [Case({"case": f"vmas {scenario} B={b} N={BATCHED_AGENTS} (CPU)", **meta, "side": "vmas",
+                        "scenario": scenario, **_impl(vmas)}, agents,
+                       _peer_make(vmas, lambda p, s=scenario, b=b: vmas_loop(p, s, b)))
+                  for scenario in VMAS_SCENARIOS]
+        rows += timed_group(cases, plan.steps_for_batch(b), plan.repeats)
     return rows
 
 

@@ -180,15 +180,36 @@ def test_mpe2_1_1_falls_back_to_simple_spread_v3(monkeypatch: pytest.MonkeyPatch
     assert peer.module is v4 and peer.label.endswith(" simple_spread_v3")
 
 
-def test_broken_peer_run_is_a_missing_row(capsys: pytest.CaptureFixture[str]) -> None:
-    peer = _bench.Peer("demo", "demo 1.0", None)
+def test_broken_peers_are_missing_rows_and_the_group_still_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    """A peer that fails to build, or fails while timed, gives a loud missing row; the others are timed,
+    interleaved (each row names the cases it was timed with)."""
+    calls: list[str] = []
 
-    def fails(_: _bench.Peer) -> dict[str, Any]:
+    def loop(name: str, fail_at: int | None = None) -> benchmark.Loop:
+        def run(n: int) -> None:
+            calls.append(name)
+            if fail_at is not None and len([c for c in calls if c == name]) >= fail_at:
+                raise RuntimeError("torch went away")
+
+        return run
+
+    def cannot_build() -> benchmark.Loop:
         raise TypeError("parallel_env() got an unexpected keyword argument 'N'")
 
-    row = _bench.peer_row("demo case", peer, fails, group="parallel")
-    assert row["missing"] == "demo 1.0 failed (TypeError: parallel_env() got an unexpected keyword argument 'N')"
-    assert row["group"] == "parallel" and "MISSING demo case" in capsys.readouterr().err
+    meta = {"group": "parallel", "n_agents": 3}
+    rows = benchmark.timed_group([
+        benchmark.Case({"case": "ours", **meta, "side": "ours"}, 3, lambda: loop("ours")),
+        benchmark.Case({"case": "demo", **meta, "side": "mpe2", "impl": "demo 1.0"}, 3, cannot_build),
+        benchmark.Case({"case": "late", **meta, "side": "vmas", "impl": "late 2.0"}, 3, lambda: loop("late", 3)),
+    ], n_steps=2, repeats=3)
+    assert [r["case"] for r in rows] == ["ours", "demo", "late"]
+    assert rows[1]["missing"] == "demo 1.0 failed (TypeError: parallel_env() got an unexpected keyword argument 'N')"
+    assert rows[2]["missing"] == "late 2.0 failed while running (RuntimeError: torch went away)"
+    assert rows[0]["interleaved_with"] == ["ours", "late"] and len(rows[0]["repeats_us_per_agent_step"]) == 3
+    assert calls[:4] == ["ours", "late", "ours", "late"]  # warm-ups, then repeat by repeat
+    assert calls.count("late") == 3 and calls.count("ours") == 4  # the failed loop is not run again
+    err = capsys.readouterr().err
+    assert "MISSING demo: demo 1.0 failed" in err and "MISSING late: late 2.0 failed while running" in err
 
 
 # ------------------------------------------------------------------------------------------ train benchmark
