@@ -199,28 +199,36 @@ def test_bad_seed(seed):
         venv.reset(seed=seed)
 
 
-def test_chunked_step_gives_every_copy_its_single_env_bits():
-    """The batched step integrates the plant and the consensus of CHUNK copies in one loop (core.sim); a copy
-    must get exactly the numbers it gets alone, wherever it sits in its chunk, also in a short last chunk
-    and on the thread pool (B >= PARALLEL_MIN_BATCH)."""
+@pytest.mark.parametrize(("kw", "n_steps"), [(STOCHASTIC | {"max_cycles": 1000}, 12), (ENDS_AT_RANDOM, 30)],
+                         ids=["steps", "auto_resets"])
+def test_chunked_step_gives_every_copy_its_single_env_bits(kw, n_steps):
+    """The batched step integrates the plant and the consensus of CHUNK copies in one loop (core.sim), and the
+    copies of a chunk share its scratch; a copy must get exactly the numbers it gets alone, wherever it sits in
+    its chunk, also in a short last chunk, on the thread pool (B >= PARALLEL_MIN_BATCH) and when only some
+    copies of a chunk are reset."""
     from auv_formation_env.core.sim import PARALLEL_MIN_BATCH
     from auv_formation_env.core.state import CHUNK
 
     b = max(PARALLEL_MIN_BATCH, 4 * CHUNK) + CHUNK // 2 + 1
-    kw = STOCHASTIC | {"max_cycles": 1000}
     venv = AUVFormationVectorEnv(num_envs=b, **kw)
     vobs, _ = venv.reset(seed=SEED)
     envs, first = _singles(kw, b=b)
     rng = np.random.default_rng(5)
-    for _ in range(12):
+    partial = 0
+    for _ in range(n_steps):
         actions = rng.uniform(-1.0, 1.0, (b, venv.n_agents, venv.config.action_dim))
         vobs, vrew, _, _, vinfos = venv.step(actions)
+        partial += int(0 < vinfos["_final"].sum() < b)
         for c, env in enumerate(envs):
             obs, rew, _, _, infos = env.step({a: actions[c, i] for i, a in enumerate(env.possible_agents)})
-            assert np.array_equal(vobs[c], _stack_obs(env, obs)), c
             assert np.array_equal(vrew[c], [rew[a] for a in env.possible_agents]), c
+            if vinfos["_final"][c]:
+                assert np.array_equal(vinfos["final_obs"][c], _stack_obs(env, obs)), c
+                obs, infos = env.reset()
+            assert np.array_equal(vobs[c], _stack_obs(env, obs)), c
             for key in ("eta", "nu", "theta", "theta_dot", "theta_ddot", "tau"):
                 assert np.array_equal(vinfos[key][c], _info_array(env, infos, key)), (c, key)
+    assert partial > 0 or kw is not ENDS_AT_RANDOM  # some steps reset only some copies
 
 
 def _deep_copy(infos: dict) -> dict:

@@ -37,6 +37,7 @@ import math
 import numpy as np
 
 from . import channel
+from .chunks import chunk_of
 from .consensus import consensus_rk4, law, law_of, law_slope, leader_rk4, tanh
 from .current import advance_fluctuation
 from .jit import njit
@@ -138,9 +139,9 @@ def physics_head(P, S, W, b: int, action) -> None:
     theta_0, and the deg, p, q of the followers' ODE (into W)."""
     apply_action(action, S.action[b], S.prev_action[b], S.tau[b], P.tau_pos, P.tau_neg, P.action_dim)
     apply_payload_events(S.t[b], S.ev_time[b], S.ev_agent[b], S.ev_mass[b], S.dm[b], S.minv[b], P.m_diag, P.rp2)
-    theta0 = S.theta0[b]
-    theta0_new = advance_leader(theta0, P.dt, P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b], W.leader[b],
-                                W.rk[b])
+    theta0, c = S.theta0[b], chunk_of(b)
+    theta0_new = advance_leader(theta0, P.dt, P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.leader[c],
+                                W.rk[c])
     consensus_terms_of_step(S.cons[b], theta0, theta0_new, P.dt, W.deg[b], W.p[b], W.q[b])
     S.theta0[b] = theta0_new
 
@@ -315,10 +316,11 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
 @njit
 def consensus_state(P, S, W, b: int) -> None:
     """:func:`consensus_terms` of copy b (spec §3.3, Eq. 16) into S.cons, S.valid, S.age, S.xi, S.theta_dot."""
+    c = chunk_of(b)
     consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
-                    (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b]),
+                    (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c]),
                     (P.theta_rule, P.consensus_range, P.timeout), (P.gamma, P.beta, P.eps),
-                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b], W.slope[b])
+                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b], W.slope[c])
 
 
 @njit
@@ -347,15 +349,12 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
 def sense_copy(P, S, W, b: int) -> None:
     """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
+    c = chunk_of(b)
     exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
                       S.sender_rate[b], P.graph, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
-                      S.table[b], S.n_heard[b], W.fire[b], W.msg[b], W.dist[b])
-    gains = (P.gamma, P.beta, P.eps)
-    consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
-                    (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[b]),
-                    (P.theta_rule, P.consensus_range, P.timeout), gains,
-                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b], W.slope[b])
-    theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b], W.d8[b])
+                      S.table[b], S.n_heard[b], W.fire[c], W.msg[c], W.dist[b])
+    consensus_state(P, S, W, b)
+    theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b], W.d8[c])
     S.theta0_dot[b] = theta0_dot  # the leader's rate U_0 / |p'(theta_0)|
-    feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], W.slope[b],
+    feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], W.slope[c],
                       S.theta_ddot[b])

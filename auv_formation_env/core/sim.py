@@ -1,7 +1,7 @@
 """The batched formation simulator: one compiled code path for a single env (B = 1) and B copies.
 
 ``FormationSim(cfg, B)`` owns the arrays of ``core.state`` and steps them with one fused kernel. The copies
-are cut into chunks of ``core.state.CHUNK`` consecutive copies; per chunk it runs the physics
+are cut into chunks of ``core.chunks.CHUNK`` consecutive copies; per chunk it runs the physics
 (``core.physics``: per copy, then the plant and consensus integrations of the whole chunk in one loop), then
 per copy :func:`task.task_copy` and :func:`info.info_copy` (see those modules for the order of a step).
 Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BATCH`` copies on, on the
@@ -29,6 +29,7 @@ import numpy as np
 
 from ..config import EnvConfig
 from . import channel, rng
+from .chunks import chunk_of
 from .current import initial_current
 from .info import C_CURRENT, info_copy
 from .jit import njit, njit_parallel, prange, unmanaged
@@ -145,7 +146,7 @@ def _too_close(x, n: int, min_separation: float) -> bool:
 def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
     """Fixed poses/velocities where given (eta/nu of shape (N, 3)), else uniform around the slots."""
     n = S.theta.shape[1]
-    x, key, d, ref = S.x[b], S.keys[b], W.d8[b], W.ref9[b]
+    x, key, d, ref = S.x[b], S.keys[b], W.d8[chunk_of(b)], W.ref9[chunk_of(b)]  # scratch of b's chunk
     if eta.shape[0] == n:
         for i in range(n):
             for k in range(3):
@@ -219,9 +220,11 @@ def _reset_one(P, R, S, O, W, b: int, eta, nu, with_task: bool) -> None:
 
 @njit_parallel
 def _reset_copies(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
-    for b in prange(S.t.shape[0]):
-        if mask[b]:
-            _reset_one(P, R, S, O, W, b, eta, nu, with_task)
+    n_copies = S.t.shape[0]
+    for c in prange(W.rkc.shape[0]):  # by chunk: the copies of a chunk share its scratch (core.chunks)
+        for b in range(c * CHUNK, min((c + 1) * CHUNK, n_copies)):
+            if mask[b]:
+                _reset_one(P, R, S, O, W, b, eta, nu, with_task)
 
 
 @njit

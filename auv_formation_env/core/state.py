@@ -18,6 +18,7 @@ import numpy as np
 
 from ..config import EnvConfig, comm_graph_matrix, leader_access_vector
 from .channel import N_FIELDS, ChannelParams
+from .chunks import CHUNK, n_chunks
 from .consensus import consensus_substeps
 from .formation import formation_offsets
 from .info import N_COLUMNS
@@ -28,7 +29,6 @@ from .vehicle import hydro_coefficients, mass_diagonal
 __all__ = ["CHUNK", "Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
            "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work", "n_chunks", "restore"]
 
-CHUNK = 16  # consecutive copies whose plant and consensus a batched step integrates in one loop (core.sim)
 
 
 class Params(NamedTuple):
@@ -138,20 +138,24 @@ class Outputs(NamedTuple):
 
 
 class Work(NamedTuple):
-    rk: np.ndarray  # (B, 5, 1) RK4 stages of the leader's theta_0 (the plant and consensus use rkc)
-    d8: np.ndarray  # (B, 8) path derivatives
-    leader: np.ndarray  # (B, 1)
+    """Scratch. The (C, ...) arrays are one per chunk of copies (index ``b // CHUNK``), used by one copy at a time
+    within one unit (a chunk runs on one thread): they stay in cache instead of a cold row per copy (1 KB per
+    copy at N = 3). The (B, ...) arrays carry values from one unit of a copy's step to a later one."""
+
+    rk: np.ndarray  # (C, 5, 1) RK4 stages of the leader's theta_0 (the plant and consensus use rkc)
+    d8: np.ndarray  # (C, 8) path derivatives
+    leader: np.ndarray  # (C, 1)
     deg: np.ndarray  # (B, N)
     p: np.ndarray
     q: np.ndarray
-    fire: np.ndarray  # (B, N) bool
-    msg: np.ndarray  # (B, N, F - 1)
-    dist: np.ndarray  # (B, N, N)
-    key: np.ndarray  # (B, N)
-    order: np.ndarray  # (B, K) int64
-    feat: np.ndarray  # (B, D) float64
-    ref9: np.ndarray  # (B, 9) one agent's reference (initial poses)
-    slope: np.ndarray  # (B, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
+    fire: np.ndarray  # (C, N) bool
+    msg: np.ndarray  # (C, N, F - 1)
+    dist: np.ndarray  # (B, N, N) centre distances (exchange -> errors)
+    key: np.ndarray  # (C, N)
+    order: np.ndarray  # (C, K) int64
+    feat: np.ndarray  # (C, D) float64
+    ref9: np.ndarray  # (C, 9) one agent's reference (initial poses)
+    slope: np.ndarray  # (C, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
     he_sin: np.ndarray  # (B, N) sin, cos of each heading error (task.task_chunk -> observation, reward)
     he_cos: np.ndarray  # (B, N)
     rkc: np.ndarray  # (chunks, 5, CHUNK 6 N) RK4 stages of a chunk's plant, and of its consensus
@@ -267,18 +271,14 @@ def make_outputs(b: int, n: int, obs_dim: int) -> Outputs:
     )
 
 
-def n_chunks(b: int) -> int:
-    """Chunks of at most ``CHUNK`` consecutive copies that a batched step of b copies is cut into."""
-    return -(-b // CHUNK)
-
-
 def make_work(b: int, n: int, n_obs: int) -> Work:
+    c = n_chunks(b)
     return Work(
-        rk=np.zeros((b, 5, 1)), d8=np.zeros((b, 8)), leader=np.zeros((b, 1)),
-        deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((b, n), dtype=bool),
-        msg=np.zeros((b, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((b, n)),
-        order=np.zeros((b, max(n_obs, 1)), dtype=np.int64),
-        feat=np.zeros((b, observation_dim(n_obs))), ref9=np.zeros((b, 9)), slope=np.zeros((b, n)),
+        rk=np.zeros((c, 5, 1)), d8=np.zeros((c, 8)), leader=np.zeros((c, 1)),
+        deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((c, n), dtype=bool),
+        msg=np.zeros((c, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((c, n)),
+        order=np.zeros((c, max(n_obs, 1)), dtype=np.int64),
+        feat=np.zeros((c, observation_dim(n_obs))), ref9=np.zeros((c, 9)), slope=np.zeros((c, n)),
         he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)), rkc=np.zeros((n_chunks(b), 5, CHUNK * 6 * n)),
         plant=np.zeros((n_chunks(b), CHUNK * 14 * n)),
     )

@@ -46,6 +46,7 @@ import math
 import numpy as np
 
 from .channel import MSG_FIELDS
+from .chunks import chunk_of
 from .jit import njit
 from .mathfn import sincos, sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
@@ -325,7 +326,8 @@ def message_table(table, age, timeout: float, msg) -> None:
 def task_head(P, S, O, W, b: int) -> None:
     """Reference and errors of copy b after its physics."""
     ref = O.ref[b]
-    reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm, W.d8[b], ref)
+    reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm,
+                    W.d8[chunk_of(b)], ref)
     errors(S.x[b], ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], O.pos_error[b], O.heading_error[b],
            O.formation_error[b], O.min_distance[b], O.collision[b])
 
@@ -335,9 +337,9 @@ def task_tail(P, S, O, W, b: int) -> None:
     """Observation, reward, termination and the infos' message table of copy b (after :func:`task_head` and the
     heading errors' sin and cos in ``W.he_sin``, ``W.he_cos``)."""
     x, pos_error, min_distance, collision = S.x[b], O.pos_error[b], O.min_distance[b], O.collision[b]
-    table, age, act = S.table[b], S.age[b], S.action[b]
+    table, age, act, c = S.table[b], S.age[b], S.action[b], chunk_of(b)
     observation(x, S.cos_psi[b], S.sin_psi[b], O.ref[b], W.he_sin[b], W.he_cos[b], S.xi[b], S.theta_dot[b], act,
-                table, S.valid[b], age, P.n_obs, W.key[b], W.order[b], W.feat[b], O.obs[b])
+                table, S.valid[b], age, P.n_obs, W.key[c], W.order[c], W.feat[c], O.obs[b])
     rewards(pos_error, W.he_cos[b], O.formation_error[b], act, S.prev_action[b], collision, P.weights,
             P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
