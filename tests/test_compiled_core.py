@@ -250,3 +250,19 @@ def test_nearest_neighbours_is_a_stable_sort_with_invalid_and_nan_last():
         ranked = sorted(range(n), key=lambda j: (bool(np.isnan(dist[j])), 0.0 if np.isnan(dist[j]) else dist[j]))[:k]
         expect = [j if j != i else -1 for j in ranked] + [-1] * (k - len(ranked))
         assert order.tolist() == expect, (n, k, i)
+
+
+def test_chunk_size_gives_every_thread_two_chunks_and_prefers_long_chunks():
+    from auv_formation_env.core.chunks import CHUNK_SIZES, MIN_CHUNKS_PER_THREAD, chunk_size
+
+    assert chunk_size(1, 1) == chunk_size(63, 2) == min(CHUNK_SIZES)
+    assert chunk_size(1024, 2) == chunk_size(256, 2) == max(CHUNK_SIZES)
+    assert chunk_size(255, 2) == 32 and chunk_size(1024, 16) == 32 and chunk_size(2048, 16) == 64
+    for b in (1, 17, 100, 1000, 4096, 10_000):
+        for threads in (1, 2, 16):
+            size = chunk_size(b, threads)
+            assert size in CHUNK_SIZES
+            if size != min(CHUNK_SIZES):  # that many full chunks
+                assert b // size >= MIN_CHUNKS_PER_THREAD * threads
+            longer = [s for s in CHUNK_SIZES if s > size]
+            assert all(b // s < MIN_CHUNKS_PER_THREAD * threads for s in longer)

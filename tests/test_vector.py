@@ -199,18 +199,20 @@ def test_bad_seed(seed):
         venv.reset(seed=seed)
 
 
+@pytest.mark.parametrize("chunk", [16, 64])
 @pytest.mark.parametrize(("kw", "n_steps"), [(STOCHASTIC | {"max_cycles": 1000}, 12), (ENDS_AT_RANDOM, 30)],
                          ids=["steps", "auto_resets"])
-def test_chunked_step_gives_every_copy_its_single_env_bits(kw, n_steps):
-    """The batched step integrates the plant and the consensus of CHUNK copies in one loop (core.sim), and the
-    copies of a chunk share its scratch; a copy must get exactly the numbers it gets alone, wherever it sits in
-    its chunk, also in a short last chunk, on the thread pool (B >= PARALLEL_MIN_BATCH) and when only some
-    copies of a chunk are reset."""
-    from auv_formation_env.core.sim import PARALLEL_MIN_BATCH
-    from auv_formation_env.core.state import CHUNK
+def test_chunked_step_gives_every_copy_its_single_env_bits(kw, n_steps, chunk, monkeypatch):
+    """The batched step integrates the plant and the consensus of a chunk of copies in one loop (core.sim), and
+    the copies of a chunk share its scratch; a copy must get exactly the numbers it gets alone, wherever it sits
+    in its chunk, also in a short last chunk, on the thread pool (B >= PARALLEL_MIN_BATCH), at either end of
+    the chunk sizes (core.chunks) and when only some copies of a chunk are reset."""
+    from auv_formation_env.core import sim as core_sim
 
-    b = max(PARALLEL_MIN_BATCH, 4 * CHUNK) + CHUNK // 2 + 1
+    monkeypatch.setattr(core_sim, "chunk_size", lambda n_batch, threads: chunk)
+    b = max(core_sim.PARALLEL_MIN_BATCH, 2 * chunk) + chunk // 2 + 1
     venv = AUVFormationVectorEnv(num_envs=b, **kw)
+    assert venv.sim.params.chunk == chunk and venv.sim.work.plant.shape[0] == -(-b // chunk)
     vobs, _ = venv.reset(seed=SEED)
     envs, first = _singles(kw, b=b)
     rng = np.random.default_rng(5)

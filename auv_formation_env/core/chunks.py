@@ -1,25 +1,40 @@
 """How the batched step cuts its copies into chunks (``core.sim``): the chunk size and a copy's chunk.
 
-A chunk is ``CHUNK`` consecutive copies that one thread steps together: their plant, consensus and trigonometry
-run as single loops over all the chunk's vehicles (``core.physics``, ``core.task``), and the scratch arrays of
-``core.state.Work`` that no value outlives a unit in are one per chunk (:func:`chunk_of`).
+A chunk is consecutive copies that one thread steps together: their plant, consensus and trigonometry run as
+single loops over all the chunk's vehicles (``core.physics``, ``core.task``), and the scratch arrays of
+``core.state.Work`` that no value outlives a unit in are one per chunk (:func:`chunk_of`). Longer chunks run
+faster on each thread (measured on one thread, N = 3, in one sitting: 1.13 us per copy-step with 64 copies
+per chunk, 1.20 with 32, 1.24-1.30 with 16 at B = 1024; 1.23, 1.26-1.41 and 1.40-1.67 at B = 4096) but leave
+fewer chunks to share among the threads, so :func:`chunk_size` picks the longest that still gives each of
+numba's threads ``MIN_CHUNKS_PER_THREAD`` chunks. A copy's numbers do not depend on its chunk (every copy gets
+its single-env bits: ``tests/test_vector.py``).
 """
 
 from __future__ import annotations
 
 from .jit import njit
 
-__all__ = ["CHUNK", "chunk_of", "n_chunks"]
+__all__ = ["CHUNK_SIZES", "MIN_CHUNKS_PER_THREAD", "chunk_of", "chunk_size", "n_chunks"]
 
-CHUNK = 16  # consecutive copies whose plant and consensus a batched step integrates in one loop (core.sim)
+CHUNK_SIZES = (64, 32, 16)  # copies per chunk, longest first
+MIN_CHUNKS_PER_THREAD = 2
+
+
+def chunk_size(n_batch: int, threads: int) -> int:
+    """Copies per chunk for a batch of ``n_batch`` copies stepped on ``threads`` threads: the longest of
+    ``CHUNK_SIZES`` that makes at least ``MIN_CHUNKS_PER_THREAD`` full chunks per thread, else the shortest."""
+    for size in CHUNK_SIZES:
+        if n_batch >= size * MIN_CHUNKS_PER_THREAD * max(threads, 1):
+            return size
+    return CHUNK_SIZES[-1]
 
 
 @njit
-def chunk_of(b: int) -> int:
-    """The chunk of copy b: its row of the per-chunk scratch."""
-    return b // CHUNK
+def chunk_of(P, b: int) -> int:
+    """The chunk of copy b (``P.chunk`` copies per chunk): its row of the per-chunk scratch."""
+    return b // P.chunk
 
 
-def n_chunks(b: int) -> int:
-    """Chunks of at most ``CHUNK`` consecutive copies that a batched step of b copies is cut into."""
-    return -(-b // CHUNK)
+def n_chunks(n_batch: int, size: int) -> int:
+    """Chunks of at most ``size`` consecutive copies that a batched step of ``n_batch`` copies is cut into."""
+    return -(-n_batch // size)

@@ -139,7 +139,7 @@ def physics_head(P, S, W, b: int, action) -> None:
     theta_0, and the deg, p, q of the followers' ODE (into W)."""
     apply_action(action, S.action[b], S.prev_action[b], S.tau[b], P.tau_pos, P.tau_neg, P.action_dim)
     apply_payload_events(S.t[b], S.ev_time[b], S.ev_agent[b], S.ev_mass[b], S.dm[b], S.minv[b], P.m_diag, P.rp2)
-    theta0, c = S.theta0[b], chunk_of(b)
+    theta0, c = S.theta0[b], chunk_of(P, b)
     theta0_new = advance_leader(theta0, P.dt, P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.leader[c],
                                 W.rk[c])
     consensus_terms_of_step(S.cons[b], theta0, theta0_new, P.dt, W.deg[b], W.p[b], W.q[b])
@@ -316,7 +316,7 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
 @njit
 def consensus_state(P, S, W, b: int) -> None:
     """:func:`consensus_terms` of copy b (spec §3.3, Eq. 16) into S.cons, S.valid, S.age, S.xi, S.theta_dot."""
-    c = chunk_of(b)
+    c = chunk_of(P, b)
     consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
                     (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c]),
                     (P.theta_rule, P.consensus_range, P.timeout), (P.gamma, P.beta, P.eps),
@@ -349,7 +349,7 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
 def sense_copy(P, S, W, b: int) -> None:
     """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
-    c = chunk_of(b)
+    c = chunk_of(P, b)
     exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
                       S.sender_rate[b], P.graph, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
                       S.table[b], S.n_heard[b], W.fire[c], W.msg[c], W.dist[b])

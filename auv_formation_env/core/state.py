@@ -3,8 +3,8 @@
 * ``Params`` (P): constants of one configuration, shared by every copy (SI units).
 * ``State`` (S): everything that evolves, copy-first ``(B, ...)``; one copy's slices are contiguous.
 * ``Outputs`` (O): what the task layer computes each step (reference, errors, observation, reward, flags).
-* ``Work`` (W): per-copy scratch (and per chunk of ``CHUNK`` copies, for the chunk-wide plant and consensus
-  integration of ``core.sim``), so a step allocates nothing.
+* ``Work`` (W): scratch per copy, or per chunk of ``P.chunk`` copies (``core.chunks``), so a step allocates
+  nothing.
 
 All are plain arrays; ``snapshot()`` and :func:`restore` support the transactional step.
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from ..config import EnvConfig, comm_graph_matrix, leader_access_vector
 from .channel import N_FIELDS, ChannelParams
-from .chunks import CHUNK, n_chunks
+from .chunks import n_chunks
 from .consensus import consensus_substeps
 from .formation import formation_offsets
 from .info import N_COLUMNS
@@ -26,7 +26,7 @@ from .paths import BuiltinPath, leader_rate, make_path
 from .task import REWARD_TERMS, observation_dim
 from .vehicle import hydro_coefficients, mass_diagonal
 
-__all__ = ["CHUNK", "Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
+__all__ = ["Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
            "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work", "n_chunks", "restore"]
 
 
@@ -75,6 +75,7 @@ class Params(NamedTuple):
     terminate_on_collision: bool
     divergence_bound: float
     max_cycles: int
+    chunk: int  # copies per chunk of the batched step (core.chunks)
 
 
 class State(NamedTuple):
@@ -138,7 +139,7 @@ class Outputs(NamedTuple):
 
 
 class Work(NamedTuple):
-    """Scratch. The (C, ...) arrays are one per chunk of copies (index ``b // CHUNK``), used by one copy at a time
+    """Scratch. The (C, ...) arrays are one per chunk of copies (index ``chunks.chunk_of``), used by one copy at a time
     within one unit (a chunk runs on one thread): they stay in cache instead of a cold row per copy (1 KB per
     copy at N = 3). The (B, ...) arrays carry values from one unit of a copy's step to a later one."""
 
@@ -158,8 +159,8 @@ class Work(NamedTuple):
     slope: np.ndarray  # (C, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
     he_sin: np.ndarray  # (B, N) sin, cos of each heading error (task.task_chunk -> observation, reward)
     he_cos: np.ndarray  # (B, N)
-    rkc: np.ndarray  # (chunks, 5, CHUNK 6 N) RK4 stages of a chunk's plant, and of its consensus
-    plant: np.ndarray  # (chunks, CHUNK 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
+    rkc: np.ndarray  # (C, 5, chunk 6 N) RK4 stages of a chunk's plant, and of its consensus
+    plant: np.ndarray  # (C, chunk 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
 
 
 def restore(target: State | Outputs, saved: State | Outputs) -> None:
@@ -207,7 +208,7 @@ def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
     )
 
 
-def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs: int) -> Params:
+def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs: int, chunk: int) -> Params:
     kind, prm = path.kernel_code()
     const_rate = float(leader_rate(path, np.zeros(1), cfg.leader_speed)[0][0]) if path.constant_speed else math.nan
     tau_pos, tau_neg = cfg.tau_scale()
@@ -236,7 +237,7 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
         weights=np.array([weights.get(k, 0.0) for k in REWARD_TERMS], dtype=float),
         tracking_scale=float(cfg.tracking_scale), formation_scale=float(cfg.formation_scale),
         safety_radius=float(cfg.safety_radius), terminate_on_collision=bool(cfg.terminate_on_collision),
-        divergence_bound=float(cfg.divergence_bound), max_cycles=int(cfg.max_cycles),
+        divergence_bound=float(cfg.divergence_bound), max_cycles=int(cfg.max_cycles), chunk=int(chunk),
     )
 
 
@@ -271,14 +272,14 @@ def make_outputs(b: int, n: int, obs_dim: int) -> Outputs:
     )
 
 
-def make_work(b: int, n: int, n_obs: int) -> Work:
-    c = n_chunks(b)
+def make_work(b: int, n: int, n_obs: int, chunk: int) -> Work:
+    c = n_chunks(b, chunk)
     return Work(
         rk=np.zeros((c, 5, 1)), d8=np.zeros((c, 8)), leader=np.zeros((c, 1)),
         deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((c, n), dtype=bool),
         msg=np.zeros((c, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((c, n)),
         order=np.zeros((c, max(n_obs, 1)), dtype=np.int64),
         feat=np.zeros((c, observation_dim(n_obs))), ref9=np.zeros((c, 9)), slope=np.zeros((c, n)),
-        he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)), rkc=np.zeros((n_chunks(b), 5, CHUNK * 6 * n)),
-        plant=np.zeros((n_chunks(b), CHUNK * 14 * n)),
+        he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)), rkc=np.zeros((c, 5, chunk * 6 * n)),
+        plant=np.zeros((c, chunk * 14 * n)),
     )

@@ -327,7 +327,7 @@ def task_head(P, S, O, W, b: int) -> None:
     """Reference and errors of copy b after its physics."""
     ref = O.ref[b]
     reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm,
-                    W.d8[chunk_of(b)], ref)
+                    W.d8[chunk_of(P, b)], ref)
     errors(S.x[b], ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], O.pos_error[b], O.heading_error[b],
            O.formation_error[b], O.min_distance[b], O.collision[b])
 
@@ -337,7 +337,7 @@ def task_tail(P, S, O, W, b: int) -> None:
     """Observation, reward, termination and the infos' message table of copy b (after :func:`task_head` and the
     heading errors' sin and cos in ``W.he_sin``, ``W.he_cos``)."""
     x, pos_error, min_distance, collision = S.x[b], O.pos_error[b], O.min_distance[b], O.collision[b]
-    table, age, act, c = S.table[b], S.age[b], S.action[b], chunk_of(b)
+    table, age, act, c = S.table[b], S.age[b], S.action[b], chunk_of(P, b)
     observation(x, S.cos_psi[b], S.sin_psi[b], O.ref[b], W.he_sin[b], W.he_cos[b], S.xi[b], S.theta_dot[b], act,
                 table, S.valid[b], age, P.n_obs, W.key[c], W.order[c], W.feat[c], O.obs[b])
     rewards(pos_error, W.he_cos[b], O.formation_error[b], act, S.prev_action[b], collision, P.weights,
