@@ -154,6 +154,17 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 
 ### Version History
 
+* v0, auv-formation-env 0.2.3 (issue 9): a faster batched step; episodes are 0.2.2's bit for bit (checked on
+  four configurations, 37 copies, 150 steps each, and by the chunked-step tests at 16 and 64 copies per
+  chunk). The sine and cosine of every heading and heading error are computed once per chunk of copies, in
+  loops that vectorise; a message now carries the cosine and sine of the heading it carries
+  (`core.channel.MSG_FIELDS` gains `cos_psi`, `sin_psi` after `t_send`; the simulator's message table and
+  ring are 11 fields wide instead of 9, `infos["messages"]` is unchanged). Scratch that no value outlives a
+  unit in is one row per chunk instead of per copy, and the chunk is 64, 32 or 16 copies, the longest that
+  still gives each of numba's threads two chunks (`core.chunks`; it was 16). Fix: with `copy=False` the vector
+  env's `final_info` holds the finished episode's values (its packed fields were views that the same-step
+  reset rewrote with the new episode's). `scripts/benchmark.py` times the cases a ratio compares
+  interleaved, repeat by repeat.
 * v0, auv-formation-env 0.2.2 (issue 9): a faster batched step, no interface change; episodes are 0.2.1's
   bit for bit (checked on four configurations, 37 copies, 150 steps each), except that with an unlimited
   `comm_range` a receiver more than 5000 m away can now lose a message still in flight (below). The

@@ -16,7 +16,7 @@ from .jit import njit
 
 __all__ = ["CHUNK_SIZES", "MIN_CHUNKS_PER_THREAD", "chunk_of", "chunk_size", "n_chunks"]
 
-CHUNK_SIZES = (64, 32, 16)  # copies per chunk, longest first
+CHUNK_SIZES = (64, 32, 16)  # copies per chunk, longest first; powers of 2 (chunk_of shifts)
 MIN_CHUNKS_PER_THREAD = 2
 
 
@@ -31,8 +31,10 @@ def chunk_size(n_batch: int, threads: int) -> int:
 
 @njit
 def chunk_of(P, b: int) -> int:
-    """The chunk of copy b (``P.chunk`` copies per chunk): its row of the per-chunk scratch."""
-    return b // P.chunk
+    """The chunk of copy b (``P.chunk`` = 2^``P.chunk_shift`` copies per chunk): its row of the per-chunk
+    scratch. A shift: with the chunk size a run-time value, ``b // P.chunk`` is an integer division with
+    Python's floor rounding, several per copy and step, and made 64-copy chunks no faster than 16-copy ones."""
+    return b >> P.chunk_shift
 
 
 def n_chunks(n_batch: int, size: int) -> int:

@@ -75,7 +75,8 @@ class Params(NamedTuple):
     terminate_on_collision: bool
     divergence_bound: float
     max_cycles: int
-    chunk: int  # copies per chunk of the batched step (core.chunks)
+    chunk: int  # copies per chunk of the batched step (core.chunks), a power of 2
+    chunk_shift: int  # log2(chunk)
 
 
 class State(NamedTuple):
@@ -209,6 +210,8 @@ def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
 
 
 def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs: int, chunk: int) -> Params:
+    if chunk < 1 or chunk & (chunk - 1):
+        raise ValueError(f"chunk must be a power of 2 (core.chunks.chunk_of shifts), got {chunk}")
     kind, prm = path.kernel_code()
     const_rate = float(leader_rate(path, np.zeros(1), cfg.leader_speed)[0][0]) if path.constant_speed else math.nan
     tau_pos, tau_neg = cfg.tau_scale()
@@ -238,6 +241,7 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
         tracking_scale=float(cfg.tracking_scale), formation_scale=float(cfg.formation_scale),
         safety_radius=float(cfg.safety_radius), terminate_on_collision=bool(cfg.terminate_on_collision),
         divergence_bound=float(cfg.divergence_bound), max_cycles=int(cfg.max_cycles), chunk=int(chunk),
+        chunk_shift=int(chunk).bit_length() - 1,
     )
 
 
