@@ -73,7 +73,7 @@ MAX_MESSAGE_TIMEOUT = 1.0e6  # s: finite, or messages never received (age inf) w
 MAX_PAYLOAD_MASS = 1.0e4  # kg, per event and for payload_random_mass
 MAX_PAYLOAD_EVENTS = 1000
 MAX_WEIGHT = 1.0e6  # largest reward weight
-# Acoustic channel buffers (core/channel.py), float64: per sender and slot the 9 message fields, per
+# Acoustic channel buffers (core/channel.py), float64: per sender and slot the message fields (N_FIELDS), per
 # (receiver, sender) pair and slot an arrival time; sized for BUFFER_RANGE_WHEN_UNLIMITED when comm_range is inf.
 CHANNEL_BYTES_PER_MESSAGE = N_FIELDS * 8
 CHANNEL_BYTES_PER_ARRIVAL = 8

@@ -233,7 +233,8 @@ def _channel(n=2, b=1, **kw):
 
 
 def _messages(xs, ys, b=1):
-    """(8, B, N) message rows theta, theta_dot, x, y, psi, u, v, r; theta = 10 + index for identification."""
+    """(F - 1, B, N) message rows (MSG_FIELDS before t_send), zero but theta = 10 + index for identification
+    and x, y."""
     n = len(xs)
     msg = np.zeros((len(MSG_FIELDS) - 1, b, n))
     msg[0] = 10.0 + np.arange(n)

@@ -212,7 +212,7 @@ def test_chunked_step_gives_every_copy_its_single_env_bits(kw, n_steps, chunk, m
     monkeypatch.setattr(core_sim, "chunk_size", lambda n_batch, threads: chunk)
     b = max(core_sim.PARALLEL_MIN_BATCH, 2 * chunk) + chunk // 2 + 1
     venv = AUVFormationVectorEnv(num_envs=b, **kw)
-    assert venv.sim.params.chunk == chunk and venv.sim.work.plant.shape[0] == -(-b // chunk)
+    assert 1 << venv.sim.params.chunk_shift == chunk and venv.sim.work.plant.shape[0] == -(-b // chunk)
     vobs, _ = venv.reset(seed=SEED)
     envs, first = _singles(kw, b=b)
     rng = np.random.default_rng(5)

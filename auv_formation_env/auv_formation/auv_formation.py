@@ -158,8 +158,8 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
   four configurations, 37 copies, 150 steps each, and by the chunked-step tests at 16 and 64 copies per
   chunk). The sine and cosine of every heading and heading error are computed once per chunk of copies, in
   loops that vectorise; a message now carries the cosine and sine of the heading it carries
-  (`core.channel.MSG_FIELDS` gains `cos_psi`, `sin_psi` after `t_send`; the simulator's message table and
-  ring are 11 fields wide instead of 9, `infos["messages"]` is unchanged). Scratch that no value outlives a
+  (`core.channel.MSG_FIELDS` gains `cos_psi`, `sin_psi` before `t_send`, still the last field; the
+  simulator's message table and ring are 11 fields wide instead of 9, `infos["messages"]` is unchanged). Scratch that no value outlives a
   unit in is one row per chunk instead of per copy, and the chunk is 64, 32 or 16 copies, the longest that
   still gives each of numba's threads two chunks (`core.chunks`; it was 16). Fix: with `copy=False` the vector
   env's `final_info` holds the finished episode's values (its packed fields were views that the same-step

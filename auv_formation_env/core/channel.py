@@ -39,7 +39,7 @@ from .jit import njit
 __all__ = ["MSG_FIELDS", "N_FIELDS", "T_SEND", "UNLIMITED_RANGE_FOR_BUFFER", "ChannelParams", "broadcast",
            "buffer_depth", "deliver", "due_senders", "reset"]
 
-MSG_FIELDS = ("theta", "theta_dot", "x", "y", "psi", "u", "v", "r", "t_send", "cos_psi", "sin_psi")
+MSG_FIELDS = ("theta", "theta_dot", "x", "y", "psi", "u", "v", "r", "cos_psi", "sin_psi", "t_send")  # t_send last
 T_SEND = MSG_FIELDS.index("t_send")
 N_FIELDS = len(MSG_FIELDS)
 _LOSS_STREAM = rng.STREAMS["packet_loss"]
@@ -112,8 +112,8 @@ def broadcast(
     fire, msg, dist, t: float, key, step, graph, comm_range: float, distance_rule: bool, sound_speed: float,
     latency: float, loss_prob: float, loss_grows: bool, count, pending, arrival,
 ) -> None:
-    """Send ``msg`` (N, F - 1) (the fields of ``MSG_FIELDS`` but t_send) from every vehicle in ``fire`` (N,) at
-    time t to every receiver allowed.
+    """Send ``msg`` (N, F - 1) (the fields of ``MSG_FIELDS`` before t_send) from every vehicle in ``fire`` (N,)
+    at time t to every receiver allowed.
 
     ``dist`` (N, N) m: the vehicles' centre distances; ``graph`` (N, N) bool (receiver, sender); the
     scalars as in :class:`ChannelParams`. The loss draw of pair (receiver i, sender j) at step k is
@@ -129,8 +129,6 @@ def broadcast(
         for f in range(T_SEND):
             pending[j, slot, f] = msg[j, f]
         pending[j, slot, T_SEND] = t
-        for f in range(T_SEND + 1, pending.shape[2]):
-            pending[j, slot, f] = msg[j, f - 1]
         for i in range(n):
             arrival[i, j, slot] = np.inf  # a message of this slot still in flight (module docstring) is lost
             d = dist[i, j]

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from .jit import njit
 
-__all__ = ["CHUNK_SIZES", "MIN_CHUNKS_PER_THREAD", "chunk_of", "chunk_size", "n_chunks"]
+__all__ = ["CHUNK_SIZES", "MIN_CHUNKS_PER_THREAD", "chunk_bounds", "chunk_of", "chunk_size", "n_chunks"]
 
 CHUNK_SIZES = (64, 32, 16)  # copies per chunk, longest first; powers of 2 (chunk_of shifts)
 MIN_CHUNKS_PER_THREAD = 2
@@ -31,10 +31,17 @@ def chunk_size(n_batch: int, threads: int) -> int:
 
 @njit
 def chunk_of(P, b: int) -> int:
-    """The chunk of copy b (``P.chunk`` = 2^``P.chunk_shift`` copies per chunk): its row of the per-chunk
-    scratch. A shift: with the chunk size a run-time value, ``b // P.chunk`` is an integer division with
-    Python's floor rounding, several per copy and step, and made 64-copy chunks no faster than 16-copy ones."""
+    """The chunk of copy b (2^``P.chunk_shift`` copies per chunk): its row of the per-chunk scratch. A shift:
+    with the chunk size a run-time value, ``b // size`` is an integer division with Python's floor rounding,
+    several per copy and step, and made 64-copy chunks no faster than 16-copy ones."""
     return b >> P.chunk_shift
+
+
+@njit
+def chunk_bounds(P, c: int, n_batch: int) -> tuple[int, int]:
+    """(lo, hi): chunk c holds copies lo..hi-1 of ``n_batch`` (the last chunk may be short)."""
+    lo = c << P.chunk_shift
+    return lo, min(lo + (1 << P.chunk_shift), n_batch)
 
 
 def n_chunks(n_batch: int, size: int) -> int:

@@ -70,7 +70,6 @@ LLVM_OPTIONS = (  # module docstring; LLVM's defaults are 8, 128 and 100
     "-runtime-memory-check-threshold=64",
     "-vectorize-memory-check-threshold=512",
     "-memory-check-merge-threshold=512",
-    # "-inline-threshold=3000",
 )
 
 

@@ -48,6 +48,7 @@ from .vehicle import inverse_mass, plant_rk4
 __all__ = ["physics_chunk", "physics_head", "physics_tail", "sense_copy"]
 
 _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
+_MSG_COS, _MSG_SIN = channel.MSG_FIELDS.index("cos_psi"), channel.MSG_FIELDS.index("sin_psi")  # msg columns
 
 
 @njit
@@ -249,14 +250,14 @@ def exchange_messages(t: float, key, step, x, cos_psi, sin_psi, theta, sender_ra
 @njit
 def load_messages(theta, sender_rate, x, cos_psi, sin_psi, msg) -> None:
     """msg (N, F - 1): what every vehicle would broadcast now (theta, its rate, pose and velocity, cos and sin
-    of its heading; ``channel.MSG_FIELDS`` without t_send)."""
+    of its heading: ``channel.MSG_FIELDS`` before t_send)."""
     for j in range(theta.shape[0]):
         msg[j, 0] = theta[j]
         msg[j, 1] = sender_rate[j]
         for k in range(6):
             msg[j, 2 + k] = x[6 * j + k]
-        msg[j, 8] = cos_psi[j]
-        msg[j, 9] = sin_psi[j]
+        msg[j, _MSG_COS] = cos_psi[j]
+        msg[j, _MSG_SIN] = sin_psi[j]
 
 
 @njit

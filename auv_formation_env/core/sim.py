@@ -1,7 +1,7 @@
 """The batched formation simulator: one compiled code path for a single env (B = 1) and B copies.
 
 ``FormationSim(cfg, B)`` owns the arrays of ``core.state`` and steps them with one fused kernel. The copies
-are cut into chunks of ``P.chunk`` consecutive copies (``core.chunks``); per chunk it runs the physics
+are cut into chunks of consecutive copies (``core.chunks``); per chunk it runs the physics
 (``core.physics``: per copy, then the plant and consensus integrations of the whole chunk in one loop), then
 per copy :func:`task.task_copy` and :func:`info.info_copy` (see those modules for the order of a step).
 Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BATCH`` copies on, on the
@@ -29,7 +29,7 @@ import numpy as np
 
 from ..config import EnvConfig
 from . import channel, rng
-from .chunks import chunk_of, chunk_size
+from .chunks import chunk_bounds, chunk_of, chunk_size
 from .current import initial_current
 from .info import C_CURRENT, info_copy
 from .jit import njit, njit_parallel, prange, unmanaged
@@ -101,8 +101,8 @@ def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant
 def _step_copies(P, S, O, W, action, with_task: bool) -> None:
     n_copies = S.t.shape[0]
     for c in prange(W.rkc.shape[0]):
-        lo = c * P.chunk
-        _step_chunk(P, S, O, W, lo, min(lo + P.chunk, n_copies), action, with_task, W.rkc[c], W.plant[c])
+        lo, hi = chunk_bounds(P, c, n_copies)
+        _step_chunk(P, S, O, W, lo, hi, action, with_task, W.rkc[c], W.plant[c])
 
 
 @njit
@@ -145,7 +145,8 @@ def _too_close(x, n: int, min_separation: float) -> bool:
 def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
     """Fixed poses/velocities where given (eta/nu of shape (N, 3)), else uniform around the slots."""
     n = S.theta.shape[1]
-    x, key, d, ref = S.x[b], S.keys[b], W.d8[chunk_of(P, b)], W.ref9[chunk_of(P, b)]  # scratch of b's chunk
+    c = chunk_of(P, b)  # the scratch of b's chunk
+    x, key, d, ref = S.x[b], S.keys[b], W.d8[c], W.ref9[c]
     if eta.shape[0] == n:
         for i in range(n):
             for k in range(3):
@@ -221,7 +222,8 @@ def _reset_one(P, R, S, O, W, b: int, eta, nu, with_task: bool) -> None:
 def _reset_copies(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
     n_copies = S.t.shape[0]
     for c in prange(W.rkc.shape[0]):  # by chunk: the copies of a chunk share its scratch (core.chunks)
-        for b in range(c * P.chunk, min((c + 1) * P.chunk, n_copies)):
+        lo, hi = chunk_bounds(P, c, n_copies)
+        for b in range(lo, hi):
             if mask[b]:
                 _reset_one(P, R, S, O, W, b, eta, nu, with_task)
 
@@ -343,14 +345,14 @@ class FormationSim:
         self.access = leader_access_vector(cfg)
         self.channel_params = channel_params(cfg, self.graph)
         self.n_obs = cfg.n_neighbors_observed
-        self.params: Params = make_params(cfg, self.path, self.channel_params, self.n_obs,
-                                          chunk_size(self.B, numba.config.NUMBA_NUM_THREADS))
+        chunk = chunk_size(self.B, numba.config.NUMBA_NUM_THREADS)
+        self.params: Params = make_params(cfg, self.path, self.channel_params, self.n_obs, chunk)
         self.offsets = self.params.offsets
         self.reset_params = self._reset_params()
         n_events = len(cfg.payload_events) + (self.N if cfg.payload_random_mass > 0 else 0)
         self.state: State = make_state(self.B, self.N, n_events, self.channel_params.depth)
         self.outputs: Outputs = make_outputs(self.B, self.N, observation_dim(self.n_obs))
-        self.work = make_work(self.B, self.N, self.n_obs, self.params.chunk)
+        self.work = make_work(self.B, self.N, self.n_obs, chunk)
         self.serial = self.B < PARALLEL_MIN_BATCH
         if not self.serial:  # the per-step fresh output arrays of a batched env, twice (keep_heap_pages)
             keep_heap_pages(2 * sum(a.nbytes for a in self.outputs), max(a.nbytes for a in self.outputs))

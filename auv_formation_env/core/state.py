@@ -3,8 +3,7 @@
 * ``Params`` (P): constants of one configuration, shared by every copy (SI units).
 * ``State`` (S): everything that evolves, copy-first ``(B, ...)``; one copy's slices are contiguous.
 * ``Outputs`` (O): what the task layer computes each step (reference, errors, observation, reward, flags).
-* ``Work`` (W): scratch per copy, or per chunk of ``P.chunk`` copies (``core.chunks``), so a step allocates
-  nothing.
+* ``Work`` (W): scratch per copy, or per chunk of copies (``core.chunks``), so a step allocates nothing.
 
 All are plain arrays; ``snapshot()`` and :func:`restore` support the transactional step.
 """
@@ -28,7 +27,6 @@ from .vehicle import hydro_coefficients, mass_diagonal
 
 __all__ = ["Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
            "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work", "n_chunks", "restore"]
-
 
 
 class Params(NamedTuple):
@@ -75,8 +73,7 @@ class Params(NamedTuple):
     terminate_on_collision: bool
     divergence_bound: float
     max_cycles: int
-    chunk: int  # copies per chunk of the batched step (core.chunks), a power of 2
-    chunk_shift: int  # log2(chunk)
+    chunk_shift: int  # log2 of the copies per chunk of the batched step (core.chunks)
 
 
 class State(NamedTuple):
@@ -240,7 +237,7 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
         weights=np.array([weights.get(k, 0.0) for k in REWARD_TERMS], dtype=float),
         tracking_scale=float(cfg.tracking_scale), formation_scale=float(cfg.formation_scale),
         safety_radius=float(cfg.safety_radius), terminate_on_collision=bool(cfg.terminate_on_collision),
-        divergence_bound=float(cfg.divergence_bound), max_cycles=int(cfg.max_cycles), chunk=int(chunk),
+        divergence_bound=float(cfg.divergence_bound), max_cycles=int(cfg.max_cycles),
         chunk_shift=int(chunk).bit_length() - 1,
     )
 
@@ -248,10 +245,8 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
 def make_state(b: int, n: int, n_events: int, depth: int) -> State:
     f = N_FIELDS
     return State(
-        x=np.zeros((b, 6 * n)), cos_psi=np.zeros((b, n)), sin_psi=np.zeros((b, n)),
-        theta=np.zeros((b, n)), theta0=np.zeros(b),
-        theta0_dot=np.zeros(b),
-        sender_rate=np.zeros((b, n)),
+        x=np.zeros((b, 6 * n)), cos_psi=np.zeros((b, n)), sin_psi=np.zeros((b, n)), theta=np.zeros((b, n)),
+        theta0=np.zeros(b), theta0_dot=np.zeros(b), sender_rate=np.zeros((b, n)),
         t=np.zeros(b), step=np.zeros(b, dtype=np.int64), keys=np.zeros(b, dtype=np.uint64),
         dm=np.zeros((b, n)), minv=np.zeros((b, n, 3)), ev_time=np.full((b, n_events), np.inf),
         ev_agent=np.zeros((b, n_events), dtype=np.int64), ev_mass=np.zeros((b, n_events)),
