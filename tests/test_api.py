@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import functools
+import json
 import pickle
 import types
 
@@ -13,6 +15,7 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parall
 
 from auv_formation_env import auv_formation_v0
 from auv_formation_env.config import DEFAULT_REWARD_WEIGHTS, REWARD_TERMS
+from auv_formation_env.core.info import AgentInfo
 
 NUM_CYCLES = 12
 
@@ -238,6 +241,98 @@ def test_infos_have_every_documented_key(kw):
             assert isinstance(info["leader_access"], bool)
             assert info["t"] == pytest.approx(step * env.config.dt)
         _, _, _, _, infos = env.step(random_actions(env, rng))
+
+
+def _same_info(a: dict, b: dict) -> None:
+    """Same keys in the same order, same types, same values bit for bit."""
+    assert list(a) == list(b)
+    for k in a:
+        assert type(a[k]) is type(b[k]), k
+        if isinstance(a[k], np.ndarray):
+            assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+        else:
+            assert a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]), k
+
+
+def _read_info_once_and_later():
+    """(env, eager, fresh): ``eager`` = step 2's infos of auv_1 read at once as a plain dict; ``fresh()`` =
+    the same step's infos of auv_1, never used yet, from a re-run of the same seed."""
+    env = auv_formation_v0.parallel_env(comms="perfect", privileged_info=True, current="gauss_markov")
+    actions = {a: np.full(3, 0.3) for a in env.possible_agents}
+
+    def fresh():
+        env.reset(seed=5)
+        env.step(actions)
+        return env.step(actions)[4]["auv_1"]
+
+    return env, dict(fresh()), fresh
+
+
+CONSUMERS = {
+    "getitem": lambda d: {k: d[k] for k in list(dict(d))},  # list(dict(d)) fills d first; getitem alone below
+    "iter": lambda d: {k: dict.__getitem__(d, k) for k in d},
+    "keys_values": lambda d: dict(zip(d.keys(), d.values(), strict=True)),
+    "items": lambda d: dict(d.items()),
+    "dict": dict,
+    "unpack": lambda d: {**d},
+    "or": lambda d: d | {},
+    "ror": lambda d: {} | d,
+    "update": lambda d: (lambda out: (out.update(d), out)[1])({}),
+    "copy": lambda d: d.copy(),
+    "copy.copy": copy.copy,
+    "deepcopy": copy.deepcopy,
+    "pickle": lambda d: pickle.loads(pickle.dumps(d)),
+    "json": lambda d: json.loads(json.dumps(d, default=lambda a: a.tolist())),
+}
+
+
+@pytest.mark.parametrize("consumer", list(CONSUMERS), ids=list(CONSUMERS))
+def test_infos_built_on_first_use_are_the_steps_values_for_every_consumer(consumer):
+    """Each infos[agent] is filled from the step's snapshot at its first use (docs page, Info): whatever
+    touches it first, it then holds that step's values, also after more steps and a reset."""
+    env, eager, fresh = _read_info_once_and_later()
+    info = fresh()
+    env.step({a: np.full(3, -0.7) for a in env.possible_agents})  # the simulator moves on ...
+    env.reset(seed=9)  # ... and starts another episode before the infos are read
+    assert isinstance(info, dict)
+    got = CONSUMERS[consumer](info)
+    if consumer == "json":
+        got = {k: np.asarray(v) if isinstance(eager[k], np.ndarray) else v for k, v in got.items()}
+    _same_info(got, eager)
+    _same_info(info, eager)
+    assert type(info) is AgentInfo
+
+
+def test_an_unused_info_answers_every_dict_query_and_change():
+    env, eager, fresh = _read_info_once_and_later()
+    assert len(fresh()) == len(eager) and bool(fresh())
+    assert "eta" in fresh() and "nope" not in fresh()
+    assert fresh().get("theta") == eager["theta"] and fresh().get("nope", 7) == 7
+    assert fresh()["n_heard"] == eager["n_heard"]
+    assert list(reversed(fresh())) == list(reversed(eager))
+    assert repr(fresh()) == repr(eager)
+    a, b = fresh(), fresh()
+    with pytest.raises(ValueError, match="ambiguous"):  # both compared value by value (arrays inside) ...
+        _ = a == b
+    assert dict.__len__(a) == dict.__len__(b) == len(eager)  # ... so both were filled first
+    info = fresh()
+    info["mine"] = 1.0
+    assert list(info) == [*eager, "mine"]
+    info = fresh()
+    assert info.pop("t") == eager["t"] and "t" not in info
+    info = fresh()
+    del info["theta"]
+    assert len(info) == len(eager) - 1
+    info = fresh()
+    assert info.setdefault("theta", 99.0) == eager["theta"]
+    info = fresh()
+    info.update(theta=1.5)
+    assert info["theta"] == 1.5 and len(info) == len(eager)
+    info = fresh()
+    info.clear()
+    assert info == {}
+    info = fresh()
+    assert info.popitem()[0] == list(eager)[-1]
 
 
 def test_info_tau_and_action_follow_the_documented_scaling():

@@ -73,7 +73,7 @@ Per agent and step, `r = -sum_k w_k c_k` with every cost c_k in [0, 1], so `r` i
 | collision   | 1 if the nearest vehicle is closer than `safety_radius`  | 5.0         |
 
 `reward_weights={...}` changes weights; `reward_fn(terms) -> (B, N) array` replaces the sum (see
-`core/task.py`). `infos[agent]["reward_terms"]` holds each weighted term.
+`core/task.py`). `infos[agent]["reward_<term>"]` holds each weighted term.
 
 ### Starting state
 
@@ -94,8 +94,14 @@ presets `paper_circle`, `paper_sinusoid` and `paper_sinusoid_sin` use the paper'
 ### Info
 
 `infos[agent]` is flat (no nested dicts; RL libraries that build specs from it, e.g. TorchRL's
-`PettingZooWrapper`, take it unchanged). The fields, one schema for every entry point
-(`auv_formation_env/core/info.py`, `INFO_FIELDS`):
+`PettingZooWrapper`, take it unchanged). Each `infos[agent]` is a `dict` (the subclass `core.info.AgentInfo`)
+holding that step's values: the step copies its packed fields, and an agent's dict is built from that copy
+the first time it is used (any dict method, `len`, iteration, comparison, printing, pickling or copying),
+so a training loop that never reads the infos pays nothing for them. The standard library (`json`, `pickle`,
+`copy`) and the tested RL libraries see the full dict; a C extension that reads a dict's storage without
+calling any of its methods (orjson, a pybind11 `py::dict`) sees only the first field of an unused one: hand
+it `dict(info)`. The fields, one schema for every entry point (`auv_formation_env/core/info.py`,
+`INFO_FIELDS`):
 
 | Key | Type | Meaning |
 |---|---|---|
@@ -154,6 +160,11 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 
 ### Version History
 
+* v0, auv-formation-env 0.2.4 (issue 9): a leaner PettingZoo layer; episodes are 0.2.3's bit for bit. Each
+  `infos[agent]` is built from the step's snapshot when it is first used (`core.info.AgentInfo`, a `dict`
+  subclass; same keys, values and types as before), and the actions are stacked and checked for
+  finiteness with one conversion (any problem is still named by the per-agent checks). The layer around
+  the simulator's step at N = 3 fell from about 25 to 7 us.
 * v0, auv-formation-env 0.2.3 (issue 9): a faster batched step; episodes are 0.2.2's bit for bit (checked on
   four configurations, 37 copies, 150 steps each, and by the chunked-step tests at 16 and 64 copies per
   chunk). The sine and cosine of every heading and heading error are computed once per chunk of copies, in
@@ -206,6 +217,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 from collections import deque
 from typing import Any
 
@@ -329,13 +341,14 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
         a = self._stack_actions(actions)
         self._out = out = self._sim.step(a)
-        self._trails.append(out["eta"][0, :, :2].copy())
+        if self.render_mode is not None:
+            self._trails.append(out["eta"][0, :, :2].copy())
+        agents = self.possible_agents
         obs = self._observations()
-        rewards = dict(zip(self.possible_agents, out["reward"][0].tolist(), strict=True))
-        term = bool(out["terminated"][0])
-        trunc = bool(out["truncated"][0])
-        terminations = dict.fromkeys(self.possible_agents, term)
-        truncations = dict.fromkeys(self.possible_agents, trunc)
+        rewards = dict(zip(agents, out["reward"][0].tolist()))
+        term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
+        terminations = dict.fromkeys(agents, term)
+        truncations = dict.fromkeys(agents, trunc)
         infos = self._infos()
         if term or trunc:
             self.agents = []
@@ -350,9 +363,15 @@ class AUVFormationParallelEnv(ParallelEnv):
                 f"actions must be a dict {{agent: action of shape ({self.config.action_dim},)}} for the agents "
                 f"{self.possible_agents}, got {type(actions).__name__}"
             )
-        if len(actions) != len(self._index) or any(k not in self._index for k in actions):
+        if actions.keys() != self._index.keys():
             self._check_agent_keys(actions)
         dim = self.config.action_dim
+        try:  # fast path: one conversion and one finiteness test; any problem is named by the loop below
+            fast = np.array([actions[name] for name in self.possible_agents], dtype=np.float64)[None]
+            if fast.shape == self._actions.shape and math.isfinite(sum(fast.ravel().tolist())):
+                return fast
+        except (TypeError, ValueError):
+            pass
         out = self._actions
         for name, i in self._index.items():
             value = actions[name]
@@ -409,7 +428,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self._out["obs"][0].copy()  # the simulator's arrays change in place at the next step
-        return dict(zip(self.possible_agents, obs, strict=True))
+        return dict(zip(self.possible_agents, obs))
 
     def _infos(self) -> dict[str, dict]:
         out = self._out

@@ -191,23 +191,100 @@ def _plan(privileged: bool) -> _Plan:
 _PLANS = {p: _plan(p) for p in (False, True)}
 
 
+def _fill(rows: np.ndarray, messages: np.ndarray, i: int, privileged: bool) -> dict[str, Any]:
+    """Agent i's info fields from one copy's packed rows (N, N_COLUMNS) and messages (N, N, 10): scalars as
+    Python floats, ints and bools, vectors as (3,)/(2,) views of ``rows``, ``messages`` a view (N, 10)."""
+    plan = _PLANS[privileged]
+    values = rows[i].tolist()
+    row = rows[i]
+    d: dict[str, Any] = {name: (values[c] if kind is float else kind(values[c])) for name, c, kind in plan.scalars}
+    for name, sl in plan.vectors:
+        d[name] = row[sl]
+    d["messages"] = messages[i]
+    return d
+
+
+class AgentInfo(dict):
+    """One agent's infos: a ``dict`` (this subclass only adds the slot that :class:`_PendingAgentInfo` uses)."""
+
+    __slots__ = ("_source",)
+
+    def __reduce__(self) -> tuple:
+        return AgentInfo, (dict(self),)
+
+
+class _PendingAgentInfo(AgentInfo):
+    """An agent's infos before their first use: built from the step's snapshot of the packed rows at the first
+    call of any dict method (reading, writing, ``len``, iteration, comparison, ``repr``, pickling, copying),
+    which then turns the object into a plain :class:`AgentInfo`. A step whose infos nobody reads builds none.
+
+    Until then its storage holds the first field only (``theta``; the fill keeps its place): C code that reads
+    a dict's storage without calling a method sees that much. The stdlib's does so only to test for an empty
+    dict (``json``), hence the one field; orjson and pybind11 read it all.
+    """
+
+    __slots__ = ()
+
+    def _fill(self) -> None:
+        rows, messages, i, privileged = self._source
+        dict.update(self, _fill(rows, messages, i, privileged))
+        self._source = None
+        self.__class__ = AgentInfo
+
+    def __eq__(self, other: object) -> bool:
+        self._fill()
+        if isinstance(other, _PendingAgentInfo):  # dict.__eq__ would read its (still empty) storage
+            other._fill()
+        return dict.__eq__(self, other)
+
+    def __ne__(self, other: object) -> bool:
+        eq = self.__eq__(other)
+        return eq if eq is NotImplemented else not eq
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __reduce__(self) -> tuple:
+        self._fill()
+        return self.__reduce__()  # AgentInfo's, now
+
+
+def _filled(name: str) -> Any:
+    method = getattr(dict, name)
+
+    def call(self: _PendingAgentInfo, *args: Any, **kwargs: Any) -> Any:
+        self._fill()
+        return method(self, *args, **kwargs)
+
+    call.__name__ = call.__qualname__ = name
+    call.__doc__ = method.__doc__
+    return call
+
+
+for _name in ("__getitem__", "__setitem__", "__delitem__", "__contains__", "__iter__", "__reversed__", "__len__",
+              "__repr__", "__or__", "__ror__", "__ior__", "__sizeof__", "keys", "values", "items", "get", "copy",
+              "pop", "popitem", "setdefault", "update", "clear"):
+    setattr(_PendingAgentInfo, _name, _filled(_name))
+
+
+_FIRST, _FIRST_COLUMN, _ = _PLANS[False].scalars[0]
+assert _PLANS[True].scalars[0][:2] == (_FIRST, _FIRST_COLUMN)
+_set = dict.__setitem__
+
+
 def agent_infos(info: np.ndarray, messages: np.ndarray, agents: list[str], privileged: bool) -> dict[str, dict]:
     """PettingZoo per-agent infos of one copy from its packed rows (N, N_COLUMNS) and messages (N, N, 10).
 
-    Scalars are Python floats, ints and bools; vectors are fresh (3,)/(2,) arrays; ``messages`` (N, 10).
+    Each value is an :class:`AgentInfo` (a ``dict``) of scalars (Python floats, ints and bools), fresh (3,)/(2,)
+    arrays and ``messages`` (N, 10). The rows are copied now; each agent's dict is built from that copy when it
+    is first used (:class:`_PendingAgentInfo`), so that a step pays for no infos that nobody reads.
     """
-    plan = _PLANS[privileged]
-    rows = info.copy()
-    lists = rows.tolist()
-    msgs = messages.copy()
+    rows, msgs = info.copy(), messages.copy()
+    firsts = rows[:, _FIRST_COLUMN].tolist()
     infos: dict[str, dict[str, Any]] = {}
     for i, agent in enumerate(agents):
-        values = lists[i]
-        row = rows[i]
-        d: dict[str, Any] = {name: (values[c] if kind is float else kind(values[c])) for name, c, kind in plan.scalars}
-        for name, sl in plan.vectors:
-            d[name] = row[sl]
-        d["messages"] = msgs[i]
+        d = _PendingAgentInfo()
+        d._source = (rows, msgs, i, privileged)
+        _set(d, _FIRST, firsts[i])  # never empty: C code such as json's takes an empty dict's size as is
         infos[agent] = d
     return infos
 
