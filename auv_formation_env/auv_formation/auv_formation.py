@@ -345,7 +345,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             self._trails.append(out["eta"][0, :, :2].copy())
         agents = self.possible_agents
         obs = self._observations()
-        rewards = dict(zip(agents, out["reward"][0].tolist()))
+        rewards = dict(zip(agents, out["reward"][0].tolist(), strict=True))
         term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
         terminations = dict.fromkeys(agents, term)
         truncations = dict.fromkeys(agents, trunc)
@@ -428,7 +428,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self._out["obs"][0].copy()  # the simulator's arrays change in place at the next step
-        return dict(zip(self.possible_agents, obs))
+        return dict(zip(self.possible_agents, obs, strict=True))
 
     def _infos(self) -> dict[str, dict]:
         out = self._out

@@ -14,6 +14,8 @@ turns one copy's rows into per-agent dicts with one ``tolist`` (:func:`agent_inf
 
 from __future__ import annotations
 
+import operator
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -176,32 +178,26 @@ def batched_infos(info: np.ndarray, messages: np.ndarray, privileged: bool, copy
 
 
 class _Plan(NamedTuple):
-    scalars: tuple[tuple[str, int, type], ...]  # name, column, kind
-    vectors: tuple[tuple[str, slice], ...]
+    """How an agent's dict is built from its packed row (:class:`_PendingAgentInfo`)."""
+
+    names: tuple[str, ...]  # the scalar fields, in schema order ...
+    columns: Callable[[list], tuple]  # ... and their values from the row's list
+    typed: tuple[tuple[str, type], ...]  # the scalar fields handed out as int or bool
+    vectors: tuple[tuple[str, slice], ...]  # the (3,)/(2,) fields
 
 
 def _plan(privileged: bool) -> _Plan:
     fields = _fields(privileged)
+    scalars = [f for f in fields if f.width == 1]
     return _Plan(
-        tuple((f.name, COLUMNS[f.name].start, f.kind) for f in fields if f.width == 1),
+        tuple(f.name for f in scalars),
+        operator.itemgetter(*(COLUMNS[f.name].start for f in scalars)),
+        tuple((f.name, f.kind) for f in scalars if f.kind is not float),
         tuple((f.name, COLUMNS[f.name]) for f in fields if f.width > 1),
     )
 
 
 _PLANS = {p: _plan(p) for p in (False, True)}
-
-
-def _fill(rows: np.ndarray, messages: np.ndarray, i: int, privileged: bool) -> dict[str, Any]:
-    """Agent i's info fields from one copy's packed rows (N, N_COLUMNS) and messages (N, N, 10): scalars as
-    Python floats, ints and bools, vectors as (3,)/(2,) views of ``rows``, ``messages`` a view (N, 10)."""
-    plan = _PLANS[privileged]
-    values = rows[i].tolist()
-    row = rows[i]
-    d: dict[str, Any] = {name: (values[c] if kind is float else kind(values[c])) for name, c, kind in plan.scalars}
-    for name, sl in plan.vectors:
-        d[name] = row[sl]
-    d["messages"] = messages[i]
-    return d
 
 
 class AgentInfo(dict):
@@ -226,10 +222,20 @@ class _PendingAgentInfo(AgentInfo):
     __slots__ = ()
 
     def _fill(self) -> None:
+        """Agent i's fields from the snapshot's rows (N, N_COLUMNS) and messages (N, N, 10): scalars as Python
+        floats, ints and bools, vectors (3,)/(2,) and ``messages`` (N, 10) as views of the snapshot."""
         rows, messages, i, privileged = self._source
-        dict.update(self, _fill(rows, messages, i, privileged))
+        plan = _PLANS[privileged]
+        row = rows[i]
+        values = row.tolist()
+        self.__class__ = AgentInfo  # from here on its own methods are dict's
+        self.update(zip(plan.names, plan.columns(values), strict=True))  # the first field keeps its place
+        for name, kind in plan.typed:
+            self[name] = kind(self[name])
+        for name, sl in plan.vectors:
+            self[name] = row[sl]
+        self["messages"] = messages[i]
         self._source = None
-        self.__class__ = AgentInfo
 
     def __eq__(self, other: object) -> bool:
         self._fill()
@@ -266,8 +272,9 @@ for _name in ("__getitem__", "__setitem__", "__delitem__", "__contains__", "__it
     setattr(_PendingAgentInfo, _name, _filled(_name))
 
 
-_FIRST, _FIRST_COLUMN, _ = _PLANS[False].scalars[0]
-assert _PLANS[True].scalars[0][:2] == (_FIRST, _FIRST_COLUMN)
+_FIRST = _PLANS[False].names[0]  # the field an unused agent's dict already holds (the same with privileged info)
+_FIRST_COLUMN = COLUMNS[_FIRST].start
+assert _PLANS[True].names[0] == _FIRST
 _set = dict.__setitem__
 
 
