@@ -8,8 +8,9 @@ truth (payload, current, the leader's true path parameter) is present only when 
 
 The task layer's last unit, :func:`info_copy`, writes every per-agent field into one packed row of
 ``COLUMNS`` (float64; counts and flags as 0/1) per agent; the message table is its own (N, 10) block. The
-vector env slices those arrays into ``(B, N, ...)`` fields (:func:`batched_infos`), the PettingZoo env
-turns one copy's rows into per-agent dicts with one ``tolist`` (:func:`agent_infos`).
+vector env slices those arrays into ``(B, N, ...)`` fields (:func:`batched_infos`); the PettingZoo env
+copies one copy's rows, and each agent's dict (:class:`AgentInfo`) is built from that copy when it is first used
+(:func:`agent_infos`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from .jit import njit
 from .task import REWARD_TERMS
 
-__all__ = ["COLUMNS", "INFO_FIELDS", "N_COLUMNS", "PRIVILEGED_FIELDS", "PUBLIC_FIELDS", "InfoField",
+__all__ = ["COLUMNS", "INFO_FIELDS", "N_COLUMNS", "PRIVILEGED_FIELDS", "PUBLIC_FIELDS", "AgentInfo", "InfoField",
            "agent_infos", "batched_infos", "copy_infos", "info_copy"]
 
 
@@ -239,7 +240,7 @@ class _PendingAgentInfo(AgentInfo):
 
     def __eq__(self, other: object) -> bool:
         self._fill()
-        if isinstance(other, _PendingAgentInfo):  # dict.__eq__ would read its (still empty) storage
+        if isinstance(other, _PendingAgentInfo):  # dict.__eq__ reads its storage, which holds one field so far
             other._fill()
         return dict.__eq__(self, other)
 
