@@ -234,6 +234,7 @@ from ..core.task import OWN_DIM, observation_dim
 __all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
 
 TRAIL_LENGTH = 400
+_SMALL_ACTIONS = 256  # validate_actions sums up to this many values as Python floats (faster than np.sum)
 MAX_SEED = 2**64 - 1
 
 
@@ -243,7 +244,9 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         raise ValueError(
             f"actions must have shape (..., {len(agent_names)}, {action_dim}) as (agents, action), got {actions.shape}"
         )
-    if np.isfinite(np.sum(actions)):  # fast path: a NaN or inf makes the sum non-finite (so may a huge sum)
+    # fast path: a NaN or inf makes the sum non-finite (so may a huge sum); summed as Python floats when small
+    total = sum(actions.ravel().tolist()) if actions.size <= _SMALL_ACTIONS else np.sum(actions)
+    if math.isfinite(total):
         return
     finite = np.isfinite(actions).all(axis=-1)
     if not finite.all():
@@ -329,7 +332,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._out = self._sim.reset(seeds=seeds, eta=eta, nu=nu)
         self.agents = list(self.possible_agents)
         self._trails.clear()
-        self._trails.append(self._out["eta"][0, :, :2].copy())
+        self._record_trail()
         obs = self._observations()
         infos = self._infos()
         if self.render_mode == "human":
@@ -341,8 +344,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
         a = self._stack_actions(actions)
         self._out = out = self._sim.step(a)
-        if self.render_mode is not None:
-            self._trails.append(out["eta"][0, :, :2].copy())
+        self._record_trail()
         agents = self.possible_agents
         obs = self._observations()
         rewards = dict(zip(agents, out["reward"][0].tolist(), strict=True))
@@ -366,22 +368,21 @@ class AUVFormationParallelEnv(ParallelEnv):
         if actions.keys() != self._index.keys():
             self._check_agent_keys(actions)
         dim = self.config.action_dim
-        try:  # fast path: one conversion and one finiteness test; any problem is named by the loop below
-            fast = np.array([actions[name] for name in self.possible_agents], dtype=np.float64)[None]
-            if fast.shape == self._actions.shape and math.isfinite(sum(fast.ravel().tolist())):
-                return fast
+        try:  # one conversion for all agents; if it fails, the loop below names the agent whose action is wrong
+            out = np.array([actions[name] for name in self.possible_agents], dtype=np.float64)[None]
         except (TypeError, ValueError):
-            pass
-        out = self._actions
-        for name, i in self._index.items():
-            value = actions[name]
-            try:
-                row = np.asarray(value, dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"action for {name} must be numeric of shape ({dim},), got {value!r}") from exc
-            if row.shape != (dim,):
-                raise ValueError(f"action for {name} must have shape ({dim},), got {row.shape}")
-            out[0, i] = row
+            out = None
+        if out is None or out.shape != self._actions.shape:
+            out = self._actions
+            for name, i in self._index.items():
+                value = actions[name]
+                try:
+                    row = np.asarray(value, dtype=np.float64)
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"action for {name} must be numeric of shape ({dim},), got {value!r}") from exc
+                if row.shape != (dim,):
+                    raise ValueError(f"action for {name} must have shape ({dim},), got {row.shape}")
+                out[0, i] = row
         validate_actions(out[0], self.possible_agents, dim)
         return out
 
@@ -446,6 +447,11 @@ class AUVFormationParallelEnv(ParallelEnv):
         return np.concatenate([np.concatenate([own, rel, payload], axis=1).ravel(), extra]).astype(np.float32)
 
     # ------------------------------------------------------------------ rendering
+    def _record_trail(self) -> None:
+        """Keep the fleet's positions for the renderer's trails (only an env that renders draws them)."""
+        if self.render_mode is not None:
+            self._trails.append(self._out["eta"][0, :, :2].copy())
+
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
