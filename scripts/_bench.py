@@ -4,9 +4,10 @@
   ``simple_spread_v3`` of mpe2 1.1), :func:`load_vmas` and :func:`load_supersuit` return a :class:`Peer`
   or raise :class:`PeerMissing` with the reason; :func:`missing_row` turns that into a table row marked
   ``missing`` and says so on stderr. A peer is never dropped silently.
-* Timing (:func:`time_loop`), machine description and load (:func:`machine_info`, :func:`machine_load`),
-  an argparse parser whose errors are one line and exit 2 (:class:`BenchParser`), atomic JSON output
-  (:func:`write_json_atomic`) and Markdown tables (:func:`markdown_table`).
+* Timing (:func:`time_loops`: loops interleaved, each over a window of a given length), machine
+  description and load (:func:`machine_info`, :func:`machine_load`), an argparse parser whose errors are
+  one line and exit 2 (:class:`BenchParser`), atomic JSON output (:func:`write_json_atomic`) and Markdown
+  tables (:func:`markdown_table`).
 * ``python -m auv_formation_env.scripts._bench probe SPEC``: the start-up probe the benchmark runs in fresh subprocesses
   (:func:`startup_probe`); this module imports only the standard library at the top so the probe's
   ``import auv_formation_env`` time is the package's own.
@@ -112,29 +113,58 @@ def missing_row(case: str, reason: str, **meta: Any) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------ timing
 
 
-def time_loop(step: Callable[[int], None], n_steps: int, repeats: int) -> list[float]:
-    """Seconds per step of each of ``repeats`` timed loops of ``n_steps`` (after one warm-up loop)."""
-    return time_loops([step], n_steps, repeats)[0]
+@dataclass(frozen=True)
+class Timing:
+    """One loop's timed repeats: seconds per step of each, and the steps each ran."""
+
+    seconds_per_step: list[float]
+    steps: int
 
 
-def time_loops(steps: Sequence[Callable[[int], None]], n_steps: int, repeats: int) -> list[list[float]]:
-    """:func:`time_loop` of several loops, interleaved repeat by repeat so that load changes hit each alike."""
+def time_loop(step: Callable[[int], None], n_steps: int, repeats: int, window_s: float = 0.0) -> Timing:
+    """:func:`time_loops` of one loop."""
+    return time_loops([step], n_steps, repeats, window_s)[0]
+
+
+def window_steps(step: Callable[[int], None], n_steps: int, window_s: float) -> int:
+    """Steps that make one timed loop last at least ``window_s`` seconds, from one untimed run of ``n_steps``
+    (never fewer than ``n_steps``; exactly ``n_steps`` when ``window_s`` is 0)."""
+    if window_s <= 0.0:
+        return n_steps
+    t0 = time.perf_counter()
+    step(n_steps)
+    elapsed = max(time.perf_counter() - t0, 1e-9)
+    return max(n_steps, min(math.ceil(n_steps * window_s / elapsed), n_steps * 10**6))
+
+
+def time_loops(steps: Sequence[Callable[[int], None]], n_steps: int, repeats: int,
+               window_s: float = 0.0) -> list[Timing]:
+    """Time several loops interleaved, repeat by repeat, so that load changes hit each alike.
+
+    Each loop is warmed up, then runs ``n_steps`` steps per repeat, or with ``window_s`` > 0 as many as fill
+    ``window_s`` seconds (:func:`window_steps`, counted per loop), so that every side is timed over windows
+    of the same length. On a shared machine whose speed changes within seconds, a window of a few
+    milliseconds catches one speed only, and a median of a few of them is the luck of the draw.
+    """
     for step in steps:
         step(min(n_steps, 20))  # warm-up
+    counts = [window_steps(step, n_steps, window_s) for step in steps]
     times: list[list[float]] = [[] for _ in steps]
     for _ in range(repeats):
-        for step, out in zip(steps, times, strict=True):
+        for step, count, out in zip(steps, counts, times, strict=True):
             t0 = time.perf_counter()
-            step(n_steps)
-            out.append((time.perf_counter() - t0) / n_steps)
-    return times
+            step(count)
+            out.append((time.perf_counter() - t0) / count)
+    return [Timing(t, c) for t, c in zip(times, counts, strict=True)]
 
 
-def rates(seconds_per_step: Sequence[float], agents_per_step: int) -> dict[str, Any]:
-    """Throughput fields of a row from per-repeat seconds per step (medians, and every repeat's cost), and
-    the thread counts just after the timed loops."""
+def rates(timing: Timing, agents_per_step: int) -> dict[str, Any]:
+    """Throughput fields of a row from its loop's timing (medians, every repeat's cost, the steps per loop),
+    and the thread counts just after the timed loops."""
+    seconds_per_step = timing.seconds_per_step
     sec = statistics.median(seconds_per_step)
     return {
+        "steps_per_loop": timing.steps,
         "steps_per_s": 1.0 / sec,
         "agent_steps_per_s": agents_per_step / sec,
         "us_per_agent_step": 1e6 * sec / agents_per_step,
@@ -206,6 +236,17 @@ def positive_int(text: str) -> int:
         value = 0
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
     return value
 
 

@@ -1,12 +1,16 @@
 """Simulation throughput of auv_formation_v0 against MPE2 and VMAS, measured in the same run.
 
-    auv-formation benchmark [--repeats R] [--steps S] [--quick] [--out PATH]
+    auv-formation benchmark [--repeats R] [--steps S] [--window W] [--quick] [--out PATH]
     auv-formation benchmark --train ...        SB3 PPO timesteps/s and where the time goes (benchmark_train.py)
 
-Rows (one run, one machine; the median of R timed loops of S steps each, after a warm-up loop, with
-pre-drawn random actions; the load average is printed at the start and the end). The cases that a ratio
-compares (ours and the peers at one N, or at one B) are timed interleaved, repeat by repeat, so that a
-change of the machine's load hits each alike (until 0.2.2 each case ran its R loops in turn):
+Rows (one run, one machine; the median of R timed loops, after a warm-up loop, with pre-drawn random
+actions; the load average is printed at the start and the end). Each timed loop lasts at least W seconds
+(default 0.5): an untimed run of S steps tells how many steps fill W for that case, so that every case,
+ours and the peers, is timed over windows of the same length (until 0.2.4 each loop ran a fixed S steps,
+6-40 ms for ours: on a machine whose speed changes within seconds that caught one speed at a time). With
+``--steps`` alone, every loop runs exactly S steps. The cases that a ratio compares (ours and the peers at
+one N, or at one B) are timed interleaved, repeat by repeat, so that a change of the machine's load hits
+each alike (until 0.2.2 each case ran its R loops in turn):
 
 * parallel PettingZoo API: ours at N = 3 and 10 vs mpe2 ``simple_spread_v4`` (mpe2 >= 1.2) or
   ``simple_spread_v3`` (mpe2 1.1), continuous actions, at the same N;
@@ -73,6 +77,9 @@ PROBE_ENV: dict[str, str] = {}
 PARALLEL_TARGETS = {3: 4.0, 10: 8.0}
 BATCHED_VS_VMAS_TARGETS = {4096: 1.0}
 BATCHED_ABSOLUTE_TARGET = {1024: 3e6}
+# seconds each timed loop lasts at least: the 2-core machine's speed changes within seconds (README, Speed), and
+# 0.2.4's loops of 400 steps or 40960 // B steps lasted 6-40 ms for ours, so a median of them caught one speed
+DEFAULT_WINDOW_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -82,8 +89,9 @@ class Plan:
     parallel_agents: tuple[int, ...]
     batches: tuple[int, ...]
     repeats: int
-    parallel_steps: int
-    batched_steps: int | None  # None: 40960 // B (at least 3), about 0.2 s per loop for ours
+    parallel_steps: int  # steps of each loop's calibration run, and the fewest per timed loop
+    batched_steps: int | None  # the same for the batched loops; None: 40960 // B (at least 3)
+    window_s: float  # each timed loop runs at least this long (_bench.time_loops); 0: exactly the steps above
     startup_repeats: int  # warm start-ups per env kind (the cold one runs once)
     startup_specs: tuple[dict[str, Any], ...]
     quick: bool
@@ -92,8 +100,9 @@ class Plan:
         return self.batched_steps if self.batched_steps is not None else max(3, 40960 // batch)
 
 
-def make_plan(repeats: int | None, steps: int | None, quick: bool) -> Plan:
-    """The full plan, or with ``quick`` tiny batches and loops; ``repeats``/``steps`` override either."""
+def make_plan(repeats: int | None, steps: int | None, quick: bool, window_s: float | None = None) -> Plan:
+    """The full plan, or with ``quick`` tiny batches and loops; ``repeats``/``steps``/``window_s`` override
+    either (``steps`` alone: exactly that many steps per timed loop)."""
     reps = repeats if repeats is not None else (1 if quick else 5)
     batches = (16, 64) if quick else (1024, 4096)
     specs: list[dict[str, Any]] = [{"kind": "parallel", "n_agents": 3}]
@@ -105,6 +114,7 @@ def make_plan(repeats: int | None, steps: int | None, quick: bool) -> Plan:
         repeats=reps,
         parallel_steps=steps if steps is not None else (5 if quick else 400),
         batched_steps=steps if steps is not None else (3 if quick else None),
+        window_s=window_s if window_s is not None else (0.0 if quick or steps is not None else DEFAULT_WINDOW_S),
         startup_repeats=min(reps, 3),
         startup_specs=tuple(specs),
         quick=quick,
@@ -211,7 +221,7 @@ class _Guarded:
             self.error = f"failed while running ({type(exc).__name__}: {exc})"
 
 
-def timed_group(cases: Sequence[Case], n_steps: int, repeats: int) -> list[dict[str, Any]]:
+def timed_group(cases: Sequence[Case], n_steps: int, repeats: int, window_s: float = 0.0) -> list[dict[str, Any]]:
     """Rows of cases that are compared with each other: every loop is built first, then they are timed
     interleaved, repeat by repeat (``_bench.time_loops``), so that a change of the machine's load hits each
     alike. A case whose peer is missing, or that fails, gives a ``missing`` row and the others still run."""
@@ -226,7 +236,7 @@ def timed_group(cases: Sequence[Case], n_steps: int, repeats: int) -> list[dict[
         except Exception as exc:  # noqa: BLE001 - a peer's own failure must not take our rows down with it
             reason = f"{case.row.get('impl', case.row['case'])} failed ({type(exc).__name__}: {exc})"
             rows.append(_bench.missing_row(case.row["case"], reason, **_meta(case.row)))
-    times = _bench.time_loops([g for _, g in loops], n_steps, repeats) if loops else []
+    times = _bench.time_loops([g for _, g in loops], n_steps, repeats, window_s) if loops else []
     together = [cases[k].row["case"] for k, _ in loops]
     for (k, guard), seconds in zip(loops, times, strict=True):
         row = cases[k].row
@@ -281,10 +291,11 @@ def bench_split(plan: Plan) -> dict[str, Any]:
                 env.reset()
             env.step(pool[k % ACTION_POOL])
 
-    core_s, full_s = _bench.time_loops([core, full], plan.parallel_steps, plan.repeats)
+    core_t, full_t = _bench.time_loops([core, full], plan.parallel_steps, plan.repeats, plan.window_s)
+    core_s, full_s = core_t.seconds_per_step, full_t.seconds_per_step
     core_us, full_us = 1e6 * statistics.median(core_s), 1e6 * statistics.median(full_s)
     return {
-        "case": case, **meta, **_bench.rates(full_s, SPLIT_AGENTS),
+        "case": case, **meta, **_bench.rates(full_t, SPLIT_AGENTS), "core_steps_per_loop": core_t.steps,
         "core_us_per_step": core_us, "full_us_per_step": full_us, "layer_us_per_step": full_us - core_us,
         "layer_share": (full_us - core_us) / full_us,
         "repeats_core_us_per_step": [1e6 * s for s in core_s], "repeats_full_us_per_step": [1e6 * s for s in full_s],
@@ -349,7 +360,7 @@ def throughput_rows(plan: Plan, mpe2: Peer | PeerMissing, vmas: Peer | PeerMissi
                  n, lambda n=n: ours_parallel_loop(n)),
             Case({"case": f"mpe2 simple_spread parallel N={n}", **meta, "side": "mpe2", "scenario": "simple_spread",
                   **_impl(mpe2)}, n, _peer_make(mpe2, lambda p, n=n: mpe2_loop(p, n))),
-        ], plan.parallel_steps, plan.repeats)
+        ], plan.parallel_steps, plan.repeats, plan.window_s)
     for b in plan.batches:
         meta = {"group": "batched", "n_agents": BATCHED_AGENTS, "batch": b}
         agents = b * BATCHED_AGENTS
@@ -359,7 +370,7 @@ def throughput_rows(plan: Plan, mpe2: Peer | PeerMissing, vmas: Peer | PeerMissi
                         "scenario": scenario, **_impl(vmas)}, agents,
                        _peer_make(vmas, lambda p, s=scenario, b=b: vmas_loop(p, s, b)))
                   for scenario in VMAS_SCENARIOS]
-        rows += timed_group(cases, plan.steps_for_batch(b), plan.repeats)
+        rows += timed_group(cases, plan.steps_for_batch(b), plan.repeats, plan.window_s)
     return rows
 
 
@@ -473,13 +484,18 @@ def markdown_report(result: dict[str, Any]) -> str:
     group = {g: [r for r in rows if r["group"] == g] for g in ("parallel", "batched", "split", "startup")}
     m = result["machine"]
     steps = plan["parallel_steps"], plan["batched_steps"] or "40960 // B"
+    if plan["window_s"] > 0:
+        loops = (f"each timed loop runs at least {plan['window_s']:g} s (steps per case from an untimed run of "
+                 f"{steps[0]} parallel-API or {steps[1]} batched steps)")
+    else:
+        loops = f"{steps[0]} steps per parallel-API loop, {steps[1]} per batched loop"
     parts = [
         "## auv-formation benchmark" + (" (--quick: tiny sizes, not for quoting)" if plan["quick"] else ""),
         "",
         f"- machine: {m['platform']}, Python {m['python']}, {m['cpus']} CPUs; numpy {m['numpy']}, numba "
         f"{m['numba']}, torch {m['torch']}, pettingzoo {m['pettingzoo']}",
         f"- peers: {'; '.join(f'{k}: {v}' for k, v in result['peers'].items())}",
-        f"- median of {plan['repeats']} repeats; {steps[0]} steps per parallel-API loop, {steps[1]} per batched loop",
+        f"- median of {plan['repeats']} repeats, the cases of a comparison interleaved; {loops}",
         f"- machine load at start: {_bench.format_load(result['load']['start'])}",
         f"- machine load at end: {_bench.format_load(result['load']['end'])}",
         "",
@@ -508,7 +524,11 @@ def build_parser() -> _bench.BenchParser:
     parser.add_argument("--repeats", type=_bench.positive_int, default=None,
                         help="timed loops per case, median reported (default 5; 1 with --quick)")
     parser.add_argument("--steps", type=_bench.positive_int, default=None,
-                        help="steps per timed loop, every case (default: 400 parallel-API, 40960 // B batched)")
+                        help="steps per timed loop, every case (alone: exactly that many; with --window: the "
+                             "fewest, and the calibration run; default 400 parallel-API, 40960 // B batched)")
+    parser.add_argument("--window", type=_bench.non_negative_float, default=None,
+                        help=f"seconds each timed loop lasts at least (default {DEFAULT_WINDOW_S:g}; 0 with --quick "
+                             "or --steps; 0: exactly --steps steps)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: check that every row runs")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON output (default {DEFAULT_OUT})")
     parser.add_argument("--train", action="store_true",
@@ -523,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return train_main([a for a in argv if a != "--train"])
     args = build_parser().parse_args(argv)
-    result = run_benchmark(make_plan(args.repeats, args.steps, args.quick))
+    result = run_benchmark(make_plan(args.repeats, args.steps, args.quick, args.window))
     print(markdown_report(result))
     _bench.write_json_atomic(args.out, result)
     print(f"\nwrote {args.out}")

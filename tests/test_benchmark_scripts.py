@@ -12,6 +12,7 @@ import json
 import math
 import re
 import sys
+import time
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,7 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
             assert row["agent_steps_per_s"] == pytest.approx(agents * row["steps_per_s"])
             assert row["us_per_agent_step"] == pytest.approx(1e6 / row["agent_steps_per_s"])
             assert len(row["repeats_us_per_agent_step"]) == result["plan"]["repeats"]
+            assert row["steps_per_loop"] == 3 and result["plan"]["window_s"] == 0  # --steps 3 alone: exact
     for row in _rows(result, "split"):
         _check_row(row, ("core_us_per_step", "full_us_per_step", *THROUGHPUT_FIELDS))
         if "missing" not in row:
@@ -212,6 +214,29 @@ def test_broken_peers_are_missing_rows_and_the_group_still_runs(capsys: pytest.C
     assert "MISSING demo: demo 1.0 failed" in err and "MISSING late: late 2.0 failed while running" in err
 
 
+def test_a_window_gives_every_loop_the_steps_that_fill_it() -> None:
+    """With a window, each loop runs as many steps as fill it (from one untimed run), so a slow peer and a fast
+    env are timed over windows of the same length; without one, exactly ``n_steps``."""
+    runs: dict[str, list[int]] = {"fast": [], "slow": []}
+
+    def loop(name: str, seconds_per_step: float) -> benchmark.Loop:
+        def run(n: int) -> None:
+            runs[name].append(n)
+            time.sleep(n * seconds_per_step)
+
+        return run
+
+    fast, slow = _bench.time_loops([loop("fast", 1e-4), loop("slow", 1e-3)], n_steps=4, repeats=2, window_s=0.04)
+    assert runs["fast"][:2] == [4, 4] and runs["slow"][:2] == [4, 4]  # warm-up, calibration
+    assert runs["fast"][2:] == [fast.steps] * 2 and runs["slow"][2:] == [slow.steps] * 2
+    assert 4 <= slow.steps <= 40 and slow.steps < fast.steps <= 400  # sleep() may overshoot, never undershoot
+    assert all(t >= 1e-4 for t in fast.seconds_per_step) and all(t >= 1e-3 for t in slow.seconds_per_step)
+    assert benchmark.make_plan(None, None, False).window_s == benchmark.DEFAULT_WINDOW_S > 0
+    assert benchmark.make_plan(None, 7, False).window_s == benchmark.make_plan(None, None, True).window_s == 0
+    exact = _bench.time_loops([loop("fast", 0.0)], n_steps=3, repeats=2)[0]
+    assert exact.steps == 3 and runs["fast"][-2:] == [3, 3]
+
+
 # ------------------------------------------------------------------------------------------ train benchmark
 
 
@@ -276,6 +301,8 @@ def test_help_shows_the_cli_program_name(argv: list[str], prog: str) -> None:
 @pytest.mark.parametrize(("argv", "needle"), [
     (["--repeats", "0"], "argument --repeats: must be an integer >= 1, got '0'"),
     (["--steps", "ten"], "argument --steps: must be an integer >= 1, got 'ten'"),
+    (["--window", "-0.5"], "argument --window: must be a number >= 0, got '-0.5'"),
+    (["--window", "nan"], "argument --window: must be a number >= 0, got 'nan'"),
     (["--repets", "3"], "did you mean --repeats (not --repets)?"),
     (["--train", "--copies", "-2"], "argument --copies: must be an integer >= 1, got '-2'"),
     (["--train", "--seed", "x"], "argument --seed: must be an integer >= 0, got 'x'"),
