@@ -18,7 +18,10 @@ each alike (until 0.2.2 each case ran its R loops in turn):
   (CPU, torch 1 thread, N = 3) at B = 1024 and 4096; each row records the numba / torch thread counts
   (ours runs numba's default pool);
 * the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
-  difference is the PettingZoo layer (action stacking, per-agent dicts, infos);
+  difference is the PettingZoo layer (action stacking and checks, per-agent dicts, bookkeeping). Of that
+  layer, building one step's per-agent dicts of observations, rewards, flags and infos
+  (``env._agent_dicts``) is timed on its own too: issue 9 asks that it does not dominate a step (its note
+  says whether it is under half of ``env.step``);
 * start-up, each in a fresh subprocess: ``import auv_formation_env``, and import + first construction +
   reset + first step with an empty numba cache (cold, ``NUMBA_CACHE_DIR`` set to a new folder; once per
   env kind, since a cold compile costs tens of seconds) and then min(R, 3) times with that cache filled
@@ -77,6 +80,7 @@ PROBE_ENV: dict[str, str] = {}
 PARALLEL_TARGETS = {3: 4.0, 10: 8.0}
 BATCHED_VS_VMAS_TARGETS = {4096: 1.0}
 BATCHED_ABSOLUTE_TARGET = {1024: 3e6}
+DICTS_SHARE_LIMIT = 0.5  # the per-agent dicts must not dominate a step (issue 9): under half of env.step
 # seconds each timed loop lasts at least: the 2-core machine's speed changes within seconds (README, Speed), and
 # 0.2.4's loops of 400 steps or 40960 // B steps lasted 6-40 ms for ours, so a median of them caught one speed
 DEFAULT_WINDOW_S = 0.5
@@ -268,15 +272,17 @@ def _impl(peer: Peer | PeerMissing) -> dict[str, str]:
 
 
 def bench_split(plan: Plan) -> dict[str, Any]:
-    """``env._sim.step`` alone vs the whole ``env.step`` at N = 3, interleaved repeat by repeat."""
+    """``env._sim.step`` alone, building the per-agent dicts of one step's outputs alone (``env._agent_dicts``:
+    observations, rewards, flags, infos), and the whole ``env.step`` at N = 3, interleaved repeat by repeat."""
     from auv_formation_env import auv_formation_v0
 
     case = f"auv_formation_v0 step split N={SPLIT_AGENTS}"
     meta = {"group": "split", "side": "ours", "n_agents": SPLIT_AGENTS}
     env = auv_formation_v0.parallel_env(n_agents=SPLIT_AGENTS, **THROUGHPUT_KW)
     sim = getattr(env, "_sim", None)
-    if not callable(getattr(sim, "step", None)):
-        return _bench.missing_row(case, "the env has no _sim.step(actions): split not measured", **meta)
+    if not callable(getattr(sim, "step", None)) or not callable(getattr(env, "_agent_dicts", None)):
+        return _bench.missing_row(case, "the env has no _sim.step(actions) or _agent_dicts(): split not measured",
+                                  **meta)
     env.reset(seed=0)
     pool = _action_pool(env)
     arrays = [np.stack([a[name] for name in env.possible_agents]).astype(np.float64)[None] for a in pool]
@@ -285,19 +291,26 @@ def bench_split(plan: Plan) -> dict[str, Any]:
         for k in range(n):
             sim.step(arrays[k % ACTION_POOL])
 
+    def dicts(n: int) -> None:
+        for _ in range(n):
+            env._agent_dicts()
+
     def full(n: int) -> None:
         for k in range(n):
             if not env.agents:
                 env.reset()
             env.step(pool[k % ACTION_POOL])
 
-    core_t, full_t = _bench.time_loops([core, full], plan.parallel_steps, plan.repeats, plan.window_s)
-    core_s, full_s = core_t.seconds_per_step, full_t.seconds_per_step
+    core_t, dicts_t, full_t = _bench.time_loops([core, dicts, full], plan.parallel_steps, plan.repeats,
+                                                plan.window_s)
+    core_s, dicts_s, full_s = core_t.seconds_per_step, dicts_t.seconds_per_step, full_t.seconds_per_step
     core_us, full_us = 1e6 * statistics.median(core_s), 1e6 * statistics.median(full_s)
+    dicts_us = 1e6 * statistics.median(dicts_s)
     return {
         "case": case, **meta, **_bench.rates(full_t, SPLIT_AGENTS), "core_steps_per_loop": core_t.steps,
         "core_us_per_step": core_us, "full_us_per_step": full_us, "layer_us_per_step": full_us - core_us,
-        "layer_share": (full_us - core_us) / full_us,
+        "layer_share": (full_us - core_us) / full_us, "dicts_us_per_step": dicts_us, "dicts_share": dicts_us / full_us,
+        "repeats_dicts_us_per_step": [1e6 * s for s in dicts_s],
         "repeats_core_us_per_step": [1e6 * s for s in core_s], "repeats_full_us_per_step": [1e6 * s for s in full_s],
     }
 
@@ -458,9 +471,12 @@ def _split_lines(row: dict[str, Any]) -> list[list[str]]:
     n = row["n_agents"]
     parts = [("simulator core `env._sim.step`", row["core_us_per_step"]),
              ("PettingZoo layer (`env.step` - core)", row["layer_us_per_step"]),
+             ("of it: the per-agent dicts (`env._agent_dicts`)", row["dicts_us_per_step"]),
              ("whole `env.step`", row["full_us_per_step"])]
+    dominates = row["dicts_share"] >= DICTS_SHARE_LIMIT
+    notes = {2: f"issue 9: under {100 * DICTS_SHARE_LIMIT:.0f} % of the step: {'no' if dominates else 'yes'}"}
     return [[f"{name}, N={n}", _bench.fmt(us, 1), _bench.fmt(us / n, 2), f"{100 * us / row['full_us_per_step']:.0f} %",
-             ""] for name, us in parts]
+             notes.get(k, "")] for k, (name, us) in enumerate(parts)]
 
 
 def _startup_line(row: dict[str, Any]) -> list[str]:

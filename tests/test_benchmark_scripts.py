@@ -107,6 +107,8 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
         _check_row(row, ("core_us_per_step", "full_us_per_step", *THROUGHPUT_FIELDS))
         if "missing" not in row:
             assert row["layer_us_per_step"] == pytest.approx(row["full_us_per_step"] - row["core_us_per_step"])
+            assert row["dicts_us_per_step"] > 0
+            assert row["dicts_share"] == pytest.approx(row["dicts_us_per_step"] / row["full_us_per_step"])
     for row in _rows(result, "startup"):
         _check_row(row, ("seconds",))
     for row in _rows(result, "startup")[1:]:
@@ -140,6 +142,10 @@ def test_env_benchmark_ratios_and_markdown(env_run) -> None:
         assert result["ratios"][0]["target"] == 4.0
     for row in result["rows"]:
         assert row["case"] in stdout
+    split = _rows(result, "split")[0]
+    verdict = "no" if split["dicts_share"] >= benchmark.DICTS_SHARE_LIMIT else "yes"
+    assert f"per-agent dicts (`env._agent_dicts`), N=3 | {split['dicts_us_per_step']:.1f} |" in stdout
+    assert f"issue 9: under 50 % of the step: {verdict} |" in stdout
     for when in ("start", "end"):
         load = result["load"][when]
         assert len(load["loadavg"]) == 3 and load["cpus"] == result["machine"]["cpus"]

@@ -343,20 +343,24 @@ class AUVFormationParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
         a = self._stack_actions(actions)
-        self._out = out = self._sim.step(a)
+        self._out = self._sim.step(a)
         self._record_trail()
-        agents = self.possible_agents
-        obs = self._observations()
-        rewards = dict(zip(agents, out["reward"][0].tolist(), strict=True))
-        term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
-        terminations = dict.fromkeys(agents, term)
-        truncations = dict.fromkeys(agents, trunc)
-        infos = self._infos()
-        if term or trunc:
+        result = self._agent_dicts()
+        first = self.possible_agents[0]
+        if result[2][first] or result[3][first]:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return obs, rewards, terminations, truncations, infos
+        return result
+
+    def _agent_dicts(self) -> tuple[dict, dict, dict, dict, dict]:
+        """The per-agent dicts of the last step's outputs: observations, rewards, terminations, truncations,
+        infos (the benchmark's step split times this on its own)."""
+        out, agents = self._out, self.possible_agents
+        rewards = dict(zip(agents, out["reward"][0].tolist(), strict=True))
+        term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
+        return (self._observations(), rewards, dict.fromkeys(agents, term), dict.fromkeys(agents, trunc),
+                self._infos())
 
     def _stack_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         """(1, N, A) float64 actions from the {agent: action} dict, every problem named before any change."""
