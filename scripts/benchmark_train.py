@@ -18,6 +18,9 @@ by timing ``env.step`` (env: our adapter or SuperSuit, VecMonitor included), ``c
 env (policy forward: action sampling, value estimates, rollout buffer) and ``train`` (gradient: the PPO
 epochs); "other" is the rest of ``learn`` (setup, first reset, logging). Medians over ``R`` runs, the
 sides interleaved run by run, after one short untimed warm-up run; default ``S`` is 8 rollouts.
+The floor (:func:`torch_floor`): the same networks, batches and epochs in plain torch, with none of SB3's
+own work, per timestep; with the env's time it bounds what any PPO with these settings reaches here on
+torch's one thread (issue 9's 50k aim is above that bound on the 2-core machine).
 ``--quick`` uses 2 copies and a 2-rollout run with small rollouts (n_steps 32, batch 64, 1 epoch) to
 check that everything runs.
 """
@@ -170,6 +173,71 @@ def time_ppo(make_env: Callable[[int, int], Any], plan: TrainPlan, seed: int) ->
             "threads": _bench.thread_counts()}
 
 
+def torch_floor(plan: TrainPlan, obs_dim: int, action_dim: int, repeats: int = 3) -> dict[str, float]:
+    """What torch alone takes for our PPO, per timestep: the same networks (``MlpPolicy``'s separate actor and
+    critic MLPs of ``net_arch`` with Tanh, a state-independent log-std), batches and epochs, in plain torch
+    with none of SB3's own work (its rollout buffer, distributions, callbacks, logging).
+
+    * forward: for each rollout step, the actions (sampled), their log-probabilities and the values of one
+      batch of ``3 C`` observations, without gradients;
+    * gradient: the ``n_epochs`` passes over one rollout in minibatches of ``batch_size``: the clipped
+      surrogate, value and entropy losses, backward, gradient-norm clipping and an Adam step.
+
+    Random data of the right shapes (the cost does not depend on the values). Median over ``repeats``, after
+    one untimed pass."""
+    import torch
+
+    torch.set_num_threads(1)
+    torch.manual_seed(plan.seed)
+    p, n_envs = plan.ppo, 3 * plan.copies
+
+    def mlp(out: int) -> torch.nn.Sequential:
+        sizes, layers = (obs_dim, *p.net_arch), []
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            layers += [torch.nn.Linear(a, b), torch.nn.Tanh()]
+        return torch.nn.Sequential(*layers, torch.nn.Linear(sizes[-1], out))
+
+    actor, critic = mlp(action_dim), mlp(1)
+    log_std = torch.nn.Parameter(torch.full((action_dim,), p.log_std_init))
+    params = [*actor.parameters(), *critic.parameters(), log_std]
+    optimizer = torch.optim.Adam(params, lr=p.learning_rate, eps=1e-5)  # SB3's PPO optimiser
+    n = p.n_steps * n_envs
+    obs, actions = torch.randn(n, obs_dim), torch.randn(n, action_dim)
+    adv, ret, old_logp = torch.randn(n), torch.randn(n), torch.randn(n)
+
+    def forward() -> None:
+        with torch.no_grad():
+            for k in range(p.n_steps):
+                batch = obs[k * n_envs:(k + 1) * n_envs]
+                dist = torch.distributions.Normal(actor(batch), log_std.exp())
+                dist.log_prob(dist.sample()).sum(-1)
+                critic(batch)
+
+    def gradient() -> None:
+        for _ in range(p.n_epochs):
+            for idx in torch.randperm(n).split(p.batch_size):
+                dist = torch.distributions.Normal(actor(obs[idx]), log_std.exp())
+                ratio = torch.exp(dist.log_prob(actions[idx]).sum(-1) - old_logp[idx])
+                surrogate = torch.min(adv[idx] * ratio, adv[idx] * ratio.clamp(1 - p.clip_range, 1 + p.clip_range))
+                value_loss = (ret[idx] - critic(obs[idx]).flatten()).pow(2).mean()
+                loss = -surrogate.mean() + 0.5 * value_loss - p.ent_coef * dist.entropy().sum(-1).mean()
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
+                optimizer.step()
+
+    out = {}
+    for name, fn in (("forward", forward), ("gradient", gradient)):
+        fn()
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        out[f"{name}_us_per_timestep"] = 1e6 * statistics.median(times) / n
+    return out
+
+
 def warm_up(plan: TrainPlan) -> None:
     """A short untimed PPO run on ours, so that the process's one-off costs (first torch and SB3 calls, about
     0.4 s here) are not charged to whichever side is timed first."""
@@ -212,6 +280,9 @@ def run_train_benchmark(plan: TrainPlan) -> dict[str, Any]:
                 missing[case] = f"{impl} failed ({type(exc).__name__}: {exc})"
     rows = [summarise(case, sides[case][0], v) for case, v in runs.items() if case not in missing]
     rows += [_bench.missing_row(case, reason) for case, reason in missing.items()]
+    probe = make_ours(1, plan.seed)
+    floor = torch_floor(plan, probe.observation_space.shape[0], probe.action_space.shape[0])
+    probe.close()
     return {
         "machine": _bench.machine_info("torch", "stable_baselines3", "supersuit", "mpe2", "numpy"),
         "load": {"start": load_start, "end": _bench.machine_load()},
@@ -219,6 +290,7 @@ def run_train_benchmark(plan: TrainPlan) -> dict[str, Any]:
         "rows": rows,
         "ratios": [_ratio(rows)],
         "target_timesteps_per_s": TARGET_TIMESTEPS_PER_S,
+        "torch_floor": floor,
     }
 
 
@@ -268,7 +340,18 @@ def markdown_report(result: dict[str, Any]) -> str:
         f"- ours: {_bench.fmt(ours['timesteps_per_s'])} timesteps/s against the target of "
         f"{_bench.fmt(TARGET_TIMESTEPS_PER_S)} (met: {met}); env alone {_bench.fmt(ours['env_timesteps_per_s'])}"
         " timesteps/s",
+        _floor_line(result["torch_floor"], ours),
     ])
+
+
+def _floor_line(floor: dict[str, float], ours: dict[str, Any]) -> str:
+    """The plain-torch floor against SB3's phases, per timestep, and the rates it would allow."""
+    per = {k: 1e6 * ours[k] / ours["timesteps"] for k in ("env_s", "policy_s", "train_s")}
+    f, g = floor["forward_us_per_timestep"], floor["gradient_us_per_timestep"]
+    return (f"- plain torch, the same networks and batches, none of SB3's own work (`torch_floor`): forward {f:.1f} "
+            f"and gradient {g:.1f} µs per timestep, against SB3's {per['policy_s']:.1f} and {per['train_s']:.1f}; "
+            f"that would allow at most {_bench.fmt(1e6 / (f + g))} timesteps/s with an env that takes no time, "
+            f"{_bench.fmt(1e6 / (f + g + per['env_s']))} with ours ({per['env_s']:.1f} µs)")
 
 
 # ------------------------------------------------------------------------------------------ CLI

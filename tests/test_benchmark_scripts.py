@@ -265,6 +265,10 @@ def test_train_benchmark_rows_and_breakdown(train_run) -> None:
         ratio = rows[benchmark_train.OURS_CASE]["timesteps_per_s"] / peer["timesteps_per_s"]
         assert result["ratios"][0]["ratio"] == pytest.approx(ratio)
     assert "machine load at start" in stdout and "machine load at end" in stdout
+    floor = result["torch_floor"]
+    _positive_finite({"case": "torch_floor", **floor}, ("forward_us_per_timestep", "gradient_us_per_timestep"))
+    forward, gradient = floor["forward_us_per_timestep"], floor["gradient_us_per_timestep"]
+    assert f"forward {forward:.1f} and gradient {gradient:.1f} µs per timestep" in stdout
 
 
 def test_train_benchmark_missing_mpe2_is_loud(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
