@@ -8,7 +8,7 @@ from __future__ import annotations
 from .config import SCENARIOS, EnvConfig, make_config
 from .core.vehicle import VehicleParams
 
-__version__ = "0.2.4"
+__version__ = "0.2.5"
 __all__ = ["SCENARIOS", "EnvConfig", "VehicleParams", "__version__", "make_config", "register_envs"]
 
 

@@ -173,7 +173,7 @@ def time_ppo(make_env: Callable[[int, int], Any], plan: TrainPlan, seed: int) ->
             "threads": _bench.thread_counts()}
 
 
-def torch_floor(plan: TrainPlan, obs_dim: int, action_dim: int, repeats: int = 3) -> dict[str, float]:
+def torch_floor(plan: TrainPlan, obs_dim: int, action_dim: int, repeats: int = 7) -> dict[str, float]:
     """What torch alone takes for our PPO, per timestep: the same networks (``MlpPolicy``'s separate actor and
     critic MLPs of ``net_arch`` with Tanh, a state-independent log-std), batches and epochs, in plain torch
     with none of SB3's own work (its rollout buffer, distributions, callbacks, logging).
@@ -216,10 +216,11 @@ def torch_floor(plan: TrainPlan, obs_dim: int, action_dim: int, repeats: int = 3
     def gradient() -> None:
         for _ in range(p.n_epochs):
             for idx in torch.randperm(n).split(p.batch_size):
-                dist = torch.distributions.Normal(actor(obs[idx]), log_std.exp())
+                batch, a = obs[idx], adv[idx]
+                dist = torch.distributions.Normal(actor(batch), log_std.exp())
                 ratio = torch.exp(dist.log_prob(actions[idx]).sum(-1) - old_logp[idx])
-                surrogate = torch.min(adv[idx] * ratio, adv[idx] * ratio.clamp(1 - p.clip_range, 1 + p.clip_range))
-                value_loss = (ret[idx] - critic(obs[idx]).flatten()).pow(2).mean()
+                surrogate = torch.min(a * ratio, a * ratio.clamp(1 - p.clip_range, 1 + p.clip_range))
+                value_loss = (ret[idx] - critic(batch).flatten()).pow(2).mean()
                 loss = -surrogate.mean() + 0.5 * value_loss - p.ent_coef * dist.entropy().sum(-1).mean()
                 optimizer.zero_grad()
                 loss.backward()

@@ -160,6 +160,11 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 
 ### Version History
 
+* v0, auv-formation-env 0.2.5 (issue 9): episodes, API and speed as 0.2.4's. `auv-formation benchmark`
+  times every loop over a window of at least 0.5 s (`--window`; its steps counted per case, ours and the
+  peers alike) instead of a fixed 400 or 40960 // B steps, and its step split times the per-agent dicts
+  (`_agent_dicts`, which `step` calls) on their own. `auv-formation benchmark --train` adds the plain-torch
+  floor of the same PPO.
 * v0, auv-formation-env 0.2.4 (issue 9): a leaner PettingZoo layer; episodes are 0.2.3's bit for bit. Each
   `infos[agent]` is built from the step's snapshot when it is first used (`core.info.AgentInfo`, a `dict`
   subclass; same keys, values and types as before), and the actions are stacked and checked for
