@@ -242,12 +242,12 @@ def timed_group(cases: Sequence[Case], n_steps: int, repeats: int, window_s: flo
             rows.append(_bench.missing_row(case.row["case"], reason, **_meta(case.row)))
     times = _bench.time_loops([g for _, g in loops], n_steps, repeats, window_s) if loops else []
     together = [cases[k].row["case"] for k, _ in loops]
-    for (k, guard), seconds in zip(loops, times, strict=True):
+    for (k, guard), timing in zip(loops, times, strict=True):
         row = cases[k].row
         if guard.error:
             rows[k] = _bench.missing_row(row["case"], f"{row.get('impl', row['case'])} {guard.error}", **_meta(row))
         else:
-            rows[k] = {**row, **_bench.rates(seconds, cases[k].agents_per_step), "interleaved_with": together}
+            rows[k] = {**row, **_bench.rates(timing, cases[k].agents_per_step), "interleaved_with": together}
     return [r for r in rows if r is not None]
 
 
