@@ -121,11 +121,6 @@ class Timing:
     steps: int
 
 
-def time_loop(step: Callable[[int], None], n_steps: int, repeats: int, window_s: float = 0.0) -> Timing:
-    """:func:`time_loops` of one loop."""
-    return time_loops([step], n_steps, repeats, window_s)[0]
-
-
 def window_steps(step: Callable[[int], None], n_steps: int, window_s: float) -> int:
     """Steps that make one timed loop last at least ``window_s`` seconds, from one untimed run of ``n_steps``
     (never fewer than ``n_steps``; exactly ``n_steps`` when ``window_s`` is 0)."""

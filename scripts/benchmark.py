@@ -469,14 +469,14 @@ def _split_lines(row: dict[str, Any]) -> list[list[str]]:
     if "missing" in row:
         return [["not measured", "-", "-", "-", _note(row)]]
     n = row["n_agents"]
-    parts = [("simulator core `env._sim.step`", row["core_us_per_step"]),
-             ("PettingZoo layer (`env.step` - core)", row["layer_us_per_step"]),
-             ("of it: the per-agent dicts (`env._agent_dicts`)", row["dicts_us_per_step"]),
-             ("whole `env.step`", row["full_us_per_step"])]
-    dominates = row["dicts_share"] >= DICTS_SHARE_LIMIT
-    notes = {2: f"issue 9: under {100 * DICTS_SHARE_LIMIT:.0f} % of the step: {'no' if dominates else 'yes'}"}
+    verdict = "no" if row["dicts_share"] >= DICTS_SHARE_LIMIT else "yes"
+    parts = [("simulator core `env._sim.step`", row["core_us_per_step"], ""),
+             ("PettingZoo layer (`env.step` - core)", row["layer_us_per_step"], ""),
+             ("of it: the per-agent dicts (`env._agent_dicts`)", row["dicts_us_per_step"],
+              f"issue 9: under {100 * DICTS_SHARE_LIMIT:.0f} % of the step: {verdict}"),
+             ("whole `env.step`", row["full_us_per_step"], "")]
     return [[f"{name}, N={n}", _bench.fmt(us, 1), _bench.fmt(us / n, 2), f"{100 * us / row['full_us_per_step']:.0f} %",
-             notes.get(k, "")] for k, (name, us) in enumerate(parts)]
+             note] for name, us, note in parts]
 
 
 def _startup_line(row: dict[str, Any]) -> list[str]:

@@ -184,7 +184,7 @@ def torch_floor(plan: TrainPlan, obs_dim: int, action_dim: int, repeats: int = 7
       surrogate, value and entropy losses, backward, gradient-norm clipping and an Adam step.
 
     Random data of the right shapes (the cost does not depend on the values). Median over ``repeats``, after
-    one untimed pass."""
+    one untimed pass, the two interleaved (``_bench.time_loops``)."""
     import torch
 
     torch.set_num_threads(1)
@@ -227,16 +227,16 @@ def torch_floor(plan: TrainPlan, obs_dim: int, action_dim: int, repeats: int = 7
                 torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
                 optimizer.step()
 
-    out = {}
-    for name, fn in (("forward", forward), ("gradient", gradient)):
-        fn()
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        out[f"{name}_us_per_timestep"] = 1e6 * statistics.median(times) / n
-    return out
+    def passes(fn: Callable[[], None]) -> Callable[[int], None]:
+        def run(k: int) -> None:  # k passes of fn: a loop for _bench.time_loops
+            for _ in range(k):
+                fn()
+
+        return run
+
+    timings = _bench.time_loops([passes(forward), passes(gradient)], 1, repeats)
+    return {f"{name}_us_per_timestep": 1e6 * statistics.median(t.seconds_per_step) / n
+            for name, t in zip(("forward", "gradient"), timings, strict=True)}
 
 
 def warm_up(plan: TrainPlan) -> None:

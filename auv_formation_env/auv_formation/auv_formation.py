@@ -350,13 +350,13 @@ class AUVFormationParallelEnv(ParallelEnv):
         a = self._stack_actions(actions)
         self._out = self._sim.step(a)
         self._record_trail()
-        result = self._agent_dicts()
-        first = self.possible_agents[0]
-        if result[2][first] or result[3][first]:
+        obs, rewards, terminations, truncations, infos = self._agent_dicts()
+        first = self.possible_agents[0]  # the flags are the fleet's: every agent holds the same
+        if terminations[first] or truncations[first]:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return result
+        return obs, rewards, terminations, truncations, infos
 
     def _agent_dicts(self) -> tuple[dict, dict, dict, dict, dict]:
         """The per-agent dicts of the last step's outputs: observations, rewards, terminations, truncations,
