@@ -26,7 +26,7 @@ CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 
 def __getattr__(name: str) -> Any:
     """``agents.CheckpointError`` and ``agents.CheckpointNotFoundError`` without importing the env at
-    ``import agents`` (they live in :mod:`agents.policy`)."""
+    ``import agents`` (they live in :mod:`agents.sb3_policy`)."""
     if name in ("CheckpointError", "CheckpointNotFoundError"):
         from . import policy
 
@@ -47,7 +47,9 @@ def _is_path(name_or_path: str | Path) -> bool:
 
 def _resolve(name_or_path: Any) -> tuple[Path, str]:
     """``(path, name)`` of a shipped checkpoint name or a path; clear errors for anything else."""
-    from .policy import CheckpointError, did_you_mean
+    from auv_formation_env.errors import did_you_mean
+
+    from .sb3_policy import CheckpointError
 
     if not isinstance(name_or_path, (str, Path)):
         raise TypeError(f"load() takes a checkpoint name (one of {available()}) or a path to a .zip, got "
@@ -78,7 +80,7 @@ def load(name_or_path: str | Path, config: Any = None):
     """
     from auv_formation_env.config import EnvConfig
 
-    from .policy import CheckpointError, SB3Policy, load_model
+    from .sb3_policy import CheckpointError, SB3Policy, load_model
 
     path, name = _resolve(name_or_path)
     if config is not None and not isinstance(config, EnvConfig):

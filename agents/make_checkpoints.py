@@ -9,7 +9,7 @@ run: a card's ``run_selection_seeds``) of the checkpoint vs zero action, uniform
 random action and the base / reference controller, on the evaluation scenario (its default horizon).
 ``python -m auv_formation_env.agents.make_checkpoints --card NAME`` only re-evaluates an existing checkpoint.
 ``python -m auv_formation_env.agents.make_checkpoints NAME --from-run RUN_DIR`` ships the checkpoint that
-``agents.select``
+``agents.selection``
 chose in a finished run (``RUN_DIR/selection.json``: on the leaderboard's metric and its own seeds 40000+,
 recorded as the card's ``run_selection_seeds``), with the run's command, curve, wall time and evaluations.
 """
@@ -29,10 +29,10 @@ CARD_SEEDS = tuple(range(20_000, 20_010))
 
 def leaderboard_seeds() -> dict[str, list[int]]:
     """The seeds of every leaderboard scenario (default and quick sets), to show they are disjoint."""
-    from auv_formation_env.leaderboard.scenarios import QUICK_SEEDS, SCENARIOS
+    from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, QUICK_SEEDS
 
-    out = {name: [int(x) for x in s.seeds] for name, s in SCENARIOS.items()}
-    out["quick"] = sorted({int(x) for s in SCENARIOS.values() for x in s.seeds[:QUICK_SEEDS]})
+    out = {name: [int(x) for x in s.seeds] for name, s in LEADERBOARD_SCENARIOS.items()}
+    out["quick"] = sorted({int(x) for s in LEADERBOARD_SCENARIOS.values() for x in s.seeds[:QUICK_SEEDS]})
     return out
 
 
@@ -88,9 +88,9 @@ def write_card(name: str, extra: dict | None = None, compare: tuple[str, ...] | 
     ``NAME.json`` (keeping the keys of ``extra`` and of an existing card)."""
     import torch
 
+    from .common import machine_description
     from .evaluate import evaluate_checkpoint, evaluate_named
-    from .policy import env_config_from_meta, load_model
-    from .train import machine_description
+    from .sb3_policy import env_config_from_meta, load_model
 
     torch.set_num_threads(1)
     path = CHECKPOINT_DIR / f"{name}.zip"
@@ -150,12 +150,12 @@ def _fail(message: str) -> None:
 
 
 def ship_selected(name: str, run_dir: Path) -> dict:
-    """Copy the checkpoint ``agents.select`` chose in ``run_dir`` to ``agents/checkpoints/NAME.zip`` (with the
+    """Copy the checkpoint ``agents.selection`` chose in ``run_dir`` to ``agents/checkpoints/NAME.zip`` (with the
     run's curve) and write its card: command, steps, wall time, the selection and the held-out evaluation."""
     sel_path, summary_path = run_dir / "selection.json", run_dir / "summary.json"
     for p in (sel_path, summary_path):
         if not p.is_file():
-            _fail(f"{str(p)!r} is missing (run agents.train to the end, then agents.select)")
+            _fail(f"{str(p)!r} is missing (run agents.train to the end, then agents.selection)")
     selection, summary = json.loads(sel_path.read_text()), json.loads(summary_path.read_text())
     cfg = json.loads((run_dir / "config.json").read_text())["train_config"]
     src = Path(selection["selected"])
@@ -168,16 +168,16 @@ def ship_selected(name: str, run_dir: Path) -> dict:
     chosen = selection["candidates"][str(src)]
     extra = {
         "command": "python -m auv_formation_env.agents.train " + " ".join(flags),
-        "produced_by": f"python -m auv_formation_env.agents.select {run_dir.name}; "
+        "produced_by": f"python -m auv_formation_env.agents.selection {run_dir.name}; "
                        f"python -m auv_formation_env.agents.make_checkpoints {name} --from-run {run_dir.name}",
         "total_steps": summary["steps"],
         "interrupted": summary["interrupted"],
-        "selected": f"{src.name} of the run, by agents.select: lowest geometric mean of rms_error / "
+        "selected": f"{src.name} of the run, by agents.selection: lowest geometric mean of rms_error / "
                     f"{selection['reference']}'s over the non-deterministic leaderboard scenarios "
                     f"(score {chosen['score']:.3f}; {len(selection['candidates'])} candidates)",
         "selection_scores": {Path(k).name: round(v["score"], 4) for k, v in selection["candidates"].items()},
         "run_selection_seeds": selection["seeds"],
-        "run_selection_use": "the checkpoint was picked among the run's by agents.select",
+        "run_selection_use": "the checkpoint was picked among the run's by agents.selection",
         "train_wall_s": summary["wall_s"],
         "train_steps_per_s": summary["steps_per_s"],
         "machine": summary["machine"],
@@ -213,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         card = ship_selected(name, Path(flags[1]))
         print(json.dumps(card["evaluation"]["mean_return"], indent=1))
         return 0
-    from .train import machine_description, parse_args, train
+    from .common import machine_description
+    from .train import parse_args, train
 
     cfg = parse_args(flags)
     result = train(cfg)

@@ -26,7 +26,7 @@ What the generalist draws, and why (issue 8):
   slot error after convergence, about 0.1 m for the best controller, where the default cost is flat.
 
 Not randomised: the action mode and the actuator envelope (``action_mode``, the default limits). Actions
-are converted through the physical tau when a policy runs elsewhere (``agents.policy.ActionConverter``),
+are converted through the physical tau when a policy runs elsewhere (``agents.sb3_policy.ActionConverter``),
 so the policy's own outputs always mean forces of the training envelope; an unlimited env (the paper
 presets) changes what the *base* controller of a residual can ask for, not what the policy can add.
 A draw that the configuration validator rejects is redrawn (counted in ``rejected_draws``).
@@ -321,7 +321,7 @@ def _resolve(randomization: DomainRandomization | str) -> DomainRandomization:
     if isinstance(randomization, DomainRandomization):
         return randomization
     if randomization not in RANDOMIZATIONS:
-        from .policy import did_you_mean
+        from auv_formation_env.errors import did_you_mean
 
         raise ValueError(f"mixture must be one of {tuple(RANDOMIZATIONS)}, got {randomization!r}"
                          f"{did_you_mean(randomization, tuple(RANDOMIZATIONS))}")

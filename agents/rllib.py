@@ -43,7 +43,7 @@ from typing import Any
 from auv_formation_env.errors import ArgumentParser, UserError, as_user_error, check_choice, check_writable_dir, run_cli
 from auv_formation_env.leaderboard.ray_backend import INSTALL_HINT
 
-from .train import check_int, check_positive, parse_net_arch
+from .common import check_int, check_positive, parse_net_arch, scenario_env_kwargs, training_scenarios
 
 __all__ = ["ENV_NAME", "MODULE_ID", "RLlibConfig", "RLlibResult", "build_algo_config", "main", "parse_args", "train"]
 
@@ -101,8 +101,6 @@ class RLlibConfig:
     def env_kwargs(self, training: bool = True) -> dict[str, Any]:
         """``parallel_env`` keywords of the training env (``training=True``: the scenario's, ``--n-agents``,
         ``--max-cycles``) or of the env the exported policy is for (the scenario's own horizon)."""
-        from .train import scenario_env_kwargs
-
         kw, horizon = scenario_env_kwargs(self.scenario)
         if self.n_agents is not None:
             kw["n_agents"] = int(self.n_agents)
@@ -117,8 +115,6 @@ class RLlibConfig:
 
 
 def _training_scenarios() -> list[str]:
-    from .train import training_scenarios
-
     return training_scenarios()
 
 

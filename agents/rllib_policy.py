@@ -14,7 +14,7 @@ PPO RLModule's actor encoder and its ``pi`` head: a plain MLP) to two files side
 ``agents.load("runs/<run>/policy.pt")``, the leaderboard (``--policies runs/<run>/policy.pt``) and any
 FleetPolicy loop run it like a shipped agent; the deterministic action is the Gaussian's mean, clipped to
 [-1, 1], as RLlib's own inference. It travels as an SB3 agent does (more neighbour slots, other actuator
-envelopes and action modes; :class:`~agents.policy.SB3Policy`).
+envelopes and action modes; :class:`~agents.sb3_policy.SB3Policy`).
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 from auv_formation_env.config import EnvConfig, make_config
+from auv_formation_env.errors import did_you_mean
 
-from .policy import CheckpointError, CheckpointNotFoundError, SB3Policy, did_you_mean, object_problem, obs_slots
+from .sb3_policy import CheckpointError, CheckpointNotFoundError, SB3Policy, object_problem, obs_slots
 
 __all__ = ["ACTIVATIONS", "EXPORT_FORMAT", "META_KEYS", "OUTPUTS", "RLlibPolicy", "TorchActor", "build_actor",
            "export_actor", "load_rllib_policy", "meta_path", "read_rllib_meta"]
@@ -228,7 +229,7 @@ def _load_network(path: Path, meta: dict[str, Any]):
 
 
 class TorchActor:
-    """The exported network with the two things :class:`~agents.policy.SB3Policy` reads of a model: its
+    """The exported network with the two things :class:`~agents.sb3_policy.SB3Policy` reads of a model: its
     ``observation_space`` / ``action_space`` and ``predict(obs, deterministic) -> (actions, None)``."""
 
     def __init__(self, net: Any, meta: dict[str, Any]) -> None:

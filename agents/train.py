@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import platform
 import sys
 import time
 from dataclasses import dataclass
@@ -48,6 +47,15 @@ from auv_formation_env.errors import (
     check_readable_file,
     check_writable_dir,
     run_cli,
+)
+
+from .common import (
+    check_int,
+    check_positive,
+    machine_description,
+    parse_net_arch,
+    scenario_env_kwargs,
+    training_scenarios,
 )
 
 __all__ = ["TrainConfig", "TrainResult", "check_args", "main", "parse_args", "scenario_env_kwargs", "train"]
@@ -102,7 +110,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         """Cheap checks of every field (``UserError``, a ``ValueError``, naming the flag)."""
-        from .policy import ALGOS
+        from .sb3_policy import ALGOS
 
         self.algo = check_choice("--algo", str(self.algo).lower(), ALGOS)
         check_choice("--scenario", self.scenario, training_scenarios())
@@ -152,55 +160,6 @@ class TrainConfig:
         res = f"_res-{self.residual}" if self.residual else ""
         where = f"mix-{self.mixture}" if self.mixture else self.scenario
         return f"{where}_{self.algo}{res}_s{self.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-def check_int(name: str, value: Any, low: int) -> None:
-    """``UserError`` naming the flag ``--name`` unless ``value`` is an integer (not a bool) >= ``low``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
-        raise UserError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")
-
-
-def check_positive(name: str, value: Any, high: float | None = None) -> None:
-    """``UserError`` naming the flag ``--name`` unless ``value`` is a finite number (not a bool) in (0, high]."""
-    ok = (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-          and np.isfinite(value) and value > 0)
-    if not ok or (high is not None and value > high):
-        bound = f"in (0, {high:g}]" if high is not None else "> 0"
-        raise UserError(f"--{name.replace('_', '-')} must be a number {bound}, got {value!r}")
-
-
-def parse_net_arch(text: Any) -> list[int]:
-    """Hidden layer sizes from ``--net-arch`` (comma-separated positive integers, e.g. ``"64,64"``)."""
-    try:
-        sizes = [int(x) for x in str(text).split(",") if x.strip()]
-    except ValueError as exc:
-        raise UserError(f"--net-arch must be comma-separated integers like '64,64', got {text!r}") from exc
-    if not sizes or min(sizes) < 1:
-        raise UserError(f"--net-arch needs at least one positive layer size, got {text!r}")
-    return sizes
-
-
-def training_scenarios() -> list[str]:
-    """Names ``--scenario`` accepts: the env presets, then the leaderboard scenarios not among them."""
-    from auv_formation_env.config import SCENARIOS as PRESETS
-    from auv_formation_env.leaderboard.scenarios import SCENARIOS as SUITE
-
-    return [*PRESETS, *(name for name in SUITE if name not in PRESETS)]
-
-
-def scenario_env_kwargs(name: str) -> tuple[dict[str, Any], int | None]:
-    """(env keywords, horizon in steps or None) of a training scenario name.
-
-    An env preset is ``{"scenario": name}`` with the preset's own horizon (None); a leaderboard scenario
-    is its ``env_kwargs`` and its ``horizon``, so a policy trains and evaluates on the leaderboard's env.
-    """
-    from auv_formation_env.config import SCENARIOS as PRESETS
-    from auv_formation_env.leaderboard.scenarios import get_scenario
-
-    if name in PRESETS:
-        return {"scenario": name}, None
-    scen = get_scenario(check_choice("--scenario", name, training_scenarios()))
-    return scen.env_kwargs, int(scen.horizon)
 
 
 @dataclass
@@ -327,164 +286,13 @@ def _field_comments() -> dict[str, str]:
     return out
 
 
-# ------------------------------------------------------------------------------------------ callbacks
-
-
-def _callbacks(cfg: TrainConfig, run_dir: Path, meta: dict[str, Any], eval_config: Any):
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    from .evaluate import DEFAULT_EVAL_SEEDS, evaluate_model, evaluate_named
-    from .policy import save_model
-
-    class TqdmBar(BaseCallback):
-        def _on_training_start(self) -> None:
-            from tqdm import tqdm
-
-            total = self.locals["total_timesteps"] - self.model.num_timesteps
-            self.bar = tqdm(total=total, unit="step", unit_scale=True, dynamic_ncols=True, desc=run_dir.name)
-
-        def _on_step(self) -> bool:
-            self.bar.update(self.training_env.num_envs)
-            return True
-
-        def _on_training_end(self) -> None:
-            self.bar.close()
-
-    class Stats(BaseCallback):
-        """Reward-term breakdown means, errors, steps/s; keeps the training curve for curve.json."""
-
-        def _on_training_start(self) -> None:
-            self.sums: dict[str, float] = {}
-            self.count = 0
-            self.t0, self.n0 = time.perf_counter(), self.model.num_timesteps
-            self.curve: list[dict[str, float]] = []
-
-        def _on_step(self) -> bool:
-            infos = self.locals.get("infos") or []
-            if infos and "reward_terms" in infos[0]:
-                for k in infos[0]["reward_terms"]:
-                    self.sums[k] = self.sums.get(k, 0.0) + sum(inf["reward_terms"][k] for inf in infos)
-                self.sums["pos_error"] = self.sums.get("pos_error", 0.0) + sum(inf["pos_error"] for inf in infos)
-                self.sums["formation_error"] = self.sums.get("formation_error", 0.0) + sum(
-                    inf["formation_error"] for inf in infos
-                )
-                self.count += len(infos)
-            return True
-
-        def _on_rollout_end(self) -> None:
-            if self.count:
-                for k, v in self.sums.items():
-                    group = "errors" if k.endswith("error") else "reward_terms"
-                    self.logger.record(f"{group}/{k}", v / self.count)
-            now = time.perf_counter()
-            if now > self.t0:
-                self.logger.record("time/steps_per_s", (self.model.num_timesteps - self.n0) / (now - self.t0))
-            buf = self.model.ep_info_buffer
-            if buf:
-                self.curve.append({
-                    "timesteps": int(self.model.num_timesteps),
-                    "ep_rew_mean": float(np.mean([e["r"] for e in buf])),
-                    "ep_len_mean": float(np.mean([e["l"] for e in buf])),
-                    "reward_per_step": sum(v for k, v in self.sums.items() if not k.endswith("error"))
-                    / max(self.count, 1),
-                })
-            self.sums, self.count = {}, 0
-            self.t0, self.n0 = now, self.model.num_timesteps
-
-    class Evaluator(BaseCallback):
-        """Periodic fixed-seed evaluation, baseline comparison, best model and periodic checkpoints."""
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.history: list[dict[str, Any]] = []
-            self.best = -np.inf
-            self.best_path: Path | None = None
-            self.seeds = list(DEFAULT_EVAL_SEEDS[: cfg.eval_episodes]) if cfg.eval_episodes <= 10 else list(
-                range(10_000, 10_000 + cfg.eval_episodes)
-            )
-            self.baseline: dict[str, Any] | None = None
-
-        def _on_training_start(self) -> None:
-            if cfg.eval_baseline and cfg.eval_baseline != "none" and cfg.eval_freq > 0:
-                try:
-                    self.baseline = evaluate_named(cfg.eval_baseline, eval_config, self.seeds)
-                except (ImportError, AttributeError, ValueError) as exc:
-                    print(f"[train] baseline {cfg.eval_baseline!r} not evaluated: {exc}", file=sys.stderr)
-            n = self.model.num_timesteps
-            self.next_eval = (n // cfg.eval_freq + 1) * cfg.eval_freq if cfg.eval_freq > 0 else np.inf
-            self.next_ckpt = (n // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq if cfg.checkpoint_freq else np.inf
-
-        def evaluate(self) -> dict[str, Any]:
-            res = evaluate_model(self.model, eval_config, self.seeds, base=cfg.residual,
-                                 residual_scale=cfg.residual_scale, base_preset=cfg.base_preset,
-                                 features=cfg.features)
-            entry = {"timesteps": int(self.model.num_timesteps), "wall_s": time.perf_counter() - T0[0], **res}
-            if self.baseline is not None:
-                entry["baseline"] = cfg.eval_baseline
-                entry["baseline_mean_return"] = self.baseline["mean_return"]
-            self.history.append(entry)
-            self.logger.record("eval/mean_return", res["mean_return"])
-            self.logger.record("eval/mean_pos_error_m", res["mean_pos_error_m"])
-            self.logger.record("eval/terminated_fraction", res["terminated_fraction"])
-            if self.baseline is not None:
-                self.logger.record(f"eval/baseline_{cfg.eval_baseline}_mean_return", self.baseline["mean_return"])
-            if res["mean_return"] > self.best:
-                self.best = res["mean_return"]
-                self.best_path = save_model(self.model, run_dir / "best.zip",
-                                            {**meta, "steps": int(self.model.num_timesteps)})
-            (run_dir / "evaluations.json").write_text(json.dumps(
-                {"baseline": self.baseline, "history": self.history}, indent=1))
-            return entry
-
-        def _on_step(self) -> bool:
-            n = self.model.num_timesteps
-            if n >= self.next_eval:
-                self.next_eval = (n // cfg.eval_freq + 1) * cfg.eval_freq
-                self.evaluate()
-                self.logger.dump(n)
-            if n >= self.next_ckpt:
-                self.next_ckpt = (n // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq
-                save_model(self.model, run_dir / "checkpoints" / f"step_{n}.zip", {**meta, "steps": int(n)})
-            return True
-
-    class CriticWarmup(BaseCallback):
-        """PPO: freeze the actor for the first ``critic_warmup`` steps so the value net learns the base
-        controller's returns before policy-gradient steps (a random critic pushes the residual off ~0)."""
-
-        def _actor_params(self):
-            pol = self.model.policy
-            return [*pol.action_net.parameters(), *pol.mlp_extractor.policy_net.parameters(), pol.log_std]
-
-        def _set(self, trainable: bool) -> None:
-            for p in self._actor_params():
-                p.requires_grad_(trainable)
-
-        def _on_training_start(self) -> None:
-            self._set(self.model.num_timesteps >= cfg.critic_warmup)
-
-        def _on_rollout_end(self) -> None:  # PPO trains right after this
-            self._set(self.model.num_timesteps >= cfg.critic_warmup)
-
-        def _on_step(self) -> bool:
-            return True
-
-    cbs = [Stats(), Evaluator()]
-    if cfg.critic_warmup > 0 and cfg.algo == "ppo":
-        cbs.insert(0, CriticWarmup())
-    if cfg.progress_bar:
-        cbs.insert(0, TqdmBar())
-    return cbs
-
-
-T0 = [0.0]  # wall-clock start of the current run (perf_counter), shared with the callbacks
-
 # ------------------------------------------------------------------------------------------ model
 
 
 def _build_model(cfg: TrainConfig, env: Any, tb_dir: Path):
     import torch
 
-    from .policy import algo_class
+    from .sb3_policy import algo_class
 
     cls = algo_class(cfg.algo)
     arch = cfg.arch()
@@ -543,7 +351,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     from auv_formation_env.config import make_config
 
-    from .policy import load_model, read_meta, save_model
+    from .callbacks import Evaluator, TrainingStats, training_callbacks
+    from .sb3_policy import load_model, read_meta, save_model
 
     torch.set_num_threads(cfg.threads)
     if cfg.resume:
@@ -586,10 +395,9 @@ def train(cfg: TrainConfig) -> TrainResult:
         remaining = cfg.total_steps
     meta["obs_dim"] = int(env.observation_space.shape[0])
     meta["action_dim"] = int(env.action_space.shape[0])
-    callbacks = _callbacks(cfg, run_dir, meta, eval_config)
-    evaluator = callbacks[-1]
-    stats = callbacks[-2]
-    T0[0] = time.perf_counter()
+    stats, evaluator = TrainingStats(), Evaluator(cfg, run_dir, meta, eval_config)
+    callbacks = training_callbacks(cfg, run_dir, stats, evaluator)
+    t0 = time.perf_counter()
     interrupted = False
     final_path = None
     try:
@@ -599,7 +407,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         interrupted = True
         path = save_model(model, run_dir / "interrupted.zip", {**meta, "steps": int(model.num_timesteps)})
         print(f"\n[train] interrupted at {model.num_timesteps} steps: model saved to {path}", file=sys.stderr)
-    wall = time.perf_counter() - T0[0]
+    wall = time.perf_counter() - t0
     if not interrupted:
         final_path = save_model(model, run_dir / "final.zip", {**meta, "steps": int(model.num_timesteps)})
         if cfg.eval_freq > 0 and (not evaluator.history or evaluator.history[-1]["timesteps"] != model.num_timesteps):
@@ -639,16 +447,6 @@ def _training_adapter(cfg: TrainConfig, train_config: Any) -> Any:
     return AUVFormationSB3VecEnv(cfg.copies, config=train_config, base=cfg.residual,
                                  residual_scale=cfg.residual_scale, base_preset=cfg.base_preset,
                                  features=cfg.features)
-
-
-def machine_description(threads: int = 1) -> str:
-    import os
-
-    import torch
-
-    text = (f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, "
-            f"torch {torch.__version__} ({threads} thread), {platform.system()} {platform.release()}")
-    return text.replace("  ", " ")
 
 
 def _start_numba_pool() -> None:

@@ -17,7 +17,6 @@ observations from ``reset``. A rejected call changes nothing (the config is froz
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import inspect
 import math
 from collections.abc import Callable, Mapping
@@ -30,7 +29,9 @@ from .core.channel import N_FIELDS, UNLIMITED_RANGE_FOR_BUFFER, buffer_depth
 from .core.consensus import consensus_substeps
 from .core.formation import FORMATION_SHAPES, formation_offsets
 from .core.paths import PATH_NAMES, BuiltinPath, Path
+from .core.task import REWARD_TERMS  # defined with the reward it names; re-exported here
 from .core.vehicle import VehicleParams
+from .errors import close_matches
 
 __all__ = [
     "ACTION_MODES",
@@ -49,7 +50,6 @@ __all__ = [
 ]
 
 ACTION_MODES = ("force", "thrust_yaw")
-REWARD_TERMS = ("tracking", "heading", "formation", "effort", "rate", "collision")
 DEFAULT_REWARD_WEIGHTS = {
     "tracking": 1.0,
     "heading": 0.2,
@@ -223,16 +223,8 @@ def _got(value: object) -> str:
 
 def _suggest(value: object, allowed: tuple[str, ...] | list[str]) -> str:
     """' (did you mean 'x'?)' for a misspelt name, '' when nothing is close."""
-    if not isinstance(value, str):
-        return ""
-    lower = {a.lower(): a for a in allowed}
-    key = value.strip().lower()
-    close = difflib.get_close_matches(key, list(lower), n=3, cutoff=0.6)
-    if not close and key:  # a truncation ("rgb" for "rgb_array") is a near miss too
-        close = [a for a in lower if a.startswith(key) or key.startswith(a)][:3]
-    if not close:
-        return ""
-    return " (did you mean " + " or ".join(repr(lower[c]) for c in close) + "?)"
+    close = close_matches(value, allowed, n=3, prefixes=True)  # a truncation ("rgb" for "rgb_array") too
+    return " (did you mean " + " or ".join(map(repr, close)) + "?)" if close else ""
 
 
 def _is_real(value: object) -> bool:
@@ -972,7 +964,7 @@ def _check_keywords(kwargs: Mapping[str, Any]) -> None:
         return
     hints = []
     for name in unknown:
-        close = difflib.get_close_matches(name, _FIELD_NAMES, n=3, cutoff=0.6)
+        close = close_matches(name, _FIELD_NAMES, n=3)
         if close:
             hints.append(f"{name!r}: did you mean {' or '.join(repr(c) for c in close)}?")
     hint = f" ({'; '.join(hints)})" if hints else ""

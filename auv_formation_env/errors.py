@@ -32,6 +32,7 @@ __all__ = [
     "check_readable_file",
     "check_suffix",
     "check_writable_dir",
+    "close_matches",
     "closest",
     "debug_enabled",
     "debug_mode",
@@ -127,19 +128,35 @@ def as_user_error(what: str | None = None) -> Iterator[None]:
         raise UserError(f"{what}: {message}" if what else message) from exc
 
 
+def close_matches(value: object, allowed: Iterable[str], n: int = 1, cutoff: float = 0.6,
+                  prefixes: bool = False) -> list[str]:
+    """The (at most ``n``) allowed spellings closest to ``value``, best first: the project's one "did you
+    mean" matcher. Case-insensitive: an exact match but for case comes first, then ``difflib``'s ratio
+    above ``cutoff``; with ``prefixes``, when nothing is that close, the allowed names that start with
+    ``value`` or that it starts with (a truncation such as "rgb" for "rgb_array"). Not a string: none."""
+    if not isinstance(value, str):
+        return []
+    lowered = {str(a).lower(): str(a) for a in allowed}
+    key = value.strip().lower()
+    if key in lowered:
+        return [lowered[key]]
+    close = difflib.get_close_matches(key, list(lowered), n=n, cutoff=cutoff)
+    if not close and prefixes and key:
+        close = [a for a in lowered if a.startswith(key) or key.startswith(a)][:n]
+    return [lowered[c] for c in close]
+
+
 def closest(value: str, allowed: Iterable[str]) -> str | None:
-    """The allowed spelling closest to ``value`` (``difflib``), or None if nothing is close."""
-    options = [str(a) for a in allowed]
-    lowered = {a.lower(): a for a in options}
-    if str(value).lower() in lowered:
-        return lowered[str(value).lower()]
-    matches = difflib.get_close_matches(str(value).lower(), list(lowered), n=1, cutoff=0.5)  # case-insensitive
-    return lowered[matches[0]] if matches else None
+    """The allowed spelling closest to ``value`` (:func:`close_matches`, cutoff 0.5), or None."""
+    matches = close_matches(str(value), allowed, n=1, cutoff=0.5)
+    return matches[0] if matches else None
 
 
-def did_you_mean(value: str, allowed: Iterable[str]) -> str:
-    guess = closest(value, allowed)
-    return f"; did you mean {guess!r}?" if guess is not None and guess != value else ""
+def did_you_mean(value: object, allowed: Iterable[str], n: int = 1, cutoff: float = 0.5) -> str:
+    """``"; did you mean 'x'?"`` (``'x' or 'y'`` with ``n`` > 1) for a misspelt ``value``, ``""`` when nothing
+    is close or ``value`` is already allowed."""
+    guesses = [g for g in close_matches(value, allowed, n=n, cutoff=cutoff) if g != value]
+    return f"; did you mean {' or '.join(map(repr, guesses))}?" if guesses else ""
 
 
 def check_choice(arg: str, value: str, allowed: Iterable[str]) -> str:

@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import argparse
-import difflib
 import importlib
 import importlib.metadata
 import json
@@ -215,9 +214,11 @@ class BenchParser(argparse.ArgumentParser):
 
 
 def _flag_suggestions(tokens: list[str], known: Sequence[str]) -> str:
+    from auv_formation_env.errors import close_matches  # stdlib only: cheap, and this module imports no env
+
     hints = []
     for token in tokens:
-        close = difflib.get_close_matches(token.split("=")[0], list(known), n=1)
+        close = close_matches(token.split("=")[0], known)
         if token.startswith("-") and close:
             hints.append(f"{close[0]} (not {token})")
     return f"; did you mean {', '.join(hints)}?" if hints else ""

@@ -17,7 +17,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from auv_formation_env.leaderboard.html import PAGE_FILE  # noqa: E402
+from auv_formation_env.leaderboard.page import PAGE_FILE  # noqa: E402
 from auv_formation_env.leaderboard.runner import DEFAULT_OUT, build_parser  # noqa: E402
 from auv_formation_env.leaderboard.runner import main as _main  # noqa: E402
 

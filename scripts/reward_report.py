@@ -44,9 +44,10 @@ from auv_formation_env.errors import (  # noqa: E402
     did_you_mean,
     run_cli,
 )
-from auv_formation_env.leaderboard.policies import available_policies, check_policy  # noqa: E402
-from auv_formation_env.leaderboard.runner import run_episode, safe_name  # noqa: E402
-from auv_formation_env.leaderboard.scenarios import SCENARIOS, get_scenario  # noqa: E402
+from auv_formation_env.leaderboard.episode import run_episode
+from auv_formation_env.leaderboard.registry import available_policies, check_policy  # noqa: E402
+from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, get_scenario  # noqa: E402
+from auv_formation_env.leaderboard.store import safe_name  # noqa: E402
 
 PROG = "auv-formation reward-report"
 
@@ -245,7 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
-    check_choice("--scenario", args.scenario, SCENARIOS)
+    check_choice("--scenario", args.scenario, LEADERBOARD_SCENARIOS)
     check_policy_name(args.policy)
     if args.horizon is not None and args.horizon < 1:
         raise UserError(f"--horizon must be >= 1 step, got {args.horizon}")

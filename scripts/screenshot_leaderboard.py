@@ -16,7 +16,7 @@ import re
 import sys
 from collections.abc import Sequence
 
-from auv_formation_env.leaderboard.html import PAGE_FILE, headless_chromium  # noqa: E402
+from auv_formation_env.leaderboard.page import PAGE_FILE, headless_chromium  # noqa: E402
 from auv_formation_env.leaderboard.runner import DEFAULT_OUT  # noqa: E402
 
 DEFAULT_PAGE = os.path.join(DEFAULT_OUT, PAGE_FILE)

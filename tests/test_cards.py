@@ -19,7 +19,7 @@ torch.set_num_threads(1)
 
 from auv_formation_env.agents.evaluate import DEFAULT_EVAL_SEEDS, evaluate_checkpoint  # noqa: E402
 from auv_formation_env.agents.make_checkpoints import CARD_SEEDS, leaderboard_seeds, report_seeds, selection_seeds  # noqa: E402
-from auv_formation_env.agents.policy import env_config_from_meta, load_model  # noqa: E402
+from auv_formation_env.agents.sb3_policy import env_config_from_meta, load_model  # noqa: E402
 
 from auv_formation_env import agents  # noqa: E402
 
@@ -62,4 +62,4 @@ def test_card_shows_disjoint_selection_report_and_leaderboard_seeds(name):
     assert not selection & board, "the checkpoint was selected on leaderboard seeds"
     assert not reported & board, "the card reports leaderboard seeds"
     assert prov["disjoint"] is True
-    assert "best" in card["selected"] or card["selected"] == "final.zip" or "agents.select" in card["selected"]
+    assert "best" in card["selected"] or card["selected"] == "final.zip" or "agents.selection" in card["selected"]

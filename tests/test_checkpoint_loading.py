@@ -17,7 +17,7 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-from auv_formation_env.agents.policy import META_NAME, CheckpointError, CheckpointNotFoundError, read_meta  # noqa: E402
+from auv_formation_env.agents.sb3_policy import META_NAME, CheckpointError, CheckpointNotFoundError, read_meta  # noqa: E402
 
 from auv_formation_env import (  # noqa: E402
     agents,  # noqa: E402

@@ -12,10 +12,12 @@ import textwrap
 import numpy as np
 import pytest
 
+from auv_formation_env.leaderboard import episode as E
 from auv_formation_env.leaderboard import metrics as M
-from auv_formation_env.leaderboard import policies as P
+from auv_formation_env.leaderboard import registry as P
 from auv_formation_env.leaderboard import runner as R
-from auv_formation_env.leaderboard.scenarios import SCENARIOS, Scenario, get_scenario, resolve_scenarios
+from auv_formation_env.leaderboard import store as S
+from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, Scenario, get_scenario, resolve_scenarios
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HAS_PD = "pd:tuned" in P.available_policies()
@@ -125,14 +127,14 @@ def test_bootstrap_and_ranks():
 def test_scenario_suite():
     expected = {"paper_circle", "paper_sinusoid", "payload_step", "current_constant", "current_turbulent",
                 "lossy_acoustics", "sparse_range_limited", "fleet_wedge_10", "underactuated"}
-    assert expected <= set(SCENARIOS)
-    for s in SCENARIOS.values():
+    assert expected <= set(LEADERBOARD_SCENARIOS)
+    for s in LEADERBOARD_SCENARIOS.values():
         cfg = s.config()
         assert cfg.max_cycles == s.horizon and len(s.seeds) >= 1
         if not s.name.startswith("paper"):
             assert cfg.dt == 0.5 and cfg.actuator_limits
-    assert SCENARIOS["underactuated"].config().action_mode == "thrust_yaw"
-    assert SCENARIOS["fleet_wedge_10"].config().n_agents == 10
+    assert LEADERBOARD_SCENARIOS["underactuated"].config().action_mode == "thrust_yaw"
+    assert LEADERBOARD_SCENARIOS["fleet_wedge_10"].config().n_agents == 10
     quick = resolve_scenarios(quick=True)
     assert all(len(s.seeds) <= 2 for s in quick)
     assert quick[0].fingerprint() != get_scenario(quick[0].name).fingerprint()
@@ -189,7 +191,7 @@ def test_interrupted_run_resumes(tmp_path):
     kw = dict(seeds=2, horizon_scale=0.1, progress=False, plots=False, workers=1, out_dir=out)
     part = R.run_leaderboard(["zero", "random"], ["payload_step", "lossy_acoustics"], max_episodes=3, **kw)
     assert len(part["records"]) == 3 and not part["complete"]
-    path = os.path.join(out, R.EPISODES_FILE)
+    path = os.path.join(out, S.EPISODES_FILE)
     with open(path) as fh:
         first = fh.read().splitlines()
     with open(path, "a") as fh:  # killed in the middle of writing a record
@@ -282,7 +284,7 @@ def test_shipped_agent_runs_or_is_skipped():
     assert P.check_policy(name) == "agent"
     for scen in ("payload_step", "fleet_wedge_10", "underactuated"):
         s = get_scenario(scen).with_(seeds=(get_scenario(scen).seeds[0],), horizon=20)
-        rec, _ = R.run_episode(name, s, s.seeds[0])
+        rec, _ = E.run_episode(name, s, s.seeds[0])
         assert rec["status"] in ("ok", "skipped"), rec["reason"]
         if rec["status"] == "skipped":
             assert rec["reason"]
@@ -311,8 +313,8 @@ def _frozen_and_live(horizon=150):
 
 def test_followers_on_a_frozen_reference_score_badly_on_leader_lag():
     frozen, live = _frozen_and_live()
-    rf, _ = R.run_episode("pd:tuned", frozen, 7)
-    rl, _ = R.run_episode("pd:tuned", live, 7)
+    rf, _ = E.run_episode("pd:tuned", frozen, 7)
+    rl, _ = E.run_episode("pd:tuned", live, 7)
     assert rf["status"] == rl["status"] == "ok", (rf["reason"], rl["reason"])
     mf, ml = rf["metrics"], rl["metrics"]
     # the frozen fleet tracks its own (frozen) slots about as well, yet trails the leader by metres

@@ -20,7 +20,7 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-from auv_formation_env.leaderboard import html as H
+from auv_formation_env.leaderboard import page as H
 from auv_formation_env.leaderboard import report
 from auv_formation_env.leaderboard import runner as R
 

@@ -18,15 +18,17 @@ from collections.abc import Callable
 import pytest
 
 from auv_formation_env.leaderboard import runner as R
-from auv_formation_env.leaderboard.scenarios import SCENARIOS, Scenario, canonical, resolve_scenarios
+from auv_formation_env.leaderboard import store as S
+from auv_formation_env.leaderboard import tasks as T
+from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, Scenario, canonical, resolve_scenarios
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 POLICIES = ["zero", "random"]
 HAS_PROC = os.path.isdir("/proc/self")
 
 
-def _tasks() -> list[R.Task]:
-    return R.make_tasks(POLICIES, resolve_scenarios(["payload_step"], n_seeds=2, horizon_scale=0.02))
+def _tasks() -> list[T.Task]:
+    return T.make_tasks(POLICIES, resolve_scenarios(["payload_step"], n_seeds=2, horizon_scale=0.02))
 
 
 def _strip_timing(rec: dict) -> dict:
@@ -39,7 +41,7 @@ def reference(tmp_path_factory) -> tuple[list[bytes], dict[str, dict]]:
     out = str(tmp_path_factory.mktemp("reference"))
     records = R.run_tasks(_tasks(), out, workers=1, progress=False)
     assert len(records) == 4 and all(r["status"] == "ok" for r in records)
-    with open(os.path.join(out, R.EPISODES_FILE), "rb") as fh:
+    with open(os.path.join(out, S.EPISODES_FILE), "rb") as fh:
         lines = fh.read().split(b"\n")[:-1]
     return lines, {r["key"]: r for r in records}
 
@@ -152,103 +154,103 @@ def test_resume_recovers_from_a_damaged_line(tmp_path, reference, damage):
     if rerun_keys == ["?"]:  # a torn line: its key cannot be read, but it is the one of the clean line
         rerun_keys = [_key(lines[lineno - 1])]
     out = str(tmp_path)
-    path = os.path.join(out, R.EPISODES_FILE)
+    path = os.path.join(out, S.EPISODES_FILE)
     with open(path, "wb") as fh:
         fh.write(data)
-    with pytest.warns(R.EpisodeFileWarning) as caught:
+    with pytest.warns(S.EpisodeFileWarning) as caught:
         records, rerun = _resume(out)
-    messages = [str(w.message) for w in caught if issubclass(w.category, R.EpisodeFileWarning)]
+    messages = [str(w.message) for w in caught if issubclass(w.category, S.EpisodeFileWarning)]
     assert len(messages) == 1, messages
     assert messages[0].startswith(f"{path}:{lineno}: dropped a damaged record: ")
     assert re.search(reason, messages[0]), messages[0]
     assert sorted(rerun) == sorted(rerun_keys)  # exactly the dropped episode was run again
     assert {r["key"]: _strip_timing(r) for r in records} == {k: _strip_timing(r) for k, r in ref.items()}
     # the file was rewritten with one valid line per episode, the damaged line kept aside
-    scan = R.scan_episode_file(path)
+    scan = S.scan_episode_file(path)
     assert scan.clean and not scan.dropped and sorted(r["key"] for r in scan.records) == sorted(ref)
-    with open(path + R.REJECTED_SUFFIX, "rb") as fh:
+    with open(path + S.REJECTED_SUFFIX, "rb") as fh:
         assert fh.read() == data.split(b"\n")[lineno - 1] + b"\n"
     with warnings.catch_warnings():
-        warnings.simplefilter("error", R.EpisodeFileWarning)
+        warnings.simplefilter("error", S.EpisodeFileWarning)
         records, rerun = _resume(out)  # repaired: a second resume warns about nothing and runs nothing
     assert rerun == [] and len(records) == 4
 
 
 def test_clean_file_is_not_rewritten(tmp_path, reference):
     lines, _ = reference
-    path = tmp_path / R.EPISODES_FILE
+    path = tmp_path / S.EPISODES_FILE
     path.write_bytes(b"\n".join(lines) + b"\n")
     before = os.stat(path)
     with warnings.catch_warnings():
-        warnings.simplefilter("error", R.EpisodeFileWarning)
+        warnings.simplefilter("error", S.EpisodeFileWarning)
         records, rerun = _resume(str(tmp_path))
     after = os.stat(path)
     assert rerun == [] and len(records) == 4
     assert (after.st_ino, after.st_mtime_ns, after.st_size) == (before.st_ino, before.st_mtime_ns, before.st_size)
-    assert not (tmp_path / (R.EPISODES_FILE + R.REJECTED_SUFFIX)).exists()
+    assert not (tmp_path / (S.EPISODES_FILE + S.REJECTED_SUFFIX)).exists()
 
 
 def test_load_without_repair_warns_and_leaves_the_file(tmp_path, reference):
     lines, _ = reference
-    path = tmp_path / R.EPISODES_FILE
+    path = tmp_path / S.EPISODES_FILE
     data = b"\n".join([lines[0], b"\x80garbage", *lines[1:]]) + b"\n"
     path.write_bytes(data)
-    with pytest.warns(R.EpisodeFileWarning, match=re.escape(f"{path}:2: dropped") + ".*invalid UTF-8 at byte 1"):
-        records = R.load_records(str(path))
+    with pytest.warns(S.EpisodeFileWarning, match=re.escape(f"{path}:2: dropped") + ".*invalid UTF-8 at byte 1"):
+        records = S.load_records(str(path))
     assert [r["key"] for r in records] == [_key(x) for x in lines]
     assert path.read_bytes() == data
 
 
 def test_blank_lines_and_missing_final_newline_are_repaired_silently(tmp_path, reference):
     lines, _ = reference
-    path = tmp_path / R.EPISODES_FILE
+    path = tmp_path / S.EPISODES_FILE
     path.write_bytes(b"\n".join([lines[0], b"", b"   ", *lines[1:]]))
     with warnings.catch_warnings():
-        warnings.simplefilter("error", R.EpisodeFileWarning)
-        assert len(R.load_records(str(path), repair=True)) == 4
+        warnings.simplefilter("error", S.EpisodeFileWarning)
+        assert len(S.load_records(str(path), repair=True)) == 4
     assert path.read_bytes() == b"\n".join(lines) + b"\n"
 
 
 def test_many_damaged_lines_give_a_bounded_number_of_warnings(tmp_path, reference):
     lines, _ = reference
-    path = tmp_path / R.EPISODES_FILE
+    path = tmp_path / S.EPISODES_FILE
     garbage = [b"{not json %d" % i for i in range(50)]
     path.write_bytes(b"\n".join([*garbage, *lines]) + b"\n")
-    with pytest.warns(R.EpisodeFileWarning) as caught:
-        records = R.load_records(str(path), repair=True)
+    with pytest.warns(S.EpisodeFileWarning) as caught:
+        records = S.load_records(str(path), repair=True)
     messages = [str(w.message) for w in caught]
     assert len(records) == 4
-    assert len(messages) == R._MAX_LINE_WARNINGS + 1
+    assert len(messages) == S._MAX_LINE_WARNINGS + 1
     assert messages[0].startswith(f"{path}:1: dropped")
-    assert re.search(rf"dropped {50 - R._MAX_LINE_WARNINGS} more damaged line\(s\) \(lines 21, 22, ", messages[-1])
+    assert re.search(rf"dropped {50 - S._MAX_LINE_WARNINGS} more damaged line\(s\) \(lines 21, 22, ", messages[-1])
     assert path.read_bytes() == b"\n".join(lines) + b"\n"
 
 
 def test_episode_file_that_is_a_folder_is_named(tmp_path):
-    (tmp_path / R.EPISODES_FILE).mkdir()
-    with pytest.raises(ValueError, match=re.escape(repr(str(tmp_path / R.EPISODES_FILE))) + " is a folder"):
-        R.load_records(str(tmp_path / R.EPISODES_FILE))
+    (tmp_path / S.EPISODES_FILE).mkdir()
+    with pytest.raises(ValueError, match=re.escape(repr(str(tmp_path / S.EPISODES_FILE))) + " is a folder"):
+        S.load_records(str(tmp_path / S.EPISODES_FILE))
 
 
 def test_every_record_is_one_write_of_one_line(tmp_path, monkeypatch, reference):
     _, ref = reference
     writes: list[bytes] = []
     real_write = os.write
-    path = str(tmp_path / R.EPISODES_FILE)
-    with R.EpisodeWriter(path) as writer:
+    path = str(tmp_path / S.EPISODES_FILE)
+    with S.EpisodeWriter(path) as writer:
         monkeypatch.setattr(os, "write", lambda fd, data: (writes.append(bytes(data)), real_write(fd, data))[1])
         for rec in ref.values():
             writer.append({**rec, "reason": "x" * 100_000})  # larger than any stdio buffer
         monkeypatch.undo()
     assert len(writes) == len(ref)
     assert all(w.endswith(b"\n") and w.count(b"\n") == 1 for w in writes)
-    assert [r["key"] for r in R.load_records(path)] == list(ref)
+    assert [r["key"] for r in S.load_records(path)] == list(ref)
 
 
 @pytest.mark.skipif(os.name != "posix", reason="the folder lock is POSIX flock")
 def test_one_run_at_a_time_per_folder(tmp_path):
-    with R._folder_lock(str(tmp_path)):
-        with pytest.raises(R.LeaderboardBusyError, match=rf"another leaderboard run \(pid {os.getpid()}\)"):
+    with S.folder_lock(str(tmp_path)):
+        with pytest.raises(S.LeaderboardBusyError, match=rf"another leaderboard run \(pid {os.getpid()}\)"):
             R.run_tasks(_tasks(), str(tmp_path), workers=1, progress=False)
     assert len(R.run_tasks(_tasks(), str(tmp_path), workers=1, progress=False)) == 4  # released
 
@@ -259,7 +261,8 @@ def test_one_run_at_a_time_per_folder(tmp_path):
 DRIVER = """
 import sys
 from auv_formation_env.leaderboard import runner as R
-R._USE_PDEATHSIG = sys.argv[1] == "pdeathsig"
+from auv_formation_env.leaderboard import workers as W
+W._USE_PDEATHSIG = sys.argv[1] == "pdeathsig"
 raise SystemExit(R.main(sys.argv[2:]))
 """
 
@@ -309,7 +312,7 @@ def _start_driver(out: str, death_signal: str = "pdeathsig") -> tuple[subprocess
     env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-c", DRIVER, death_signal, *argv], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    path = os.path.join(out, R.EPISODES_FILE)
+    path = os.path.join(out, S.EPISODES_FILE)
 
     def running() -> bool:
         if proc.poll() is not None:
@@ -332,7 +335,7 @@ def _assert_all_gone(pids: dict[int, str]) -> None:
 
 
 def _assert_file_clean(path: str) -> int:
-    scan = R.scan_episode_file(path)
+    scan = S.scan_episode_file(path)
     assert scan.clean and not scan.dropped, scan.dropped
     return len(scan.records)
 
@@ -344,10 +347,10 @@ def test_sigkill_of_the_driver_leaves_no_worker(tmp_path, death_signal):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     _assert_all_gone(children)
-    path = str(tmp_path / R.EPISODES_FILE)
+    path = str(tmp_path / S.EPISODES_FILE)
     with warnings.catch_warnings():  # the torn last line (if any) is dropped with a warning
-        warnings.simplefilter("ignore", R.EpisodeFileWarning)
-        n = len(R.load_records(path, repair=True))
+        warnings.simplefilter("ignore", S.EpisodeFileWarning)
+        n = len(S.load_records(path, repair=True))
     assert n >= 1 and _assert_file_clean(path) == n
 
 
@@ -361,7 +364,7 @@ def test_sigterm_and_ctrl_c_stop_the_workers_and_keep_the_episodes(tmp_path, sig
     assert proc.returncode == status, err.decode()
     assert "run the same command again to resume" in err.decode()
     _assert_all_gone(children)
-    n = _assert_file_clean(str(tmp_path / R.EPISODES_FILE))  # stopped between records: no torn line
+    n = _assert_file_clean(str(tmp_path / S.EPISODES_FILE))  # stopped between records: no torn line
     assert 1 <= n < 240
 
 
@@ -374,7 +377,7 @@ def test_a_worker_killed_mid_run_stops_the_run_with_a_clear_error(tmp_path):
     assert "a leaderboard worker process died while running an episode" in err.decode()
     assert "rerun to resume" in err.decode()
     _assert_all_gone(children)
-    _assert_file_clean(str(tmp_path / R.EPISODES_FILE))
+    _assert_file_clean(str(tmp_path / S.EPISODES_FILE))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -432,9 +435,9 @@ VALUES = {
 FINGERPRINTS = """
 import json, sys
 sys.path.insert(0, sys.argv[1])
-from auv_formation_env.leaderboard.scenarios import SCENARIOS, Scenario, resolve_scenarios
+from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, Scenario, resolve_scenarios
 import lb_user_module as m
-out = {s.name: s.fingerprint() for s in SCENARIOS.values()}
+out = {s.name: s.fingerprint() for s in LEADERBOARD_SCENARIOS.values()}
 out.update({"quick_" + s.name: s.fingerprint() for s in resolve_scenarios(quick=True)})
 out.update({k: Scenario("custom", "", (("reward_fn", v),)).fingerprint() for k, v in m.VALUES.items()})
 print(json.dumps(out))
@@ -468,7 +471,7 @@ def test_fingerprints_are_equal_across_fresh_processes(tmp_path):
 
 def test_fingerprints_of_plain_scenarios_are_unchanged():
     """Plain keywords hash as the JSON they are, as before content hashing: existing episode files resume."""
-    for s in [*SCENARIOS.values(), *resolve_scenarios(quick=True)]:
+    for s in [*LEADERBOARD_SCENARIOS.values(), *resolve_scenarios(quick=True)]:
         blob = json.dumps([sorted(s.env_items, key=lambda kv: kv[0]), s.horizon], default=repr)
         assert s.fingerprint() == hashlib.sha1(blob.encode()).hexdigest()[:10], s.name
 
@@ -493,11 +496,11 @@ def _neg_tracking(terms):
     return -terms["tracking"]
 
 
-def callable_scenario_tasks() -> list[R.Task]:
+def callable_scenario_tasks() -> list[T.Task]:
     """One short episode of a scenario with a ``reward_fn`` keyword (a module-level function)."""
     base = resolve_scenarios(["payload_step"], n_seeds=1, horizon_scale=0.02)[0]
     items = tuple(sorted([*base.env_items, ("reward_fn", _neg_tracking)]))
-    return R.make_tasks(["zero"], [Scenario(base.name, base.description, items, base.seeds, base.horizon)])
+    return T.make_tasks(["zero"], [Scenario(base.name, base.description, items, base.seeds, base.horizon)])
 
 
 RESUME_IN_FRESH_PROCESS = """

@@ -9,7 +9,7 @@ pytest.importorskip("stable_baselines3")
 
 from auv_formation_env.agents.features import FINE_DIM, fine_errors, policy_input  # noqa: E402
 from auv_formation_env.agents.mixture import GENERALIST, DomainRandomization, MixtureVecEnv  # noqa: E402
-from auv_formation_env.agents.policy import obs_slots  # noqa: E402
+from auv_formation_env.agents.sb3_policy import obs_slots  # noqa: E402
 from auv_formation_env.agents.vec_env import AUVFormationSB3VecEnv  # noqa: E402
 
 from auv_formation_env.config import PATH_NAMES  # noqa: E402
@@ -121,7 +121,7 @@ def test_fine_errors_resolve_centimetres_and_saturate():
 def test_selection_score_is_a_geometric_mean_ratio_and_a_failure_is_infinite():
     import math
 
-    from auv_formation_env.agents.select import all_selection_seeds, score, selection_scenarios
+    from auv_formation_env.agents.selection import all_selection_seeds, score, selection_scenarios
 
     ref = {"a": [0.2, 0.2], "b": [1.0, 3.0]}
     assert score({"a": [0.1, 0.1], "b": [2.0, 2.0]}, ref) == pytest.approx(math.sqrt(0.5 * 1.0))

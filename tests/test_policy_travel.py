@@ -17,7 +17,7 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
-from auv_formation_env.agents.policy import ActionConverter, CheckpointError, obs_slots  # noqa: E402
+from auv_formation_env.agents.sb3_policy import ActionConverter, CheckpointError, obs_slots  # noqa: E402
 
 from auv_formation_env import (  # noqa: E402
     agents,  # noqa: E402
@@ -26,9 +26,9 @@ from auv_formation_env import (  # noqa: E402
 )
 from auv_formation_env.config import make_config  # noqa: E402
 from auv_formation_env.core.task import observation_dim  # noqa: E402
-from auv_formation_env.leaderboard import policies as P  # noqa: E402
-from auv_formation_env.leaderboard import runner as R  # noqa: E402
-from auv_formation_env.leaderboard.scenarios import SCENARIOS, Scenario  # noqa: E402
+from auv_formation_env.leaderboard import episode as E  # noqa: E402
+from auv_formation_env.leaderboard import registry as P  # noqa: E402
+from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, Scenario  # noqa: E402
 
 SHIPPED = agents.available()
 
@@ -47,7 +47,7 @@ def _steps(policy, config, n: int = 3, seed: int = 0) -> dict:
 
 def test_shipped_checkpoints_record_or_imply_their_slot_count():
     for name in SHIPPED:
-        model, meta = agents.policy.load_model(agents.CHECKPOINT_DIR / f"{name}.zip")
+        model, meta = agents.sb3_policy.load_model(agents.CHECKPOINT_DIR / f"{name}.zip")
         want = meta.get("obs_slots", 2)  # 0.1.0 checkpoints (N = 3): 2 slots, implied by the observation size
         assert obs_slots(int(model.observation_space.shape[0]), meta) == want
         assert obs_slots(int(model.observation_space.shape[0]), {k: v for k, v in meta.items()
@@ -110,7 +110,7 @@ def test_converter_between_force_and_thrust_yaw():
 
 
 def test_force_agent_on_a_paper_preset_applies_the_trained_force():
-    paper = SCENARIOS["paper_circle"].config(horizon=5)
+    paper = LEADERBOARD_SCENARIOS["paper_circle"].config(horizon=5)
     assert not paper.actuator_limits
     policy = agents.load("ppo", config=paper)
     env = auv_formation_v0.parallel_env(config=paper)
@@ -124,7 +124,7 @@ def test_force_agent_on_a_paper_preset_applies_the_trained_force():
 
 
 def test_residual_agent_on_a_paper_preset_adds_its_trained_force_to_the_unlimited_base():
-    paper = SCENARIOS["paper_circle"].config(horizon=5)
+    paper = LEADERBOARD_SCENARIOS["paper_circle"].config(horizon=5)
     policy = agents.load("residual_ppo_asmc", config=paper)
     base = baselines.make_controller("asmc", paper, preset="tuned")
     env = auv_formation_v0.parallel_env(config=paper)
@@ -154,24 +154,24 @@ def test_classical_controllers_declare_they_run_anywhere():
 
 
 @pytest.mark.parametrize("name", SHIPPED)
-@pytest.mark.parametrize("scenario", list(SCENARIOS))
+@pytest.mark.parametrize("scenario", list(LEADERBOARD_SCENARIOS))
 def test_shipped_agents_run_on_every_default_scenario(name, scenario):
-    cfg = SCENARIOS[scenario].config(horizon=5)
+    cfg = LEADERBOARD_SCENARIOS[scenario].config(horizon=5)
     policy = P.make_policy(f"agent:{name}", cfg)  # PolicyUnsupported would be a skipped leaderboard cell
     _steps(policy, cfg)
 
 
 def test_leaderboard_records_the_policy_reason_when_it_cannot_run():
     s = Scenario("one_slot", "one neighbour slot", (("n_neighbors", 1),), (0,), 3)
-    rec, _ = R.run_episode("agent:ppo", s, 0)
+    rec, _ = E.run_episode("agent:ppo", s, 0)
     assert rec["status"] == "skipped"
     assert "cannot run this config: the observation offers 1 neighbour slot" in rec["reason"]
-    ok, _ = R.run_episode("pd:tuned", s, 0)
+    ok, _ = E.run_episode("pd:tuned", s, 0)
     assert ok["status"] == "ok"
 
 
 def test_save_model_records_the_slot_count_and_old_checkpoints_still_load(tmp_path):
-    from auv_formation_env.agents.policy import load_model, read_meta, save_model
+    from auv_formation_env.agents.sb3_policy import load_model, read_meta, save_model
 
     for name in SHIPPED:
         model, meta = load_model(agents.CHECKPOINT_DIR / f"{name}.zip")

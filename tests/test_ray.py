@@ -24,9 +24,12 @@ import pytest
 
 from auv_formation_env import auv_formation_v0
 from auv_formation_env.leaderboard import runner
+from auv_formation_env.leaderboard import store as S
+from auv_formation_env.leaderboard import tasks as T
+from auv_formation_env.leaderboard import workers as W
 from auv_formation_env.leaderboard.metrics import DEFAULT_TOL
-from auv_formation_env.leaderboard.policies import ZeroPolicy
 from auv_formation_env.leaderboard.ray_backend import check_backend, run_ray
+from auv_formation_env.leaderboard.registry import ZeroPolicy
 from auv_formation_env.leaderboard.scenarios import resolve_scenarios
 
 torch = pytest.importorskip("torch", reason="the RLlib policy export needs torch (the rl extra)")
@@ -116,7 +119,7 @@ def test_leaderboard_cli_rejects_a_misspelt_backend(tmp_path, capsys):
                       str(tmp_path), "--no-plots", "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "backend must be one of local, ray, got 'Ray'; did you mean 'ray'?" in err
-    assert not (tmp_path / runner.EPISODES_FILE).exists()  # rejected before anything ran
+    assert not (tmp_path / S.EPISODES_FILE).exists()  # rejected before anything ran
 
 
 def test_rllib_cli_rejects_bad_flags_before_starting_ray(tmp_path, capsys):
@@ -207,7 +210,7 @@ def test_export_loads_as_a_fleet_policy_with_the_modules_actions(exported):
 
 def test_export_runs_through_the_leaderboard(exported, tmp_path):
     _, path = exported
-    tasks = runner.make_tasks([str(path)], _scenarios(seeds=1))
+    tasks = T.make_tasks([str(path)], _scenarios(seeds=1))
     records = runner.run_tasks(tasks, str(tmp_path / "lb"), workers=1, progress=False)
     assert [r["status"] for r in records] == ["ok", "ok"], [r["reason"] for r in records]
     assert all(np.isfinite(r["metrics"]["rms_error"]) for r in records)
@@ -293,7 +296,7 @@ def test_rllib_two_iterations_export_a_policy_the_leaderboard_runs(ray_local, tm
         obs, _, _, _, infos = env.step(actions)
 
     # a leaderboard episode of it on the Ray backend
-    tasks = runner.make_tasks([str(run / "policy.pt")], _scenarios(("payload_step",), seeds=1))
+    tasks = T.make_tasks([str(run / "policy.pt")], _scenarios(("payload_step",), seeds=1))
     (rec,) = runner.run_tasks(tasks, str(tmp_path / "lb"), progress=False, backend="ray")
     assert rec["status"] == "ok" and np.isfinite(rec["metrics"]["rms_error"]), rec["reason"]
 
@@ -319,37 +322,37 @@ def test_ray_backend_gives_the_local_records_tables_and_trajectories(ray_local, 
     argv = ["--backend", "ray", "--policies", ",".join(names), "--scenarios", ",".join(scen), "--seeds", "2",
             "--horizon-scale", "0.05", "--out", str(tmp_path / "b"), "--no-plots", "--no-progress"]
     assert runner.main(argv) == 0
-    a, b = _records(tmp_path / "a" / runner.EPISODES_FILE), _records(tmp_path / "b" / runner.EPISODES_FILE)
+    a, b = _records(tmp_path / "a" / S.EPISODES_FILE), _records(tmp_path / "b" / S.EPISODES_FILE)
     assert len(a) == len(b) == 16 and {r["status"] for r in a} == {"ok"}
     by_key = {r["key"]: _without_timing(r) for r in a}
     assert {r["key"]: _without_timing(r) for r in b} == by_key
     assert _csv_rows(tmp_path / "a" / "leaderboard.csv") == _csv_rows(tmp_path / "b" / "leaderboard.csv")
     assert (tmp_path / "b" / "leaderboard.md").is_file() and local["complete"]
-    trajectories = sorted(p.name for p in (tmp_path / "a" / runner.TRAJ_DIR).iterdir())
-    assert trajectories == sorted(p.name for p in (tmp_path / "b" / runner.TRAJ_DIR).iterdir()) and trajectories
+    trajectories = sorted(p.name for p in (tmp_path / "a" / S.TRAJ_DIR).iterdir())
+    assert trajectories == sorted(p.name for p in (tmp_path / "b" / S.TRAJ_DIR).iterdir()) and trajectories
     for name in trajectories:
-        with np.load(tmp_path / "a" / runner.TRAJ_DIR / name) as x, \
-                np.load(tmp_path / "b" / runner.TRAJ_DIR / name) as y:
+        with np.load(tmp_path / "a" / S.TRAJ_DIR / name) as x, \
+                np.load(tmp_path / "b" / S.TRAJ_DIR / name) as y:
             assert sorted(x.files) == sorted(y.files)
             for k in x.files:
                 np.testing.assert_array_equal(x[k], y[k])
     # resuming on Ray runs nothing new and leaves the file as it is
-    before = (tmp_path / "b" / runner.EPISODES_FILE).read_bytes()
+    before = (tmp_path / "b" / S.EPISODES_FILE).read_bytes()
     new: list[dict] = []
-    tasks = runner.make_tasks(names, _scenarios(scen))
+    tasks = T.make_tasks(names, _scenarios(scen))
     runner.run_tasks(tasks, str(tmp_path / "b"), progress=False, backend="ray", on_record=new.append)
-    assert new == [] and (tmp_path / "b" / runner.EPISODES_FILE).read_bytes() == before
+    assert new == [] and (tmp_path / "b" / S.EPISODES_FILE).read_bytes() == before
 
 
 def test_a_ray_worker_killed_mid_episode_loses_nothing_and_writes_each_episode_once(ray_local, tmp_path):
     killer = _name(KillOncePolicy)
     scen = _scenarios(("payload_step",), seeds=3)
-    tasks = runner.make_tasks([killer, "zero"], scen)
+    tasks = T.make_tasks([killer, "zero"], scen)
     records = runner.run_tasks(tasks, str(tmp_path), progress=False, backend="ray")
     kills = sorted(p.name for p in ray_local.iterdir() if p.name.startswith("KillOncePolicy-"))
     assert kills == [f"KillOncePolicy-{s}" for s in scen[0].seeds]  # each seed's first attempt died
     assert all(len(p.read_text().split()) == 1 for p in ray_local.iterdir() if p.name in kills)
-    keys = [r["key"] for r in _records(tmp_path / runner.EPISODES_FILE)]
+    keys = [r["key"] for r in _records(tmp_path / S.EPISODES_FILE)]
     assert Counter(keys) == Counter({t.key: 1 for t in tasks})
     assert [r["status"] for r in records] == ["ok"] * 6
     zero = {r["seed"]: r["metrics"] for r in records if r["policy"] == "zero"}
@@ -358,9 +361,9 @@ def test_a_ray_worker_killed_mid_episode_loses_nothing_and_writes_each_episode_o
 
 def test_a_task_whose_worker_dies_on_every_attempt_stops_the_run(ray_local, tmp_path):
     scen = _scenarios(("payload_step",), seeds=1)
-    tasks = runner.make_tasks(["zero", _name(KillAlwaysPolicy)], scen)
+    tasks = T.make_tasks(["zero", _name(KillAlwaysPolicy)], scen)
     finished: list[dict] = []
-    with pytest.raises(runner.WorkerCrashed, match=r"its Ray worker died .* on all 2 attempts.*rerun to resume"):
+    with pytest.raises(W.WorkerCrashed, match=r"its Ray worker died .* on all 2 attempts.*rerun to resume"):
         run_ray(tasks, str(tmp_path), DEFAULT_TOL, finished.append, max_retries=1)
     assert all(r["policy"] == "zero" for r in finished)
     assert len((ray_local / f"KillAlwaysPolicy-{scen[0].seeds[0]}").read_text().split()) == 2

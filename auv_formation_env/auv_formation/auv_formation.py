@@ -221,7 +221,6 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 from __future__ import annotations
 
 import copy
-import difflib
 import math
 from collections import deque
 from typing import Any
@@ -235,6 +234,7 @@ from ..config import EnvConfig, make_config
 from ..core.info import agent_infos
 from ..core.sim import FormationSim
 from ..core.task import OWN_DIM, observation_dim
+from ..errors import close_matches, did_you_mean
 
 __all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
 
@@ -265,7 +265,7 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
 
 
 def _did_you_mean(name: object, allowed: list[str]) -> str:
-    close = difflib.get_close_matches(str(name), allowed, n=1)
+    close = close_matches(str(name), allowed)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
@@ -320,8 +320,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _known(self, agent: str) -> str:
         if agent not in self._index:
-            close = difflib.get_close_matches(str(agent), self.possible_agents, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
+            hint = did_you_mean(str(agent), self.possible_agents, cutoff=0.6)
             raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}{hint}")
         return agent
 

@@ -71,10 +71,9 @@ def check_camera(camera: str) -> str:
     """``camera`` if it is one of :data:`CAMERAS`; else a ValueError naming the allowed and the closest."""
     if camera in CAMERAS:
         return camera
-    import difflib
+    from ..errors import did_you_mean
 
-    close = difflib.get_close_matches(str(camera), CAMERAS, n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
+    hint = did_you_mean(str(camera), CAMERAS, cutoff=0.6)
     raise ValueError(f"camera must be one of {', '.join(map(repr, CAMERAS))}, got {camera!r}{hint}")
 
 

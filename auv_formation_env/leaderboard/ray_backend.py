@@ -1,18 +1,18 @@
 """The leaderboard's Ray backend: every episode a Ray task, on a local Ray instance or a Ray cluster.
 
 ``auv-formation leaderboard --backend ray [--address ADDR]`` (``run_leaderboard(..., backend="ray")``) runs
-the same :class:`~.runner.Task` list as the local process pool, through the same
-:func:`~.runner._run_task`, so the records (keys, metrics, statuses, reasons) are the local backend's.
+the same :class:`~.tasks.Task` list as the local process pool, through the same
+:func:`~.episode.run_task`, so the records (keys, metrics, statuses, reasons) are the local backend's.
 What stays on the driver (the process that runs the command) is what makes a run resumable and
 crash-safe: it alone appends records to ``episodes.jsonl`` (one line, one write, fsync; see
-:class:`~.runner.EpisodeWriter`), holds the output folder's lock and writes the trajectory files (a task
+:class:`~.store.EpisodeWriter`), holds the output folder's lock and writes the trajectory files (a task
 sends its trajectory back as the bytes of the ``.npz``; a worker on another machine never needs the
 driver's disk).
 
 Fault tolerance. A task whose worker process or node dies mid-episode (killed, out of memory, node lost)
 is retried by Ray (``max_retries``, default 3); nothing of a lost attempt reaches the file, so every
 episode is written exactly once. When every attempt of a task fails, the run stops with
-:class:`~.runner.WorkerCrashed`; the finished episodes are kept and a rerun resumes. Ctrl-C, SIGTERM or any
+:class:`~.workers.WorkerCrashed`; the finished episodes are kept and a rerun resumes. Ctrl-C, SIGTERM or any
 error cancels the tasks not yet finished before it propagates.
 
 Where Ray runs. Without ``address`` the backend starts a local Ray instance with ``workers`` CPUs (one
@@ -35,7 +35,10 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from ..errors import did_you_mean
-from .runner import Task, WorkerCrashed, _run_task, trajectory_path
+from .episode import run_task
+from .store import trajectory_path
+from .tasks import Task
+from .workers import WorkerCrashed
 
 __all__ = ["BACKENDS", "DEFAULT_MAX_RETRIES", "RayUnavailableError", "check_backend", "import_ray", "local_runtime_env",
            "ray_session", "run_ray", "write_trajectory"]
@@ -106,7 +109,7 @@ def _episode(task: Task, tol: float) -> tuple[dict, bytes | None]:
     """One episode on a Ray worker: the record and, if the task asks for one, the trajectory file's bytes
     (written to a private temporary folder by the local backend's own code, then read back)."""
     with tempfile.TemporaryDirectory(prefix="auv-leaderboard-") as tmp:
-        rec = _run_task(task, tmp if task.save_trajectory else None, tol)
+        rec = run_task(task, tmp if task.save_trajectory else None, tol)
         path = trajectory_path(tmp, rec["key"])
         if not os.path.exists(path):
             return rec, None

@@ -1,5 +1,5 @@
 """Leaderboard outputs from the episode records: summary, Markdown, CSV, PNG plots and the static page
-(``leaderboard.html``, written by :mod:`.html` after the plots)."""
+(``leaderboard.html`` is :mod:`.page`)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,12 @@ from typing import Any
 import numpy as np
 
 from .metrics import METRICS, aggregate, mean_rank, mean_rank_ci, paired_difference_ci, rank_table
-from .policies import policy_family
+from .registry import policy_family
 from .scenarios import Scenario
+from .store import trajectory_path
 
-__all__ = ["TABLE_METRICS", "axis_scale", "clear_plots", "summarize", "to_markdown", "write_csv", "write_plots"]
+__all__ = ["TABLE_METRICS", "axis_scale", "clear_plots", "format_value", "summarize", "to_markdown", "write_csv",
+           "write_plots"]
 
 #: columns of the per-scenario tables
 TABLE_METRICS = (
@@ -121,7 +123,8 @@ def learned_vs_best_classical(by_seed: dict, scores: dict, policies: Sequence[st
 # formatting
 
 
-def _fmt(x: float | None) -> str:
+def format_value(x: float | None) -> str:
+    """A table number in at most four significant digits ("-" for missing or non-finite)."""
     if x is None or not np.isfinite(x):
         return "-"
     ax = abs(x)
@@ -134,13 +137,18 @@ def _fmt(x: float | None) -> str:
     return f"{x:.3g}" if ax < 1 else f"{x:.2f}"
 
 
+def _mean_ci_text(a: dict) -> str:
+    """``mean [low, high]`` of an aggregate or a paired difference."""
+    return f"{format_value(a['mean'])} [{format_value(a['low'])}, {format_value(a['high'])}]"
+
+
 def _cell(agg: dict, metric: str, ci: bool = True) -> str:
     a = agg.get(metric)
     if not a or a["n"] == 0:
         return "-"
     if not ci or a["n"] < 2 or a["low"] == a["high"]:
-        return _fmt(a["mean"])
-    return f"{_fmt(a['mean'])} [{_fmt(a['low'])}, {_fmt(a['high'])}]"
+        return format_value(a["mean"])
+    return _mean_ci_text(a)
 
 
 def _status_cell(c: dict) -> str | None:
@@ -226,7 +234,7 @@ def _versus_markdown(summary: dict) -> list[str]:
             verdict = {True: "better", False: "worse", None: "no difference shown"}[d["better"]]
             if d["n"] < MIN_PAIRS_FOR_VERDICT:
                 verdict = f"no verdict ({d['n']} seed)"
-            diff = f"{_fmt(d['mean'])} [{_fmt(d['low'])}, {_fmt(d['high'])}]" if d["n"] else "no episodes"
+            diff = _mean_ci_text(d) if d["n"] else "no episodes"
             lines.append(f"| {s} | `{p}` | `{d['best_classical']}` | {diff} | {d['n']}"
                          f"{'' if d['paired'] else ' (unpaired)'} | {verdict} |")
     return lines + [""]
@@ -309,12 +317,11 @@ def ranked_ok_policies(summary: dict, scenario: str) -> list[str]:
     return [p for p in sorted(summary["policies"], key=lambda p: ranks[p]) if row[p]["status"] == "ok"]
 
 
-def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int = 3, page: bool = True) -> list[str]:
+def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int = 3) -> list[str]:
     """Per scenario: metric bars with CI (``plots/bars_<scenario>.png``) and the x-y trajectories of the
     ``top`` ranked policies whose first-seed episode ran its full horizon (``plots/traj_<scenario>.png``).
 
-    Earlier plot files are removed first. With ``page`` the static page ``leaderboard.html`` (see
-    :mod:`.html`) is written too. Returns the written PNG paths.
+    Earlier plot files are removed first. Returns the written PNG paths (the page, :mod:`.page`, links them).
     """
     import matplotlib
 
@@ -331,10 +338,6 @@ def write_plots(summary: dict, out_dir: str, records: Sequence[dict], top: int =
         best = _top_full_runs(records, out_dir, s, pols, top)
         if best:
             written.append(_trajectory_figure(s, best, out_dir, os.path.join(out_dir, PLOT_DIR, f"traj_{s}.png")))
-    if page:
-        from .html import write_page
-
-        write_page(summary, out_dir, records, plots=written)
     return written
 
 
@@ -398,7 +401,7 @@ def _bar_panel(ax, metric: str, aggs: list[dict | None], pols: list[str], early:
     elif metric in FRACTION_METRICS:
         ax.set_xlim(0.0, 1.0)
     for yi, v in zip(y, means, strict=True):
-        ax.annotate(_fmt(v) if np.isfinite(v) else "n/a", (0.995, yi), xycoords=("axes fraction", "data"),
+        ax.annotate(format_value(v) if np.isfinite(v) else "n/a", (0.995, yi), xycoords=("axes fraction", "data"),
                     ha="right", va="center", fontsize=6.5, color="0.15",
                     bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.7})
     ax.tick_params(axis="x", labelsize=7)
@@ -410,8 +413,6 @@ def _bar_panel(ax, metric: str, aggs: list[dict | None], pols: list[str], early:
 def _top_full_runs(records: Sequence[dict], out_dir: str, scenario: str, pols: list[str], top: int) -> list:
     """(policy, record) of the first ``top`` policies whose first finished full-horizon episode saved a
     trajectory (diverged / crashed runs are left out)."""
-    from .runner import trajectory_path
-
     best = []
     for p in pols:
         recs = sorted((r for r in records if r["scenario"] == scenario and r["policy"] == p and r["status"] == "ok"
@@ -426,8 +427,6 @@ def _top_full_runs(records: Sequence[dict], out_dir: str, scenario: str, pols: l
 def _trajectory_figure(scenario: str, runs: list, out_dir: str, path: str) -> str:
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
-
-    from .runner import trajectory_path
 
     fig, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 5.0), squeeze=False)
     n_auv = 0
@@ -445,7 +444,7 @@ def _trajectory_figure(scenario: str, runs: list, out_dir: str, path: str) -> st
         ax.set_xlabel("x [m]", fontsize=8)
         ax.set_ylabel("y [m]", fontsize=8)
         rms = rec["metrics"].get("rms_error")
-        ax.set_title(f"{p} (seed {rec['seed']}, RMS error {_fmt(rms)} m)", fontsize=9)
+        ax.set_title(f"{p} (seed {rec['seed']}, RMS error {format_value(rms)} m)", fontsize=9)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     handles = [Line2D([], [], color=f"C{i % 10}", lw=1.1, label=f"AUV {i}") for i in range(min(n_auv, 10))]

@@ -47,6 +47,7 @@ __all__ = [
     "QUICK_HORIZON_SCALE",
     "QUICK_SCENARIOS",
     "QUICK_SEEDS",
+    "LEADERBOARD_SCENARIOS",
     "SCENARIOS",
     "Scenario",
     "canonical",
@@ -281,7 +282,7 @@ def _seeds(base: int, n: int = 5) -> tuple[int, ...]:
     return tuple(range(base, base + n))
 
 
-SCENARIOS: dict[str, Scenario] = {
+LEADERBOARD_SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
         _scenario(
@@ -338,6 +339,9 @@ SCENARIOS: dict[str, Scenario] = {
         ),
     )
 }
+# The name this registry had before the env presets (``auv_formation_env.config.SCENARIOS``) and it were
+# told apart; kept importable for code written against it.
+SCENARIOS = LEADERBOARD_SCENARIOS
 
 QUICK_SCENARIOS = ("paper_circle", "payload_step", "lossy_acoustics", "underactuated")
 QUICK_SEEDS = 2
@@ -347,9 +351,9 @@ QUICK_HORIZON_SCALE = 0.25
 def get_scenario(name: str) -> Scenario:
     """The named scenario; ``ValueError`` naming the allowed ones otherwise."""
     try:
-        return SCENARIOS[name]
+        return LEADERBOARD_SCENARIOS[name]
     except (KeyError, TypeError):
-        raise ValueError(f"unknown scenario {name!r}; allowed: {', '.join(SCENARIOS)}") from None
+        raise ValueError(f"unknown scenario {name!r}; allowed: {', '.join(LEADERBOARD_SCENARIOS)}") from None
 
 
 def resolve_scenarios(
@@ -361,7 +365,7 @@ def resolve_scenarios(
 ) -> list[Scenario]:
     """Scenarios by name (default: all, or the quick subset), with seeds cut and horizons scaled."""
     if names is None or len(names) == 0:
-        names = list(QUICK_SCENARIOS if quick else SCENARIOS)
+        names = list(QUICK_SCENARIOS if quick else LEADERBOARD_SCENARIOS)
     out = []
     for name in names:
         s = get_scenario(name)
@@ -384,6 +388,6 @@ def resolve_scenarios(
 def scenario_table(scenarios: Mapping[str, Scenario] | None = None) -> str:
     """Markdown list of the scenarios (name, horizon, seeds, description)."""
     rows = ["| scenario | horizon | seeds | description |", "|---|---|---|---|"]
-    for s in (scenarios or SCENARIOS).values():
+    for s in (scenarios or LEADERBOARD_SCENARIOS).values():
         rows.append(f"| `{s.name}` | {s.horizon} steps ({s.horizon_s:g} s) | {len(s.seeds)} | {s.description} |")
     return "\n".join(rows)

@@ -39,6 +39,8 @@ import numpy as np
 
 from . import metrics as _metrics
 from .metrics import METRICS, bootstrap_ci
+from .report import TABLE_METRICS, format_value
+from .store import trajectory_path
 
 __all__ = ["CHROMIUM_NAMES", "PAGE_FILE", "find_chromium", "headless_chromium", "metric_definitions", "provenance",
            "render_page", "write_page"]
@@ -194,18 +196,12 @@ def page_data(summary: dict, records: Sequence[dict], table_metrics: Sequence[st
 _e = html.escape
 
 
-def _fmt(x: float | None) -> str:
-    from .report import _fmt as fmt
-
-    return fmt(x)
-
-
 def _ci_text(ci: dict | None) -> str:
     if ci is None or ci["mean"] is None:
         return "-"
     if ci["low"] is None or ci["high"] is None or ci["low"] == ci["high"]:
-        return _fmt(ci["mean"])
-    return f"{_fmt(ci['mean'])} <span class=ci>[{_fmt(ci['low'])}, {_fmt(ci['high'])}]</span>"
+        return format_value(ci["mean"])
+    return f"{format_value(ci['mean'])} <span class=ci>[{format_value(ci['low'])}, {format_value(ci['high'])}]</span>"
 
 
 def _reason_text(cell: dict) -> str:
@@ -306,12 +302,10 @@ def trajectory_svg(xy: np.ndarray, xy_d: np.ndarray, size: int = SVG_SIZE) -> st
 
 
 def _episode_view(which: str, rec: dict, primary: str, out_dir: str) -> str:
-    from .runner import trajectory_path
-
-    value = _fmt(_primary_value(rec, primary))
+    value = format_value(_primary_value(rec, primary))
     completion = (rec.get("metrics") or {}).get("completion")
     caption = (f"{which}: seed {rec['seed']}, {_e(primary)} {value} {_e(METRICS[primary][1])}, completion "
-               f"{_fmt(completion)}")
+               f"{format_value(completion)}")
     path = trajectory_path(out_dir, rec["key"])
     if os.path.exists(path):
         with np.load(path) as z:
@@ -544,8 +538,6 @@ def _finite(x: Any) -> Any:
 def render_page(summary: dict, records: Sequence[dict], out_dir: str, plots: Sequence[str] = (),
                 table_metrics: Sequence[str] | None = None) -> str:
     """The page as one HTML string (see the module docstring)."""
-    from .report import TABLE_METRICS
-
     tm = tuple(table_metrics or TABLE_METRICS)
     data = _finite(page_data(summary, records, tm))
     prim = data["primary"]

@@ -8,9 +8,9 @@ the observation / action sizes and the residual setup (base controller, scale, p
 
 from __future__ import annotations
 
-import difflib
 import json
 import math
+import os
 import zipfile
 import zlib
 from collections.abc import Sequence
@@ -21,6 +21,7 @@ import numpy as np
 
 from auv_formation_env.config import EnvConfig, make_config
 from auv_formation_env.core.task import OWN_DIM, PER_NEIGHBOR, observation_dim
+from auv_formation_env.errors import did_you_mean
 from auv_formation_env.policy import FleetPolicy, capabilities_allow
 
 from .features import FEATURE_SETS, extra_dim, policy_input
@@ -66,16 +67,6 @@ class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
     """No checkpoint file at the given path (also a ``FileNotFoundError``)."""
 
 
-def did_you_mean(value: Any, allowed: Sequence[str]) -> str:
-    """``"; did you mean 'x'?"`` for the allowed spelling closest to ``value`` (case-insensitive), or ``""``."""
-    if not isinstance(value, str):
-        return ""
-    lowered = {a.lower(): a for a in allowed}
-    match = lowered.get(value.lower()) or next(iter(difflib.get_close_matches(value, list(allowed), n=1, cutoff=0.6)),
-                                               None)
-    return f"; did you mean {match!r}?" if match is not None and match != value else ""
-
-
 def algo_class(name: str):
     """The SB3 class of ``"ppo"``, ``"sac"`` or ``"td3"`` (any case)."""
     import stable_baselines3 as sb3
@@ -87,17 +78,24 @@ def algo_class(name: str):
 
 
 def save_model(model: Any, path: str | Path, meta: dict[str, Any]) -> Path:
-    """``model.save(path)`` and add ``auv_meta.json``; returns the ``.zip`` path."""
+    """``model.save(path)`` with ``auv_meta.json`` added, written to a temporary file and renamed into place
+    (atomic: ``path`` is either the old file or the complete new one); returns the ``.zip`` path."""
     path = Path(path)
     if path.suffix != ".zip":
         path = path.with_name(path.name + ".zip")
     path.parent.mkdir(parents=True, exist_ok=True)
-    model.save(path)
     meta = dict(meta)
     if "obs_slots" not in meta:
         meta["obs_slots"] = obs_slots(int(model.observation_space.shape[0]), meta)
-    with zipfile.ZipFile(path, "a") as z:
-        z.writestr(META_NAME, json.dumps({"format": META_FORMAT, **meta}, indent=1))
+    tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}.zip")  # a process killed mid-save leaves no torn .zip
+    try:
+        model.save(tmp)
+        with zipfile.ZipFile(tmp, "a") as z:
+            z.writestr(META_NAME, json.dumps({"format": META_FORMAT, **meta}, indent=1))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
 
 
@@ -248,7 +246,7 @@ def _read_archive(path: Path) -> tuple[dict[str, Any], Any]:
     if META_NAME not in names:
         raise CheckpointError(
             f"{str(path)!r} is an SB3 model without {META_NAME}: it was not saved by auv-formation train "
-            "(save it with auv_formation_env.agents.policy.save_model to attach the environment metadata)"
+            "(save it with auv_formation_env.agents.sb3_policy.save_model to attach the environment metadata)"
         )
     try:
         meta = _parse_json(members[META_NAME])
