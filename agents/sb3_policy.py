@@ -87,7 +87,7 @@ def save_model(model: Any, path: str | Path, meta: dict[str, Any]) -> Path:
     meta = dict(meta)
     if "obs_slots" not in meta:
         meta["obs_slots"] = obs_slots(int(model.observation_space.shape[0]), meta)
-    tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}.zip")  # a process killed mid-save leaves no torn .zip
+    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")  # killed mid-save: no torn .zip, nothing a glob finds
     try:
         model.save(tmp)
         with zipfile.ZipFile(tmp, "a") as z:

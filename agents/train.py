@@ -14,6 +14,8 @@ A run writes to ``<out>/<scenario>_<algo>[_res-<base>]_s<seed>_<YYYYmmdd-HHMMSS>
   episode stats, ``reward_terms/*`` means, ``errors/*``, ``time/steps_per_s``, ``eval/*``)
 * ``best.zip`` (best evaluation so far), ``checkpoints/step_<n>.zip`` (periodic), ``final.zip`` (end),
   ``interrupted.zip`` (Ctrl-C); each loads with ``agents.load(path)`` and resumes with ``--resume``
+  (``--resume RUN_DIR`` takes the run's last checkpoint: a run killed outright, SIGKILL included, resumes
+  from it and ends at the step count the uninterrupted run ends at; files are written atomically)
 * ``evaluations.json`` (eval history, with the fixed baseline's figures), ``curve.json`` (training curve),
   ``summary.json`` (steps, wall time, final evaluation) and ``curve.png``.
 
@@ -31,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -91,7 +94,7 @@ class TrainConfig:
     checkpoint_freq: int = 100_000  # agent-env transitions between checkpoints (0: none)
     out: str = "runs"  # output directory (a run folder is created inside)
     run_name: str | None = None  # run folder name; None: <scenario>_<algo>[_res-<base>]_s<seed>_<time>
-    resume: str | None = None  # path of a .zip to continue training from (up to total_steps)
+    resume: str | None = None  # a .zip, or a run folder (its last checkpoint), to continue from up to total_steps
     learning_rate: float = 3e-4
     gamma: float = 0.99
     n_steps: int = 128  # PPO: rollout steps per sub-env
@@ -240,7 +243,8 @@ def backend_of(argv: list[str]) -> str:
 
 def check_args(cfg: TrainConfig) -> None:
     """What a run needs before any work starts (``UserError`` otherwise): the env keywords validate, the
-    residual base and evaluation baseline exist, ``--resume`` is a file and ``--out`` can be written."""
+    residual base and evaluation baseline exist, ``--resume`` is a file or a run folder with a checkpoint
+    and ``--out`` can be written."""
     from auv_formation_env.config import make_config
 
     for training in (True, False):
@@ -253,8 +257,30 @@ def check_args(cfg: TrainConfig) -> None:
     if cfg.eval_baseline:
         check_choice("--eval-baseline", cfg.eval_baseline, [*controllers, *_SPECIAL_BASELINES])
     if cfg.resume:
-        check_readable_file("--resume", cfg.resume)
+        resume_file(cfg.resume)
     check_writable_dir("--out", cfg.out)
+
+
+_CHECKPOINT = re.compile(r"step_(\d+)\.zip")
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    """The run's periodic checkpoint with the most steps (``checkpoints/step_<n>.zip``), or None."""
+    found = [(int(m.group(1)), p) for p in Path(run_dir, "checkpoints").glob("step_*.zip")
+             if (m := _CHECKPOINT.fullmatch(p.name))]
+    return max(found)[1] if found else None
+
+
+def resume_file(value: str | Path) -> Path:
+    """The checkpoint ``--resume`` names: the file itself, or a run folder's :func:`latest_checkpoint`."""
+    path = Path(value)
+    if path.is_dir():
+        last = latest_checkpoint(path)
+        if last is None:
+            raise UserError(f"--resume {str(path)!r} is a folder without checkpoints/step_<n>.zip; give a run folder "
+                            "that has checkpoints (--checkpoint-freq) or the path of a .zip")
+        return last
+    return check_readable_file("--resume", path)
 
 
 def _controller_names() -> list[str]:
@@ -356,6 +382,7 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     torch.set_num_threads(cfg.threads)
     if cfg.resume:
+        cfg = dataclasses.replace(cfg, resume=str(resume_file(cfg.resume)))
         old = read_meta(cfg.resume)
         if old["algo"] != cfg.algo:
             raise ValueError(f"--resume {cfg.resume} is a {old['algo'].upper()} model, but --algo is {cfg.algo}")

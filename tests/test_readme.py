@@ -132,8 +132,17 @@ def test_readme_has_code_blocks():
     assert PY_BLOCKS and SHELL
 
 
+# The README shows the task API (issue 23) that A's branch adds; before that branch is merged the block's
+# import fails. Expected failure, not a skip: it passes (and should lose this guard) once Task exists.
+TASK_API_PENDING = "auv_formation_env.Task arrives with A's branch (issue 23, the task API)"
+
+
 @pytest.mark.parametrize("block", PY_BLOCKS, ids=[b.label for b in PY_BLOCKS])
-def test_python_block_runs(block, tmp_path):
+def test_python_block_runs(block, tmp_path, request):
+    import auv_formation_env
+
+    if "import Task" in block.code and not hasattr(auv_formation_env, "Task"):
+        request.applymarker(pytest.mark.xfail(reason=TASK_API_PENDING, strict=False))
     script = tmp_path / "block.py"
     script.write_text(block.code, encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
@@ -212,3 +221,93 @@ def test_training_example_runs_as_a_smoke_version(tmp_path):
     assert main(argv + ["--progress-bar", "false"]) == 0
     summary = tmp_path / "smoke" / "summary.json"
     assert summary.is_file() and (tmp_path / "smoke" / "final.zip").is_file()
+
+
+# ---------------------------------------------------------------------------------------------------
+# what the README promises, beyond its code: its length, its links, its tables, its measured figures
+
+LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
+PENDING_DOCS = {"docs/tasks.md": TASK_API_PENDING}  # written on another branch; checked once it exists
+MAX_LINES = 265  # "a user's page, at most about 250 lines" (issue 23); the rest lives in docs/
+
+
+def test_readme_is_a_page_not_a_notebook():
+    assert len(TEXT.splitlines()) <= MAX_LINES
+    assert "PLACEHOLDER" not in TEXT, "a README placeholder was left unfilled"
+    for section in ("## Install", "## Two commands", "## Quick start", "## Leaderboard", "## Extending it",
+                    "## RL agents", "## RL libraries", "## Speed", "## Running on a cluster", "## Citation"):
+        assert section in TEXT, section
+
+
+@pytest.mark.parametrize("target", sorted(set(LINK.findall(TEXT))))
+def test_readme_links_exist(target, request):
+    if target.startswith(("http://", "https://")):
+        return
+    if target in PENDING_DOCS and not (ROOT / target).exists():
+        request.applymarker(pytest.mark.xfail(reason=PENDING_DOCS[target], strict=False))
+    assert (ROOT / target).exists(), f"README links {target!r}, which does not exist"
+
+
+def _table_after(heading: str) -> list[list[str]]:
+    """The cells of the first Markdown table in the section that starts with ``heading``."""
+    section = TEXT[TEXT.index(heading):]
+    rows = []
+    for line in section.splitlines():
+        if line.startswith("|"):
+            rows.append([c.strip() for c in line.strip("|").split("|")])
+        elif rows:
+            break
+    return [r for r in rows[2:]]  # drop the header and the |---| line
+
+
+def test_leaderboard_table_names_real_policies_and_scenarios():
+    from auv_formation_env.leaderboard.registry import available_policies
+    from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS
+
+    section = TEXT[TEXT.index("## Leaderboard"):]
+    header = next(line for line in section.splitlines() if line.startswith("| # |"))
+    assert [c.strip() for c in header.strip("|").split("|")][4:] == list(LEADERBOARD_SCENARIOS)
+    names = {row[1].strip("`") for row in _table_after("## Leaderboard")}
+    assert names == set(available_policies())
+
+
+def test_shipped_agents_table_is_what_ships():
+    pytest.importorskip("stable_baselines3")
+    from auv_formation_env import agents
+
+    assert {row[0].strip("`") for row in _table_after("Shipped agents")} == set(agents.available())
+
+
+_SI = {"k": 1e3, "M": 1e6, "": 1.0}
+_FIGURE = re.compile(r"(\d+(?:\.\d+)?)([kM]?)")
+
+
+def _rounds_to(figure: str, numbers: list[float]) -> bool:
+    """Some number of ``numbers`` shown as ``figure`` ("178k", "2.70M"), to the digits ``figure`` has."""
+    value, unit = figure[:-1] if figure[-1] in "kM" else figure, figure[-1] if figure[-1] in "kM" else ""
+    decimals = len(value.split(".")[1]) if "." in value else 0
+    return any(round(x / _SI[unit], decimals) == float(value) for x in numbers)
+
+
+def test_speed_table_figures_come_from_the_measurements():
+    """Every throughput of the README's speed table is one of the runs recorded in docs/performance.md."""
+    diary = (ROOT / "docs" / "performance.md").read_text(encoding="utf-8")
+    numbers = [float(x.replace(",", "")) for x in re.findall(r"\d{1,3}(?:,\d{3})+", diary)]
+    rows = _table_after("## Speed")
+    assert len(rows) >= 4
+    for row in rows:
+        for cell in row[1:3]:
+            for figure in re.findall(r"\d+(?:\.\d+)?[kM]", cell):
+                assert _rounds_to(figure, numbers), f"speed figure {figure} ({row[0]}) is not in docs/performance.md"
+
+
+def test_training_example_states_the_range_it_measured():
+    """The README's stated outcome of the training example is the range docs/training.md measured."""
+    section = TEXT[TEXT.index("## RL agents"):]
+    claim = re.search(r"ended between (-?\d+) and (-?\d+)", section)
+    assert claim, "the RL agents section must state the training example's measured range"
+    diary = (ROOT / "docs" / "training.md").read_text(encoding="utf-8")
+    finals = [float(x) for x in re.findall(r"^\| seed \d+ \|[^\n]*\| (-?\d+(?:\.\d+)?) \|", diary, re.M)]
+    assert len(finals) >= 2, "docs/training.md must give the final return of at least two seeds"
+    lo, hi = sorted(float(x) for x in claim.groups())
+    assert round(min(finals)) == lo and round(max(finals)) == hi

@@ -160,62 +160,7 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 
 ### Version History
 
-* v0, auv-formation-env 0.2.5 (issue 9): episodes, API and speed as 0.2.4's. `auv-formation benchmark`
-  times every loop over a window of at least 0.5 s (`--window`; its steps counted per case, ours and the
-  peers alike) instead of a fixed 400 or 40960 // B steps, and its step split times the per-agent dicts
-  (`_agent_dicts`, which `step` calls) on their own. `auv-formation benchmark --train` adds the plain-torch
-  floor of the same PPO.
-* v0, auv-formation-env 0.2.4 (issue 9): a leaner PettingZoo layer; episodes are 0.2.3's bit for bit. Each
-  `infos[agent]` is built from the step's snapshot when it is first used (`core.info.AgentInfo`, a `dict`
-  subclass; same keys, values and types as before), and the actions are stacked and checked for
-  finiteness with one conversion (any problem is still named by the per-agent checks). The layer around
-  the simulator's step at N = 3 fell from about 25 to 7 us.
-* v0, auv-formation-env 0.2.3 (issue 9): a faster batched step; episodes are 0.2.2's bit for bit (checked on
-  four configurations, 37 copies, 150 steps each, and by the chunked-step tests at 16 and 64 copies per
-  chunk). The sine and cosine of every heading and heading error are computed once per chunk of copies, in
-  loops that vectorise; a message now carries the cosine and sine of the heading it carries
-  (`core.channel.MSG_FIELDS` gains `cos_psi`, `sin_psi` before `t_send`, still the last field; the
-  simulator's message table and ring are 11 fields wide instead of 9, `infos["messages"]` is unchanged). Scratch that no value outlives a
-  unit in is one row per chunk instead of per copy, and the chunk is 64, 32 or 16 copies, the longest that
-  still gives each of numba's threads two chunks (`core.chunks`; it was 16). Fix: with `copy=False` the vector
-  env's `final_info` holds the finished episode's values (its packed fields were views that the same-step
-  reset rewrote with the new episode's). `scripts/benchmark.py` times the cases a ratio compares
-  interleaved, repeat by repeat.
-* v0, auv-formation-env 0.2.2 (issue 9): a faster batched step, no interface change; episodes are 0.2.1's
-  bit for bit (checked on four configurations, 37 copies, 150 steps each), except that with an unlimited
-  `comm_range` a receiver more than 5000 m away can now lose a message still in flight (below). The
-  plant's loop over a chunk's vehicles vectorises (state laid out component by component; LLVM allowed
-  more run-time overlap checks, `core.jit.LLVM_OPTIONS`). The acoustic channel stores a message once per
-  sender instead of once per (receiver, sender) pair: its ring of in-flight messages is 1/N the size
-  (`channel_buffer_bytes`), and a message still in flight when its sender's slot is reused is lost by
-  every receiver (the ring is sized for the delay at `comm_range`, or at 5000 m when it is unlimited).
-  The vector env with `copy=True` hands out observations renewed like the infos instead of copying them,
-  and its outputs no longer fault in fresh memory pages every step at large B.
-* v0, auv-formation-env 0.2.1 (issue 9): a faster batched step, no interface change. The core computes
-  tanh, sin and cos itself (`core.mathfn`: plain float arithmetic within 3 and 2 ulp, which the compiler
-  vectorises) instead of calling the C library, and integrates the plant and the consensus of 16
-  consecutive copies in one loop (`core.physics.physics_chunk`). Episodes therefore differ from 0.2.0's in
-  the last bits (the reference trajectories still agree to 1e-9, the one documented sensitive case to
-  1e-5, as before; copy b of a batched env still equals a single env bit for bit), and these three
-  functions now give the same bits on every machine and C library (atan2 and the random draws' log and cos
-  still come from the C library).
-* v0, auv-formation-env 0.2.0: compiled core (numba; same physics: the 0.1.0 reference trajectories are
-  reproduced to 1e-9, see `tests/test_reference_trajectories.py`). Interface changes, asked for by
-  issues 8, 10 and 12:
-  * the observation has K = `n_neighbors` neighbour slots at every fleet size (0.1.0:
-    min(n_neighbors, N - 1)), so a policy trained with N vehicles runs with any other N; unused slots are
-    zero. Default size 42 (was 34 for N = 3); the first 18 + 8 k entries are the 0.1.0 layout with k slots;
-  * `infos` are flat: `reward_terms` became `reward_<term>`, and the privileged `truth` dict became
-    `truth_payload_mass`, `truth_current`, `truth_theta_leader`, present only with `privileged_info=True`;
-    new `leader_access`, `leader_theta`, `leader_theta_dot`;
-  * new keywords `privileged_info` and `render_camera`; a custom `core.paths.Path` other than the built-in
-    classes is no longer accepted by the env (the compiled core evaluates the built-in paths only).
-  * packaging (issue 12): the repository's `baselines/`, `agents/` and `scripts/` folders install as
-    `auv_formation_env.baselines`, `auv_formation_env.agents` and `auv_formation_env.scripts` (0.1.0:
-    top-level `baselines`, `agents`, `scripts`); `import baselines` becomes
-    `from auv_formation_env import baselines`, `python -m agents.train` becomes `auv-formation train`
-    (or `python -m auv_formation_env.agents.train`). The env's own API is unchanged by this.
-* v0: initial release (auv-formation-env 0.1.0).
+See `CHANGELOG.md` at the root of the repository.
 """
 
 from __future__ import annotations
