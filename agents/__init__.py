@@ -4,7 +4,12 @@
   :func:`available`) or a ``.zip`` saved by ``agents.train`` into a policy with the classical baselines'
   interface: ``reset(seed)``, ``policy(observations, infos) -> {agent: action}`` and SB3-style
   ``predict(observation, state=None, episode_start=None, deterministic=True, info=None)``.
-* ``agents.train`` (``auv-formation train``): PPO / SAC / TD3 training, residual RL over a baseline.
+* ``agents.train`` (``auv-formation train``): PPO / SAC / TD3 training, residual RL over a baseline; its
+  SB3 callbacks are :mod:`agents.callbacks`, and what it shares with ``agents.rllib`` (flag checks,
+  training scenario names, the machine description) is :mod:`agents.common`.
+* ``agents.sb3_policy``: the SB3 checkpoint format (save, load, validate) and the policy over a checkpoint.
+* ``agents.selection`` (``python -m auv_formation_env.agents.selection``; the old ``agents.select`` path
+  still runs it): pick a run's checkpoint on the leaderboard's metric.
 * ``agents.vec_env.AUVFormationSB3VecEnv``: the SB3 ``VecEnv`` over the batched env.
 * ``agents.centralized.CentralizedAUVFormationEnv``: the whole fleet as one Gymnasium agent.
 * ``agents.rllib`` (``auv-formation train --backend rllib``): shared-policy PPO on RLlib / Ray; its exported
@@ -28,9 +33,9 @@ def __getattr__(name: str) -> Any:
     """``agents.CheckpointError`` and ``agents.CheckpointNotFoundError`` without importing the env at
     ``import agents`` (they live in :mod:`agents.sb3_policy`)."""
     if name in ("CheckpointError", "CheckpointNotFoundError"):
-        from . import policy
+        from . import sb3_policy
 
-        return getattr(policy, name)
+        return getattr(sb3_policy, name)
     raise AttributeError(f"module 'agents' has no attribute {name!r}")
 
 

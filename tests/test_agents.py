@@ -328,3 +328,15 @@ def test_load_errors_are_clear(tmp_path):
         agents.load(42)
     with pytest.raises(ValueError, match="offers 1 neighbour slot.* reads 2; use n_neighbors >= 2"):
         agents.load("ppo", config=make_config(n_neighbors=1))
+
+
+def test_checkpoint_selection_runs_under_its_old_module_path_too():
+    """``agents.select`` was renamed ``agents.selection`` (``select`` is a standard-library module); the old
+    ``python -m`` path, which the shipped cards name, still runs the same command."""
+    import subprocess
+    import sys
+
+    for module in ("auv_formation_env.agents.selection", "auv_formation_env.agents.select"):
+        proc = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert "run folders or checkpoint files" in proc.stdout
