@@ -7,9 +7,11 @@ from __future__ import annotations
 
 from .config import SCENARIOS, EnvConfig, make_config
 from .core.vehicle import VehicleParams
+from .task import Task, TaskError, TaskView
 
 __version__ = "0.2.5"
-__all__ = ["SCENARIOS", "EnvConfig", "VehicleParams", "__version__", "make_config", "register_envs"]
+__all__ = ["SCENARIOS", "EnvConfig", "Task", "TaskError", "TaskView", "VehicleParams", "__version__", "make_config",
+           "register_envs"]
 
 
 def register_envs() -> bool:

@@ -29,6 +29,7 @@ import numpy as np
 from .core.channel import N_FIELDS, UNLIMITED_RANGE_FOR_BUFFER, buffer_depth
 from .core.consensus import consensus_substeps
 from .core.formation import FORMATION_SHAPES, formation_offsets
+from .core.graph import comm_graph_matrix, leader_access_vector
 from .core.paths import PATH_NAMES, BuiltinPath, Path
 from .core.vehicle import VehicleParams
 
@@ -453,22 +454,6 @@ def _check_comms(cfg: EnvConfig) -> None:
     _check_comm_graph(cfg)
 
 
-def comm_graph_matrix(cfg: EnvConfig) -> np.ndarray:
-    """(N, N) bool: row i hears column j (named graphs are undirected), diagonal False."""
-    n = cfg.n_agents
-    if not isinstance(cfg.comm_graph, str):
-        g = np.asarray(cfg.comm_graph).astype(bool)
-    elif cfg.comm_graph == "complete":
-        g = np.ones((n, n), dtype=bool)
-    else:
-        g = np.zeros((n, n), dtype=bool)
-        i = np.arange(n - 1)
-        g[i, i + 1] = g[i + 1, i] = True
-        if cfg.comm_graph == "ring" and n > 2:
-            g[0, n - 1] = g[n - 1, 0] = True
-    return g & ~np.eye(n, dtype=bool)
-
-
 def _check_comm_graph(cfg: EnvConfig) -> None:
     n = cfg.n_agents
     if isinstance(cfg.comm_graph, str):
@@ -484,16 +469,6 @@ def _check_comm_graph(cfg: EnvConfig) -> None:
         if g.shape != (n, n) or not np.all(np.isin(g, (0, 1))):
             raise ValueError(f"comm_graph matrix must be {n} x {n} with 0/1 entries: {what}, got {cfg.comm_graph!r}")
     _check_leader_reachable(cfg)
-
-
-def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
-    """(N,) bool a_i0: which followers know the virtual leader's theta_0."""
-    n = cfg.n_agents
-    if cfg.leader_access == "all":
-        return np.ones(n, dtype=bool)
-    if cfg.leader_access == "first":
-        return np.arange(n) == 0
-    return np.asarray(cfg.leader_access, dtype=bool)
 
 
 def _check_leader_reachable(cfg: EnvConfig) -> None:

@@ -35,7 +35,7 @@ from .auv_formation.auv_formation import MAX_SEED, validate_actions
 from .config import EnvConfig, channel_buffer_bytes, make_config
 from .core.info import batched_infos
 from .core.sim import FormationSim
-from .core.task import observation_dim
+from .task import Task, bind_task, task_obs_space_bounds
 
 __all__ = ["MAX_VECTOR_BYTES", "AUVFormationVectorEnv"]
 
@@ -54,7 +54,7 @@ class AUVFormationVectorEnv:
     """B vectorised copies of the AUV formation environment (no PettingZoo dicts, arrays only)."""
 
     def __init__(self, num_envs: int = 1, config: EnvConfig | None = None, copy: bool = True,
-                 **kwargs: Any) -> None:
+                 task: Task | None = None, **kwargs: Any) -> None:
         if not isinstance(copy, (bool, np.bool_)):
             raise TypeError(f"copy must be True or False, got {type(copy).__name__} {copy!r}")
         self.copy = bool(copy)
@@ -70,12 +70,13 @@ class AUVFormationVectorEnv:
                 f"of simulator arrays (limit {MAX_VECTOR_BYTES / 2**30:g} GiB); lower num_envs to at most "
                 f"{int(MAX_VECTOR_BYTES // (size / num_envs))} or n_agents"
             )
-        self.sim = FormationSim(self.config, int(num_envs))
+        self.task = task
+        self.sim = FormationSim(self.config, int(num_envs), task=bind_task(task, self.config))
         self.num_envs = self.sim.B
         self.n_agents = self.config.n_agents
         self.agents = [f"auv_{i}" for i in range(self.n_agents)]
-        dim = observation_dim(self.config.n_neighbors_observed)
-        self.single_observation_space = gymnasium.spaces.Box(-10.0, 10.0, (dim,), np.float32)
+        bound, dim = task_obs_space_bounds(task, self.config)
+        self.single_observation_space = gymnasium.spaces.Box(-bound, bound, (dim,), np.float32)
         self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (self.config.action_dim,), np.float32)
         self.action_shape = (self.num_envs, self.n_agents, self.config.action_dim)
 
@@ -142,6 +143,7 @@ class AUVFormationVectorEnv:
         infos = batched_infos(out["info"], out["messages"], self.config.privileged_info, copy=False, typed=typed)
         for k in _FLAG_KEYS:
             infos[k] = np.array(out[k], copy=True)
+        infos.update(self.sim.task_info)  # a task's extra infos: new arrays every call
         return infos
 
     def close(self) -> None:

@@ -234,7 +234,8 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from ..config import EnvConfig, make_config
 from ..core.info import agent_infos
 from ..core.sim import FormationSim
-from ..core.task import OWN_DIM, observation_dim
+from ..core.task import OWN_DIM
+from ..task import Task, bind_task, task_obs_space_bounds
 
 __all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
 
@@ -290,6 +291,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def __init__(self, **kwargs: Any) -> None:
         config = kwargs.pop("config", None)
+        task = kwargs.pop("task", None)
         self.config: EnvConfig = make_config(base=config, **kwargs)
         c = self.config
         self.render_mode = c.render_mode
@@ -297,9 +299,10 @@ class AUVFormationParallelEnv(ParallelEnv):
         self.possible_agents = [f"auv_{i}" for i in range(c.n_agents)]
         self.agents: list[str] = []
         self.max_cycles = c.max_cycles
-        self._sim = FormationSim(c, 1)
-        dim = observation_dim(c.n_neighbors_observed)
-        self._obs_space = gymnasium.spaces.Box(-10.0, 10.0, (dim,), np.float32)
+        self.task: Task | None = task
+        self._sim = FormationSim(c, 1, task=bind_task(task, c))
+        bound, dim = task_obs_space_bounds(task, c)
+        self._obs_space = gymnasium.spaces.Box(-bound, bound, (dim,), np.float32)
         self._act_space = gymnasium.spaces.Box(-1.0, 1.0, (c.action_dim,), np.float32)
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
         self.action_spaces = {a: self._act_space for a in self.possible_agents}
@@ -442,14 +445,18 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _infos(self) -> dict[str, dict]:
         out = self._out
-        return agent_infos(out["info"][0], out["messages"][0], self.possible_agents, self.config.privileged_info)
+        infos = agent_infos(out["info"][0], out["messages"][0], self.possible_agents, self.config.privileged_info)
+        for name, value in self._sim.task_info.items():  # a task's extra infos, per agent
+            for agent, v in zip(self.possible_agents, value[0].tolist() if value.ndim == 2 else value[0], strict=True):
+                infos[agent][name] = v
+        return infos
 
     def state(self) -> np.ndarray:
         """Centralised-critic state (see the docs page); needs a reset first."""
         out = self._out
         if not out:
             raise RuntimeError("state() called before reset(): call reset() first")
-        own = out["obs"][0, :, :OWN_DIM]
+        own = out["default_obs"][0, :, :OWN_DIM]
         rel = (out["eta"][0, :, :2] - out["eta_d"][0, :, :2]) / 20.0
         payload = out["truth_payload"][0][:, None] / 100.0
         extra = np.concatenate([out["truth_current"][0], [float(self._sim.step_count[0]) / self.max_cycles]])

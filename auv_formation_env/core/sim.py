@@ -8,11 +8,15 @@ Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BAT
 calling thread alone below; the same kernel serves B = 1 (one chunk of one copy; measured faster than a
 plain loop even there: the units compile better as the body of a parallel loop).
 
-A user task replaces the compiled task layer without editing the simulator: pass ``task=`` a
-:class:`Task` subclass whose ``evaluate(sim)`` is called after the physics (and may call
-``sim.default_task()`` first, then change ``sim.outputs`` in place). ``reward_fn`` (config) replaces the
-reward sum. Both run in Python after the kernel; if either raises or returns something invalid, the
-step is rolled back: the simulator is exactly as before the call (transactional step).
+A task changes the compiled task layer without editing the simulator: ``task=`` a :class:`Task` (the core's
+hook; users subclass the public ``auv_formation_env.Task``, which the envs bind to one). Its
+``after_reset(sim, mask)`` and ``after_step(sim)`` run after the compiled layer (fused with the physics as
+without a task) and may overwrite the reward and the flags, write their own observation into ``sim.task_obs``
+(``obs_dim`` wide) and extra infos into ``sim.task_info``. ``evaluate(sim)``, overridden, replaces the
+compiled layer instead (it then runs in Python after the physics; ``sim.default_task()`` computes the
+built-in values). ``reward_fn`` (config) replaces the reward sum, before ``after_*``. If any of them raises or
+returns something invalid, the step is rolled back: the simulator is exactly as before the call
+(transactional step).
 
 ``out`` is a dict of (B, N, ...) arrays (views of the simulator's arrays: copy what you keep).
 """
@@ -22,12 +26,11 @@ from __future__ import annotations
 import ctypes
 import sys
 import threading
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numba
 import numpy as np
 
-from ..config import EnvConfig
 from . import channel, rng
 from .chunks import chunk_bounds, chunk_of, chunk_size
 from .current import initial_current
@@ -52,6 +55,9 @@ from .state import (
 )
 from .task import REWARD_TERMS, observation_dim, task_chunk, task_copy
 from .vehicle import inverse_mass
+
+if TYPE_CHECKING:
+    from ..config import EnvConfig
 
 __all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "Task", "build_path", "comm_graph_matrix",
            "leader_access_vector"]
@@ -316,17 +322,40 @@ def info_kernel(P, S, O) -> None:
 
 # ---------------------------------------------------------------------------------------------- task
 class Task:
-    """The task layer: reference, observation, reward, termination (defaults: the compiled ``core.task``).
+    """The simulator's hook around its compiled task layer (reference, observation, reward, termination of
+    ``core.task``). Users subclass the public ``auv_formation_env.Task``; the envs bind it to one of these.
 
-    Subclass and override :meth:`evaluate` to replace any of it; ``sim.outputs`` (``core.state.Outputs``)
-    holds the arrays to fill, ``sim.state`` the physics (read only). Call ``sim.default_task()`` to start
-    from the built-in values.
+    Each method that a subclass overrides is detected by comparing it with this class's:
+
+    * :meth:`after_reset` and :meth:`after_step` run after the compiled layer, which stays fused with the
+      physics. They may overwrite ``sim.outputs.reward``, ``.terminated`` and ``.truncated``, write their own
+      observation into ``sim.task_obs`` (present when :attr:`obs_dim` is set; it then is ``out["obs"]``) and
+      extra infos into ``sim.task_info``.
+    * :meth:`evaluate` replaces the compiled layer: the kernel runs the physics alone and ``evaluate(sim)``
+      fills ``sim.outputs`` (``sim.default_task()`` computes the built-in values first).
     """
 
-    compiled = True  # the default task runs fused with the physics
+    obs_dim: int | None = None  # width of sim.task_obs, the observation the hooks write; None: none
+
+    @property
+    def compiled(self) -> bool:
+        """The compiled task layer runs fused with the physics (``evaluate`` is not overridden)."""
+        return type(self).evaluate is Task.evaluate
+
+    @property
+    def hooked(self) -> bool:
+        """``after_reset`` or ``after_step`` is overridden (the step then snapshots the simulator)."""
+        cls = type(self)
+        return cls.after_reset is not Task.after_reset or cls.after_step is not Task.after_step
 
     def evaluate(self, sim: FormationSim) -> None:
         sim.default_task()
+
+    def after_reset(self, sim: FormationSim, mask: np.ndarray) -> None:
+        """After the new episodes of the copies in ``mask`` (B,) bool have their compiled task values."""
+
+    def after_step(self, sim: FormationSim) -> None:
+        """After every copy's step has its compiled task values (and ``reward_fn``'s reward)."""
 
 
 # ---------------------------------------------------------------------------------------------- simulator
@@ -340,6 +369,13 @@ class FormationSim:
         self.B, self.N = int(n_batch), cfg.n_agents
         self.A = cfg.action_dim
         self.task = Task() if task is None else task
+        self.compiled = bool(self.task.compiled)
+        self.hooked = bool(getattr(self.task, "hooked", False))
+        obs_dim = getattr(self.task, "obs_dim", None)
+        self.task_obs: np.ndarray | None = None  # the hooks' observation, out["obs"] where present
+        if obs_dim is not None:
+            self.task_obs = np.zeros((self.B, self.N, int(obs_dim)), dtype=np.float32)
+        self.task_info: dict[str, np.ndarray] = {}  # the hooks' extra infos, (B, N, ...) arrays
         self.path = build_path(cfg)
         self.graph = comm_graph_matrix(cfg)
         self.access = leader_access_vector(cfg)
@@ -372,7 +408,7 @@ class FormationSim:
         self.__dict__.update(state)
         self.out = self._views()
 
-    # ------------------------------------------------------------------ views kept from 0.1.0
+    # ------------------------------------------------------------------ views of the state
     @property
     def x(self) -> np.ndarray:
         """(6, B, N) component-first fleet state (a copy)."""
@@ -442,8 +478,21 @@ class FormationSim:
         ``seeds`` (B,) int: reseed those copies (episode counter back to 0); None continues each copy's
         seed with the next episode (a never-seeded copy draws its seed from OS entropy). ``eta``/``nu``
         (N, 3): fixed initial poses / body velocities for these copies (else the config's, else random).
+        With a task or ``reward_fn``, a reset that fails restores the simulator as it was.
         """
         m = np.ones(self.B, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        guarded = not self.compiled or self.hooked or self.cfg.reward_fn is not None
+        before = (self._snapshot(), self.seeds.copy(), self.episode.copy(), self.task_info) if guarded else None
+        try:
+            self._reset(m, seeds, eta, nu)
+        except BaseException:
+            if before is not None:
+                self._restore(before[0])
+                self.seeds[...], self.episode[...], self.task_info = before[1], before[2], before[3]
+            raise
+        return self.out
+
+    def _reset(self, m: np.ndarray, seeds: np.ndarray | None, eta: np.ndarray | None, nu: np.ndarray | None) -> None:
         if seeds is not None:
             self.seeds[m] = np.asarray(seeds, dtype=np.uint64)[m]
             self.episode[m] = 0
@@ -456,14 +505,14 @@ class FormationSim:
         c = self.cfg
         eta = self._pose(eta if eta is not None else c.init_eta)
         nu = self._pose(nu if nu is not None else c.init_nu)
-        compiled = self.task.compiled
         use_threads(self.serial)
-        reset_kernel(self.params, self.reset_params, self.state, self.outputs, self.work, m, eta, nu, compiled)
-        if not compiled:
+        reset_kernel(self.params, self.reset_params, self.state, self.outputs, self.work, m, eta, nu, self.compiled)
+        if not self.compiled:
             self.task.evaluate(self)
             info_kernel(self.params, self.state, self.outputs)
         self._finish()
-        return self.out
+        if self.hooked:
+            self.task.after_reset(self, m)
 
     def _pose(self, value: Any) -> np.ndarray:
         return self._no_pose if value is None else np.ascontiguousarray(np.asarray(value, dtype=float))
@@ -473,36 +522,50 @@ class FormationSim:
         """Advance every copy by one control period under ``action`` (B, N, A), normalised to [-1, 1].
 
         Non-finite actions must be rejected by the caller; out-of-range actions are clipped here. If the
-        user task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_outputs``:
-        write the observations, the packed infos and the message tables into new arrays
+        task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_outputs``:
+        write the observations (``task_obs`` too), the packed infos and the message tables into new arrays
         (:meth:`renew_outputs`).
         """
         a = np.ascontiguousarray(action, dtype=np.float64)
-        guarded = not self.task.compiled or self.cfg.reward_fn is not None
-        before = (self.state.snapshot(), self.outputs.snapshot()) if guarded else None
-        previous = self.outputs
-        if renew_outputs:  # a user task need not write every row: it then starts from the old values
-            self.renew_outputs(keep=None if self.task.compiled else np.ones(self.B, dtype=bool))
+        guarded = not self.compiled or self.hooked or self.cfg.reward_fn is not None
+        before = self._snapshot() if guarded else None
+        previous = (self.outputs, self.task_obs, self.task_info)
+        if renew_outputs:  # evaluate need not write every row: it then starts from the old values
+            self.renew_outputs(keep=None if self.compiled else np.ones(self.B, dtype=bool))
         try:
             use_threads(self.serial)
-            args = (self.params, self.state, self.outputs, self.work, a, bool(self.task.compiled))
+            args = (self.params, self.state, self.outputs, self.work, a, self.compiled)
             if not _plain_array(a, 3):
                 step_kernel(*args)
             else:
                 if self._step_entry is None:
                     self._step_entry = entry_point(step_kernel, args)
                 self._step_entry(*args)
-            if not self.task.compiled:
+            if not self.compiled:
                 self.task.evaluate(self)
                 info_kernel(self.params, self.state, self.outputs)
             self._finish()
+            if self.hooked:
+                self.task.after_step(self)
         except BaseException:
-            self._use_outputs(previous)
+            self.task_obs, self.task_info = previous[1], previous[2]
+            self._use_outputs(previous[0])
             if before is not None:
-                restore(self.state, before[0])
-                restore(self.outputs, before[1])
+                self._restore(before)
             raise
         return self.out
+
+    def _snapshot(self) -> tuple[State, Outputs, np.ndarray | None]:
+        """Copies of everything a step writes (for :meth:`_restore`)."""
+        task_obs = None if self.task_obs is None else self.task_obs.copy()
+        return self.state.snapshot(), self.outputs.snapshot(), task_obs
+
+    def _restore(self, saved: tuple[State, Outputs, np.ndarray | None]) -> None:
+        """Write a :meth:`_snapshot` back into the arrays in use."""
+        restore(self.state, saved[0])
+        restore(self.outputs, saved[1])
+        if saved[2] is not None:
+            self.task_obs[...] = saved[2]
 
     def renew_outputs(self, keep: np.ndarray | None = None) -> None:
         """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new
@@ -513,15 +576,15 @@ class FormationSim:
         hold garbage until the next step.
         """
         o = self.outputs
-        new = {k: np.empty_like(getattr(o, k)) for k in _RENEWED}
-        if keep is not None:
-            for k, a in new.items():
-                a[keep] = getattr(o, k)[keep]
+        new = {k: _renewed(getattr(o, k), keep) for k in _RENEWED}
+        if self.task_obs is not None:
+            self.task_obs = _renewed(self.task_obs, keep)
         self._use_outputs(o._replace(**new))
 
     def _use_outputs(self, outputs: Outputs) -> None:
         self.outputs = outputs
-        self.out.update(obs=outputs.obs, info=outputs.info, messages=outputs.messages,
+        self.out.update(obs=outputs.obs if self.task_obs is None else self.task_obs, default_obs=outputs.obs,
+                        info=outputs.info, messages=outputs.messages,
                         truth_current=outputs.info[:, 0, C_CURRENT:C_CURRENT + 2])
 
     def default_task(self) -> None:
@@ -535,11 +598,13 @@ class FormationSim:
             self.outputs.reward[...] = self._user_reward()
 
     def _views(self) -> dict[str, Any]:
-        """The ``out`` dict: named (B, N, ...) views of the state and outputs, built once."""
+        """The ``out`` dict: named (B, N, ...) views of the state and outputs, built once. ``obs`` is the task's
+        observation (``task_obs``) where it has one, ``default_obs`` always the compiled layout."""
         o, s = self.outputs, self.state
         x = s.x.reshape(self.B, self.N, 6)
         return {
-            "obs": o.obs, "reward": o.reward, "terminated": o.terminated, "truncated": o.truncated,
+            "obs": o.obs if self.task_obs is None else self.task_obs, "default_obs": o.obs,
+            "reward": o.reward, "terminated": o.terminated, "truncated": o.truncated,
             "eta": x[..., 0:3], "nu": x[..., 3:6],
             "eta_d": o.ref[..., 0:3], "eta_d_dot": o.ref[..., 3:6], "eta_d_ddot": o.ref[..., 6:9],
             "theta": s.theta, "theta_dot": s.theta_dot, "theta_ddot": s.theta_ddot,
@@ -565,8 +630,17 @@ class FormationSim:
         return r
 
 
+def _renewed(a: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
+    """A new array like ``a`` holding ``a``'s rows of ``keep`` (B,) bool (garbage elsewhere; all garbage
+    without ``keep``)."""
+    new = np.empty_like(a)
+    if keep is not None:
+        new[keep] = a[keep]
+    return new
+
+
 class _ChannelView:
-    """The 0.1.0 ``sim.channel`` attributes the renderer and adapters read: ``p``, ``table`` (F, B, N, N)."""
+    """The ``sim.channel`` attributes the renderer and adapters read: ``p``, ``table`` (F, B, N, N)."""
 
     def __init__(self, sim: FormationSim) -> None:
         self.p = sim.channel_params

@@ -11,19 +11,22 @@ All are plain arrays; ``snapshot()`` and :func:`restore` support the transaction
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from ..config import EnvConfig, comm_graph_matrix, leader_access_vector
 from .channel import N_FIELDS, ChannelParams
 from .chunks import n_chunks
 from .consensus import consensus_substeps
 from .formation import formation_offsets
+from .graph import comm_graph_matrix, leader_access_vector
 from .info import N_COLUMNS
 from .paths import BuiltinPath, leader_rate, make_path
 from .task import REWARD_TERMS, observation_dim
 from .vehicle import hydro_coefficients, mass_diagonal
+
+if TYPE_CHECKING:
+    from ..config import EnvConfig
 
 __all__ = ["Outputs", "Params", "State", "Work", "build_path", "channel_params", "comm_graph_matrix",
            "leader_access_vector", "make_outputs", "make_params", "make_state", "make_work", "n_chunks", "restore"]
