@@ -260,8 +260,8 @@ class _TaskHook(_CoreHook):
         if reward is not None:
             o.reward[...] = reward
         if done is not None:
-            o.terminated |= done
-            o.truncated &= ~o.terminated
+            np.logical_or(o.terminated, done, out=o.terminated)
+            np.logical_and(o.truncated, ~o.terminated, out=o.truncated)
         if info is not None:
             sim.task_info = info
 

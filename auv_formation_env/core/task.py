@@ -2,9 +2,10 @@
 
 This is the task layer over the physics (``core.physics``), in the spirit of VMAS's ``BaseScenario`` and
 MPE2's ``Scenario``: each unit below is a small compiled function of the physics state, and
-:func:`task_copy` runs them in order. A user replaces a unit without editing the simulator through
-``core.sim.Task`` (a Python subclass overriding ``reward`` or ``observation``), or the whole reward by
-``reward_fn``; the compiled defaults are fused into the same step kernel as the physics.
+:func:`task_copy` runs them in order; they are fused into the same step kernel as the physics. A user
+changes the observation, reward, termination or infos without editing this module through the public
+``auv_formation_env.Task`` (methods over a batched view of these values, run after them), or the reward
+sum alone through ``reward_fn``.
 
 Observation (per agent, normalised, float32, clipped to [-OBS_CLIP, OBS_CLIP]; ``K`` observed neighbours)::
 
