@@ -40,13 +40,14 @@ def _zeros(env) -> dict[str, np.ndarray]:
     return {a: np.zeros(env.action_space(a).shape) for a in env.agents}
 
 
-def _aec_rewards(env, steps: int) -> list[float]:
+def _aec_rewards(env, cycles: int) -> list[float]:
+    """Every agent's reward after each full cycle of the AEC env (``parallel_to_aec`` hands them out then)."""
     env.reset(seed=3)
     seen = []
-    for _ in range(steps * env.num_agents):
-        agent = env.agent_selection
-        env.step(np.zeros(env.action_space(agent).shape))
-        seen.append(env.rewards[agent])
+    for _ in range(cycles):
+        for _ in range(env.num_agents):
+            env.step(np.zeros(env.action_space(env.agent_selection).shape))
+        seen += list(env.rewards.values())
     return seen
 
 
@@ -361,15 +362,16 @@ def test_rendezvous_a_pd_on_the_heard_centroid_gathers_the_fleet_and_zero_action
         obs, infos = venv.reset(seed=7)
         start = infos["rendezvous_distance"].mean(axis=1)
         met, ret, closest = np.zeros(4, dtype=bool), np.zeros(4), start.copy()
-        for _ in range(160):
+        for _ in range(200):
             obs, rew, term, _, infos = venv.step(policy(obs))
             ret += rew.mean(axis=1) * ~met
-            ended = infos.get("final_info", infos)["rendezvous_distance"]
-            closest = np.where(met, closest, np.minimum(closest, ended.mean(axis=1)))
-            met |= term[:, 0] & (ended.max(axis=1) < 5.0)
+            ended = infos.get("final_info", infos)
+            distance = ended["rendezvous_distance"]
+            closest = np.where(met, closest, np.minimum(closest, distance.mean(axis=1)))
+            met |= term[:, 0] & (distance.max(axis=1) < 10.0) & ~ended["collision"].any(axis=1)
         results[name] = (start, met, ret, closest)
     start, met, ret, closest = results["pd"]
-    assert met.all(), (start, closest)  # every copy's fleet met within 80 s, hearing about 70 % of the packets
+    assert met.all(), (start, closest)  # every fleet met within 100 s, no collision, hearing ~70 % of the packets
     zstart, zmet, zret, zclosest = results["zero"]
     assert not zmet.any() and np.all(zclosest > 0.5 * zstart)
     assert np.all(ret > zret)

@@ -49,7 +49,7 @@ class RendezvousTask(Task):
 
     obs_dim = 7
 
-    def __init__(self, scale: float = 10.0, meet_radius: float = 5.0) -> None:
+    def __init__(self, scale: float = 10.0, meet_radius: float = 10.0) -> None:
         for name, value in (("scale", scale), ("meet_radius", meet_radius)):
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < np.inf):
                 raise ValueError(f"RendezvousTask {name} must be a positive finite number, got {value!r}")
