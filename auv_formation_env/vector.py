@@ -1,6 +1,7 @@
 """Batched ``auv_formation_v0``: B copies of the fleet stepped together on the same compiled core.
 
-``AUVFormationVectorEnv(num_envs=B, **config)`` takes the same keywords as the PettingZoo env. Arrays
+``AUVFormationVectorEnv(num_envs=B, **config)`` takes the same keywords as the PettingZoo env, ``task=``
+(a user ``auv_formation_env.Task``; ``single_observation_space`` follows its ``obs_dim``) included. Arrays
 are ``(B, N, ...)``::
 
     obs, infos = venv.reset(seed=0)                  # obs (B, N, D) float32; copy b seeded seed + b
@@ -14,7 +15,7 @@ call (same-step auto-reset, as SB3 expects): ``obs`` then holds the new episode'
 exactly the trajectory a single env reset with seed s follows (its k-th auto-reset equals the single env's
 k-th plain ``reset()``).
 
-A rejected call (a bad action, a failing ``reward_fn``) raises and leaves every copy as it was.
+A rejected call (a bad action, a failing ``reward_fn`` or task) raises and leaves every copy as it was.
 
 ``copy=True`` (default) hands out arrays that the env never writes again: ``obs`` and the packed buffers
 behind the info arrays are arrays that the simulator renews before each step instead of copying them

@@ -156,6 +156,7 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 | `reward_weights`, `reward_fn`, `tracking_scale`, `formation_scale` | see Rewards | reward |
 | `safety_radius`, `terminate_on_collision`, `divergence_bound` | 3 m, True, 500 m | termination |
 | `privileged_info` | False | add the `truth_*` fields to the infos (evaluation only) |
+| `task` | None | a user task, an `auv_formation_env.Task` instance: its own observation (and `obs_dim`), reward, termination, infos (`docs/tasks.md`) |
 | `render_mode`, `render_size`, `render_fps`, `render_camera` | None, 512, 10, "path" | "human" or "rgb_array"; camera "path" (keeps the path in view) or "fleet" |
 
 ### Version History
