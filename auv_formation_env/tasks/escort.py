@@ -54,11 +54,15 @@ class EscortTask(Task):
                 raise ValueError(f"EscortTask {name} must be a positive finite number, got {value!r}")
         self.keep_out, self.lag, self.weight = float(keep_out), float(lag), float(weight)
         self.obs_dim = observation_dim(n_neighbors) + 2
+        self._last: tuple[TaskView | None, np.ndarray, np.ndarray] = (None, np.zeros(0), np.zeros(0))
 
     def _distance(self, s: TaskView) -> tuple[np.ndarray, np.ndarray]:
-        """(B, N, 2) vessel minus vehicle position (m) and (B, N) its norm."""
-        rel = vessel_position(s, self.lag)[:, None, :] - s.eta[..., :2]
-        return rel, np.hypot(rel[..., 0], rel[..., 1])
+        """(B, N, 2) vessel minus vehicle position (m) and (B, N) its norm; computed once per view (the env
+        hands every method of one step the same view)."""
+        if self._last[0] is not s:
+            rel = vessel_position(s, self.lag)[:, None, :] - s.eta[..., :2]
+            self._last = (s, rel, np.hypot(rel[..., 0], rel[..., 1]))
+        return self._last[1], self._last[2]
 
     def observation(self, s: TaskView) -> np.ndarray:
         rel, _ = self._distance(s)
