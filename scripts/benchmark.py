@@ -73,17 +73,29 @@ VMAS_SCENARIOS = ("simple_spread", "navigation")
 BATCHED_AGENTS = 3
 SPLIT_AGENTS = 3
 ACTION_POOL = 64  # pre-drawn random actions cycled through by the parallel-API loops
+THREAD_COUNTS = (1, 2)  # the batched rows run ours (numba) and VMAS (torch) at each, equal on both sides
 # extra environment of the start-up probes (the smoke tests add NUMBA_DISABLE_JIT=1 to skip a cold compile;
 # the row's "compiler" field then says "numba JIT disabled")
 PROBE_ENV: dict[str, str] = {}
-# targets of issue 9 (ratios ours / peer per agent-step; the absolute one as ours / 3M agent-steps/s)
-PARALLEL_TARGETS = {3: 4.0, 10: 8.0}
-BATCHED_VS_VMAS_TARGETS = {4096: 1.0}
-BATCHED_ABSOLUTE_TARGET = {1024: 3e6}
+# targets (ratios ours / peer per agent-step, or of costs per agent-step where the target is "at most"):
+PARALLEL_TARGETS = {3: 20.0, 10: 8.0}  # issue 24 (N = 3), issue 9 (N = 10): ours / mpe2
+VMAS_TARGET_BATCHES = (1024, 4096)  # issue 24: ours / vmas simple_spread >= 2x here, on every thread count
+BATCHED_VS_VMAS_TARGET = 2.0
+BATCHED_ABSOLUTE_TARGET = 5e6  # issue 24: agent-steps/s at N = 3, B = 1024 and 4096, on all the threads
+FLEET_TARGET = (10, 256, 2.0)  # issue 24: cost per agent-step at N = 256 at most 2x that at N = 10
+LAYER_FLOOR_TARGET = 1.5  # issue 24: the PettingZoo layer at most 1.5x its floor (the five dicts alone)
 DICTS_SHARE_LIMIT = 0.5  # the per-agent dicts must not dominate a step (issue 9): under half of env.step
 # seconds each timed loop lasts at least: the 2-core machine's speed changes within seconds (README, Speed), and
 # 0.2.4's loops of 400 steps or 40960 // B steps lasted 6-40 ms for ours, so a median of them caught one speed
 DEFAULT_WINDOW_S = 0.5
+# the scale table (B x N, and the single env at each N): shorter windows and fewer repeats (many cells), and
+# cells skipped whose simulator needs more memory, or whose step would take longer, than this
+SCALE_BATCHES = (64, 256, 1024, 4096, 16384)
+SCALE_AGENTS = (3, 10, 64, 256)
+SCALE_WINDOW_S = 0.25
+SCALE_REPEATS = 3
+SCALE_MAX_BYTES = 2**30  # vector.simulator_bytes of a cell
+SCALE_MAX_STEP_S = 1.0  # estimated seconds per batched step, from the cell before it (or the single env)
 
 
 @dataclass(frozen=True)
@@ -92,10 +104,16 @@ class Plan:
 
     parallel_agents: tuple[int, ...]
     batches: tuple[int, ...]
+    threads: tuple[int, ...]  # thread counts of the batched rows (each side's pool: numba, torch)
     repeats: int
     parallel_steps: int  # steps of each loop's calibration run, and the fewest per timed loop
     batched_steps: int | None  # the same for the batched loops; None: 40960 // B (at least 3)
     window_s: float  # each timed loop runs at least this long (_bench.time_loops); 0: exactly the steps above
+    scale_batches: tuple[int, ...]
+    scale_agents: tuple[int, ...]  # the scale table's N, also the single env's
+    scale_repeats: int
+    scale_window_s: float
+    scale_steps: int | None  # fewest steps per scale loop; None: 8192 // (B N) (at least 1)
     startup_repeats: int  # warm start-ups per env kind (the cold one runs once)
     startup_specs: tuple[dict[str, Any], ...]
     quick: bool
@@ -103,26 +121,68 @@ class Plan:
     def steps_for_batch(self, batch: int) -> int:
         return self.batched_steps if self.batched_steps is not None else max(3, 40960 // batch)
 
+    def steps_for_cell(self, batch: int, n_agents: int) -> int:
+        return self.scale_steps if self.scale_steps is not None else max(1, 8192 // (batch * n_agents))
+
+
+def available_threads() -> tuple[int, ...]:
+    """:data:`THREAD_COUNTS` that numba's pool can run here (``NUMBA_NUM_THREADS``, the CPUs by default)."""
+    import numba
+
+    return tuple(t for t in THREAD_COUNTS if t <= numba.config.NUMBA_NUM_THREADS) or (1,)
+
 
 def make_plan(repeats: int | None, steps: int | None, quick: bool, window_s: float | None = None) -> Plan:
     """The full plan, or with ``quick`` tiny batches and loops; ``repeats``/``steps``/``window_s`` override
     either (``steps`` alone: exactly that many steps per timed loop)."""
     reps = repeats if repeats is not None else (1 if quick else 5)
-    batches = (16, 64) if quick else (1024, 4096)
+    batches = (64, 128) if quick else VMAS_TARGET_BATCHES  # quick: from 64 copies on, the pool runs
     specs: list[dict[str, Any]] = [{"kind": "parallel", "n_agents": 3}]
     if not quick:  # the batched kernels may compile separately: their cold start is a row of its own
         specs.append({"kind": "vector", "n_agents": BATCHED_AGENTS, "batch": 1024})
+    window = window_s if window_s is not None else (0.0 if quick or steps is not None else DEFAULT_WINDOW_S)
     return Plan(
         parallel_agents=(3, 10),
         batches=batches,
+        threads=available_threads(),
         repeats=reps,
         parallel_steps=steps if steps is not None else (5 if quick else 400),
         batched_steps=steps if steps is not None else (3 if quick else None),
-        window_s=window_s if window_s is not None else (0.0 if quick or steps is not None else DEFAULT_WINDOW_S),
+        window_s=window,
+        scale_batches=(64, 128) if quick else SCALE_BATCHES,
+        scale_agents=(3, 10) if quick else SCALE_AGENTS,
+        scale_repeats=min(reps, SCALE_REPEATS),
+        scale_window_s=min(window, SCALE_WINDOW_S),
+        scale_steps=steps if steps is not None else (2 if quick else None),
         startup_repeats=min(reps, 3),
         startup_specs=tuple(specs),
         quick=quick,
     )
+
+
+def pin_numba_threads(threads: int) -> Callable[[], None]:
+    """``pin()``: the next steps of our batched env (B >= ``core.sim.PARALLEL_MIN_BATCH``) run on ``threads`` of
+    numba's threads. ``core.sim.use_threads`` sets the whole pool for such a step only when the count it set
+    last differs, so the pool is first set as the simulator sets it, then cut to ``threads`` (a row records the
+    count read back after its timed loops: ``threads``)."""
+    import numba
+
+    from auv_formation_env.core.sim import use_threads
+
+    def pin() -> None:
+        use_threads(False)
+        numba.set_num_threads(threads)
+
+    return pin
+
+
+def pin_torch_threads(threads: int) -> Callable[[], None]:
+    def pin() -> None:
+        import torch
+
+        torch.set_num_threads(threads)
+
+    return pin
 
 
 # ------------------------------------------------------------------------------------------ parallel API
@@ -164,38 +224,63 @@ def mpe2_loop(peer: Peer, n_agents: int) -> Loop:
 # ------------------------------------------------------------------------------------------ batched
 
 
-def ours_batched_loop(batch: int) -> Loop:
+def ours_vector_env(batch: int, n_agents: int = BATCHED_AGENTS) -> Any:
     from auv_formation_env.vector import AUVFormationVectorEnv
 
-    venv = AUVFormationVectorEnv(num_envs=batch, n_agents=BATCHED_AGENTS, **THROUGHPUT_KW)
+    venv = AUVFormationVectorEnv(num_envs=batch, n_agents=n_agents, **THROUGHPUT_KW)
     venv.reset(seed=0)
-    space = venv.single_action_space
-    rng = np.random.default_rng(0)
-    pool = rng.uniform(space.low, space.high, (4, batch, BATCHED_AGENTS, *space.shape))
+    return venv
+
+
+def ours_batched_loop(venv: Any, pin: Callable[[], None]) -> Loop:
+    """``run(n)``: n steps of our vector env under pre-drawn random actions, on the threads ``pin()`` sets."""
+    space, shape = venv.single_action_space, venv.action_shape
+    pool = np.random.default_rng(0).uniform(space.low, space.high, (4, *shape))
 
     def run(n: int) -> None:
+        pin()
         for k in range(n):
             venv.step(pool[k % 4])
 
     return run
 
 
-def vmas_loop(peer: Peer, scenario: str, batch: int) -> Loop:
-    import torch
+def plant_floor_case_loop(venv: Any, pin: Callable[[], None]) -> Loop:
+    """The compiled plant floor (``scripts._plant_floor``) of ``venv``'s simulator, stepped once so that its
+    forces are a random action's."""
+    from auv_formation_env.scripts._plant_floor import plant_floor_loop
 
+    ours_batched_loop(venv, pin)(1)
+    return plant_floor_loop(venv.sim, pin)
+
+
+def vmas_loop(peer: Peer, scenario: str, batch: int, threads: int = 1) -> Loop:
     env = peer.module.make_env(scenario, num_envs=batch, device="cpu", continuous_actions=True, seed=0,
                                n_agents=BATCHED_AGENTS)
     if env.n_agents != BATCHED_AGENTS:
         raise ValueError(f"n_agents={BATCHED_AGENTS} gave {env.n_agents} agents")
     env.reset()
     pool = [[env.get_random_action(agent) for agent in env.agents] for _ in range(4)]
+    pin = pin_torch_threads(threads)
 
     def run(n: int) -> None:
-        torch.set_num_threads(1)  # every loop: numba's OpenMP pool can change torch's count in between
+        pin()  # every loop: numba's OpenMP pool can change torch's count in between
         for k in range(n):
             env.step(pool[k % 4])
 
     return run
+
+
+class SharedEnv:
+    """One env built on first use for the cases of a group that time it (our step and its plant floor)."""
+
+    def __init__(self, build: Callable[[], Any]) -> None:
+        self.build, self.env = build, None
+
+    def __call__(self) -> Any:
+        if self.env is None:
+            self.env = self.build()
+        return self.env
 
 
 # ------------------------------------------------------------------------------------------ timed groups
@@ -271,9 +356,25 @@ def _impl(peer: Peer | PeerMissing) -> dict[str, str]:
 # ------------------------------------------------------------------------------------------ step split
 
 
+def dicts_floor_loop(agents: Sequence[str], outputs: Sequence[Sequence[Any]]) -> Loop:
+    """``run(n)``: n times the five per-agent dicts of a step with nothing behind them: each ``dict(zip(agents,
+    values))`` of values built beforehand (``outputs``: observations, rewards, terminations, truncations,
+    infos, one value per agent each). No PettingZoo env can hand out its step in less."""
+    obs, rewards, terms, truncs, infos = (tuple(v) for v in outputs)
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            dict(zip(agents, obs, strict=True)), dict(zip(agents, rewards, strict=True)), \
+                dict(zip(agents, terms, strict=True)), dict(zip(agents, truncs, strict=True)), \
+                dict(zip(agents, infos, strict=True))
+
+    return run
+
+
 def bench_split(plan: Plan) -> dict[str, Any]:
     """``env._sim.step`` alone, building the per-agent dicts of one step's outputs alone (``env._agent_dicts``:
-    observations, rewards, flags, infos), and the whole ``env.step`` at N = 3, interleaved repeat by repeat."""
+    observations, rewards, flags, infos), the floor of those dicts (:func:`dicts_floor_loop`, from one step's
+    outputs) and the whole ``env.step`` at N = 3, interleaved repeat by repeat."""
     from auv_formation_env import auv_formation_v0
 
     case = f"auv_formation_v0 step split N={SPLIT_AGENTS}"
@@ -286,6 +387,9 @@ def bench_split(plan: Plan) -> dict[str, Any]:
     env.reset(seed=0)
     pool = _action_pool(env)
     arrays = [np.stack([a[name] for name in env.possible_agents]).astype(np.float64)[None] for a in pool]
+    outputs = [[d[a] for a in env.possible_agents] for d in env.step(pool[0])]
+    for info in outputs[4]:
+        dict(info)  # built, as a reader of the infos would see them
 
     def core(n: int) -> None:
         for k in range(n):
@@ -301,18 +405,101 @@ def bench_split(plan: Plan) -> dict[str, Any]:
                 env.reset()
             env.step(pool[k % ACTION_POOL])
 
-    core_t, dicts_t, full_t = _bench.time_loops([core, dicts, full], plan.parallel_steps, plan.repeats,
-                                                plan.window_s)
-    core_s, dicts_s, full_s = core_t.seconds_per_step, dicts_t.seconds_per_step, full_t.seconds_per_step
-    core_us, full_us = 1e6 * statistics.median(core_s), 1e6 * statistics.median(full_s)
-    dicts_us = 1e6 * statistics.median(dicts_s)
+    loops = [core, dicts, dicts_floor_loop(env.possible_agents, outputs), full]
+    core_t, dicts_t, floor_t, full_t = _bench.time_loops(loops, plan.parallel_steps, plan.repeats, plan.window_s)
+    core_s, dicts_s, floor_s, full_s = (t.seconds_per_step for t in (core_t, dicts_t, floor_t, full_t))
+    core_us, dicts_us, floor_us, full_us = (1e6 * statistics.median(t) for t in (core_s, dicts_s, floor_s, full_s))
+    layer_us = full_us - core_us
     return {
         "case": case, **meta, **_bench.rates(full_t, SPLIT_AGENTS), "core_steps_per_loop": core_t.steps,
-        "core_us_per_step": core_us, "full_us_per_step": full_us, "layer_us_per_step": full_us - core_us,
-        "layer_share": (full_us - core_us) / full_us, "dicts_us_per_step": dicts_us, "dicts_share": dicts_us / full_us,
-        "repeats_dicts_us_per_step": [1e6 * s for s in dicts_s],
+        "core_us_per_step": core_us, "full_us_per_step": full_us, "layer_us_per_step": layer_us,
+        "layer_share": layer_us / full_us, "dicts_us_per_step": dicts_us, "dicts_share": dicts_us / full_us,
+        "floor_us_per_step": floor_us, "layer_over_floor": layer_us / floor_us,
+        "dicts_over_floor": dicts_us / floor_us, "repeats_dicts_us_per_step": [1e6 * s for s in dicts_s],
+        "repeats_floor_us_per_step": [1e6 * s for s in floor_s],
         "repeats_core_us_per_step": [1e6 * s for s in core_s], "repeats_full_us_per_step": [1e6 * s for s in full_s],
     }
+
+
+# ------------------------------------------------------------------------------------------ scale table
+
+
+def _skipped(row: dict[str, Any], reason: str) -> dict[str, Any]:
+    return {**row, "skipped": reason}
+
+
+def single_rows(plan: Plan) -> list[dict[str, Any]]:
+    """The single env (parallel API, one copy: numba runs it on the calling thread) at each N of the scale
+    table, each interleaved with the plant floor of its simulator (B = 1, one thread)."""
+    rows: list[dict[str, Any]] = []
+    for n in plan.scale_agents:
+        meta = {"group": "single", "n_agents": n, "batch": 1, "threads_requested": 1}
+        shared = SharedEnv(lambda n=n: _reset_parallel(n))
+        pin = pin_numba_threads(1)
+        rows += timed_group([
+            Case({"case": f"auv_formation_v0 parallel N={n}", **meta, "side": "ours", "impl": "auv_formation_v0"},
+                 n, lambda s=shared: _parallel_loop(s())),
+            Case({"case": f"plant floor B=1 N={n}", **meta, "side": "floor", "impl": "scripts._plant_floor"},
+                 n, lambda s=shared, pin=pin: _floor_of_parallel(s(), pin)),
+        ], plan.steps_for_cell(1, n), plan.scale_repeats, plan.scale_window_s)
+    return rows
+
+
+def _reset_parallel(n_agents: int) -> Any:
+    from auv_formation_env import auv_formation_v0
+
+    env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)
+    env.reset(seed=0)
+    return env
+
+
+def _floor_of_parallel(env: Any, pin: Callable[[], None]) -> Loop:
+    """The plant floor of a parallel env's simulator, stepped once so that its forces are a random action's."""
+    from auv_formation_env.scripts._plant_floor import plant_floor_loop
+
+    env.step(_action_pool(env)[0])
+    return plant_floor_loop(env._sim, pin)
+
+
+def scale_rows(plan: Plan, single: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Our vector env at every B x N of the plan on all of numba's threads, each cell interleaved with its plant
+    floor. A cell is skipped (its row says why) if its simulator would need more than ``SCALE_MAX_BYTES``, or if
+    its step would take longer than ``SCALE_MAX_STEP_S``, estimated from the cell before it in its N (or from
+    the single env): the cost per agent-step times its B N agents."""
+    from auv_formation_env.config import make_config
+    from auv_formation_env.vector import simulator_bytes
+
+    threads = max(plan.threads)
+    rows: list[dict[str, Any]] = []
+    for n in plan.scale_agents:
+        cfg = make_config(n_agents=n, **THROUGHPUT_KW)
+        known = _find(single, group="single", side="ours", n_agents=n)
+        us_per_agent = known.get("us_per_agent_step") if known else None
+        for b in plan.scale_batches:
+            meta = {"group": "scale", "n_agents": n, "batch": b, "threads_requested": threads}
+            row = {"case": f"auv_formation_v0 batched B={b} N={n}", **meta, "side": "ours",
+                   "impl": "auv_formation_v0 AUVFormationVectorEnv"}
+            floor = {"case": f"plant floor B={b} N={n}", **meta, "side": "floor", "impl": "scripts._plant_floor"}
+            nbytes = simulator_bytes(cfg, b)
+            estimate = None if us_per_agent is None else 1e-6 * us_per_agent * b * n
+            if nbytes > SCALE_MAX_BYTES:
+                reason = f"its simulator needs ~{nbytes / 2**30:.1f} GiB (cap {SCALE_MAX_BYTES / 2**30:g} GiB)"
+                rows += [_skipped(row, reason), _skipped(floor, reason)]
+                continue
+            if estimate is not None and estimate > SCALE_MAX_STEP_S:
+                reason = f"a step would take ~{estimate:.1f} s (cap {SCALE_MAX_STEP_S:g} s)"
+                rows += [_skipped(row, reason), _skipped(floor, reason)]
+                continue
+            shared, pin = SharedEnv(lambda b=b, n=n: ours_vector_env(b, n)), pin_numba_threads(threads)
+            cell = timed_group([
+                Case(row, b * n, lambda s=shared, pin=pin: ours_batched_loop(s(), pin)),
+                Case(floor, b * n, lambda s=shared, pin=pin: plant_floor_case_loop(s(), pin)),
+            ], plan.steps_for_cell(b, n), plan.scale_repeats, plan.scale_window_s)
+            del shared
+            rows += cell
+            if "us_per_agent_step" in cell[0]:
+                us_per_agent = cell[0]["us_per_agent_step"]
+    return rows
 
 
 # ------------------------------------------------------------------------------------------ start-up
@@ -364,46 +551,77 @@ def bench_startup(plan: Plan) -> list[dict[str, Any]]:
 
 
 def throughput_rows(plan: Plan, mpe2: Peer | PeerMissing, vmas: Peer | PeerMissing) -> list[dict[str, Any]]:
-    """Ours and the peers at each size, each size one :func:`timed_group`."""
+    """Ours and the peers at each size (and, batched, each thread count), each one :func:`timed_group`."""
     rows: list[dict[str, Any]] = []
     for n in plan.parallel_agents:
         meta = {"group": "parallel", "n_agents": n}
         rows += timed_group([
-            Case({"case": f"auv_formation_v0 parallel N={n}", **meta, "side": "ours", "impl": "auv_formation_v0"},
-                 n, lambda n=n: ours_parallel_loop(n)),
+            Case({"case": f"auv_formation_v0 parallel N={n}", **meta, "side": "ours", "impl": "auv_formation_v0",
+                  "threads_requested": 1}, n, lambda n=n: ours_parallel_loop(n)),
             Case({"case": f"mpe2 simple_spread parallel N={n}", **meta, "side": "mpe2", "scenario": "simple_spread",
                   **_impl(mpe2)}, n, _peer_make(mpe2, lambda p, n=n: mpe2_loop(p, n))),
         ], plan.parallel_steps, plan.repeats, plan.window_s)
     for b in plan.batches:
-        meta = {"group": "batched", "n_agents": BATCHED_AGENTS, "batch": b}
-        agents = b * BATCHED_AGENTS
-        cases = [Case({"case": f"auv_formation_v0 batched B={b} N={BATCHED_AGENTS}", **meta, "side": "ours",
-                       "impl": "auv_formation_v0 AUVFormationVectorEnv"}, agents, lambda b=b: ours_batched_loop(b))]
-        cases += [Case({"case": f"vmas {scenario} B={b} N={BATCHED_AGENTS} (CPU)", **meta, "side": "vmas",
-                        "scenario": scenario, **_impl(vmas)}, agents,
-                       _peer_make(vmas, lambda p, s=scenario, b=b: vmas_loop(p, s, b)))
-                  for scenario in VMAS_SCENARIOS]
-        rows += timed_group(cases, plan.steps_for_batch(b), plan.repeats, plan.window_s)
+        for t in plan.threads:
+            rows += timed_group(_batched_cases(b, t, vmas), plan.steps_for_batch(b), plan.repeats, plan.window_s)
     return rows
+
+
+def _threads_label(threads: int) -> str:
+    return f"{threads} thread" + ("s" if threads != 1 else "")
+
+
+def _batched_cases(batch: int, threads: int, vmas: Peer | PeerMissing) -> list[Case]:
+    """Ours, its plant floor and the VMAS scenarios at B copies of N = 3, every side on ``threads`` threads."""
+    meta = {"group": "batched", "n_agents": BATCHED_AGENTS, "batch": batch, "threads_requested": threads}
+    agents, label = batch * BATCHED_AGENTS, f"B={batch} N={BATCHED_AGENTS}, {_threads_label(threads)}"
+    shared, pin = SharedEnv(lambda: ours_vector_env(batch)), pin_numba_threads(threads)
+    cases = [
+        Case({"case": f"auv_formation_v0 batched {label}", **meta, "side": "ours",
+              "impl": "auv_formation_v0 AUVFormationVectorEnv"}, agents, lambda: ours_batched_loop(shared(), pin)),
+        Case({"case": f"plant floor {label}", **meta, "side": "floor", "impl": "scripts._plant_floor"}, agents,
+             lambda: plant_floor_case_loop(shared(), pin)),
+    ]
+    cases += [Case({"case": f"vmas {scenario} {label} (CPU)", **meta, "side": "vmas", "scenario": scenario,
+                    **_impl(vmas)}, agents, _peer_make(vmas, lambda p, s=scenario: vmas_loop(p, s, batch, threads)))
+              for scenario in VMAS_SCENARIOS]
+    return cases
 
 
 def _find(rows: Sequence[dict[str, Any]], **meta: Any) -> dict[str, Any] | None:
     return next((r for r in rows if all(r.get(k) == v for k, v in meta.items())), None)
 
 
-def _ratio(label: str, ours: dict | None, peer: dict | None, target: float | None) -> dict[str, Any]:
-    """ours / peer agent-steps/s, or the reason why one side is missing."""
-    entry: dict[str, Any] = {"comparison": label, "target": target}
-    for row in (ours, peer):
+def _unmeasured(label: str, target: float | None, rows: Sequence[dict[str, Any] | None]) -> dict[str, Any] | None:
+    """The ratio entry that says why one of ``rows`` has no measurement, or None when all have one."""
+    for row in rows:
         if row is None:
-            entry["missing"] = "a row of this comparison was not measured"
-            return entry
-        if "missing" in row:
-            entry["missing"] = f"{row['case']}: {row['missing']}"
-            return entry
-    entry["ratio"] = ours["agent_steps_per_s"] / peer["agent_steps_per_s"]
-    entry["meets_target"] = None if target is None else bool(entry["ratio"] >= target)
-    return entry
+            return {"comparison": label, "target": target, "missing": "a row of this comparison was not measured"}
+        for key in ("missing", "skipped"):
+            if key in row:
+                return {"comparison": label, "target": target, key: f"{row['case']}: {row[key]}"}
+    return None
+
+
+def _ratio(label: str, ours: dict | None, peer: dict | None, target: float | None) -> dict[str, Any]:
+    """ours / peer agent-steps/s (target: at least), or the reason why one side is missing."""
+    entry = _unmeasured(label, target, (ours, peer))
+    if entry is not None:
+        return entry
+    ratio = ours["agent_steps_per_s"] / peer["agent_steps_per_s"]
+    return {"comparison": label, "target": target, "ratio": ratio,
+            "meets_target": None if target is None else bool(ratio >= target)}
+
+
+def _cost_ratio(label: str, costly: dict | None, cheap: dict | None, target: float | None,
+                key: str = "us_per_agent_step") -> dict[str, Any]:
+    """costly / cheap ``key`` (a cost: the target is an upper bound), or the reason why one side is missing."""
+    entry = _unmeasured(label, target, (costly, cheap))
+    if entry is not None:
+        return entry
+    ratio = costly[key] / cheap[key]
+    return {"comparison": label, "target": target, "at_most": True, "ratio": ratio,
+            "meets_target": None if target is None else bool(ratio <= target)}
 
 
 def ratios(rows: Sequence[dict[str, Any]], plan: Plan) -> list[dict[str, Any]]:
@@ -411,18 +629,63 @@ def ratios(rows: Sequence[dict[str, Any]], plan: Plan) -> list[dict[str, Any]]:
     for n in plan.parallel_agents:
         ours, peer = _find(rows, group="parallel", side="ours", n_agents=n), _find(rows, group="parallel",
                                                                                     side="mpe2", n_agents=n)
-        out.append(_ratio(f"parallel N={n}: ours / mpe2 simple_spread", ours, peer, PARALLEL_TARGETS.get(n)))
+        out.append(_ratio(f"parallel N={n}: ours / mpe2 simple_spread (numpy, 1 thread)", ours, peer,
+                          PARALLEL_TARGETS.get(n)))
     for b in plan.batches:
-        ours = _find(rows, group="batched", side="ours", batch=b)
-        for scenario in VMAS_SCENARIOS:
-            peer = _find(rows, group="batched", side="vmas", scenario=scenario, batch=b)
-            target = BATCHED_VS_VMAS_TARGETS.get(b) if scenario == "simple_spread" else None
-            out.append(_ratio(f"batched B={b} N={BATCHED_AGENTS}: ours / vmas {scenario}", ours, peer, target))
-        if b in BATCHED_ABSOLUTE_TARGET:
-            goal = BATCHED_ABSOLUTE_TARGET[b]
-            goal_row = {"case": f"{goal / 1e6:g}M agent-steps/s", "agent_steps_per_s": goal}
-            out.append(_ratio(f"batched B={b} N={BATCHED_AGENTS}: ours / {goal_row['case']}", ours, goal_row, 1.0))
+        for t in plan.threads:
+            out += _batched_ratios(rows, b, t, t == max(plan.threads))
+    out += _fleet_ratios(rows)
+    out.append(_layer_ratio(_find(rows, group="split")))
     return out
+
+
+def _batched_ratios(rows: Sequence[dict[str, Any]], batch: int, threads: int, all_threads: bool) -> list[dict]:
+    label = f"batched B={batch} N={BATCHED_AGENTS}, {_threads_label(threads)}"
+    meta = {"group": "batched", "batch": batch, "threads_requested": threads}
+    ours = _find(rows, side="ours", **meta)
+    out = []
+    for scenario in VMAS_SCENARIOS:
+        peer = _find(rows, side="vmas", scenario=scenario, **meta)
+        target = BATCHED_VS_VMAS_TARGET if scenario == "simple_spread" and batch in VMAS_TARGET_BATCHES else None
+        out.append(_ratio(f"{label} each side: ours / vmas {scenario}", ours, peer, target))
+    if all_threads and batch in VMAS_TARGET_BATCHES:
+        goal = {"case": f"{BATCHED_ABSOLUTE_TARGET / 1e6:g}M agent-steps/s",
+                "agent_steps_per_s": BATCHED_ABSOLUTE_TARGET}
+        out.append(_ratio(f"{label}: ours / {goal['case']}", ours, goal, 1.0))
+    out.append(_cost_ratio(f"{label}: whole step / plant floor (distance to the hardware)", ours,
+                           _find(rows, side="floor", **meta), None))
+    return out
+
+
+def _fleet_ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Cost per agent-step at the largest N against N = 10 (issue 24's target when that is 256 against 10): the
+    single env, and batched at the largest B measured at both N."""
+    small, large, target = FLEET_TARGET
+    out = []
+    single = {r["n_agents"]: r for r in rows if r["group"] == "single" and r["side"] == "ours"}
+    if small in single and large in single:
+        out.append(_cost_ratio(f"single env N={large} / N={small}, cost per agent-step", single[large], single[small],
+                               target))
+    cells = {(r["batch"], r["n_agents"]): r for r in rows if r["group"] == "scale" and r["side"] == "ours"}
+    measured = [b for (b, n), r in cells.items() if n == large and "us_per_agent_step" in r
+                and "us_per_agent_step" in cells.get((b, small), {})]
+    batches = sorted({b for b, n in cells if n == large})
+    if batches:
+        b = max(measured) if measured else batches[0]
+        out.append(_cost_ratio(f"batched B={b} N={large} / N={small}, cost per agent-step", cells[b, large],
+                               cells.get((b, small)), target))
+    return out
+
+
+def _layer_ratio(split: dict[str, Any] | None) -> dict[str, Any]:
+    """The PettingZoo layer's cost over its floor's (:func:`bench_split`; target: at most)."""
+    label = f"PettingZoo layer (`env.step` - core) / its floor (the five dicts alone), N={SPLIT_AGENTS}"
+    entry = _unmeasured(label, LAYER_FLOOR_TARGET, (split,))
+    if entry is not None:
+        return entry
+    ratio = split["layer_over_floor"]
+    return {"comparison": label, "target": LAYER_FLOOR_TARGET, "at_most": True, "ratio": ratio,
+            "meets_target": bool(ratio <= LAYER_FLOOR_TARGET)}
 
 
 def run_benchmark(plan: Plan) -> dict[str, Any]:
@@ -430,6 +693,8 @@ def run_benchmark(plan: Plan) -> dict[str, Any]:
     mpe2, vmas = _bench.load_peer(_bench.load_mpe2_spread), _bench.load_peer(_bench.load_vmas)
     rows = throughput_rows(plan, mpe2, vmas)
     rows.append(bench_split(plan))
+    single = single_rows(plan)
+    rows += single + scale_rows(plan, single)
     rows += bench_startup(plan)
     return {
         "machine": _bench.machine_info("numpy", "numba", "torch", "mpe2", "vmas", "pettingzoo"),
@@ -453,16 +718,26 @@ def _peer_summary(peer: Peer | PeerMissing) -> tuple[str, str]:
 def _note(row: dict[str, Any]) -> str:
     if "missing" in row:
         return f"**missing: {row['missing']}**"
-    threads = row.get("threads", {})
-    pool = {"vmas": "torch", "ours": "numba"}.get(row.get("side", ""))
-    if row.get("group") == "batched" and threads.get(pool) is not None:
-        return f"{row['impl']}; {pool} threads: {threads[pool]}"
+    if "skipped" in row:
+        return f"skipped: {row['skipped']}"
     return row.get("impl", "")
 
 
+def _threads_cell(row: dict[str, Any]) -> str:
+    """The thread count a row ran on, read back after its timed loops (``threads``), and whose pool it is."""
+    if row.get("side") == "mpe2":
+        return "numpy, single-threaded"
+    pool = {"vmas": "torch"}.get(row.get("side", ""), "numba")
+    ran = row.get("threads", {}).get(pool)
+    if ran is None:
+        want = row.get("threads_requested")
+        return "-" if want is None else f"{pool} {want} (asked)"
+    return f"{pool} {ran}"
+
+
 def _throughput_line(row: dict[str, Any]) -> list[str]:
-    return [row["case"], _bench.fmt(row.get("agent_steps_per_s")), _bench.fmt(row.get("us_per_agent_step"), 2),
-            _note(row)]
+    return [row["case"], _bench.fmt(row.get("agent_steps_per_s")), _bench.fmt(row.get("us_per_agent_step"), 3),
+            _threads_cell(row), _note(row)]
 
 
 def _split_lines(row: dict[str, Any]) -> list[list[str]]:
@@ -470,13 +745,57 @@ def _split_lines(row: dict[str, Any]) -> list[list[str]]:
         return [["not measured", "-", "-", "-", _note(row)]]
     n = row["n_agents"]
     verdict = "no" if row["dicts_share"] >= DICTS_SHARE_LIMIT else "yes"
+    met = "yes" if row["layer_over_floor"] <= LAYER_FLOOR_TARGET else "no"
     parts = [("simulator core `env._sim.step`", row["core_us_per_step"], ""),
-             ("PettingZoo layer (`env.step` - core)", row["layer_us_per_step"], ""),
+             ("PettingZoo layer (`env.step` - core)", row["layer_us_per_step"],
+              f"{row['layer_over_floor']:.2f}x its floor; issue 24: at most {LAYER_FLOOR_TARGET:g}x: {met}"),
              ("of it: the per-agent dicts (`env._agent_dicts`)", row["dicts_us_per_step"],
               f"issue 9: under {100 * DICTS_SHARE_LIMIT:.0f} % of the step: {verdict}"),
+             ("the layer's floor: the five dicts from values built beforehand", row["floor_us_per_step"], ""),
              ("whole `env.step`", row["full_us_per_step"], "")]
-    return [[f"{name}, N={n}", _bench.fmt(us, 1), _bench.fmt(us / n, 2), f"{100 * us / row['full_us_per_step']:.0f} %",
+    return [[f"{name}, N={n}", _bench.fmt(us, 2), _bench.fmt(us / n, 2), f"{100 * us / row['full_us_per_step']:.0f} %",
              note] for name, us, note in parts]
+
+
+def _distance(ours: dict[str, Any] | None, floor: dict[str, Any] | None) -> str:
+    """whole step / plant floor per agent-step, as a table cell ('-' when either is not measured)."""
+    if not ours or not floor or "us_per_agent_step" not in ours or "us_per_agent_step" not in floor:
+        return "-"
+    return f"{ours['us_per_agent_step'] / floor['us_per_agent_step']:.1f}x"
+
+
+def _scale_table(rows: Sequence[dict[str, Any]]) -> str:
+    """N down, B across: agent-steps/s of our vector env and, in brackets, whole step / plant floor."""
+    cells = [r for r in rows if r["group"] == "scale"]
+    batches = sorted({r["batch"] for r in cells})
+    agents = sorted({r["n_agents"] for r in cells})
+    lines = []
+    for n in agents:
+        line = [f"N={n}"]
+        for b in batches:
+            ours = _find(cells, side="ours", batch=b, n_agents=n)
+            floor = _find(cells, side="floor", batch=b, n_agents=n)
+            if ours is None or "agent_steps_per_s" not in ours:
+                line.append("skipped" if ours and "skipped" in ours else "missing" if ours else "-")
+            else:
+                line.append(f"{_bench.fmt(ours['agent_steps_per_s'])} ({_distance(ours, floor)})")
+        lines.append(line)
+    threads = sorted({_threads_cell(r) for r in cells if "threads" in r})
+    header = [f"agent-steps/s (step / plant floor); {', '.join(threads) or 'threads: -'}", *(f"B={b}" for b in batches)]
+    return _bench.markdown_table(header, lines, "l" + "r" * len(batches))
+
+
+def _scale_notes(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per skipped or missing cell of the scale table (its reason)."""
+    return [f"- {r['case']}: {_note(r)}" for r in rows if r["group"] == "scale" and r["side"] == "ours"
+            and ("skipped" in r or "missing" in r)]
+
+
+def _single_line(ours: dict[str, Any], floor: dict[str, Any] | None) -> list[str]:
+    us = ours.get("us_per_agent_step")
+    per_step = None if us is None else us * ours["n_agents"]
+    return [f"single env (parallel API) N={ours['n_agents']}", _bench.fmt(per_step, 1), _bench.fmt(us, 2),
+            _bench.fmt((floor or {}).get("us_per_agent_step"), 3), _distance(ours, floor), _threads_cell(ours)]
 
 
 def _startup_line(row: dict[str, Any]) -> list[str]:
@@ -488,16 +807,19 @@ def _startup_line(row: dict[str, Any]) -> list[str]:
 
 
 def _ratio_line(entry: dict[str, Any]) -> list[str]:
-    target = "-" if entry["target"] is None else f">= {entry['target']:g}x"
-    if "missing" in entry:
-        return [entry["comparison"], "-", target, f"**missing: {entry['missing']}**"]
+    sign = "<=" if entry.get("at_most") else ">="
+    target = "-" if entry["target"] is None else f"{sign} {entry['target']:g}x"
+    for key in ("missing", "skipped"):
+        if key in entry:
+            text = f"**missing: {entry[key]}**" if key == "missing" else f"skipped: {entry[key]}"
+            return [entry["comparison"], "-", target, text]
     met = {True: "yes", False: "no", None: ""}[entry["meets_target"]]
     return [entry["comparison"], f"{entry['ratio']:.2f}x", target, met]
 
 
 def markdown_report(result: dict[str, Any]) -> str:
     plan, rows = result["plan"], result["rows"]
-    group = {g: [r for r in rows if r["group"] == g] for g in ("parallel", "batched", "split", "startup")}
+    group = {g: [r for r in rows if r["group"] == g] for g in ("parallel", "batched", "split", "single", "startup")}
     m = result["machine"]
     steps = plan["parallel_steps"], plan["batched_steps"] or "40960 // B"
     if plan["window_s"] > 0:
@@ -505,6 +827,10 @@ def markdown_report(result: dict[str, Any]) -> str:
                  f"{steps[0]} parallel-API or {steps[1]} batched steps)")
     else:
         loops = f"{steps[0]} steps per parallel-API loop, {steps[1]} per batched loop"
+    scale_loops = (f"median of {plan['scale_repeats']} repeats, each at least {plan['scale_window_s']:g} s"
+                   if plan["scale_window_s"] > 0 else f"median of {plan['scale_repeats']} repeats")
+    single = [(r, _find(group["single"], side="floor", n_agents=r["n_agents"]))
+              for r in group["single"] if r["side"] == "ours"]
     parts = [
         "## auv-formation benchmark" + (" (--quick: tiny sizes, not for quoting)" if plan["quick"] else ""),
         "",
@@ -512,20 +838,32 @@ def markdown_report(result: dict[str, Any]) -> str:
         f"{m['numba']}, torch {m['torch']}, pettingzoo {m['pettingzoo']}",
         f"- peers: {'; '.join(f'{k}: {v}' for k, v in result['peers'].items())}",
         f"- median of {plan['repeats']} repeats, the cases of a comparison interleaved; {loops}",
+        f"- threads: every batched comparison runs at {', '.join(map(str, plan['threads']))} thread(s) on each side "
+        "(ours: numba's `set_num_threads`, VMAS: `torch.set_num_threads`); mpe2 is single-threaded numpy; our "
+        "single env (one copy) runs on the calling thread alone; each row's count is read back after its loops",
         f"- machine load at start: {_bench.format_load(result['load']['start'])}",
         f"- machine load at end: {_bench.format_load(result['load']['end'])}",
         "",
-        _bench.markdown_table(["case", "agent-steps/s", "µs / agent-step", "implementation"],
-                              [_throughput_line(r) for r in group["parallel"] + group["batched"]], "lrrl"),
+        _bench.markdown_table(["case", "agent-steps/s", "µs / agent-step", "threads", "implementation"],
+                              [_throughput_line(r) for r in group["parallel"] + group["batched"]], "lrrll"),
         "",
         _bench.markdown_table([" / ".join(r["case"] for r in group["split"]), "µs / step", "µs / agent-step", "share",
                                "note"],
                               [line for r in group["split"] for line in _split_lines(r)], "lrrrl"),
         "",
+        f"Scale ({scale_loops}; each cell interleaved with the plant's RK4 alone over the same copies on the "
+        "same threads, `scripts/_plant_floor.py`):",
+        "",
+        _scale_table(rows),
+        *([""] + _scale_notes(rows) if _scale_notes(rows) else []),
+        "",
+        _bench.markdown_table(["single env", "µs / step", "µs / agent-step", "plant floor µs / agent-step",
+                               "step / plant", "threads"], [_single_line(o, f) for o, f in single], "lrrrrl"),
+        "",
         _bench.markdown_table(["start-up (fresh subprocess, median)", "total s", "import s", "first env + step s",
                                "note"], [_startup_line(r) for r in group["startup"]], "lrrrl"),
         "",
-        _bench.markdown_table(["ratio per agent-step", "ours / peer", "target", "met"],
+        _bench.markdown_table(["ratio per agent-step", "ratio", "target", "met"],
                               [_ratio_line(e) for e in result["ratios"]], "lrrl"),
     ]
     return "\n".join(parts)

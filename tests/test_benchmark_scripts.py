@@ -7,6 +7,7 @@ and a peer that cannot be imported must give a loud ``missing`` row and a stderr
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -17,10 +18,12 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from auv_formation_env.scripts import _bench, benchmark, benchmark_train
 
-QUICK_BATCHES = (16, 64)
+QUICK_BATCHES = (64, 128)  # the quick scale table has these B too, at N = 3 and 10
+QUICK_AGENTS = (3, 10)
 THROUGHPUT_FIELDS = ("steps_per_s", "agent_steps_per_s", "us_per_agent_step")
 MPE2_MODULES = ("mpe2", "mpe2.simple_spread_v4", "mpe2.simple_spread_v3")
 
@@ -80,41 +83,74 @@ def train_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any],
 
 def test_env_benchmark_has_every_row(env_run) -> None:
     result, _, _, _ = env_run
+    threads = result["plan"]["threads"]
+    assert threads == [t for t in benchmark.THREAD_COUNTS if t <= benchmark.available_threads()[-1]]
     parallel = {(r["side"], r["n_agents"]) for r in _rows(result, "parallel")}
     assert parallel == {("ours", 3), ("mpe2", 3), ("ours", 10), ("mpe2", 10)}
-    batched = {(r["side"], r.get("scenario"), r["batch"]) for r in _rows(result, "batched")}
-    expected = {(side, scenario, b) for b in QUICK_BATCHES
-                for side, scenario in (("ours", None), ("vmas", "simple_spread"), ("vmas", "navigation"))}
+    batched = {(r["side"], r.get("scenario"), r["batch"], r["threads_requested"]) for r in _rows(result, "batched")}
+    expected = {(side, scenario, b, t) for b in QUICK_BATCHES for t in threads
+                for side, scenario in (("ours", None), ("floor", None), ("vmas", "simple_spread"),
+                                       ("vmas", "navigation"))}
     assert batched == expected
     assert [r["n_agents"] for r in _rows(result, "split")] == [3]
+    single = {(r["side"], r["n_agents"]) for r in _rows(result, "single")}
+    assert single == {(side, n) for side in ("ours", "floor") for n in QUICK_AGENTS}
+    scale = {(r["side"], r["batch"], r["n_agents"]) for r in _rows(result, "scale")}
+    assert scale == {(side, b, n) for side in ("ours", "floor") for b in QUICK_BATCHES for n in QUICK_AGENTS}
     startup = _rows(result, "startup")
     assert [r["case"].split(" (")[0] for r in startup][0] == "import auv_formation_env"
     assert sorted(r["start"] for r in startup[1:]) == ["cold", "warm"]
-    assert len(result["rows"]) == 4 + 6 + 1 + 3
+    assert len(result["rows"]) == 4 + 4 * len(QUICK_BATCHES) * len(threads) + 1 + 2 * len(QUICK_AGENTS) \
+        + 2 * len(QUICK_BATCHES) * len(QUICK_AGENTS) + 3
 
 
 def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
     result, _, _, _ = env_run
-    for row in _rows(result, "parallel") + _rows(result, "batched"):
+    for row in _rows(result, "parallel") + _rows(result, "batched") + _rows(result, "single") + _rows(result, "scale"):
         _check_row(row, THROUGHPUT_FIELDS)
         if "missing" not in row:
             agents = row["n_agents"] * row.get("batch", 1)
             assert row["agent_steps_per_s"] == pytest.approx(agents * row["steps_per_s"])
             assert row["us_per_agent_step"] == pytest.approx(1e6 / row["agent_steps_per_s"])
-            assert len(row["repeats_us_per_agent_step"]) == result["plan"]["repeats"]
+            repeats = result["plan"]["scale_repeats" if row["group"] in ("single", "scale") else "repeats"]
+            assert len(row["repeats_us_per_agent_step"]) == repeats
             assert row["steps_per_loop"] == 3 and result["plan"]["window_s"] == 0  # --steps 3 alone: exact
     for row in _rows(result, "split"):
-        _check_row(row, ("core_us_per_step", "full_us_per_step", *THROUGHPUT_FIELDS))
+        _check_row(row, ("core_us_per_step", "full_us_per_step", "floor_us_per_step", *THROUGHPUT_FIELDS))
         if "missing" not in row:
             assert row["layer_us_per_step"] == pytest.approx(row["full_us_per_step"] - row["core_us_per_step"])
             assert row["dicts_us_per_step"] > 0
             assert row["dicts_share"] == pytest.approx(row["dicts_us_per_step"] / row["full_us_per_step"])
+            assert row["layer_over_floor"] == pytest.approx(row["layer_us_per_step"] / row["floor_us_per_step"])
+            assert row["dicts_over_floor"] == pytest.approx(row["dicts_us_per_step"] / row["floor_us_per_step"])
+            assert len(row["repeats_floor_us_per_step"]) == result["plan"]["repeats"]
     for row in _rows(result, "startup"):
         _check_row(row, ("seconds",))
     for row in _rows(result, "startup")[1:]:
         assert row["seconds"] >= row["first_step_s"] > 0 and row["import_s"] > 0
         assert row["compiler"] in ("numba JIT disabled", "numba not loaded")  # PROBE_ENV reached the subprocess
         assert len(row["repeats_s"]) == (1 if row["start"] == "cold" else result["plan"]["startup_repeats"])
+
+
+def test_every_row_ran_on_the_threads_it_says(env_run) -> None:
+    """Each batched comparison runs both sides on the same count, read back after its loops; the single env
+    and its plant floor on one thread; the scale table on all of the plan's threads."""
+    result, stdout, _, _ = env_run
+    for row in _rows(result, "batched"):
+        if "missing" in row:
+            continue
+        pool = "torch" if row["side"] == "vmas" else "numba"
+        assert row["threads"][pool] == row["threads_requested"], row
+        assert f"| {pool} {row['threads_requested']} |" in stdout
+    for row in _rows(result, "single"):
+        assert row["threads"]["numba"] == row["threads_requested"] == 1, row
+    for row in _rows(result, "scale"):
+        assert row["threads"]["numba"] == row["threads_requested"] == max(result["plan"]["threads"]), row
+    for row in _rows(result, "parallel"):
+        if row["side"] == "ours":
+            assert row["threads"]["numba"] == 1
+    assert "| numpy, single-threaded |" in stdout or all("missing" in r for r in _rows(result, "parallel")
+                                                         if r["side"] == "mpe2")
 
 
 def test_env_benchmark_records_which_peer_versions_ran(env_run) -> None:
@@ -125,13 +161,16 @@ def test_env_benchmark_records_which_peer_versions_ran(env_run) -> None:
             assert row["impl"] in stdout
     for row in _rows(result, "batched"):
         if row["side"] == "vmas" and "missing" not in row:
-            assert row["impl"].startswith("vmas ") and row["threads"]["torch"] == 1  # read after its timed loops
+            assert row["impl"].startswith("vmas ")
     assert set(result["peers"]) == {"mpe2", "vmas"}
 
 
 def test_env_benchmark_ratios_and_markdown(env_run) -> None:
     result, stdout, _, out = env_run
-    assert len(result["ratios"]) == 2 + 2 * len(QUICK_BATCHES)  # no B=1024/4096 targets at the quick sizes
+    threads = result["plan"]["threads"]
+    # parallel N=3, 10; per B and thread count: 2 VMAS scenarios and the plant floor (no 5M target at the quick
+    # sizes); no N=256 at the quick sizes; the layer over its floor
+    assert len(result["ratios"]) == 2 + 3 * len(QUICK_BATCHES) * len(threads) + 1
     for entry in result["ratios"]:
         if "missing" not in entry:
             _positive_finite(entry, ("ratio",))
@@ -139,19 +178,164 @@ def test_env_benchmark_ratios_and_markdown(env_run) -> None:
     mpe3 = benchmark._find(result["rows"], group="parallel", side="mpe2", n_agents=3)
     if "missing" not in mpe3:
         assert result["ratios"][0]["ratio"] == pytest.approx(ours3["agent_steps_per_s"] / mpe3["agent_steps_per_s"])
-        assert result["ratios"][0]["target"] == 4.0
+        assert result["ratios"][0]["target"] == 20.0
     for row in result["rows"]:
-        assert row["case"] in stdout
+        if row["group"] != "scale":  # the scale table's cells are B x N, not one line each
+            assert row["case"] in stdout
     split = _rows(result, "split")[0]
     verdict = "no" if split["dicts_share"] >= benchmark.DICTS_SHARE_LIMIT else "yes"
-    assert f"per-agent dicts (`env._agent_dicts`), N=3 | {split['dicts_us_per_step']:.1f} |" in stdout
+    assert f"per-agent dicts (`env._agent_dicts`), N=3 | {split['dicts_us_per_step']:,.2f} |" in stdout
     assert f"issue 9: under 50 % of the step: {verdict} |" in stdout
+    met = "yes" if split["layer_over_floor"] <= 1.5 else "no"
+    assert f"{split['layer_over_floor']:.2f}x its floor; issue 24: at most 1.5x: {met} |" in stdout
+    layer = result["ratios"][-1]
+    assert layer["at_most"] and layer["ratio"] == split["layer_over_floor"] and layer["meets_target"] == (met == "yes")
     for when in ("start", "end"):
         load = result["load"][when]
         assert len(load["loadavg"]) == 3 and load["cpus"] == result["machine"]["cpus"]
         assert f"machine load at {when}: {_bench.format_load(load)}" in stdout
-    assert len(re.findall(r"^\| --- \|", stdout, flags=re.M)) == 4  # throughput, split, start-up, ratio tables
+    # throughput, split, scale, single env, start-up, ratio tables
+    assert len(re.findall(r"^\| --- \|", stdout, flags=re.M)) == 6
     assert [p.name for p in out.parent.iterdir()] == ["benchmark.json"]  # no temporary file left behind
+
+
+def test_scale_table_cells_and_their_plant_floor(env_run) -> None:
+    result, stdout, _, _ = env_run
+    cells = _rows(result, "scale")
+    header = next(line for line in stdout.splitlines() if line.startswith("| agent-steps/s (step / plant floor)"))
+    assert header.endswith(" | ".join(f"B={b}" for b in QUICK_BATCHES) + " |")
+    for n in QUICK_AGENTS:
+        line = next(x for x in stdout.splitlines() if x.startswith(f"| N={n} |"))
+        for b in QUICK_BATCHES:
+            ours = benchmark._find(cells, side="ours", batch=b, n_agents=n)
+            floor = benchmark._find(cells, side="floor", batch=b, n_agents=n)
+            distance = ours["us_per_agent_step"] / floor["us_per_agent_step"]
+            assert f"{_bench.fmt(ours['agent_steps_per_s'])} ({distance:.1f}x)" in line
+            assert ours["interleaved_with"] == [ours["case"], floor["case"]]
+    for n in QUICK_AGENTS:
+        ours = benchmark._find(_rows(result, "single"), side="ours", n_agents=n)
+        assert f"| single env (parallel API) N={n} | {_bench.fmt(ours['us_per_agent_step'] * n, 1)} |" in stdout
+
+
+def _fake_rows(plan: benchmark.Plan, rate: float) -> list[dict[str, Any]]:
+    """Rows of the cases of ``plan`` with known ratios: ours at ``rate`` agent-steps/s, the peers at 1, the plant
+    floor at twice our rate; per agent-step N = 256 costs 3x N = 10 (the cell B=256 N=256 skipped); the split's
+    layer costs 3x its floor."""
+    rows: list[dict[str, Any]] = []
+    for n in plan.parallel_agents:
+        rows += [{"case": f"o{n}", "group": "parallel", "side": "ours", "n_agents": n, "agent_steps_per_s": rate},
+                 {"case": f"m{n}", "group": "parallel", "side": "mpe2", "n_agents": n, "agent_steps_per_s": 1.0}]
+    for b in plan.batches:
+        for t in plan.threads:
+            meta = {"group": "batched", "batch": b, "threads_requested": t}
+            rows += [{"case": f"o{b}/{t}", **meta, "side": "ours", "agent_steps_per_s": rate,
+                      "us_per_agent_step": 1e6 / rate},
+                     {"case": f"f{b}/{t}", **meta, "side": "floor", "us_per_agent_step": 0.5e6 / rate}]
+            rows += [{"case": f"v{s}{b}/{t}", **meta, "side": "vmas", "scenario": s, "agent_steps_per_s": 1.0}
+                     for s in benchmark.VMAS_SCENARIOS]
+    for n, us in ((10, 1.0), (256, 3.0)):
+        rows.append({"case": f"s{n}", "group": "single", "side": "ours", "n_agents": n, "us_per_agent_step": us})
+        rows += [{"case": f"c{b}/{n}", "group": "scale", "side": "ours", "batch": b, "n_agents": n,
+                  **({"skipped": "too big"} if (b, n) == (256, 256) else {"us_per_agent_step": us / 2})}
+                 for b in (64, 256)]
+    rows.append({"case": "split", "group": "split", "n_agents": 3, "layer_over_floor": 3.0})
+    return rows
+
+
+def test_ratios_carry_issue_24s_targets_on_equal_threads() -> None:
+    """The target lines of a full plan, from rows whose ratios are known (no timing)."""
+    plan = dataclasses.replace(benchmark.make_plan(None, None, False), threads=(1, 2))
+    entries = {e["comparison"]: e for e in benchmark.ratios(_fake_rows(plan, 1e7), plan)}
+    mpe3 = entries["parallel N=3: ours / mpe2 simple_spread (numpy, 1 thread)"]
+    assert (mpe3["target"], mpe3["ratio"], mpe3["meets_target"]) == (20.0, 1e7, True)
+    for b in (1024, 4096):
+        for label in ("1 thread", "2 threads"):
+            vmas = entries[f"batched B={b} N=3, {label} each side: ours / vmas simple_spread"]
+            assert (vmas["target"], vmas["meets_target"]) == (2.0, True)
+            assert entries[f"batched B={b} N=3, {label} each side: ours / vmas navigation"]["target"] is None
+            floor = entries[f"batched B={b} N=3, {label}: whole step / plant floor (distance to the hardware)"]
+            assert floor["ratio"] == pytest.approx(2.0) and floor["target"] is None
+        assert entries[f"batched B={b} N=3, 2 threads: ours / 5M agent-steps/s"]["meets_target"] is True
+        assert f"batched B={b} N=3, 1 thread: ours / 5M agent-steps/s" not in entries  # all the threads only
+    single = entries["single env N=256 / N=10, cost per agent-step"]
+    assert (single["ratio"], single["target"], single["at_most"], single["meets_target"]) == (3.0, 2.0, True, False)
+    batched = entries["batched B=64 N=256 / N=10, cost per agent-step"]  # B=256 N=256 skipped: the largest B of both
+    assert batched["ratio"] == pytest.approx(3.0) and batched["meets_target"] is False
+    layer = entries["PettingZoo layer (`env.step` - core) / its floor (the five dicts alone), N=3"]
+    assert (layer["ratio"], layer["target"], layer["meets_target"]) == (3.0, 1.5, False)
+    lines = {e["comparison"]: benchmark._ratio_line(e) for e in entries.values()}
+    assert lines[layer["comparison"]][1:] == ["3.00x", "<= 1.5x", "no"]
+    assert lines[mpe3["comparison"]][2:] == [">= 20x", "yes"]
+    slow = {e["comparison"]: e for e in benchmark.ratios(_fake_rows(plan, 1.5), plan)}
+    assert slow["batched B=1024 N=3, 1 thread each side: ours / vmas simple_spread"]["meets_target"] is False
+    assert slow["batched B=4096 N=3, 2 threads: ours / 5M agent-steps/s"]["meets_target"] is False
+
+
+def test_a_skipped_cell_says_why_in_its_ratio() -> None:
+    plan = benchmark.make_plan(None, None, False)
+    rows = [r for r in _fake_rows(plan, 1e7) if not (r["group"] == "scale" and r["batch"] == 64)]
+    entry = benchmark._fleet_ratios(rows)[1]
+    assert entry["comparison"] == "batched B=256 N=256 / N=10, cost per agent-step" and "ratio" not in entry
+    assert entry["skipped"] == "c256/256: too big"
+    assert benchmark._ratio_line(entry) == [entry["comparison"], "-", "<= 2x", "skipped: c256/256: too big"]
+
+
+def test_scale_cells_over_the_caps_are_skipped_with_their_reason(monkeypatch: pytest.MonkeyPatch) -> None:
+    from auv_formation_env.config import make_config
+    from auv_formation_env.vector import simulator_bytes
+
+    plan = dataclasses.replace(benchmark.make_plan(1, 2, True), scale_batches=(64, 128, 4096), scale_agents=(3,))
+    cap = simulator_bytes(make_config(n_agents=3, **benchmark.THROUGHPUT_KW), 100)
+    monkeypatch.setattr(benchmark, "SCALE_MAX_BYTES", cap)
+    single = [{"case": "s3", "group": "single", "side": "ours", "n_agents": 3, "us_per_agent_step": 1.0}]
+    monkeypatch.setattr(benchmark, "SCALE_MAX_STEP_S", 1e-9)  # every cell after a measured one: too slow
+    rows = benchmark.scale_rows(plan, single)
+    assert [(r["batch"], r["side"]) for r in rows] == [(b, s) for b in (64, 128, 4096) for s in ("ours", "floor")]
+    assert all("skipped" in r and "a step would take" in r["skipped"] for r in rows[:2])  # from the single env
+    assert all("GiB (cap" in r["skipped"] for r in rows[2:])
+    monkeypatch.setattr(benchmark, "SCALE_MAX_STEP_S", 10.0)
+    rows = benchmark.scale_rows(plan, single)
+    _positive_finite(rows[0], THROUGHPUT_FIELDS)
+    _positive_finite(rows[1], THROUGHPUT_FIELDS)
+    assert "skipped" in rows[2] and "skipped" in rows[5]
+    table = benchmark._scale_table(rows)
+    assert table.splitlines()[-1].endswith("| skipped | skipped |")
+    assert benchmark._scale_notes(rows)[0].startswith("- auv_formation_v0 batched B=128 N=3: skipped: its simulator")
+
+
+def test_the_plant_floor_integrates_the_simulators_plant() -> None:
+    """The floor's chunks hold the simulator's plant state, and one period of them is the plant's RK4
+    (``core.vehicle.rk4_step``) of that state: the floor times the physics the step runs, not a toy."""
+    from auv_formation_env.scripts import _plant_floor
+
+    from auv_formation_env.config import make_config
+    from auv_formation_env.core import vehicle
+    from auv_formation_env.core.sim import FormationSim
+
+    cfg = make_config(n_agents=3, current="constant", payload_random_mass=20.0)
+    sim = FormationSim(cfg, 40)  # 40 copies: chunks of 16, the last one short
+    sim.reset(seeds=np.arange(40, dtype=np.uint64))
+    sim.step(np.random.default_rng(0).uniform(-1, 1, (40, 3, 3)))
+    k = _plant_floor.plant_chunks(sim)
+    assert k.vehicles.tolist() == [48, 48, 24] and k.has_current and k.substeps == cfg.substeps
+    s = sim.state
+    tau = s.tau.transpose(2, 0, 1)
+    dyn = vehicle.DynamicsCoefficients(cfg.vehicle, s.dm)
+    current = (s.cur_mean + s.cur_w).T[:, :, None]
+    expected = vehicle.rk4_step(sim.x, tau, dyn, current, cfg.dt / cfg.substeps)
+    _plant_floor.plant_steps(k.x, k.tau, k.minv, k.dm, k.current, k.vehicles, k.rk, k.hc, k.has_current, k.h,
+                             1, 1)
+    got = np.concatenate([k.x[c, :6 * v].reshape(6, v // 3, 3) for c, v in enumerate(k.vehicles)], axis=1)
+    np.testing.assert_allclose(got, expected, rtol=1e-13, atol=1e-13)
+    assert not np.allclose(got, sim.x)  # the state moved
+
+
+def test_the_dicts_floor_needs_one_value_per_agent() -> None:
+    agents = ["a", "b"]
+    benchmark.dicts_floor_loop(agents, [[np.zeros(2), np.ones(2)], [0.5, 1.5], [False, False], [True, True],
+                                        [{}, {"x": 1}]])(3)
+    with pytest.raises(ValueError, match="zip"):
+        benchmark.dicts_floor_loop(agents, [[1], [2], [3], [4], [5]])(1)
 
 
 def test_missing_peers_are_loud_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
