@@ -13,15 +13,27 @@ one N, or at one B) are timed interleaved, repeat by repeat, so that a change of
 each alike (until 0.2.2 each case ran its R loops in turn):
 
 * parallel PettingZoo API: ours at N = 3 and 10 vs mpe2 ``simple_spread_v4`` (mpe2 >= 1.2) or
-  ``simple_spread_v3`` (mpe2 1.1), continuous actions, at the same N;
-* batched: ``AUVFormationVectorEnv(num_envs=B)`` at N = 3 vs VMAS ``simple_spread`` and ``navigation``
-  (CPU, torch 1 thread, N = 3) at B = 1024 and 4096; each row records the numba / torch thread counts
-  (ours runs numba's default pool);
+  ``simple_spread_v3`` (mpe2 1.1), continuous actions, at the same N. mpe2 is single-threaded numpy; ours
+  steps one copy on the calling thread alone (numba runs fewer than ``core.sim.PARALLEL_MIN_BATCH`` copies
+  serially), so both sides run on one thread;
+* batched, at equal thread counts (issue 24): ``AUVFormationVectorEnv(num_envs=B)`` at N = 3 vs VMAS
+  ``simple_spread`` and ``navigation`` (CPU, N = 3) at B = 1024 and 4096, on 1 and on 2 threads each side
+  (ours: numba's ``set_num_threads``; VMAS: ``torch.set_num_threads``), beside the compiled plant floor of
+  the same copies on the same threads (``scripts/_plant_floor.py``: the plant's RK4 alone, the functions the
+  step calls), so that every run prints the distance to the hardware (whole step / plant). Each row
+  records the thread counts read back after its timed loops;
 * the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
-  difference is the PettingZoo layer (action stacking and checks, per-agent dicts, bookkeeping). Of that
-  layer, building one step's per-agent dicts of observations, rewards, flags and infos
-  (``env._agent_dicts``) is timed on its own too: issue 9 asks that it does not dominate a step (its note
-  says whether it is under half of ``env.step``);
+  difference is the PettingZoo layer. Of that layer, stacking and checking the actions
+  (``env._stack_actions``) and building one step's per-agent dicts of observations, rewards, flags and
+  infos (``env._agent_dicts``) are timed on their own too, and so is the layer's floor: the five dicts of
+  N entries from values built beforehand (no PettingZoo env can hand out a step in less). Issue 9 asks that
+  the dicts do not dominate a step (under half of ``env.step``), issue 24 that the layer be at most 1.5x its
+  floor;
+* scale: the single env (parallel API) at N = 3, 10, 64, 256 and the vector env at B = 64 ... 16384 x the
+  same N on all the threads, each beside its plant floor. A cell is skipped, and says why, when its
+  simulator would need more than 1 GiB or its step more than 1 s (estimated from the cell before it).
+  Issue 24 asks that N = 256 cost at most 2x N = 10 per agent-step, single and batched (at the largest B
+  measured at both);
 * start-up, each in a fresh subprocess: ``import auv_formation_env``, and import + first construction +
   reset + first step with an empty numba cache (cold, ``NUMBA_CACHE_DIR`` set to a new folder; once per
   env kind, since a cold compile costs tens of seconds) and then min(R, 3) times with that cache filled
@@ -32,8 +44,8 @@ no time limit, since MPE2 and VMAS never end an episode here either (an episode 
 timed loop is reset, and the reset counts). A peer that is not installed, or fails, is never dropped: its
 row says ``missing: <reason>`` and a line goes to stderr. Ratios are ours / peer per agent-step
 (agent-steps/s over agent-steps/s). Markdown goes to stdout, JSON to ``--out`` (written atomically).
-``--quick`` runs tiny sizes (B = 16 and 64, a few steps, one repeat, the start-up of the parallel env
-only) to check that everything runs.
+``--quick`` runs tiny sizes (B = 64 and 128, N = 3 and 10 in the scale table, a few steps, one repeat, the
+start-up of the parallel env only) to check that everything runs.
 
 OpenMP's idle threads wait in this run as ``auv_formation_env`` asks on import (a short spin, then sleep:
 ``core.jit.set_openmp_wait_default``), set here before anything loads OpenMP: the peers load torch, and
@@ -361,29 +373,34 @@ def dicts_floor_loop(agents: Sequence[str], outputs: Sequence[Sequence[Any]]) ->
     values))`` of values built beforehand (``outputs``: observations, rewards, terminations, truncations,
     infos, one value per agent each). No PettingZoo env can hand out its step in less."""
     obs, rewards, terms, truncs, infos = (tuple(v) for v in outputs)
+    if any(len(v) != len(agents) for v in (obs, rewards, terms, truncs, infos)):
+        raise ValueError(f"the dicts' floor needs one value per agent ({len(agents)}), got "
+                         f"{[len(v) for v in outputs]}")
 
-    def run(n: int) -> None:
+    def run(n: int) -> None:  # plain zips, the cheapest form (AUVFormationParallelEnv._agent_dicts)
         for _ in range(n):
-            dict(zip(agents, obs, strict=True)), dict(zip(agents, rewards, strict=True)), \
-                dict(zip(agents, terms, strict=True)), dict(zip(agents, truncs, strict=True)), \
-                dict(zip(agents, infos, strict=True))
+            dict(zip(agents, obs)), dict(zip(agents, rewards)), dict(zip(agents, terms)), \
+                dict(zip(agents, truncs)), dict(zip(agents, infos))  # noqa: B905 - lengths checked above
 
     return run
 
 
 def bench_split(plan: Plan) -> dict[str, Any]:
-    """``env._sim.step`` alone, building the per-agent dicts of one step's outputs alone (``env._agent_dicts``:
-    observations, rewards, flags, infos), the floor of those dicts (:func:`dicts_floor_loop`, from one step's
-    outputs) and the whole ``env.step`` at N = 3, interleaved repeat by repeat."""
+    """``env._sim.step`` alone, stacking and checking the actions alone (``env._stack_actions``), building the
+    per-agent dicts of one step's outputs alone (``env._agent_dicts``: observations, rewards, flags, infos), the
+    floor of those dicts (:func:`dicts_floor_loop`, from one step's outputs) and the whole ``env.step`` at
+    N = 3, interleaved repeat by repeat. The layer is ``env.step`` minus the core; what the actions and the
+    dicts timed alone leave of it is the rest (``rest_us_per_step``)."""
     from auv_formation_env import auv_formation_v0
 
     case = f"auv_formation_v0 step split N={SPLIT_AGENTS}"
     meta = {"group": "split", "side": "ours", "n_agents": SPLIT_AGENTS}
     env = auv_formation_v0.parallel_env(n_agents=SPLIT_AGENTS, **THROUGHPUT_KW)
     sim = getattr(env, "_sim", None)
-    if not callable(getattr(sim, "step", None)) or not callable(getattr(env, "_agent_dicts", None)):
-        return _bench.missing_row(case, "the env has no _sim.step(actions) or _agent_dicts(): split not measured",
-                                  **meta)
+    if not all(callable(f) for f in (getattr(sim, "step", None), getattr(env, "_agent_dicts", None),
+                                     getattr(env, "_stack_actions", None))):
+        return _bench.missing_row(case, "the env has no _sim.step(actions), _stack_actions(actions) or "
+                                  "_agent_dicts(): split not measured", **meta)
     env.reset(seed=0)
     pool = _action_pool(env)
     arrays = [np.stack([a[name] for name in env.possible_agents]).astype(np.float64)[None] for a in pool]
@@ -399,21 +416,29 @@ def bench_split(plan: Plan) -> dict[str, Any]:
         for _ in range(n):
             env._agent_dicts()
 
+    def actions(n: int) -> None:
+        for k in range(n):
+            env._stack_actions(pool[k % ACTION_POOL])
+
     def full(n: int) -> None:
         for k in range(n):
             if not env.agents:
                 env.reset()
             env.step(pool[k % ACTION_POOL])
 
-    loops = [core, dicts, dicts_floor_loop(env.possible_agents, outputs), full]
-    core_t, dicts_t, floor_t, full_t = _bench.time_loops(loops, plan.parallel_steps, plan.repeats, plan.window_s)
-    core_s, dicts_s, floor_s, full_s = (t.seconds_per_step for t in (core_t, dicts_t, floor_t, full_t))
-    core_us, dicts_us, floor_us, full_us = (1e6 * statistics.median(t) for t in (core_s, dicts_s, floor_s, full_s))
+    loops = [core, actions, dicts, dicts_floor_loop(env.possible_agents, outputs), full]
+    timings = _bench.time_loops(loops, plan.parallel_steps, plan.repeats, plan.window_s)
+    core_t, full_t = timings[0], timings[-1]
+    core_s, actions_s, dicts_s, floor_s, full_s = (t.seconds_per_step for t in timings)
+    core_us, actions_us, dicts_us, floor_us, full_us = (1e6 * statistics.median(t) for t in
+                                                        (core_s, actions_s, dicts_s, floor_s, full_s))
     layer_us = full_us - core_us
     return {
         "case": case, **meta, **_bench.rates(full_t, SPLIT_AGENTS), "core_steps_per_loop": core_t.steps,
         "core_us_per_step": core_us, "full_us_per_step": full_us, "layer_us_per_step": layer_us,
         "layer_share": layer_us / full_us, "dicts_us_per_step": dicts_us, "dicts_share": dicts_us / full_us,
+        "actions_us_per_step": actions_us, "rest_us_per_step": layer_us - actions_us - dicts_us,
+        "repeats_actions_us_per_step": [1e6 * s for s in actions_s],
         "floor_us_per_step": floor_us, "layer_over_floor": layer_us / floor_us,
         "dicts_over_floor": dicts_us / floor_us, "repeats_dicts_us_per_step": [1e6 * s for s in dicts_s],
         "repeats_floor_us_per_step": [1e6 * s for s in floor_s],
@@ -618,7 +643,7 @@ def _cost_ratio(label: str, costly: dict | None, cheap: dict | None, target: flo
     """costly / cheap ``key`` (a cost: the target is an upper bound), or the reason why one side is missing."""
     entry = _unmeasured(label, target, (costly, cheap))
     if entry is not None:
-        return entry
+        return {**entry, "at_most": True}
     ratio = costly[key] / cheap[key]
     return {"comparison": label, "target": target, "at_most": True, "ratio": ratio,
             "meets_target": None if target is None else bool(ratio <= target)}
@@ -682,7 +707,7 @@ def _layer_ratio(split: dict[str, Any] | None) -> dict[str, Any]:
     label = f"PettingZoo layer (`env.step` - core) / its floor (the five dicts alone), N={SPLIT_AGENTS}"
     entry = _unmeasured(label, LAYER_FLOOR_TARGET, (split,))
     if entry is not None:
-        return entry
+        return {**entry, "at_most": True}
     ratio = split["layer_over_floor"]
     return {"comparison": label, "target": LAYER_FLOOR_TARGET, "at_most": True, "ratio": ratio,
             "meets_target": bool(ratio <= LAYER_FLOOR_TARGET)}
@@ -749,8 +774,11 @@ def _split_lines(row: dict[str, Any]) -> list[list[str]]:
     parts = [("simulator core `env._sim.step`", row["core_us_per_step"], ""),
              ("PettingZoo layer (`env.step` - core)", row["layer_us_per_step"],
               f"{row['layer_over_floor']:.2f}x its floor; issue 24: at most {LAYER_FLOOR_TARGET:g}x: {met}"),
+             ("of it: stacking and checking the actions (`env._stack_actions`)", row["actions_us_per_step"], ""),
              ("of it: the per-agent dicts (`env._agent_dicts`)", row["dicts_us_per_step"],
               f"issue 9: under {100 * DICTS_SHARE_LIMIT:.0f} % of the step: {verdict}"),
+             ("of it: the rest (bookkeeping, and the parts run beside the core instead of alone)",
+              row["rest_us_per_step"], ""),
              ("the layer's floor: the five dicts from values built beforehand", row["floor_us_per_step"], ""),
              ("whole `env.step`", row["full_us_per_step"], "")]
     return [[f"{name}, N={n}", _bench.fmt(us, 2), _bench.fmt(us / n, 2), f"{100 * us / row['full_us_per_step']:.0f} %",

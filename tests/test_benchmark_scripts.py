@@ -124,6 +124,9 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
             assert row["layer_over_floor"] == pytest.approx(row["layer_us_per_step"] / row["floor_us_per_step"])
             assert row["dicts_over_floor"] == pytest.approx(row["dicts_us_per_step"] / row["floor_us_per_step"])
             assert len(row["repeats_floor_us_per_step"]) == result["plan"]["repeats"]
+            assert row["actions_us_per_step"] > 0
+            assert row["rest_us_per_step"] == pytest.approx(row["layer_us_per_step"] - row["actions_us_per_step"]
+                                                            - row["dicts_us_per_step"])
     for row in _rows(result, "startup"):
         _check_row(row, ("seconds",))
     for row in _rows(result, "startup")[1:]:
@@ -171,16 +174,16 @@ def test_env_benchmark_ratios_and_markdown(env_run) -> None:
     # parallel N=3, 10; per B and thread count: 2 VMAS scenarios and the plant floor (no 5M target at the quick
     # sizes); no N=256 at the quick sizes; the layer over its floor
     assert len(result["ratios"]) == 2 + 3 * len(QUICK_BATCHES) * len(threads) + 1
-    for entry in result["ratios"]:
+    for entry in result["ratios"][:-1]:  # the last, the layer over its floor, is a difference over 3 steps: any sign
         if "missing" not in entry:
-            _positive_finite(entry, ("ratio",))
+            _positive_finite({"case": entry["comparison"], **entry}, ("ratio",))
     ours3 = benchmark._find(result["rows"], group="parallel", side="ours", n_agents=3)
     mpe3 = benchmark._find(result["rows"], group="parallel", side="mpe2", n_agents=3)
     if "missing" not in mpe3:
         assert result["ratios"][0]["ratio"] == pytest.approx(ours3["agent_steps_per_s"] / mpe3["agent_steps_per_s"])
         assert result["ratios"][0]["target"] == 20.0
-    for row in result["rows"]:
-        if row["group"] != "scale":  # the scale table's cells are B x N, not one line each
+    for row in result["rows"]:  # the scale table's cells are B x N, the single env's floor a column of its line
+        if row["group"] != "scale" and (row["group"], row["side"]) != ("single", "floor"):
             assert row["case"] in stdout
     split = _rows(result, "split")[0]
     verdict = "no" if split["dicts_share"] >= benchmark.DICTS_SHARE_LIMIT else "yes"
@@ -334,7 +337,7 @@ def test_the_dicts_floor_needs_one_value_per_agent() -> None:
     agents = ["a", "b"]
     benchmark.dicts_floor_loop(agents, [[np.zeros(2), np.ones(2)], [0.5, 1.5], [False, False], [True, True],
                                         [{}, {"x": 1}]])(3)
-    with pytest.raises(ValueError, match="zip"):
+    with pytest.raises(ValueError, match="one value per agent"):
         benchmark.dicts_floor_loop(agents, [[1], [2], [3], [4], [5]])(1)
 
 
@@ -342,12 +345,14 @@ def test_missing_peers_are_loud_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: 
     _block_imports(monkeypatch, *MPE2_MODULES, "vmas")
     # the start-up rows (a cold numba compile in a subprocess) are the env_run fixture's; not needed here
     monkeypatch.setattr(benchmark, "bench_startup", lambda plan: [])
+    monkeypatch.setattr(benchmark, "single_rows", lambda plan: [])  # ours alone: the env_run fixture's
+    monkeypatch.setattr(benchmark, "scale_rows", lambda plan, single: [])
     out = tmp_path / "b.json"
     code, stdout, stderr = _run(benchmark.main, ["--quick", "--steps", "2", "--out", str(out)])
     assert code == 0
     result = json.loads(out.read_text())
     peers = [r for r in result["rows"] if r["side"] in ("mpe2", "vmas")]
-    assert len(peers) == 2 + 2 * len(QUICK_BATCHES)
+    assert len(peers) == 2 + 2 * len(QUICK_BATCHES) * len(result["plan"]["threads"])
     for row in peers:
         if row["side"] == "mpe2":  # both versions were tried, and the reason says how to get one
             assert "import mpe2.simple_spread_v4 failed" in row["missing"] and "simple_spread_v3" in row["missing"]
@@ -358,7 +363,10 @@ def test_missing_peers_are_loud_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: 
         assert not any(k in row for k in THROUGHPUT_FIELDS)
     assert stderr.count("MISSING") == len(peers)
     assert result["peers"]["mpe2"].startswith("missing: ") and result["peers"]["vmas"].startswith("missing: ")
-    assert all("missing" in e and "ratio" not in e for e in result["ratios"])
+    against_peers = [e for e in result["ratios"] if " / mpe2 " in e["comparison"] or " / vmas " in e["comparison"]]
+    assert len(against_peers) == len(peers)
+    assert all("missing" in e and "ratio" not in e for e in against_peers)
+    assert all("ratio" in e for e in result["ratios"] if e not in against_peers)  # the plant floor, the layer
     for row in result["rows"]:
         if row["side"] == "ours" and row["group"] in ("parallel", "batched"):
             _positive_finite(row, THROUGHPUT_FIELDS)  # our rows still run

@@ -349,7 +349,8 @@ class AUVFormationParallelEnv(ParallelEnv):
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
         a = self._stack_actions(actions)
         self._out = self._sim.step(a)
-        self._record_trail()
+        if self.render_mode is not None:
+            self._record_trail()
         obs, rewards, terminations, truncations, infos = self._agent_dicts()
         first = self.possible_agents[0]  # the flags are the fleet's: every agent holds the same
         if terminations[first] or truncations[first]:
@@ -360,9 +361,15 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _agent_dicts(self) -> tuple[dict, dict, dict, dict, dict]:
         """The per-agent dicts of the last step's outputs: observations, rewards, terminations, truncations,
-        infos (the benchmark's step split times this on its own)."""
+        infos (the benchmark's step split times this on its own, beside its floor: the five dicts from values
+        built beforehand).
+
+        Every array here has exactly one row per agent, so the zips are not ``strict``: on Python 3.11 a
+        ``zip(..., strict=True)`` of three agents costs half as much again as a plain one (the keyword
+        argument), about 0.1 us a dict. ``tolist()`` of the whole (1, N) rewards skips a view of copy 0.
+        """
         out, agents = self._out, self.possible_agents
-        rewards = dict(zip(agents, out["reward"][0].tolist(), strict=True))
+        rewards = dict(zip(agents, out["reward"].tolist()[0]))  # noqa: B905 - docstring
         term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
         return (self._observations(), rewards, dict.fromkeys(agents, term), dict.fromkeys(agents, trunc),
                 self._infos())
@@ -438,7 +445,7 @@ class AUVFormationParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self._out["obs"][0].copy()  # the simulator's arrays change in place at the next step
-        return dict(zip(self.possible_agents, obs, strict=True))
+        return dict(zip(self.possible_agents, obs))  # noqa: B905 - one row per agent (_agent_dicts)
 
     def _infos(self) -> dict[str, dict]:
         out = self._out
