@@ -31,7 +31,7 @@ each alike (until 0.2.2 each case ran its R loops in turn):
   floor;
 * scale: the single env (parallel API) at N = 3, 10, 64, 256 and the vector env at B = 64 ... 16384 x the
   same N on all the threads, each beside its plant floor. A cell is skipped, and says why, when its
-  simulator would need more than 1 GiB or its step more than 1 s (estimated from the cell before it).
+  simulator would need more than 1 GiB or its step more than 5 s (estimated from the cell before it).
   Issue 24 asks that N = 256 cost at most 2x N = 10 per agent-step, single and batched (at the largest B
   measured at both);
 * start-up, each in a fresh subprocess: ``import auv_formation_env``, and import + first construction +
@@ -107,7 +107,8 @@ SCALE_AGENTS = (3, 10, 64, 256)
 SCALE_WINDOW_S = 0.25
 SCALE_REPEATS = 3
 SCALE_MAX_BYTES = 2**30  # vector.simulator_bytes of a cell
-SCALE_MAX_STEP_S = 1.0  # estimated seconds per batched step, from the cell before it (or the single env)
+SCALE_MAX_STEP_S = 5.0  # estimated seconds per batched step, from the cell before it (or the single env): B=64
+# N=256 (the fleet target's batched cell) must fit on a loaded machine, where the single env's estimate reads ~2 s
 
 
 @dataclass(frozen=True)
