@@ -450,8 +450,13 @@ def bench_split(plan: Plan) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------ scale table
 
 
-def _skipped(row: dict[str, Any], reason: str) -> dict[str, Any]:
-    return {**row, "skipped": reason}
+def _scale_skip_reason(nbytes: float, step_s: float | None) -> str:
+    """Why a scale cell is not run ('' if it is): its simulator's bytes or its estimated seconds a step."""
+    if nbytes > SCALE_MAX_BYTES:
+        return f"its simulator needs ~{nbytes / 2**30:.1f} GiB (cap {SCALE_MAX_BYTES / 2**30:g} GiB)"
+    if step_s is not None and step_s > SCALE_MAX_STEP_S:
+        return f"a step would take ~{step_s:.1f} s (cap {SCALE_MAX_STEP_S:g} s)"
+    return ""
 
 
 def single_rows(plan: Plan) -> list[dict[str, Any]]:
@@ -506,22 +511,16 @@ def scale_rows(plan: Plan, single: Sequence[dict[str, Any]]) -> list[dict[str, A
             row = {"case": f"auv_formation_v0 batched B={b} N={n}", **meta, "side": "ours",
                    "impl": "auv_formation_v0 AUVFormationVectorEnv"}
             floor = {"case": f"plant floor B={b} N={n}", **meta, "side": "floor", "impl": "scripts._plant_floor"}
-            nbytes = simulator_bytes(cfg, b)
             estimate = None if us_per_agent is None else 1e-6 * us_per_agent * b * n
-            if nbytes > SCALE_MAX_BYTES:
-                reason = f"its simulator needs ~{nbytes / 2**30:.1f} GiB (cap {SCALE_MAX_BYTES / 2**30:g} GiB)"
-                rows += [_skipped(row, reason), _skipped(floor, reason)]
-                continue
-            if estimate is not None and estimate > SCALE_MAX_STEP_S:
-                reason = f"a step would take ~{estimate:.1f} s (cap {SCALE_MAX_STEP_S:g} s)"
-                rows += [_skipped(row, reason), _skipped(floor, reason)]
+            reason = _scale_skip_reason(simulator_bytes(cfg, b), estimate)
+            if reason:
+                rows += [{**row, "skipped": reason}, {**floor, "skipped": reason}]
                 continue
             shared, pin = SharedEnv(lambda b=b, n=n: ours_vector_env(b, n)), pin_numba_threads(threads)
             cell = timed_group([
                 Case(row, b * n, lambda s=shared, pin=pin: ours_batched_loop(s(), pin)),
                 Case(floor, b * n, lambda s=shared, pin=pin: plant_floor_case_loop(s(), pin)),
             ], plan.steps_for_cell(b, n), plan.scale_repeats, plan.scale_window_s)
-            del shared
             rows += cell
             if "us_per_agent_step" in cell[0]:
                 us_per_agent = cell[0]["us_per_agent_step"]
