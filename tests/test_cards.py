@@ -62,4 +62,5 @@ def test_card_shows_disjoint_selection_report_and_leaderboard_seeds(name):
     assert not selection & board, "the checkpoint was selected on leaderboard seeds"
     assert not reported & board, "the card reports leaderboard seeds"
     assert prov["disjoint"] is True
-    assert "best" in card["selected"] or card["selected"] == "final.zip" or "agents.selection" in card["selected"]
+    # "agents.select" also matches the cards written since the module became agents.selection
+    assert "best" in card["selected"] or card["selected"] == "final.zip" or "agents.select" in card["selected"]
