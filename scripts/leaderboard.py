@@ -7,7 +7,7 @@
 Each output folder belongs to one kind of run: the full run writes ``outputs/leaderboard/``, ``--quick``
 writes ``outputs/leaderboard-quick/`` unless ``--out`` says otherwise, so a quick run never replaces the
 full tables. The run ends by printing the path of the static page ``leaderboard.html``.
-See ``auv_formation_env/leaderboard`` (scenarios, policies, metrics) and ``--help``.
+See ``auv_formation_env/leaderboard`` (scenarios, registry, metrics, ...) and ``--help``.
 """
 
 from __future__ import annotations

@@ -228,7 +228,7 @@ def test_training_example_runs_as_a_smoke_version(tmp_path):
 
 LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
 PENDING_DOCS = {"docs/tasks.md": TASK_API_PENDING}  # written on another branch; checked once it exists
-MAX_LINES = 265  # "a user's page, at most about 250 lines" (issue 23); the rest lives in docs/
+MAX_LINES = 260  # "a user's page, at most about 250 lines" (issue 23); the rest lives in docs/
 
 
 def test_readme_is_a_page_not_a_notebook():
