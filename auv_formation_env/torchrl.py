@@ -159,9 +159,8 @@ class AUVFormationTorchRLEnv(EnvBase):
             width = N * (OWN_DIM + 3) + 3
             obs["state"] = Unbounded(shape=(B, width), dtype=torch.float32, device=dev)
         self.observation_spec = Composite(obs, shape=(B,), device=dev)
-        self.action_spec = Composite(
-            {GROUP: Composite({"action": Bounded(low=-1.0, high=1.0, shape=(B, N, A), dtype=torch.float32, device=dev)}, shape=(B, N))},
-            shape=(B,), device=dev)
+        action = Bounded(low=-1.0, high=1.0, shape=(B, N, A), dtype=torch.float32, device=dev)
+        self.action_spec = Composite({GROUP: Composite({"action": action}, shape=(B, N))}, shape=(B,), device=dev)
         self.reward_spec = Composite(
             {GROUP: Composite({"reward": Unbounded(shape=(B, N, 1), dtype=torch.float32, device=dev)}, shape=(B, N))},
             shape=(B,), device=dev)
@@ -172,7 +171,8 @@ class AUVFormationTorchRLEnv(EnvBase):
     def _info_specs(self) -> dict[str, Unbounded]:
         """Shapes and dtypes of the selected infos, read from the vector env's own info arrays."""
         infos = self._venv._infos(self._venv.sim.out)
-        return {k: Unbounded(shape=v.shape, dtype=v.dtype, device=self.device) for k, v in self._select_infos(infos).items()}
+        selected = self._select_infos(infos)
+        return {k: Unbounded(shape=v.shape, dtype=v.dtype, device=self.device) for k, v in selected.items()}
 
     def _select_infos(self, infos: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         B, N = self.num_envs, self.n_agents
