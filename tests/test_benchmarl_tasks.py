@@ -1,0 +1,83 @@
+"""The BenchMARL task family auv_formation (auv_formation_env.benchmarl): YAMLs against the leaderboard's
+scenarios, a tiny MAPPO experiment with evaluation and rendering through the Python API and through the
+``python -m auv_formation_env.benchmarl`` hydra launcher (CSV logger only, no wandb, no torchvision)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("benchmarl", reason="benchmarl is not installed (pip install -e '.[clients]')")
+
+from auv_formation_env.benchmarl import AUVFormationTask, experiment_config  # noqa: E402
+from auv_formation_env.config import make_config  # noqa: E402
+from auv_formation_env.leaderboard.scenarios import SCENARIOS  # noqa: E402
+
+STEPS, ENVS = 8, 2
+FRAMES = STEPS * ENVS  # one iteration: one episode in each of the two copies
+TINY = dict(max_n_iters=1, max_n_frames=None, on_policy_collected_frames_per_batch=FRAMES,
+            on_policy_n_envs_per_worker=ENVS, on_policy_n_minibatch_iters=1, on_policy_minibatch_size=STEPS,
+            evaluation=True, evaluation_interval=FRAMES, evaluation_episodes=1, render=True,
+            create_json=True, checkpoint_interval=0, checkpoint_at_end=False)
+
+
+def test_every_leaderboard_scenario_is_a_task_with_its_keywords():
+    for name, scenario in SCENARIOS.items():
+        task = AUVFormationTask[name.upper()].get_from_yaml()
+        horizon = task.config.pop("max_cycles")
+        assert horizon == scenario.horizon
+        assert make_config(**task.config) == make_config(**scenario.env_kwargs), name
+    mid = AUVFormationTask.CURRENTS_LOSSY.get_from_yaml().config
+    assert mid["current"] == "gauss_markov" and mid["packet_loss"] == 0.5
+
+
+def test_task_specs_and_bad_keyword():
+    task = AUVFormationTask.FLEET_WEDGE_10.get_task(config={"max_cycles": STEPS, "n_agents": 10,
+                                                            "formation": "wedge"})
+    env = task.get_env_fun(num_envs=ENVS, continuous_actions=True, seed=0, device="cpu")()
+    assert task.group_map(env) == {"auv": [f"auv_{i}" for i in range(10)]}
+    assert task.max_steps(env) == STEPS and task.has_render(env)
+    assert task.observation_spec(env)["auv", "observation"].shape == (10, env.observation_dim)
+    assert task.state_spec(env)["state"].shape == (10 * 21 + 3,)
+    assert task.action_spec(env)["auv", "action"].shape == (10, 3)
+    with pytest.raises((TypeError, ValueError), match="n_agents"):
+        AUVFormationTask.DEFAULT.get_task(config={"n_agent": 3}).get_env_fun(1, True, 0, "cpu")
+
+
+def _videos(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.rglob("videos/*") if p.suffix in (".mp4", ".gif") and p.stat().st_size > 0)
+
+
+def test_mappo_python_api_with_evaluation_and_rendering(tmp_path):
+    import torch
+    from benchmarl.algorithms import MappoConfig
+    from benchmarl.experiment import Experiment
+    from benchmarl.models.mlp import MlpConfig
+
+    from auv_formation_env.benchmarl import callbacks
+
+    torch.set_num_threads(1)
+    task = AUVFormationTask.DEFAULT.get_task(config={"max_cycles": STEPS})
+    experiment = Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(),
+                            model_config=MlpConfig.get_from_yaml(), critic_model_config=MlpConfig.get_from_yaml(),
+                            seed=0, config=experiment_config(save_folder=str(tmp_path), **TINY), callbacks=callbacks())
+    experiment.run()
+    assert experiment.n_iters_performed == 1 and experiment.total_frames == FRAMES
+    assert _videos(tmp_path), "the evaluation wrote no video"
+    assert list(tmp_path.rglob("scalars/eval_reward_episode_reward_mean.csv"))
+
+
+def test_mappo_hydra_launcher(tmp_path):
+    overrides = [f"experiment.{k}={v}" for k, v in {**TINY, "max_n_frames": "null"}.items()]
+    cmd = [sys.executable, "-m", "auv_formation_env.benchmarl", "algorithm=mappo", "task=auv_formation/default",
+           f"task.max_cycles={STEPS}", "experiment.loggers=[csv]", "experiment.sampling_device=cpu",
+           "experiment.train_device=cpu", "experiment.buffer_device=cpu", f"experiment.save_folder={tmp_path}",
+           f"hydra.run.dir={tmp_path / 'hydra'}", *overrides]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900,
+                          env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert _videos(tmp_path)
+    assert "auv_formation/default" in done.stdout
