@@ -1,0 +1,245 @@
+"""From-scratch MARL ladder: BenchMARL's IPPO, MAPPO, MASAC and MADDPG x seeds x rungs on the native env.
+
+    python scripts/marl_ladder.py --out /work/marl_runs --rungs default --seeds 0 1 2 --frames 150000
+    python scripts/marl_ladder.py --out /work/marl_runs --summary      # IQM and bootstrap CIs of what exists
+
+Rungs: ``default`` (the default RL scenario), ``mid`` (``currents_lossy``: Gauss-Markov current and a lossy
+acoustic channel), ``wedge10`` (``fleet_wedge_10``). Every algorithm of a rung gets the same frame budget
+(``--frames``, env steps of one copy, BenchMARL's count). Training episodes are ``--train-horizon`` steps; the
+curve rows evaluate the policy every ``--eval-every`` frames on ``--select-seeds`` selection seeds (disjoint
+from the leaderboard's) at the leaderboard horizon (600 steps), deterministic actions.
+
+Output, per run ``OUT/<rung>/<algo>/seed_<s>/``: ``curve.csv`` (frames, wall_s, return, rms_error,
+rms_error_median; rewritten atomically after every row), ``result.json`` (written atomically when the run
+ends: budget, wall time, frames/s, final and best metrics, the config) and BenchMARL's experiment folder with
+its checkpoints (every ``--eval-every`` frames, the last one kept). A rerun skips runs with a ``result.json``
+and resumes the others from their latest checkpoint (the budget may be raised to extend finished runs with
+``--extend``). ``OUT/summary.json`` and ``OUT/summary.md``: per rung and algorithm, IQM over seeds of the
+final metric with a 95 % stratified bootstrap CI (:func:`iqm`, :func:`bootstrap_ci`; rliable's estimator,
+written out here so that no extra package changes the torch pin).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import functools
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ALGORITHMS = ("ippo", "mappo", "masac", "maddpg")
+RUNGS = {"default": "default", "mid": "currents_lossy", "wedge10": "fleet_wedge_10"}
+CURVE_FIELDS = ("frames", "wall_s", "return", "rms_error", "rms_error_median")
+LEADERBOARD_HORIZON = 600
+
+
+# ---------------------------------------------------------------------------------------------- files
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and ``os.replace`` (never a half-written file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def read_curve(path: Path) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def write_curve(path: Path, rows: list[dict[str, float]]) -> None:
+    lines = [",".join(CURVE_FIELDS)] + [",".join(repr(float(r[k])) for k in CURVE_FIELDS) for r in rows]
+    write_atomic(path, "\n".join(lines) + "\n")
+
+
+def append_curve_row(path: Path, row: dict[str, Any]) -> None:
+    """Add one evaluation row (the sink of :class:`SelectionEval`); prints it too."""
+    rows = [r for r in read_curve(path) if r["frames"] < row["frames"]] + [row]
+    write_curve(path, rows)
+    print(f"[ladder] {path.parent}: frames {row['frames']:.0f} return {row['return']:.1f} "
+          f"rms {row['rms_error']:.3f} m", flush=True)
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    found = sorted(run_dir.glob("*/checkpoints/checkpoint_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
+    return found[-1] if found else None
+
+
+# ---------------------------------------------------------------------------------------------- statistics
+def iqm(x: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50 % (rliable's IQM; scipy.stats.trim_mean(x, 0.25))."""
+    x = np.sort(np.asarray(x, dtype=float))
+    n = len(x)
+    if n == 0:
+        return math.nan
+    lo, hi = 0.25 * n, 0.75 * n
+    idx = np.arange(n)
+    w = np.clip(np.minimum(idx + 1, hi) - np.maximum(idx, lo), 0.0, 1.0)  # fractional end weights
+    return float(np.sum(w * x) / np.sum(w))
+
+
+def bootstrap_ci(x: np.ndarray, reps: int = 2000, alpha: float = 0.05, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap CI of the IQM over seeds (one task per call: stratified by construction)."""
+    x = np.asarray(x, dtype=float)
+    if len(x) < 2:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    stats = [iqm(x[rng.integers(0, len(x), len(x))]) for _ in range(reps)]
+    return float(np.quantile(stats, alpha / 2)), float(np.quantile(stats, 1 - alpha / 2))
+
+
+def summarise(out: Path) -> dict[str, Any]:
+    table: dict[str, Any] = {}
+    for result in sorted(out.glob("*/*/seed_*/result.json")):
+        r = json.loads(result.read_text())
+        table.setdefault(r["rung"], {}).setdefault(r["algorithm"], []).append(r)
+    summary: dict[str, Any] = {}
+    for rung, algos in table.items():
+        for algo, runs in algos.items():
+            entry = {"seeds": sorted(r["seed"] for r in runs), "frames": runs[0]["frames_budget"]}
+            for key in ("final_rms_error", "final_return", "frames_per_s", "wall_s"):
+                vals = np.array([r[key] for r in runs], dtype=float)
+                entry[key] = {"iqm": iqm(vals), "ci95": bootstrap_ci(vals), "values": vals.tolist()}
+            summary.setdefault(rung, {})[algo] = entry
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2))
+    lines = ["| rung | algorithm | seeds | frames | final RMS (m) IQM [95% CI] | final return IQM | frames/s |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for rung, algos in summary.items():
+        for algo, e in algos.items():
+            m, (lo, hi) = e["final_rms_error"]["iqm"], e["final_rms_error"]["ci95"]
+            lines.append(f"| {rung} | {algo} | {len(e['seeds'])} | {e['frames']:,} | {m:.2f} [{lo:.2f}, {hi:.2f}] | "
+                         f"{e['final_return']['iqm']:.1f} | {e['frames_per_s']['iqm']:.0f} |")
+    write_atomic(out / "summary.md", "\n".join(lines) + "\n")
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------- one run
+def algorithm_config(name: str) -> Any:
+    from benchmarl.algorithms import IppoConfig, MaddpgConfig, MappoConfig, MasacConfig
+
+    configs = {"ippo": IppoConfig, "mappo": MappoConfig, "masac": MasacConfig, "maddpg": MaddpgConfig}
+    return configs[name].get_from_yaml()
+
+
+def experiment_overrides(args: argparse.Namespace, run_dir: Path) -> dict[str, Any]:
+    """The ExperimentConfig fields the ladder sets (the rest: BenchMARL's yaml defaults)."""
+    batch = args.frames_per_batch
+    return dict(
+        max_n_frames=args.frames, max_n_iters=None, save_folder=str(run_dir), loggers=["csv"], create_json=False,
+        evaluation=False, render=False, checkpoint_interval=args.eval_every, keep_checkpoints_num=1,
+        on_policy_collected_frames_per_batch=batch, on_policy_n_envs_per_worker=args.n_envs,
+        off_policy_collected_frames_per_batch=batch, off_policy_n_envs_per_worker=args.n_envs,
+        off_policy_n_optimizer_steps=args.off_policy_steps, exclude_buffer_from_checkpoint=False,
+    )
+
+
+def run_one(args: argparse.Namespace, rung: str, algo: str, seed: int) -> dict[str, Any] | None:
+    import torch
+    from benchmarl.experiment import Experiment
+    from benchmarl.models.mlp import MlpConfig
+
+    from auv_formation_env.benchmarl import AUVFormationTask, experiment_config
+    from auv_formation_env.benchmarl.evaluation import SelectionEval
+
+    run_dir = args.out / rung / algo / f"seed_{seed}"
+    if (run_dir / "result.json").exists() and not args.extend:
+        return None
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    task_enum = AUVFormationTask[RUNGS[rung].upper()]
+    task = task_enum.get_from_yaml()
+    task.config.update(max_cycles=args.train_horizon, render_mode=None)
+    eval_kwargs = {k: v for k, v in task.config.items() if k != "max_cycles"}
+    curve = run_dir / "curve.csv"
+    sink = functools.partial(append_curve_row, curve)
+    evaluator = SelectionEval(eval_kwargs, args.eval_every, args.select_seeds, LEADERBOARD_HORIZON, sink)
+    ckpt = latest_checkpoint(run_dir)
+    start = time.time()
+    if ckpt is not None:
+        print(f"[ladder] resume {run_dir} from {ckpt.name}", flush=True)
+        experiment = Experiment.reload_from_file(str(ckpt), experiment_patch={"max_n_frames": args.frames})
+        frames_before = experiment.total_frames
+        write_curve(curve, [r for r in read_curve(curve) if r["frames"] <= frames_before])
+    else:
+        cfg = experiment_config(**experiment_overrides(args, run_dir))
+        mlp = MlpConfig.get_from_yaml()
+        experiment = Experiment(task=task, algorithm_config=algorithm_config(algo), model_config=mlp,
+                                critic_model_config=mlp, seed=seed, config=cfg, callbacks=[evaluator])
+        frames_before = 0
+    experiment.run()
+    wall = time.time() - start
+    final = evaluator_row(experiment, eval_kwargs, args)
+    append_curve_row(curve, final)
+    rows = read_curve(curve)
+    best = min(rows, key=lambda r: r["rms_error"] if math.isfinite(r["rms_error"]) else math.inf)
+    result = {
+        "rung": rung, "task": f"auv_formation/{RUNGS[rung]}", "algorithm": algo, "seed": seed,
+        "frames_budget": args.frames, "frames": int(experiment.total_frames),
+        "wall_s": float(experiment.total_time), "session_wall_s": wall,
+        "frames_per_s": (experiment.total_frames - frames_before) / wall,
+        "final_rms_error": final["rms_error"], "final_return": final["return"],
+        "best_rms_error": best["rms_error"], "best_frames": best["frames"],
+        "selection_seeds": args.select_seeds, "train_horizon": args.train_horizon,
+        "eval_horizon": LEADERBOARD_HORIZON, "config": {k: v for k, v in vars(args).items() if k != "out"},
+        "load": os.getloadavg(),
+    }
+    write_atomic(run_dir / "result.json", json.dumps(result, indent=2, default=str))
+    return result
+
+
+def evaluator_row(experiment: Any, eval_kwargs: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    from auv_formation_env.benchmarl.evaluation import evaluate_policy
+
+    row = evaluate_policy(experiment.policy, eval_kwargs, args.select_seeds, LEADERBOARD_HORIZON)
+    return {"frames": int(experiment.total_frames), "wall_s": float(experiment.total_time), **row}
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, default=Path("/work/marl_runs"))
+    p.add_argument("--algorithms", nargs="+", default=list(ALGORITHMS), choices=ALGORITHMS)
+    p.add_argument("--rungs", nargs="+", default=["default"], choices=list(RUNGS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--frames", type=int, default=150_000, help="frame budget per run (the same for every algorithm)")
+    p.add_argument("--frames-per-batch", type=int, default=6000)
+    p.add_argument("--n-envs", type=int, default=20, help="copies in the batched training env")
+    p.add_argument("--off-policy-steps", type=int, default=1000, help="optimizer steps per batch (MASAC, MADDPG)")
+    p.add_argument("--train-horizon", type=int, default=300, help="training episode length (steps)")
+    p.add_argument("--eval-every", type=int, default=30_000, help="frames between selection evaluations")
+    p.add_argument("--select-seeds", type=int, default=8)
+    p.add_argument("--extend", action="store_true", help="also rerun finished runs (with a larger --frames)")
+    p.add_argument("--summary", action="store_true", help="only write the summary of the finished runs")
+    args = p.parse_args(argv)
+    if args.eval_every % args.frames_per_batch or args.frames_per_batch % (args.n_envs):
+        p.error("--eval-every must be a multiple of --frames-per-batch, and that one of --n-envs")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.summary:
+        for rung in args.rungs:
+            for seed in args.seeds:  # every algorithm gets its seed s before any gets s + 1
+                for algo in args.algorithms:
+                    result = run_one(args, rung, algo, seed)
+                    if result is not None:
+                        print(f"[ladder] done {rung}/{algo}/seed_{seed}: rms {result['final_rms_error']:.3f} m, "
+                              f"{result['frames_per_s']:.0f} frames/s", flush=True)
+                    summarise(args.out)
+    summary = summarise(args.out)
+    print(json.dumps(summary, indent=1)[:4000])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
