@@ -10,8 +10,9 @@ Episodes are short (``MAX_CYCLES`` steps) so the whole module stays well under a
 
 from __future__ import annotations
 
-import dataclasses
 import functools
+import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -164,68 +165,38 @@ def test_torchrl_pettingzoo_wrapper_specs_and_rollout(kw):
     assert nxt["auv", "info", "t"][-1].tolist() == pytest.approx([MAX_CYCLES * 0.5] * len(agents))  # dt = 0.5
 
 
-# ---------------------------------------------------------------------------------------------- BenchMARL
-try:  # the recipe of docs/clients.md; BenchMARL pickles the task, so its classes live at module level
-    from benchmarl.environments.common import Task as BenchmarlTask
-    from benchmarl.environments.pettingzoo.common import PettingZooClass
-except ImportError:
-    BenchmarlTask = PettingZooClass = None
-
-if PettingZooClass is not None:
-    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
-
-    class AUVFormationClass(PettingZooClass):
-        """BenchMARL's PettingZoo task logic (specs, group map, max_steps from ``max_cycles``) on our env."""
-
-        def get_env_fun(self, num_envs, continuous_actions, seed, device):
-            config = dict(self.config)
-            return lambda: PettingZooWrapper(auv_formation_v0.parallel_env(**config), use_mask=False,
-                                             categorical_actions=False, return_state=True, seed=seed, device=device)
-
-        def supports_continuous_actions(self) -> bool:
-            return True
-
-        def supports_discrete_actions(self) -> bool:
-            return False
-
-        def has_state(self) -> bool:
-            return True
-
-        @staticmethod
-        def env_name() -> str:
-            return "auv_formation"
-
-    class AUVFormationTask(BenchmarlTask):
-        FORMATION = None
-
-        @staticmethod
-        def associated_class():
-            return AUVFormationClass
+# ---------------------------------------------------------------------------------------------- docs/clients.md
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "clients.md"
+# the library each section needs (the test is skipped, naming it, where it is not installed)
+SECTION_LIBRARY = {"PettingZoo's own tests": "pettingzoo", "SuperSuit": "supersuit", "TorchRL": "torchrl",
+                   "BenchMARL": "benchmarl", "RLlib": "ray.rllib", "Tianshou": "tianshou"}
 
 
-def test_benchmarl_custom_task_experiment(tmp_path):
-    _client("benchmarl")
-    from benchmarl.algorithms import IppoConfig
-    from benchmarl.experiment import Experiment, ExperimentConfig
-    from benchmarl.models.mlp import MlpConfig
-    from torchrl.envs.utils import check_env_specs
+def _doc_sections() -> dict[str, list[str]]:
+    """The ``python`` blocks of docs/clients.md by ``##`` section, in order."""
+    sections: dict[str, list[str]] = {}
+    heading = None
+    for part in re.split(r"^(## .*)$", DOCS.read_text(), flags=re.M):
+        if part.startswith("## "):
+            heading = part[3:].strip()
+        elif heading is not None:
+            sections[heading] = re.findall(r"^```python\n(.*?)^```", part, flags=re.M | re.S)
+    return sections
 
-    task = AUVFormationTask.FORMATION.get_task(config=_kw())
-    env = task.get_env_fun(num_envs=1, continuous_actions=True, seed=0, device="cpu")()
-    check_env_specs(env)
-    assert task.max_steps(env) == MAX_CYCLES and task.group_map(env) == {"auv": _agents({})}
-    assert task.state_spec(env)["state"].shape == auv_formation_v0.parallel_env(**_kw()).state_space.shape
-    frames = 2 * MAX_CYCLES  # one iteration of two episodes, one minibatch pass
-    config = dataclasses.replace(
-        ExperimentConfig.get_from_yaml(), sampling_device="cpu", train_device="cpu", buffer_device="cpu",
-        max_n_iters=1, max_n_frames=None, on_policy_collected_frames_per_batch=frames, on_policy_n_envs_per_worker=1,
-        on_policy_n_minibatch_iters=1, on_policy_minibatch_size=MAX_CYCLES, evaluation=False, render=False,
-        loggers=[], create_json=False, save_folder=str(tmp_path), checkpoint_interval=0, checkpoint_at_end=False)
-    experiment = Experiment(task=task, algorithm_config=IppoConfig.get_from_yaml(),
-                            model_config=MlpConfig.get_from_yaml(), critic_model_config=MlpConfig.get_from_yaml(),
-                            seed=0, config=config)
-    experiment.run()
-    assert experiment.n_iters_performed == 1 and experiment.total_frames == frames
+
+def test_docs_sections_are_all_covered():
+    assert set(_doc_sections()) == set(SECTION_LIBRARY)
+    assert all(_doc_sections().values())
+
+
+@pytest.mark.parametrize("section", list(SECTION_LIBRARY))
+def test_docs_recipe_runs_as_written(section, tmp_path, monkeypatch):
+    _client(SECTION_LIBRARY[section], "clients" if section not in ("PettingZoo's own tests", "SuperSuit") else "dev")
+    monkeypatch.chdir(tmp_path)  # anything a recipe writes lands here
+    namespace: dict[str, Any] = {"__name__": f"docs_clients_{section.split()[0].lower()}"}
+    exec("from auv_formation_env import auv_formation_v0", namespace)  # the page's first block imports it
+    for block in _doc_sections()[section]:
+        exec(compile(block, f"docs/clients.md ({section})", "exec"), namespace)
 
 
 # ---------------------------------------------------------------------------------------------- RLlib
