@@ -75,19 +75,18 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 # ---------------------------------------------------------------------------------------------- statistics
 def iqm(x: np.ndarray) -> float:
-    """Interquartile mean: the mean of the middle 50 % (rliable's IQM; scipy.stats.trim_mean(x, 0.25))."""
-    x = np.sort(np.asarray(x, dtype=float))
-    n = len(x)
-    if n == 0:
+    """Interquartile mean as rliable computes it: ``scipy.stats.trim_mean(x, 0.25)`` (cut int(n / 4) from each
+    end, mean of the rest; for 3 seeds that is the plain mean)."""
+    x = np.sort(np.asarray(x, dtype=float).ravel())
+    if x.size == 0:
         return math.nan
-    lo, hi = 0.25 * n, 0.75 * n
-    idx = np.arange(n)
-    w = np.clip(np.minimum(idx + 1, hi) - np.maximum(idx, lo), 0.0, 1.0)  # fractional end weights
-    return float(np.sum(w * x) / np.sum(w))
+    k = int(0.25 * x.size)
+    return float(x[k:x.size - k].mean())
 
 
 def bootstrap_ci(x: np.ndarray, reps: int = 2000, alpha: float = 0.05, seed: int = 0) -> tuple[float, float]:
-    """Percentile bootstrap CI of the IQM over seeds (one task per call: stratified by construction)."""
+    """Percentile bootstrap CI of the IQM over seeds: rliable's stratified bootstrap for one task (resample the
+    seeds with replacement ``reps`` times)."""
     x = np.asarray(x, dtype=float)
     if len(x) < 2:
         return (math.nan, math.nan)

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("benchmarl", reason="benchmarl is not installed (pip install -e '.[clients]')")
@@ -81,3 +82,20 @@ def test_mappo_hydra_launcher(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert _videos(tmp_path)
     assert "auv_formation/default" in done.stdout
+
+
+def test_ladder_statistics_and_atomic_curve(tmp_path):
+    from scripts.marl_ladder import append_curve_row, bootstrap_ci, iqm, read_curve
+
+    x = [5.0, 1.0, 3.0, 100.0, 2.0, 4.0, 6.0, -50.0]
+    assert iqm(x) == pytest.approx(np.mean(sorted(x)[2:6]))  # scipy.stats.trim_mean(x, 0.25)
+    assert iqm([1.0, 2.0, 9.0]) == pytest.approx(4.0)
+    lo, hi = bootstrap_ci(np.array(x))
+    assert lo <= iqm(x) <= hi
+    curve = tmp_path / "curve.csv"
+    row = {"frames": 6000, "wall_s": 1.0, "return": -3.0, "rms_error": 2.0, "rms_error_median": 1.5}
+    append_curve_row(curve, row)
+    append_curve_row(curve, {**row, "frames": 12000})
+    append_curve_row(curve, {**row, "frames": 12000, "return": -1.0})  # a rerun of the same frames replaces it
+    assert [(r["frames"], r["return"]) for r in read_curve(curve)] == [(6000, -3.0), (12000, -1.0)]
+    assert not list(tmp_path.glob("*.tmp"))
