@@ -22,7 +22,6 @@ written out here so that no extra package changes the torch pin).
 from __future__ import annotations
 
 import argparse
-import csv
 import functools
 import json
 import math
@@ -36,36 +35,18 @@ import numpy as np
 
 ALGORITHMS = ("ippo", "mappo", "masac", "maddpg")
 RUNGS = {"default": "default", "mid": "currents_lossy", "wedge10": "fleet_wedge_10"}
-CURVE_FIELDS = ("frames", "wall_s", "return", "rms_error", "rms_error_median")
 LEADERBOARD_HORIZON = 600
 
 
 # ---------------------------------------------------------------------------------------------- files
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and ``os.replace`` (never a half-written file)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def read_curve(path: Path) -> list[dict[str, float]]:
-    if not path.exists():
-        return []
-    with path.open() as f:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
-
-
-def write_curve(path: Path, rows: list[dict[str, float]]) -> None:
-    lines = [",".join(CURVE_FIELDS)] + [",".join(repr(float(r[k])) for k in CURVE_FIELDS) for r in rows]
-    write_atomic(path, "\n".join(lines) + "\n")
-
-
-def append_curve_row(path: Path, row: dict[str, Any]) -> None:
-    """Add one evaluation row (the sink of :class:`SelectionEval`); prints it too."""
-    rows = [r for r in read_curve(path) if r["frames"] < row["frames"]] + [row]
-    write_curve(path, rows)
-    print(f"[ladder] {path.parent}: frames {row['frames']:.0f} return {row['return']:.1f} "
-          f"rms {row['rms_error']:.3f} m", flush=True)
+# the curve files live beside the callback that writes them (auv_formation_env.benchmarl.evaluation), so that a
+# checkpoint's pickled callback loads in any process; imported here under the names older checkpoints use
+from auv_formation_env.benchmarl.evaluation import (  # noqa: E402
+    append_curve_row,
+    read_curve,
+    write_atomic,
+    write_curve,
+)
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:

@@ -12,8 +12,11 @@ the episode for an AUV that never converged; a terminated episode counts as neve
 
 from __future__ import annotations
 
+import csv
 import math
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,10 +28,39 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..leaderboard.metrics import DEFAULT_TOL, convergence_time, evaluation_window, rms_error
 from ..torchrl import AUVFormationTorchRLEnv
 
-__all__ = ["SELECTION_SEED_BASE", "SelectionEval", "evaluate_policy"]
+__all__ = ["CURVE_FIELDS", "SELECTION_SEED_BASE", "SelectionEval", "append_curve_row", "evaluate_policy", "read_curve",
+           "write_atomic", "write_curve"]
 
 SELECTION_SEED_BASE = 50_000
 INFO_KEYS = ("pos_error", "t")
+CURVE_FIELDS = ("frames", "wall_s", "return", "rms_error", "rms_error_median")
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and ``os.replace`` (never a half-written file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def read_curve(path: Path) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def write_curve(path: Path, rows: list[dict[str, float]]) -> None:
+    lines = [",".join(CURVE_FIELDS)] + [",".join(repr(float(r[k])) for k in CURVE_FIELDS) for r in rows]
+    write_atomic(path, "\n".join(lines) + "\n")
+
+
+def append_curve_row(path: Path, row: dict[str, Any]) -> None:
+    """Add one evaluation row (the sink of :class:`SelectionEval`); prints it too."""
+    rows = [r for r in read_curve(path) if r["frames"] < row["frames"]] + [row]
+    write_curve(path, rows)
+    print(f"[ladder] {path.parent}: frames {row['frames']:.0f} return {row['return']:.1f} "
+          f"rms {row['rms_error']:.3f} m", flush=True)
 
 
 def _copy_metrics(td: TensorDictBase, b: int) -> tuple[float, float]:
