@@ -99,3 +99,33 @@ def test_ladder_statistics_and_atomic_curve(tmp_path):
     append_curve_row(curve, {**row, "frames": 12000, "return": -1.0})  # a rerun of the same frames replaces it
     assert [(r["frames"], r["return"]) for r in read_curve(curve)] == [(6000, -3.0), (12000, -1.0)]
     assert not list(tmp_path.glob("*.tmp"))
+
+
+@pytest.mark.parametrize("algo", ["mappo", "maddpg"])
+def test_export_matches_benchmarl_deterministic_policy(algo, tmp_path):
+    import torch
+    from benchmarl.experiment import Experiment
+    from benchmarl.models.mlp import MlpConfig
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from agents.torchrl_policy import MAX_BYTES, TorchRLPolicy, export_benchmarl_policy
+    from scripts.marl_ladder import algorithm_config
+
+    torch.set_num_threads(1)
+    task = AUVFormationTask.DEFAULT.get_task(config={"max_cycles": STEPS, "render_mode": None})
+    config = experiment_config(save_folder=str(tmp_path), loggers=[], **{**TINY, "evaluation": False, "render": False},
+                               off_policy_collected_frames_per_batch=FRAMES, off_policy_n_envs_per_worker=ENVS,
+                               off_policy_n_optimizer_steps=2, off_policy_train_batch_size=8)
+    experiment = Experiment(task=task, algorithm_config=algorithm_config(algo), model_config=MlpConfig.get_from_yaml(),
+                            critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=config)
+    experiment.run()
+    path = export_benchmarl_policy(experiment, tmp_path / f"{algo}.pt", {"algo": algo, "frames": FRAMES})
+    assert path.stat().st_size < MAX_BYTES
+    policy = TorchRLPolicy.load(path)
+    assert policy.card["algo"] == algo and policy.card["residual"] == "none"
+    td = experiment.test_env.reset()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        expected = experiment.policy(td.clone())["auv", "action"].numpy()
+    np.testing.assert_allclose(policy.act(td["auv", "observation"].numpy()), expected, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="width"):
+        policy.act(np.zeros((3, 5), dtype=np.float32))
