@@ -42,6 +42,7 @@ LEADERBOARD_HORIZON = 600
 # the curve files live beside the callback that writes them (auv_formation_env.benchmarl.evaluation), so that a
 # checkpoint's pickled callback loads in any process; imported here under the names older checkpoints use
 from auv_formation_env.benchmarl.evaluation import (  # noqa: E402
+    SELECTION_SEED_BASE,
     append_curve_row,
     read_curve,
     write_atomic,
@@ -182,6 +183,33 @@ def evaluator_row(experiment: Any, eval_kwargs: dict[str, Any], args: argparse.N
     return {"frames": int(experiment.total_frames), "wall_s": float(experiment.total_time), **row}
 
 
+# ---------------------------------------------------------------------------------------------- export
+def export_best(out: Path, folder: Path) -> list[Path]:
+    """Per rung and algorithm, export the finished run with the lowest final RMS metric (its last checkpoint)
+    with ``agents.torchrl_policy`` (torch-only, with a card: algo, library, budget, seeds, curve)."""
+    from auv_formation_env.agents.torchrl_policy import export_benchmarl_policy
+    from benchmarl.experiment import Experiment
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for rung, algos in summarise(out).items():
+        for algo, entry in algos.items():
+            runs = [json.loads(p.read_text()) for p in sorted((out / rung / algo).glob("seed_*/result.json"))]
+            best = min(runs, key=lambda r: r["final_rms_error"] if math.isfinite(r["final_rms_error"]) else math.inf)
+            run_dir = out / rung / algo / f"seed_{best['seed']}"
+            ckpt = latest_checkpoint(run_dir)
+            if ckpt is None:
+                continue
+            experiment = Experiment.reload_from_file(str(ckpt))
+            card = {"algo": algo, "task": best["task"], "frames": best["frames"],
+                    "frames_budget": best["frames_budget"], "seed": best["seed"], "seeds_trained": entry["seeds"],
+                    "final_rms_error": best["final_rms_error"],
+                    "selection_seeds": f"{SELECTION_SEED_BASE} + k, k < {best['selection_seeds']}",
+                    "curve": read_curve(run_dir / "curve.csv")}
+            written.append(export_benchmarl_policy(experiment, folder / f"benchmarl_{algo}_{rung}.pt", card))
+    return written
+
+
 # ---------------------------------------------------------------------------------------------- CLI
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -198,6 +226,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--select-seeds", type=int, default=8)
     p.add_argument("--extend", action="store_true", help="also rerun finished runs (with a larger --frames)")
     p.add_argument("--summary", action="store_true", help="only write the summary of the finished runs")
+    p.add_argument("--export", type=Path, default=None, help="export the best run per rung and algorithm here")
     args = p.parse_args(argv)
     if args.eval_every % args.frames_per_batch or args.frames_per_batch % (args.n_envs):
         p.error("--eval-every must be a multiple of --frames-per-batch, and that one of --n-envs")
@@ -207,7 +236,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    if not args.summary:
+    if not args.summary and args.export is None:
         for rung in args.rungs:
             for seed in args.seeds:  # every algorithm gets its seed s before any gets s + 1
                 for algo in args.algorithms:
@@ -216,8 +245,11 @@ def main(argv: list[str] | None = None) -> int:
                         print(f"[ladder] done {rung}/{algo}/seed_{seed}: rms {result['final_rms_error']:.3f} m, "
                               f"{result['frames_per_s']:.0f} frames/s", flush=True)
                     summarise(args.out)
-    summary = summarise(args.out)
-    print(json.dumps(summary, indent=1)[:4000])
+    summarise(args.out)
+    print((args.out / "summary.md").read_text())
+    if args.export is not None:
+        for path in export_best(args.out, args.export):
+            print(f"[ladder] exported {path} ({path.stat().st_size} bytes)")
     return 0
 
 
