@@ -129,3 +129,26 @@ def test_export_matches_benchmarl_deterministic_policy(algo, tmp_path):
     np.testing.assert_allclose(policy.act(td["auv", "observation"].numpy()), expected, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="width"):
         policy.act(np.zeros((3, 5), dtype=np.float32))
+
+
+def test_ladder_runs_skips_and_resumes_from_its_checkpoint(tmp_path):
+    import json
+
+    from scripts.marl_ladder import main, read_curve
+
+    tiny = ["--out", str(tmp_path), "--algorithms", "mappo", "--seeds", "0", "--frames-per-batch", str(FRAMES),
+            "--n-envs", str(ENVS), "--eval-every", str(FRAMES), "--train-horizon", str(STEPS), "--select-seeds", "2"]
+    run = tmp_path / "default" / "mappo" / "seed_0"
+    assert main([*tiny, "--frames", str(2 * FRAMES)]) == 0
+    first = json.loads((run / "result.json").read_text())
+    assert first["frames"] == 2 * FRAMES and first["frames_budget"] == 2 * FRAMES
+    assert [r["frames"] for r in read_curve(run / "curve.csv")] == [FRAMES, 2 * FRAMES]
+    stamp = (run / "result.json").stat().st_mtime_ns
+    assert main([*tiny, "--frames", str(2 * FRAMES)]) == 0  # finished: skipped
+    assert (run / "result.json").stat().st_mtime_ns == stamp
+    assert main([*tiny, "--frames", str(3 * FRAMES), "--extend"]) == 0  # resumed from the checkpoint at 2 FRAMES
+    extended = json.loads((run / "result.json").read_text())
+    assert extended["frames"] == 3 * FRAMES
+    assert [r["frames"] for r in read_curve(run / "curve.csv")] == [FRAMES, 2 * FRAMES, 3 * FRAMES]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["default"]["mappo"]["seeds"] == [0]
