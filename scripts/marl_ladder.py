@@ -15,8 +15,7 @@ ends: budget, wall time, frames/s, final and best metrics, the config) and Bench
 its checkpoints (every ``--eval-every`` frames, the last one kept). A rerun skips runs with a ``result.json``
 and resumes the others from their latest checkpoint (the budget may be raised to extend finished runs with
 ``--extend``). ``OUT/summary.json`` and ``OUT/summary.md``: per rung and algorithm, IQM over seeds of the
-final metric with a 95 % stratified bootstrap CI (:func:`iqm`, :func:`bootstrap_ci`; rliable's estimator,
-written out here so that no extra package changes the torch pin).
+final metric with a 95 % stratified bootstrap CI (rliable's ``aggregate_iqm`` and ``get_interval_estimates``).
 """
 
 from __future__ import annotations
@@ -57,24 +56,25 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 # ---------------------------------------------------------------------------------------------- statistics
 def iqm(x: np.ndarray) -> float:
-    """Interquartile mean as rliable computes it: ``scipy.stats.trim_mean(x, 0.25)`` (cut int(n / 4) from each
-    end, mean of the rest; for 3 seeds that is the plain mean)."""
-    x = np.sort(np.asarray(x, dtype=float).ravel())
-    if x.size == 0:
-        return math.nan
-    k = int(0.25 * x.size)
-    return float(x[k:x.size - k].mean())
+    """rliable's interquartile mean (``metrics.aggregate_iqm``: ``trim_mean(x, 0.25)``) of the runs of one task."""
+    from rliable import metrics
+
+    x = np.asarray(x, dtype=float).reshape(-1, 1)  # (runs, tasks)
+    return float(metrics.aggregate_iqm(x)) if x.size else math.nan
 
 
 def bootstrap_ci(x: np.ndarray, reps: int = 2000, alpha: float = 0.05, seed: int = 0) -> tuple[float, float]:
-    """Percentile bootstrap CI of the IQM over seeds: rliable's stratified bootstrap for one task (resample the
-    seeds with replacement ``reps`` times)."""
-    x = np.asarray(x, dtype=float)
-    if len(x) < 2:
+    """rliable's stratified percentile bootstrap CI of the IQM over the runs (``library.get_interval_estimates``,
+    a fixed random state: the same numbers every time)."""
+    from rliable import library, metrics
+
+    x = np.asarray(x, dtype=float).reshape(-1, 1)
+    if x.shape[0] < 2:
         return (math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    stats = [iqm(x[rng.integers(0, len(x), len(x))]) for _ in range(reps)]
-    return float(np.quantile(stats, alpha / 2)), float(np.quantile(stats, 1 - alpha / 2))
+    _, ci = library.get_interval_estimates({"run": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps,
+                                           confidence_interval_size=1.0 - alpha,
+                                           random_state=np.random.RandomState(seed))
+    return float(ci["run"][0, 0]), float(ci["run"][1, 0])
 
 
 def summarise(out: Path) -> dict[str, Any]:
