@@ -1,5 +1,7 @@
 """Real RL clients on auv_formation_v0, out of the box: PettingZoo's own test battery, SuperSuit, TorchRL,
-BenchMARL, RLlib and Tianshou (docs/clients.md shows the same recipes).
+BenchMARL, RLlib and Tianshou. ``test_docs_recipe_runs_as_written`` executes every python block of
+docs/clients.md, section by section; the other tests check the same wrappers in more detail (the BenchMARL task
+family and its launcher: tests/test_benchmarl_tasks.py).
 
 PettingZoo and SuperSuit are in the ``dev`` extra; TorchRL, BenchMARL, RLlib and Tianshou are in the
 ``clients`` extra, and each of those tests is skipped, naming the missing package, where it is not
