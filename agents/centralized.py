@@ -6,7 +6,8 @@ The episode ends when the fleet's does (termination or ``max_cycles`` truncation
 gives exactly the episode of the PettingZoo env reset with seed ``s``; ``reset()`` continues the seed's
 episode sequence. ``options={"eta": (N, 3), "nu": (N, 3)}`` fixes the initial poses / velocities.
 
-``info`` holds the fleet means of the weighted reward terms (``reward_terms``), the per-agent rewards
+``info`` is flat, like the env's: the fleet means of the weighted reward terms (``reward_<term>``, e.g.
+``reward_tracking``; until 0.2.5 nested in a ``reward_terms`` dict), the per-agent rewards
 (``agent_rewards``), the mean position and formation errors (m) and the reasons for an ending
 (``collision``, ``diverged``, ``nonfinite``).
 """
@@ -18,7 +19,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from auv_formation_env.auv_formation.auv_formation import validate_actions
+from auv_formation_env.auv_formation.auv_formation import check_real, check_reset_option_keys, validate_actions
 from auv_formation_env.config import EnvConfig, make_config
 from auv_formation_env.core.sim import FormationSim
 from auv_formation_env.core.task import observation_dim
@@ -49,12 +50,8 @@ class CentralizedAUVFormationEnv(gymnasium.Env):
         super().reset(seed=seed)
         eta = nu = None
         if options:
-            unknown = set(options) - {"eta", "nu"}
-            if unknown:
-                raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: 'eta', 'nu'")
-            shape = (self.n_agents, 3)
-            eta = None if options.get("eta") is None else np.asarray(options["eta"], float).reshape(shape)
-            nu = None if options.get("nu") is None else np.asarray(options["nu"], float).reshape(shape)
+            check_reset_option_keys(options)
+            eta, nu = (self._pose_option(options, key) for key in ("eta", "nu"))
         if seed is not None and (isinstance(seed, bool) or int(seed) < 0):
             raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
         seeds = None if seed is None else np.array([int(seed)], dtype=np.uint64)
@@ -62,10 +59,24 @@ class CentralizedAUVFormationEnv(gymnasium.Env):
         self._done = False
         return out["obs"][0].reshape(-1).astype(np.float32), self._info(out)
 
+    def _pose_option(self, options: dict, key: str) -> np.ndarray | None:
+        """``options[key]`` as a finite (N, 3) array (None if absent), checked like the PettingZoo env's."""
+        value = options.get(key)
+        if value is None:
+            return None
+        shape = (self.n_agents, 3)
+        check_real(value, f"options[{key!r}]", str(shape))
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != shape or not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > 1e7):
+            raise ValueError(f"options[{key!r}] must be a finite array of shape {shape} with entries within +-1e7, "
+                             f"got shape {arr.shape}")
+        return arr
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._done:
             raise RuntimeError("step() called on a finished episode: call reset() first")
         c = self.config
+        check_real(action, "action", str(self.action_space.shape))
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
@@ -81,7 +92,7 @@ class CentralizedAUVFormationEnv(gymnasium.Env):
     @staticmethod
     def _info(out: dict[str, np.ndarray]) -> dict[str, Any]:
         return {
-            "reward_terms": {k: float(np.mean(v[0])) for k, v in out["terms"].items()},
+            **{f"reward_{k}": float(np.mean(v[0])) for k, v in out["terms"].items()},
             "agent_rewards": np.array(out["reward"][0], dtype=np.float64),
             "pos_error": float(np.mean(out["pos_error"][0])),
             "formation_error": float(np.mean(out["formation_error"][0])),

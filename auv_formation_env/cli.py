@@ -12,6 +12,7 @@ import importlib
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "reward-report": ("auv_formation_env.scripts.reward_report",
                       "per-term breakdown of the reward for a policy and scenario"),
 }
+# what each subcommand's --out names: a folder it writes into, or a file it writes (checked before it runs)
+OUT_KINDS: dict[str, str] = {"benchmark": "file", "reproduce": "folder", "train": "folder", "leaderboard": "folder",
+                             "reward-report": "file"}
+_OUT_FLAGS = {"benchmark": ("--out",), "reproduce": ("--out",), "train": ("--out",),
+              "leaderboard": ("--out", "-o"), "reward-report": ("--out", "-o")}
 GLOBAL_OPTIONS = {"-h": "show this help and exit", "--help": "show this help and exit",
                   "--debug": f"show the full traceback of an error (or set {DEBUG_ENV}=1)"}
 
@@ -171,6 +177,36 @@ def _demo_policy(name: str, preset: str, env: Any) -> Callable:
 
 
 # ------------------------------------------------------------------------------------------ dispatch
+def out_values(cmd: str, args: list[str]) -> list[str]:
+    """The values given to ``cmd``'s --out flag in ``args`` (``--out X``, ``--out=X``, ``-o X``)."""
+    flags = _OUT_FLAGS.get(cmd, ())
+    values = []
+    for i, arg in enumerate(args):
+        if arg in flags and i + 1 < len(args):
+            values.append(args[i + 1])
+        elif arg.startswith("--out="):
+            values.append(arg.split("=", 1)[1])
+    return values
+
+
+def check_out(cmd: str, args: list[str]) -> None:
+    """An unusable ``--out`` (a file where a folder is needed, a folder below a file such as ``/dev/null/x``, no
+    permission) is a :class:`UserError` before the command runs (a benchmark or a leaderboard would otherwise
+    fail only when it writes, minutes later, with a traceback)."""
+    if "-h" in args or "--help" in args:
+        return
+    for value in out_values(cmd, args):
+        if not value:
+            raise UserError(f"--out is empty; give a {OUT_KINDS[cmd]} path")
+        if OUT_KINDS[cmd] == "folder":
+            check_writable_dir("--out", value)
+            continue
+        path = Path(value)
+        if path.is_dir():
+            raise UserError(f"--out {value!r} is a folder; give the path of the file to write")
+        check_writable_dir("--out folder", path.absolute().parent)
+
+
 
 
 def _load_main(module: str) -> Callable[[list[str]], int | None]:
@@ -212,6 +248,7 @@ def _dispatch(argv: list[str]) -> int:
     cmd, args = rest[0], rest[1:]
     check_choice("command", cmd, SUBCOMMANDS)
     prog = f"{PROG} {cmd}"
+    check_out(cmd, args)
     body = demo if cmd == "demo" else (lambda a: _load_main(SUBCOMMANDS[cmd][0])(a))
     with _program_name(prog):
         return run_cli(prog, body, args)

@@ -236,7 +236,8 @@ from ..core.info import agent_infos
 from ..core.sim import FormationSim
 from ..core.task import OWN_DIM, observation_dim
 
-__all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
+__all__ = ["RESET_OPTIONS", "AUVFormationParallelEnv", "check_real", "check_reset_option_keys", "env",
+           "non_real_reason", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
 
 TRAIL_LENGTH = 400
 _SMALL_ACTIONS = 256  # validate_actions sums up to this many values as Python floats (faster than np.sum)
@@ -264,6 +265,46 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         raise ValueError(f"non-finite (NaN or inf) action for {', '.join(bad)}{more}; actions must be finite")
 
 
+_REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
+_REAL_TYPES = "an int or float array (or list)"
+
+
+def non_real_reason(value: object) -> str | None:
+    """Why ``value`` is not real numbers (an action, a pose), or None: booleans, complex numbers, dates, strings
+    and objects are refused instead of being converted (NumPy turns True into 1.0, drops an imaginary part
+    with only a ComplexWarning, and reads "1.5" as 1.5). Array-likes (torch tensors, ...) are judged by the
+    dtype NumPy gives them."""
+    if isinstance(value, (np.ndarray, np.generic)):
+        kind = value.dtype.kind
+        return None if kind in _REAL_KINDS else f"dtype {value.dtype}"
+    if isinstance(value, bool):
+        return "a bool"
+    if isinstance(value, (int, float)):
+        return None
+    if isinstance(value, (list, tuple)):
+        return next((r for r in map(non_real_reason, value) if r is not None), None)
+    if isinstance(value, (str, bytes, complex, dict, set)) or value is None:
+        return f"a {type(value).__name__}"
+    try:
+        kind = np.asarray(value).dtype.kind
+    except Exception:  # noqa: BLE001 - an object NumPy cannot read is not numbers
+        return f"a {type(value).__name__}"
+    return None if kind in _REAL_KINDS else f"a {type(value).__name__} of dtype kind {kind!r}"
+
+
+def check_real(value: object, what: str, shape: str) -> None:
+    """Raise ValueError naming ``what`` (e.g. ``"action for auv_1"``) if ``value`` is not real numbers."""
+    reason = non_real_reason(value)
+    if reason is not None:
+        raise ValueError(f"{what} must be numeric, real numbers ({_REAL_TYPES}) of shape {shape}, got {reason}: "
+                         f"{_short_repr(value)}")
+
+
+def _short_repr(value: object, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _did_you_mean(name: object, allowed: list[str]) -> str:
     close = difflib.get_close_matches(str(name), allowed, n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -276,6 +317,25 @@ def validate_seed(seed: object) -> int:
     if not 0 <= int(seed) <= MAX_SEED:
         raise ValueError(f"seed must be None or an integer in [0, 2**64 - 1], got {seed!r}")
     return int(seed)
+
+
+RESET_OPTIONS = ("eta", "nu")
+_API_TEST_PROBE = "options"  # pettingzoo.test.api_test calls reset(seed=0, options={"options": 1})
+
+
+def check_reset_option_keys(options: dict) -> None:
+    """Unknown reset options are an error naming the known ones and the closest spelling, like unknown config
+    keywords. One exception: the key ``"options"`` with a value that is not a dict is PettingZoo's
+    ``api_test`` checking that ``reset`` takes an ``options`` argument (it passes ``{"options": 1}``), and is
+    ignored; ``{"options": {...}}`` (options nested in options) is an error."""
+    unknown = [k for k in options if k not in RESET_OPTIONS]
+    if unknown == [_API_TEST_PROBE] and not isinstance(options[_API_TEST_PROBE], dict):
+        return
+    if unknown:
+        named = ", ".join(f"{k!r}" + _did_you_mean(k, list(RESET_OPTIONS)) for k in unknown)
+        nested = " (options nested inside options: pass options={'eta': ..., 'nu': ...})" \
+            if isinstance(options.get(_API_TEST_PROBE), dict) else ""
+        raise ValueError(f"unknown reset option(s) {named}{nested}; the reset options are {list(RESET_OPTIONS)}")
 
 
 class AUVFormationParallelEnv(ParallelEnv):
@@ -377,6 +437,10 @@ class AUVFormationParallelEnv(ParallelEnv):
         if actions.keys() != self._index.keys():
             self._check_agent_keys(actions)
         dim = self.config.action_dim
+        for name in self.possible_agents:  # before any conversion: NumPy would turn bools, strings, ... into floats
+            value = actions[name]
+            if type(value) is not np.ndarray or value.dtype.kind not in _REAL_KINDS:
+                check_real(value, f"action for {name}", f"({dim},)")
         try:  # one conversion for all agents; if it fails, the loop below names the agent whose action is wrong
             out = np.array([actions[name] for name in self.possible_agents], dtype=np.float64)[None]
         except (TypeError, ValueError):
@@ -412,9 +476,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             return None, None
         if not isinstance(options, dict):
             raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        unknown = set(options) - {"eta", "nu"}
-        if unknown:  # tolerated (pettingzoo's api_test passes arbitrary options), but never silently
-            gymnasium.logger.warn(f"ignoring unknown reset option(s) {sorted(unknown)}; known: 'eta', 'nu'")
+        check_reset_option_keys(options)
         return (self._fleet_option(options, "eta"), self._fleet_option(options, "nu"))
 
     def _fleet_option(self, options: dict, key: str) -> np.ndarray | None:
@@ -426,6 +488,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             if set(value) != set(self.possible_agents):
                 raise ValueError(f"options[{key!r}] as a dict needs exactly the agents {self.possible_agents}")
             value = [value[a] for a in self.possible_agents]
+        check_real(value, f"options[{key!r}]", f"({n}, 3)")
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError) as exc:

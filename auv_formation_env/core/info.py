@@ -24,7 +24,8 @@ import numpy as np
 from .jit import njit
 from .task import REWARD_TERMS
 
-__all__ = ["COLUMNS", "INFO_FIELDS", "N_COLUMNS", "PRIVILEGED_FIELDS", "PUBLIC_FIELDS", "AgentInfo", "InfoField",
+__all__ = ["COLUMNS", "END_COLLISION", "END_DIVERGED", "END_NONE", "END_NONFINITE", "INFO_FIELDS", "N_COLUMNS",
+           "PRIVILEGED_FIELDS", "PUBLIC_FIELDS", "AgentInfo", "InfoField",
            "agent_infos", "batched_infos", "copy_infos", "info_copy"]
 
 
@@ -59,6 +60,9 @@ INFO_FIELDS: tuple[InfoField, ...] = (
     InfoField("leader_theta", 1, float, "theta_0 as the agent knows it (0 without leader access)"),
     InfoField("leader_theta_dot", 1, float, "U_0 / |p'(theta_0)| as the agent knows it (1/s; 0 without access)"),
     InfoField("t", 1, float, "time (s)"),
+    InfoField("end_reason", 1, int, "why the fleet's episode ended at this step: 0 it did not (or truncation), "
+              "1 collision, 2 divergence (position error above divergence_bound), 3 non-finite plant (a plant "
+              "step that left PLANT_BOUND, undone: the outputs hold the last state within it)"),
     *(InfoField(f"reward_{k}", 1, float, f"weighted reward term -w c of '{k}'") for k in REWARD_TERMS),
     InfoField("messages", 0, float, "last message from every vehicle (N, 10): valid, age s, theta, theta_dot, "
               "x, y, psi, u, v, r"),
@@ -91,15 +95,18 @@ C_HEARD, C_COLLISION, C_MIN_DIST = _C["n_heard"], _C["collision"], _C["min_dista
 C_ACCESS, C_LEADER, C_LEADER_DOT, C_T = _C["leader_access"], _C["leader_theta"], _C["leader_theta_dot"], _C["t"]
 C_REWARD, C_PAYLOAD, C_CURRENT, C_TRUTH_LEADER = _C["reward_tracking"], _C["truth_payload_mass"], \
     _C["truth_current"], _C["truth_theta_leader"]
+C_END = _C["end_reason"]
+END_NONE, END_COLLISION, END_DIVERGED, END_NONFINITE = 0, 1, 2, 3  # the values of infos["end_reason"]
 
 
 @njit
 def info_rows(x, tau, act, offsets, ref, theta, theta_dot, theta_ddot, xi, n_heard, cons, dm, errors: tuple,
-              terms, leader: tuple, current: tuple, info) -> None:
+              terms, leader: tuple, current: tuple, end_reason: int, info) -> None:
     """Every per-agent info field of one copy into its packed rows info (N, N_COLUMNS).
 
     ``errors`` = (pos_error, heading_error, formation_error, min_distance, collision) (N,) each; ``leader`` =
-    (t, theta_0, theta_0_dot); ``current`` = the true earth-frame current (2 floats, zero without one).
+    (t, theta_0, theta_0_dot); ``current`` = the true earth-frame current (2 floats, zero without one);
+    ``end_reason`` the fleet's (:func:`end_reason_of`).
     """
     pos_error, heading_error, formation_error, min_distance, collision = errors
     t, theta0, theta0_dot = leader
@@ -127,12 +134,24 @@ def info_rows(x, tau, act, offsets, ref, theta, theta_dot, theta_ddot, xi, n_hea
         info[i, C_LEADER] = theta0 if access else 0.0
         info[i, C_LEADER_DOT] = theta0_dot if access else 0.0
         info[i, C_T] = t
+        info[i, C_END] = end_reason
         for k in range(6):
             info[i, C_REWARD + k] = terms[i, k]
         info[i, C_PAYLOAD] = dm[i]
         info[i, C_CURRENT] = current[0]
         info[i, C_CURRENT + 1] = current[1]
         info[i, C_TRUTH_LEADER] = theta0
+
+
+@njit
+def end_reason_of(terminated: bool, nonfinite: bool, diverged: bool) -> int:
+    """``infos["end_reason"]`` from the fleet's flags (``core.task.termination``): the first of non-finite plant,
+    divergence and (with ``terminate_on_collision``, the only other way to terminate) collision."""
+    if not terminated:
+        return END_NONE
+    if nonfinite:
+        return END_NONFINITE
+    return END_DIVERGED if diverged else END_COLLISION
 
 
 @njit
@@ -143,7 +162,8 @@ def info_copy(P, S, O, b: int) -> None:
     info_rows(S.x[b], S.tau[b], S.action[b], P.offsets, O.ref[b], S.theta[b], S.theta_dot[b], S.theta_ddot[b],
               S.xi[b], S.n_heard[b], S.cons[b], S.dm[b],
               (O.pos_error[b], O.heading_error[b], O.formation_error[b], O.min_distance[b], O.collision[b]),
-              O.terms[b], (S.t[b], S.theta0[b], S.theta0_dot[b]), (cx, cy), O.info[b])
+              O.terms[b], (S.t[b], S.theta0[b], S.theta0_dot[b]), (cx, cy),
+              end_reason_of(O.terminated[b], O.nonfinite[b], O.diverged[b]), O.info[b])
 
 
 _FIELDS = {p: tuple(f for f in INFO_FIELDS if p or not f.privileged) for p in (False, True)}

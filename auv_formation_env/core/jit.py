@@ -31,6 +31,20 @@ functions, so the same code runs uncompiled (slowly) under a debugger or a cover
   vectorised and scalar versions, which compute the same bits (no fast-math, so no reassociation). The
   options are LLVM's, for the whole process: other numba code compiled in it may vectorise more loops.
 
+Process models (``docs/reliability.md`` has the measurements). numba's default threading layer on Linux is
+GNU OpenMP, which does not survive a fork: numba kills a forked child at its first parallel kernel if the
+parent had started the pool ("fork() called from a process already using GNU OpenMP"). So:
+
+* a simulator of fewer than ``core.sim.PARALLEL_MIN_BATCH`` copies (every single env: PettingZoo, AEC, the
+  SB3 adapter's copies, the centralised wrapper) runs its loop over copies compiled without the pool
+  (:func:`njit_serial`) and never starts a threading layer; forked children, threads (the kernels release the
+  GIL and share no state) and spawn/forkserver all work, with any layer;
+* a batched simulator uses the pool; in a child forked after its parent started GNU OpenMP,
+  :func:`pool_usable` is False (an ``os.register_at_fork`` hook) and the child's simulators step on the
+  calling thread instead: same numbers, one core;
+* the layer itself stays numba's choice (``NUMBA_THREADING_LAYER`` is respected): TBB (fork-safe) measured
+  no faster here, and workqueue is not thread-safe.
+
 numba keys a cached function on its own source file only, not on the files of the functions it calls, so
 after an edit of, say, ``physics.py`` the cached step kernel of ``sim.py`` would still run the old physics.
 :func:`invalidate_stale_cache` (run on import) therefore stamps the core's cache with a hash of every
@@ -42,6 +56,8 @@ from __future__ import annotations
 import hashlib
 import os
 import pathlib
+import sys
+import types as types_module
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -50,7 +66,8 @@ import numba
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["invalidate_stale_cache", "njit", "njit_parallel", "prange", "unmanaged"]
+__all__ = ["announce_cold_start", "invalidate_stale_cache", "is_cached", "njit", "njit_parallel", "njit_serial",
+           "pool_usable", "prange", "unmanaged"]
 
 prange = numba.prange
 OPENMP_SPIN_COUNT = "10000"  # GOMP_SPINCOUNT of numba's pool threads (module docstring)
@@ -147,6 +164,81 @@ else:
 def njit_parallel(fn: Callable) -> Callable:
     """Compile ``fn`` with ``prange`` loops spread over numba's thread pool."""
     return numba.njit(parallel=True, **_OPTIONS)(fn)
+
+
+def njit_serial(fn: Callable) -> Callable:
+    """Compile a loop over copies (``fn``, also compiled by :func:`njit_parallel`) for the calling thread alone:
+    its ``prange`` runs as ``range`` and never touches numba's threading layer (module docstring, "process
+    models"). Same loop, same chunks, so the same bits as the parallel compilation.
+
+    numba's cache names a function's files after its qualified name and keys them on its bytecode and
+    signature, not on ``parallel``: the serial compilation is therefore a copy of ``fn`` under its own name
+    (``<name>_serial``), or it would load the parallel one's machine code from the cache (or overwrite it).
+    """
+    twin = types_module.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}_serial", fn.__defaults__,
+                                     fn.__closure__)
+    twin.__qualname__ = f"{fn.__qualname__}_serial"
+    twin.__doc__, twin.__module__ = fn.__doc__, fn.__module__
+    return njit(twin)
+
+
+_POOL = {"forked_gnu_openmp": False}  # set in a forked child whose parent had started GNU OpenMP
+
+
+def _gnu_openmp_started() -> bool:
+    """numba's threading layer is started, and it is the OpenMP of GNU (libgomp), which does not survive a fork."""
+    from numba.np.ufunc import parallel
+
+    if not parallel._is_initialized or parallel._threading_layer != "omp":
+        return False
+    from numba.np.ufunc import omppool
+
+    return getattr(omppool, "openmp_vendor", "GNU") == "GNU"
+
+
+def _after_fork_in_child() -> None:
+    if _gnu_openmp_started():
+        _POOL["forked_gnu_openmp"] = True
+
+
+def pool_usable() -> bool:
+    """False in a process forked from one that had started GNU OpenMP: its thread pool is gone and numba kills
+    the process ("fork() called from a process already using GNU OpenMP") at the first parallel kernel, so
+    the simulators of such a child step on their calling thread (:func:`njit_serial`; module docstring)."""
+    return not _POOL["forked_gnu_openmp"]
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+# ---------------------------------------------------------------------------------------------- cold start
+COLD_START_NOTE = (
+    "auv_formation_env: compiling the simulator core (numba machine code for this CPU) once; this takes about "
+    "{seconds} on 2 cores, and later processes load it from the cache in about a second. Pre-warm it with "
+    "`python -m auv_formation_env.core.warmup` (e.g. in a Dockerfile or a CI step)."
+)
+COLD_START_SECONDS = "half a minute"  # a single env's cold start, measured (docs/reliability.md)
+_ANNOUNCED = {"done": False}
+
+
+def is_cached(kernel: Any) -> bool | None:
+    """Whether numba's cache holds current machine code of ``kernel`` (a dispatcher with ``cache=True``);
+    None when it cannot tell (no cache, plain Python under ``NUMBA_DISABLE_JIT``, a numba without this API)."""
+    try:
+        return bool(kernel._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - numba internals: any failure means "cannot tell"
+        return None
+
+
+def announce_cold_start(kernels: tuple[Any, ...]) -> bool:
+    """Say on stderr, once per process, that the core is about to be compiled, if any of ``kernels`` is not in
+    numba's cache (a fresh install, an upgrade, an edit of ``core/``); returns whether it did."""
+    if _ANNOUNCED["done"] or not any(is_cached(k) is False for k in kernels):
+        return False
+    _ANNOUNCED["done"] = True
+    print(COLD_START_NOTE.format(seconds=COLD_START_SECONDS), file=sys.stderr, flush=True)
+    return True
 
 
 _CORE = pathlib.Path(__file__).parent

@@ -5,7 +5,8 @@ Per control step of length dt (spec §5.5, with the acoustic channel added), for
     1. map the normalised action to tau (saturation), apply due payload events          (spec §1.6, §2)
     2. leader: RK4 of theta_0 (Eq. 79); followers: RK4 sub-steps of the consensus law (Eq. 16) on the
        neighbour estimates received so far                                               (core.consensus)
-    3. plant: ``substeps`` RK4 steps of the 3-DOF model with tau and the current held     (core.vehicle)
+    3. plant: ``substeps`` RK4 steps of the 3-DOF model with tau and the current held     (core.vehicle);
+       a copy whose new state is not finite or leaves PLANT_BOUND keeps its old one       (plant_guard)
     4. t += dt; the Gauss-Markov current moves                                           (core.current)
     5. due vehicles broadcast (with cos, sin of their heading); arrived messages are delivered (core.channel)
     6. the consensus state of what each vehicle has heard: xi_i, theta_dot_i, theta_ddot_i
@@ -45,9 +46,10 @@ from .mathfn import sincos_array
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
 
-__all__ = ["physics_chunk", "physics_head", "physics_tail", "sense_copy"]
+__all__ = ["PLANT_BOUND", "physics_chunk", "physics_head", "physics_tail", "plant_guard", "sense_copy"]
 
 _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
+PLANT_BOUND = 1e9  # |every component of eta, nu| (m, rad, m/s, rad/s) a plant step may reach (plant_guard)
 _MSG_COS, _MSG_SIN = channel.MSG_FIELDS.index("cos_psi"), channel.MSG_FIELDS.index("sin_psi")  # msg columns
 
 
@@ -202,8 +204,44 @@ def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
         current_components(S.cur_mean[lo:hi], S.cur_w[lo:hi], n, current)
     advance_plant(x, tau, minv, S.dm.reshape(nv)[v0:v1], P.hc, current, P.has_current, P.h_plant, P.substeps,
                   rk)
+    if not plant_guard(x, n, W.blown[lo:hi]):
+        undo_blown(rows, W.blown[lo:hi], n, x)
     from_components(x, 6, rows)
     sincos_array(x[2 * v:3 * v], S.sin_psi.reshape(nv)[v0:v1], S.cos_psi.reshape(nv)[v0:v1])
+
+
+@njit
+def plant_guard(x, n: int, blown) -> bool:
+    """Whether every copy's new plant state (x (6 V,) by component, V = C n vehicles of C copies) is finite and
+    within ``PLANT_BOUND``; ``blown`` (C,) marks the copies that are not.
+
+    With unlimited actuators (one action unit is 1e6 N) and bang-bang actions the RK4 step of the plant can
+    leave any physical range, overflow and turn to NaN within a step or two; everything computed from such a
+    state (errors, observation, reward, infos) would be garbage, inf or NaN. Such a copy keeps its previous
+    state (:func:`undo_blown`) and its episode ends (``nonfinite``, ``core.task.termination``). Every other
+    copy's numbers are untouched. The bound keeps the downstream arithmetic far from overflow (squares of
+    1e9) and headings where ``core.mathfn.sincos`` reduces exactly enough to stay in [-1, 1]."""
+    v = x.shape[0] // 6
+    all_ok = True
+    for c in range(blown.shape[0]):
+        ok = True
+        for k in range(6):
+            for i in range(c * n, (c + 1) * n):
+                ok &= abs(x[k * v + i]) <= PLANT_BOUND  # False for NaN
+        blown[c] = not ok
+        all_ok &= ok
+    return all_ok
+
+
+@njit
+def undo_blown(rows, blown, n: int, x) -> None:
+    """Put the previous state ``rows`` (V 6,) back into x (6 V,) for the vehicles of the copies in ``blown``."""
+    v = x.shape[0] // 6
+    for c in range(blown.shape[0]):
+        if blown[c]:
+            for k in range(6):
+                for i in range(c * n, (c + 1) * n):
+                    x[k * v + i] = rows[6 * i + k]
 
 
 @njit

@@ -4,9 +4,11 @@
 are cut into chunks of consecutive copies (``core.chunks``); per chunk it runs the physics
 (``core.physics``: per copy, then the plant and consensus integrations of the whole chunk in one loop), then
 per copy :func:`task.task_copy` and :func:`info.info_copy` (see those modules for the order of a step).
-Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BATCH`` copies on, on the
-calling thread alone below; the same kernel serves B = 1 (one chunk of one copy; measured faster than a
-plain loop even there: the units compile better as the body of a parallel loop).
+Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BATCH`` copies on. Below, and
+in a process forked from one that had started GNU OpenMP, the same loop runs compiled without the thread
+pool (``core.jit.njit_serial``: same chunks, same bits), so that a single env never starts a threading layer:
+it works in forked children, in several threads at once and under spawn/forkserver
+(``core.jit``, "process models"; ``docs/reliability.md`` has the measurements).
 
 A user task replaces the compiled task layer without editing the simulator: pass ``task=`` a
 :class:`Task` subclass whose ``evaluate(sim)`` is called after the physics (and may call
@@ -32,7 +34,7 @@ from . import channel, rng
 from .chunks import chunk_bounds, chunk_of, chunk_size
 from .current import initial_current
 from .info import C_CURRENT, info_copy
-from .jit import njit, njit_parallel, prange, unmanaged
+from .jit import announce_cold_start, njit, njit_parallel, njit_serial, pool_usable, prange, unmanaged
 from .mathfn import sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
 from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_copy
@@ -97,17 +99,22 @@ def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant
             info_copy(P, S, O, b)
 
 
-@njit_parallel
-def _step_copies(P, S, O, W, action, with_task: bool) -> None:
+def _step_loop(P, S, O, W, action, with_task: bool) -> None:
+    """One control step of every copy, chunk by chunk: the physics, then (unless a user task replaces it) the
+    task layer."""
     n_copies = S.t.shape[0]
     for c in prange(W.rkc.shape[0]):
         lo, hi = chunk_bounds(P, c, n_copies)
         _step_chunk(P, S, O, W, lo, hi, action, with_task, W.rkc[c], W.plant[c])
 
 
+_step_copies = njit_parallel(_step_loop)
+step_kernel_serial = njit_serial(_step_loop)  # below PARALLEL_MIN_BATCH copies: no thread pool (module docstring)
+
+
 @njit
 def step_kernel(P, S, O, W, action, with_task: bool) -> None:
-    """One control step of every copy: the physics, then (unless a user task replaces it) the task layer."""
+    """:func:`_step_loop` over numba's thread pool."""
     _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
 
 
@@ -194,6 +201,7 @@ def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
         S.cur_w[b] = 0.0
     _initial_state(P, R, S, W, b, eta, nu)
     S.action[b] = 0.0
+    W.blown[b] = False
     S.prev_action[b] = 0.0
     S.tau[b] = 0.0
     channel.reset(S.table[b], S.pending[b], S.arrival[b], S.next_send[b], S.count[b], 0.0, P.ch_offsets)
@@ -218,8 +226,8 @@ def _reset_one(P, R, S, O, W, b: int, eta, nu, with_task: bool) -> None:
         info_copy(P, S, O, b)
 
 
-@njit_parallel
-def _reset_copies(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
+def _reset_loop(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
+    """New episodes in the copies of ``mask``: initial state, first exchange, task layer."""
     n_copies = S.t.shape[0]
     for c in prange(W.rkc.shape[0]):  # by chunk: the copies of a chunk share its scratch (core.chunks)
         lo, hi = chunk_bounds(P, c, n_copies)
@@ -228,9 +236,13 @@ def _reset_copies(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
                 _reset_one(P, R, S, O, W, b, eta, nu, with_task)
 
 
+_reset_copies = njit_parallel(_reset_loop)
+reset_kernel_serial = njit_serial(_reset_loop)
+
+
 @njit
 def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
-    """New episodes in the copies of ``mask``: initial state, first exchange, task layer."""
+    """:func:`_reset_loop` over numba's thread pool."""
     _reset_copies(unmanaged(P), unmanaged(R), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(mask),
                   unmanaged(eta), unmanaged(nu), with_task)
 
@@ -287,6 +299,12 @@ def keep_heap_pages(nbytes: int, largest: int) -> None:
         _HEAP["mmap_threshold"] = threshold
     if nbytes > _HEAP["pad"] and mallopt(_M_TOP_PAD, min(int(nbytes), 2**30)) == 1:
         _HEAP["pad"] = int(nbytes)
+
+
+def _pooled(kernel: Any) -> Any:
+    """``kernel`` (a loop over copies on numba's thread pool), after giving the calling thread the whole pool."""
+    use_threads(False)
+    return kernel
 
 
 def use_threads(serial: bool) -> None:
@@ -354,6 +372,7 @@ class FormationSim:
         self.outputs: Outputs = make_outputs(self.B, self.N, observation_dim(self.n_obs))
         self.work = make_work(self.B, self.N, self.n_obs, chunk)
         self.serial = self.B < PARALLEL_MIN_BATCH
+        announce_cold_start((step_kernel_serial, reset_kernel_serial) if self.serial else (step_kernel, reset_kernel))
         if not self.serial:  # the per-step fresh output arrays of a batched env, twice (keep_heap_pages)
             keep_heap_pages(2 * sum(a.nbytes for a in self.outputs), max(a.nbytes for a in self.outputs))
         self.seeds = np.zeros(self.B, dtype=np.uint64)
@@ -457,8 +476,8 @@ class FormationSim:
         eta = self._pose(eta if eta is not None else c.init_eta)
         nu = self._pose(nu if nu is not None else c.init_nu)
         compiled = self.task.compiled
-        use_threads(self.serial)
-        reset_kernel(self.params, self.reset_params, self.state, self.outputs, self.work, m, eta, nu, compiled)
+        kernel = reset_kernel_serial if self._serial_now() else _pooled(reset_kernel)
+        kernel(self.params, self.reset_params, self.state, self.outputs, self.work, m, eta, nu, compiled)
         if not compiled:
             self.task.evaluate(self)
             info_kernel(self.params, self.state, self.outputs)
@@ -484,14 +503,15 @@ class FormationSim:
         if renew_outputs:  # a user task need not write every row: it then starts from the old values
             self.renew_outputs(keep=None if self.task.compiled else np.ones(self.B, dtype=bool))
         try:
-            use_threads(self.serial)
+            serial = self._serial_now()
+            kernel = step_kernel_serial if serial else _pooled(step_kernel)
             args = (self.params, self.state, self.outputs, self.work, a, bool(self.task.compiled))
             if not _plain_array(a, 3):
-                step_kernel(*args)
+                kernel(*args)
             else:
-                if self._step_entry is None:
-                    self._step_entry = entry_point(step_kernel, args)
-                self._step_entry(*args)
+                if self._step_entry is None or self._step_entry[0] is not kernel:
+                    self._step_entry = (kernel, entry_point(kernel, args))
+                self._step_entry[1](*args)
             if not self.task.compiled:
                 self.task.evaluate(self)
                 info_kernel(self.params, self.state, self.outputs)
@@ -503,6 +523,11 @@ class FormationSim:
                 restore(self.outputs, before[1])
             raise
         return self.out
+
+    def _serial_now(self) -> bool:
+        """Step on the calling thread alone: below ``PARALLEL_MIN_BATCH`` copies, or in a forked child whose
+        parent had started GNU OpenMP (``core.jit.pool_usable``)."""
+        return self.serial or not pool_usable()
 
     def renew_outputs(self, keep: np.ndarray | None = None) -> None:
         """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new

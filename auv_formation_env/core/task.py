@@ -35,8 +35,10 @@ Reward: a weighted sum of bounded, named costs per agent and step; each cost c_k
     rate       mean_j ((a_j - a_j,prev) / 2)^2
     collision  1 if the nearest vehicle is closer than safety_radius, else 0
 
-Termination (the whole fleet): a non-finite state, a position error above ``divergence_bound`` or,
-with ``terminate_on_collision``, a collision; truncation at ``max_cycles`` steps.
+Termination (the whole fleet): a non-finite plant (a plant step that would leave ``physics.PLANT_BOUND`` is
+undone, so every output stays finite: ``nonfinite``), a position error above ``divergence_bound`` or, with
+``terminate_on_collision``, a collision; truncation at ``max_cycles`` steps. ``core.info``'s ``end_reason``
+says which.
 """
 
 from __future__ import annotations
@@ -218,7 +220,8 @@ def observation(x, cos_psi, sin_psi, ref, he_sin, he_cos, xi, theta_dot, act, ta
             nearest_neighbours(x, table, valid, i, n_obs, key, order)
             neighbour_features(x, table, valid, age, i, c, s, order, feat)
         for f in range(obs.shape[1]):
-            obs[i, f] = min(max(feat[f], -OBS_CLIP), OBS_CLIP)
+            v = feat[f]
+            obs[i, f] = min(max(v, -OBS_CLIP), OBS_CLIP) if v == v else 0.0  # never NaN (plant_guard: never met)
 
 
 @njit
@@ -231,12 +234,20 @@ def costs_of(e: float, cos_he: float, f: float, act, prev, collision: bool, trac
         effort += act[k] * act[k]
         da = act[k] - prev[k]
         rate += da * da
-    out[0] = e / (e + tracking_scale)
-    out[1] = 0.5 * (1.0 - cos_he)
-    out[2] = f / (f + formation_scale)
-    out[3] = effort * (1.0 / 3.0)
-    out[4] = rate * (0.25 / 3.0)
+    out[0] = unit_cost(e / (e + tracking_scale))
+    out[1] = unit_cost(0.5 * (1.0 - cos_he))
+    out[2] = unit_cost(f / (f + formation_scale))
+    out[3] = unit_cost(effort * (1.0 / 3.0))
+    out[4] = unit_cost(rate * (0.25 / 3.0))
     out[5] = 1.0 if collision else 0.0
+
+
+@njit
+def unit_cost(c: float) -> float:
+    """c clamped to [0, 1], NaN as the worst cost 1: every cost, hence the reward [-sum w, 0], stays in its
+    documented range by construction (with the plant within ``physics.PLANT_BOUND`` the clamp changes
+    nothing beyond rounding: an e of inf gives inf / inf)."""
+    return min(max(c, 0.0), 1.0) if c == c else 1.0
 
 
 @njit
@@ -287,9 +298,10 @@ def reward_costs(
 
 @njit
 def termination(x, pos_error, min_distance, step: int, divergence_bound: float, safety_radius: float,
-                terminate_on_collision: bool, max_cycles: int) -> tuple[bool, bool, bool, bool]:
-    """Fleet-wide (nonfinite, diverged, terminated, truncated) flags of one copy: a non-finite state,
-    divergence, collision, and truncation at max_cycles."""
+                terminate_on_collision: bool, max_cycles: int, blown: bool) -> tuple[bool, bool, bool, bool]:
+    """Fleet-wide (nonfinite, diverged, terminated, truncated) flags of one copy: a non-finite state or a plant
+    step that left ``physics.PLANT_BOUND`` and was undone (``blown``), divergence, collision, and truncation at
+    max_cycles."""
     total = 0.0
     for v in x:
         total += v
@@ -301,7 +313,7 @@ def termination(x, pos_error, min_distance, step: int, divergence_bound: float, 
         nan_distance |= d != d
         diverged |= e > divergence_bound
         collided |= d < safety_radius
-    nonfinite = not math.isfinite(total)
+    nonfinite = blown or not math.isfinite(total)
     diverged = diverged and not nan_error
     collided = collided and not nan_distance
     terminated = nonfinite or diverged or (collided and terminate_on_collision)
@@ -343,7 +355,7 @@ def task_tail(P, S, O, W, b: int) -> None:
     rewards(pos_error, W.he_cos[b], O.formation_error[b], act, S.prev_action[b], collision, P.weights,
             P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
-                        P.terminate_on_collision, P.max_cycles)
+                        P.terminate_on_collision, P.max_cycles, W.blown[b])
     O.nonfinite[b], O.diverged[b], O.terminated[b], O.truncated[b] = flags
     message_table(table, age, P.timeout, O.messages[b])
 

@@ -16,11 +16,13 @@ __all__ = ["warm_up"]
 
 
 def warm_up() -> float:
-    """Build and step every kind of simulator the package uses; returns the wall time (s)."""
+    """Build and step every kind of simulator the package uses (a single env's serial kernels, the batched
+    pool kernels from ``PARALLEL_MIN_BATCH`` copies on, the Python task path); returns the wall time (s).
+    The vector env adds nothing compiled to the simulator's kernels, so it is not imported here (``core``
+    imports nothing above it but the config)."""
     start = time.perf_counter()
     from ..config import make_config
-    from ..core import paths, rng, vehicle
-    from ..vector import AUVFormationVectorEnv
+    from . import paths, rng, vehicle
     from .sim import PARALLEL_MIN_BATCH, FormationSim
 
     cfg = make_config(path="sinusoid", current="gauss_markov", payload_random_mass=10.0, max_cycles=4)
@@ -31,9 +33,6 @@ def warm_up() -> float:
     user = FormationSim(cfg, 1, task=_DefaultTask())
     user.reset(seeds=np.zeros(1, dtype=np.uint64))
     user.step(np.zeros((1, cfg.n_agents, cfg.action_dim)))
-    venv = AUVFormationVectorEnv(num_envs=2, config=cfg)
-    venv.reset(seed=0)
-    venv.step(np.zeros(venv.action_shape))
     for path in (paths.Circle(), paths.Sinusoid(), paths.StraightLine(), paths.Lemniscate()):
         paths.reference(path, np.zeros((1, 3)), 1.0, 0.0, np.zeros((3, 3)))
         paths.leader_rate(path, np.zeros(1), 1.0)
