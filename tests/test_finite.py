@@ -84,8 +84,12 @@ def assert_finite_infos(info: dict, n_agents: int) -> None:
 
 
 def run_parallel(kw: dict, pattern: str, seed: int, scale: float) -> dict:
-    """One episode of the parallel env: asserts every step's outputs; returns what ended it."""
-    env = auv_formation_v0.parallel_env(**kw)
+    """One episode of the parallel env: asserts every step's outputs; returns what ended it. A configuration the
+    validator refuses is not an example (``hypothesis.reject``): only accepted ones must stay finite."""
+    try:
+        env = auv_formation_v0.parallel_env(**kw)
+    except ValueError:
+        hypothesis.reject()
     n, dim = env.config.n_agents, env.config.action_dim
     bound = -float(np.sum(env._sim.params.weights))
     obs, infos = env.reset(seed=seed)

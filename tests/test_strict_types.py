@@ -43,14 +43,27 @@ def test_parallel_env_rejects_non_real_actions_and_changes_nothing(name, row, fr
 
 
 @pytest.mark.parametrize(("name", "row", "fragment"), BAD_ROWS[:7], ids=[b[0] for b in BAD_ROWS[:7]])
-def test_aec_env_rejects_non_real_actions(name, row, fragment):
+def test_aec_env_rejects_non_real_actions_at_their_turn(name, row, fragment):
+    env, twin = (auv_formation_v0.env(max_cycles=10) for _ in range(2))
+    for e in (env, twin):
+        e.reset(seed=0)
+    with pytest.raises(ValueError, match="real numbers") as info:
+        env.step(row)  # the first agent's turn: refused now, nothing stored
+    assert fragment in str(info.value) and "auv_0" in str(info.value)
+    assert env.agent_selection == "auv_0"
+    for _ in range(len(env.possible_agents)):
+        env.step(np.full(3, 0.3))
+        twin.step(np.full(3, 0.3))
+    assert np.array_equal(env.observe("auv_1"), twin.observe("auv_1"))
+
+
+def test_aec_env_refuses_a_nan_action_at_its_turn():
     env = auv_formation_v0.env(max_cycles=10)
     env.reset(seed=0)
-    for agent in env.possible_agents[:-1]:
-        env.step(np.zeros(3))
-    with pytest.raises(ValueError, match="real numbers") as info:
-        env.step(row)
-    assert fragment in str(info.value)
+    with pytest.raises(ValueError, match="auv_0"):
+        env.step(np.array([np.nan, 0.0, 0.0]))
+    env.step(np.zeros(3))
+    assert env.agent_selection == "auv_1"
 
 
 @pytest.mark.parametrize("dtype", [complex, bool, "datetime64[s]", "U4", object])

@@ -27,7 +27,8 @@ of multiple underwater robots", corrected as in the project's modelling spec (`s
 
 Normalised generalised force in the body frame, applied (zero-order hold) over the control period.
 `a_j >= 0` is scaled by `tau_max[j]`, `a_j < 0` by `-tau_min[j]`; out-of-box actions are clipped,
-NaN/inf actions raise `ValueError`.
+NaN/inf actions raise `ValueError`, and so do actions that are not real numbers (bool, complex, datetime,
+string or object arrays: NumPy would convert them silently).
 
 | Index | `force` mode       | `thrust_yaw` mode | Unit  | Default range (actuator limits on) |
 |-------|--------------------|-------------------|-------|------------------------------------|
@@ -81,14 +82,19 @@ By default every vehicle starts uniformly within `init_pos_noise` m of its slot 
 2 `safety_radius` apart), heading the path tangent +- `init_heading_noise` rad, surge speed
 `init_speed` +- `init_speed_noise` m/s, at rest in sway and yaw. The leader starts at theta_0 = 0 and
 the followers at the spec's steady consensus lag (`theta_init="steady"`). `reset(options={"eta": ...,
-"nu": ...})` sets poses / body velocities, as an (N, 3) array or a dict keyed by agent. Scenario
+"nu": ...})` sets poses / body velocities, as an (N, 3) array of real numbers or a dict keyed by agent;
+any other key is an error naming the known ones (PettingZoo's `api_test` probe `{"options": 1}`
+excepted, which is ignored). Scenario
 presets `paper_circle`, `paper_sinusoid` and `paper_sinusoid_sin` use the paper's initial conditions.
 
 ### Episode end
 
 * Termination (the whole fleet): a collision (centres closer than `safety_radius`, unless
   `terminate_on_collision=False`, as in the paper presets, where it is only reported in `infos`),
-  divergence (a position error above `divergence_bound`), or a non-finite state.
+  divergence (a position error above `divergence_bound`), or a non-finite plant (a plant step that would
+  leave 1e9 in any component of eta or nu, e.g. bang-bang actions with unlimited actuators, is undone:
+  the terminal step's outputs describe the last state within that bound and are finite).
+  `infos[agent]["end_reason"]` says which (1, 2, 3).
 * Truncation: `max_cycles` control steps.
 
 ### Info
@@ -115,6 +121,7 @@ it `dict(info)`. The fields, one schema for every entry point (`auv_formation_en
 | `collision`, `min_distance` | bool, float | nearest vehicle closer than `safety_radius`; its distance (m) |
 | `leader_access`, `leader_theta`, `leader_theta_dot` | bool, float, float | a_i0 this step, and theta_0 and U_0/|p'(theta_0)| as the agent knows them (0 without access) |
 | `t` | float | time (s) |
+| `end_reason` | int | why the fleet's episode ended at this step: 0 it did not (or truncation), 1 collision, 2 divergence (position error above `divergence_bound`), 3 non-finite plant: a plant step that would leave 1e9 (m, rad, m/s, rad/s) in any component is undone and ends the episode, so every output stays finite |
 | `messages` | (N, 10) | last message from every vehicle: valid, age s, theta, theta_dot, x, y, psi, u, v, r |
 | `reward_tracking` ... `reward_collision` | float | each weighted reward term -w_k c_k |
 | `truth_payload_mass`, `truth_current`, `truth_theta_leader` | float, (2,), float | privileged ground truth, only with `privileged_info=True` (evaluation code opts in) |
@@ -229,7 +236,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from ..config import EnvConfig, make_config
 from ..core.info import agent_infos
@@ -448,16 +456,27 @@ class AUVFormationParallelEnv(ParallelEnv):
         if out is None or out.shape != self._actions.shape:
             out = self._actions
             for name, i in self._index.items():
-                value = actions[name]
-                try:
-                    row = np.asarray(value, dtype=np.float64)
-                except (TypeError, ValueError) as exc:
-                    raise ValueError(f"action for {name} must be numeric of shape ({dim},), got {value!r}") from exc
-                if row.shape != (dim,):
-                    raise ValueError(f"action for {name} must have shape ({dim},), got {row.shape}")
-                out[0, i] = row
+                out[0, i] = self._agent_row(name, actions[name])
         validate_actions(out[0], self.possible_agents, dim)
         return out
+
+    def _agent_row(self, name: str, value: object) -> np.ndarray:
+        """One agent's action as a float64 (A,) row, or a ValueError naming the agent (type, then shape)."""
+        dim = self.config.action_dim
+        check_real(value, f"action for {name}", f"({dim},)")
+        try:
+            row = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action for {name} must be numeric of shape ({dim},), got {value!r}") from exc
+        if row.shape != (dim,):
+            raise ValueError(f"action for {name} must have shape ({dim},), got {row.shape}")
+        return row
+
+    def check_agent_action(self, name: str, value: object) -> None:
+        """Everything ``step`` checks of one agent's action (type, shape, finiteness); the AEC env runs it at each
+        agent's turn, so that a bad action is refused when it is given, not at the last agent's turn."""
+        row = self._agent_row(name, value)
+        validate_actions(row[None], [name], self.config.action_dim)
 
     def _check_agent_keys(self, actions: dict) -> None:
         missing = [a for a in self.possible_agents if a not in actions]
@@ -557,9 +576,20 @@ def parallel_env(**kwargs: Any) -> AUVFormationParallelEnv:
     return AUVFormationParallelEnv(**kwargs)
 
 
+class _CheckedAEC(parallel_to_aec_wrapper):
+    """PettingZoo's ``parallel_to_aec`` wrapper that checks each agent's action at its own turn (a bad one raises
+    then and is not stored), instead of at the last agent's turn, when the parallel step runs."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if not (self.terminations.get(agent) or self.truncations.get(agent)):
+            self.env.check_agent_action(agent, action)
+        super().step(action)
+
+
 def raw_env(**kwargs: Any):
-    """The AEC environment derived from the parallel one (``parallel_to_aec``)."""
-    return parallel_to_aec(AUVFormationParallelEnv(**kwargs))
+    """The AEC environment derived from the parallel one (``parallel_to_aec``, each action checked at its turn)."""
+    return OrderEnforcingWrapper(_CheckedAEC(AUVFormationParallelEnv(**kwargs)))
 
 
 def env(**kwargs: Any):
