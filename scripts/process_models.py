@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -25,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-PROBE_TIMEOUT_S = 600.0
+PROBE_TIMEOUT_S = 120.0
 
 
 def _step_envs(seed: int) -> float:
@@ -138,13 +139,21 @@ PROBES = {
 }
 
 
-def run_child(probe: str, layer: str | None, extra: list[str] | None = None) -> dict[str, Any]:
-    """Run one probe in a fresh interpreter with ``NUMBA_THREADING_LAYER=layer`` (None: the package's choice)."""
+def run_child(probe: str, variant: str, extra: list[str] | None = None,
+              other_code: str | None = None) -> dict[str, Any]:
+    """Run one probe in a fresh interpreter. ``variant``: a ``NUMBA_THREADING_LAYER`` value (``default``: the
+    package's choice), prefixed ``other:`` to import the package from ``other_code`` (``PYTHONPATH``; e.g. a
+    copy of the previous release with its numba cache, for before/after timings in one run)."""
     env = dict(os.environ)
     env.pop("NUMBA_THREADING_LAYER", None)
-    if layer:
+    layer = variant.removeprefix("other:")
+    if variant.startswith("other:"):
+        if not other_code:
+            raise ValueError(f"variant {variant!r} needs --other-code")
+        env["PYTHONPATH"] = other_code
+    if layer != "default":
         env["NUMBA_THREADING_LAYER"] = layer
-    cmd = [sys.executable, "-m", "auv_formation_env.scripts.process_models", "--child", probe, *(extra or [])]
+    cmd = [sys.executable, __file__, "--child", probe, *(extra or [])]
     try:
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=PROBE_TIMEOUT_S)
     except subprocess.TimeoutExpired:
@@ -175,8 +184,10 @@ def _child(probe: str, window_s: float) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--layers", default="default,omp,tbb,workqueue",
-                        help="comma-separated NUMBA_THREADING_LAYER values ('default': the package's choice)")
+    parser.add_argument("--layers", default="default,tbb,workqueue",
+                        help="comma-separated NUMBA_THREADING_LAYER values ('default': the package's choice); "
+                        "'other:LAYER' runs the code at --other-code")
+    parser.add_argument("--other-code", default=None, help="PYTHONPATH of another version (the 'other:' variants)")
     parser.add_argument("--probes", default="fork,supersuit,threads,forkserver,spawn")
     parser.add_argument("--speed", default="b1024,b4096,parallel", help="speed loops ('' for none)")
     parser.add_argument("--rounds", type=int, default=3)
@@ -189,14 +200,16 @@ def main(argv: list[str] | None = None) -> int:
     layers = [v.strip() for v in args.layers.split(",") if v.strip()]
     report: dict[str, Any] = {"load_before": os.getloadavg(), "probes": {}, "speed": {}}
     for probe in [p for p in args.probes.split(",") if p]:
-        report["probes"][probe] = {v: run_child(probe, None if v == "default" else v) for v in layers}
+        report["probes"][probe] = {v: run_child(probe, v, other_code=args.other_code) for v in layers}
     loops = [k for k in args.speed.split(",") if k]
     for _ in range(args.rounds):  # alternate the variants round by round (the machine is shared)
         for kind in loops:
             for v in layers:
-                r = run_child(f"speed:{kind}", None if v == "default" else v, ["--window", str(args.window)])
+                r = run_child(f"speed:{kind}", v, ["--window", str(args.window)], args.other_code)
                 report["speed"].setdefault(kind, {}).setdefault(v, []).append(r.get("steps_per_s", float("nan")))
     report["load_after"] = os.getloadavg()
+    report["median_steps_per_s"] = {k: {v: statistics.median(xs) for v, xs in row.items()}
+                                    for k, row in report["speed"].items()}
     print(json.dumps(report, indent=1))
     return 0
 
