@@ -42,8 +42,9 @@ parent had started the pool ("fork() called from a process already using GNU Ope
 * a batched simulator uses the pool; in a child forked after its parent started GNU OpenMP,
   :func:`pool_usable` is False (an ``os.register_at_fork`` hook) and the child's simulators step on the
   calling thread instead: same numbers, one core;
-* the layer itself stays numba's choice (``NUMBA_THREADING_LAYER`` is respected): TBB (fork-safe) measured
-  no faster here, and workqueue is not thread-safe.
+* the layer itself stays numba's choice (``NUMBA_THREADING_LAYER`` is respected): TBB (fork-safe) is not
+  loadable from its pip wheel without ``LD_LIBRARY_PATH`` and measured no faster in the same run (1.05x the steps per second of GNU OpenMP at B = 1024, 0.83x at B = 4096; load 12), and workqueue is not
+  thread-safe (two threads launching kernels abort the process).
 
 numba keys a cached function on its own source file only, not on the files of the functions it calls, so
 after an edit of, say, ``physics.py`` the cached step kernel of ``sim.py`` would still run the old physics.
@@ -218,7 +219,7 @@ COLD_START_NOTE = (
     "{seconds} on 2 cores, and later processes load it from the cache in about a second. Pre-warm it with "
     "`python -m auv_formation_env.core.warmup` (e.g. in a Dockerfile or a CI step)."
 )
-COLD_START_SECONDS = "half a minute"  # a single env's cold start, measured (docs/reliability.md)
+COLD_START_SECONDS = "a few minutes"  # a single env's cold start, measured (docs/reliability.md)
 _ANNOUNCED = {"done": False}
 
 
