@@ -4,7 +4,6 @@ step's infos read, through the parallel API and the vector env."""
 from __future__ import annotations
 
 import pytest
-
 from auv_formation_env.scripts.soak import rss_mb, soak
 
 

@@ -43,8 +43,9 @@ parent had started the pool ("fork() called from a process already using GNU Ope
   :func:`pool_usable` is False (an ``os.register_at_fork`` hook) and the child's simulators step on the
   calling thread instead: same numbers, one core;
 * the layer itself stays numba's choice (``NUMBA_THREADING_LAYER`` is respected): TBB (fork-safe) is not
-  loadable from its pip wheel without ``LD_LIBRARY_PATH`` and measured no faster in the same run (1.05x the steps per second of GNU OpenMP at B = 1024, 0.83x at B = 4096; load 12), and workqueue is not
-  thread-safe (two threads launching kernels abort the process).
+  loadable from its pip wheel without ``LD_LIBRARY_PATH`` and measured no faster in the same run (1.05x the
+  steps per second of GNU OpenMP at B = 1024, 0.83x at B = 4096; load 12), and workqueue is not thread-safe
+  (two threads launching kernels abort the process).
 
 numba keys a cached function on its own source file only, not on the files of the functions it calls, so
 after an edit of, say, ``physics.py`` the cached step kernel of ``sim.py`` would still run the old physics.
