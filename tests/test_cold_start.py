@@ -1,0 +1,56 @@
+"""The first start says what it does: a one-time notice on stderr when the kernels an env will run are not in
+numba's cache (``core.jit.announce_cold_start``), and the warm-up compiles without the layers above core."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from auv_formation_env.core import jit, sim
+
+
+def _kernel(index: dict):
+    """A stand-in dispatcher whose cache index is ``index`` (empty: nothing cached)."""
+    cache_file = types.SimpleNamespace(_load_index=lambda: index)
+    return types.SimpleNamespace(_cache=types.SimpleNamespace(_cache_file=cache_file))
+
+
+@pytest.fixture
+def fresh_notice(monkeypatch):
+    monkeypatch.setitem(jit._ANNOUNCED, "done", False)
+
+
+def test_notice_once_per_process_when_cold(fresh_notice, capsys):
+    cold = _kernel({})
+    assert jit.announce_cold_start((cold,)) is True
+    err = capsys.readouterr().err
+    assert "compiling the simulator core" in err and "python -m auv_formation_env.core.warmup" in err
+    assert len(err.strip().splitlines()) == 1
+    assert jit.announce_cold_start((cold,)) is False  # once per process
+    assert capsys.readouterr().err == ""
+
+
+def test_no_notice_when_warm_or_unknown(fresh_notice, capsys):
+    assert jit.announce_cold_start((_kernel({"sig": 1}), object())) is False
+    assert capsys.readouterr().err == ""
+
+
+def test_the_real_kernels_are_cached_once_used():
+    from auv_formation_env.config import make_config
+
+    cfg = make_config()
+    single = sim.FormationSim(cfg, 1)
+    single.reset(seeds=None)
+    single.step(np.zeros((1, cfg.n_agents, cfg.action_dim)))  # compiled (and cached) now at the latest
+    assert jit.is_cached(sim.step_kernel_serial) in (True, None)  # None: NUMBA_DISABLE_JIT or no cache API
+
+
+def test_warm_up_does_not_import_the_vector_env():
+    code = "import sys, auv_formation_env.core.warmup; print('auv_formation_env.vector' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
