@@ -31,7 +31,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .auv_formation.auv_formation import _REAL_KINDS, MAX_SEED, check_real, validate_actions
+from .auv_formation.auv_formation import MAX_SEED, REAL_KINDS, check_real, validate_actions
 from .config import EnvConfig, channel_buffer_bytes, make_config
 from .core.info import batched_infos
 from .core.sim import FormationSim
@@ -104,7 +104,7 @@ class AUVFormationVectorEnv:
         return np.array(ints, dtype=np.uint64)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        if type(actions) is not np.ndarray or actions.dtype.kind not in _REAL_KINDS:
+        if type(actions) is not np.ndarray or actions.dtype.kind not in REAL_KINDS:
             check_real(actions, "actions", str(self.action_shape))
         try:
             a = np.asarray(actions, dtype=np.float64)

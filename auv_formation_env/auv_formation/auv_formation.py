@@ -244,7 +244,7 @@ from ..core.info import agent_infos
 from ..core.sim import FormationSim
 from ..core.task import OWN_DIM, observation_dim
 
-__all__ = ["RESET_OPTIONS", "AUVFormationParallelEnv", "check_real", "check_reset_option_keys", "env",
+__all__ = ["REAL_KINDS", "RESET_OPTIONS", "AUVFormationParallelEnv", "check_real", "check_reset_option_keys", "env",
            "non_real_reason", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
 
 TRAIL_LENGTH = 400
@@ -273,7 +273,7 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         raise ValueError(f"non-finite (NaN or inf) action for {', '.join(bad)}{more}; actions must be finite")
 
 
-_REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
+REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
 _REAL_TYPES = "an int or float array (or list)"
 
 
@@ -284,7 +284,7 @@ def non_real_reason(value: object) -> str | None:
     dtype NumPy gives them."""
     if isinstance(value, (np.ndarray, np.generic)):
         kind = value.dtype.kind
-        return None if kind in _REAL_KINDS else f"dtype {value.dtype}"
+        return None if kind in REAL_KINDS else f"dtype {value.dtype}"
     if isinstance(value, bool):
         return "a bool"
     if isinstance(value, (int, float)):
@@ -297,7 +297,7 @@ def non_real_reason(value: object) -> str | None:
         kind = np.asarray(value).dtype.kind
     except Exception:  # noqa: BLE001 - an object NumPy cannot read is not numbers
         return f"a {type(value).__name__}"
-    return None if kind in _REAL_KINDS else f"a {type(value).__name__} of dtype kind {kind!r}"
+    return None if kind in REAL_KINDS else f"a {type(value).__name__} of dtype kind {kind!r}"
 
 
 def check_real(value: object, what: str, shape: str) -> None:
@@ -447,7 +447,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         dim = self.config.action_dim
         for name in self.possible_agents:  # before any conversion: NumPy would turn bools, strings, ... into floats
             value = actions[name]
-            if type(value) is not np.ndarray or value.dtype.kind not in _REAL_KINDS:
+            if type(value) is not np.ndarray or value.dtype.kind not in REAL_KINDS:
                 check_real(value, f"action for {name}", f"({dim},)")
         try:  # one conversion for all agents; if it fails, the loop below names the agent whose action is wrong
             out = np.array([actions[name] for name in self.possible_agents], dtype=np.float64)[None]
