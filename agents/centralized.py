@@ -19,7 +19,12 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from auv_formation_env.auv_formation.auv_formation import check_real, check_reset_option_keys, validate_actions
+from auv_formation_env.auv_formation.auv_formation import (
+    check_real,
+    check_reset_option_keys,
+    validate_actions,
+    validate_seed,
+)
 from auv_formation_env.config import EnvConfig, make_config
 from auv_formation_env.core.sim import FormationSim
 from auv_formation_env.core.task import observation_dim
@@ -47,13 +52,13 @@ class CentralizedAUVFormationEnv(gymnasium.Env):
         self._done = True
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        super().reset(seed=seed)
-        eta = nu = None
+        eta = nu = None  # every argument is checked before anything changes
         if options:
             check_reset_option_keys(options)
             eta, nu = (self._pose_option(options, key) for key in ("eta", "nu"))
-        if seed is not None and (isinstance(seed, bool) or int(seed) < 0):
-            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+        if seed is not None:
+            seed = validate_seed(seed)
+        super().reset(seed=seed)
         seeds = None if seed is None else np.array([int(seed)], dtype=np.uint64)
         out = self._sim.reset(seeds=seeds, eta=eta, nu=nu)
         self._done = False
