@@ -181,6 +181,7 @@ def test_missing_peers_are_loud_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: 
 
 
 def test_mpe2_1_1_falls_back_to_simple_spread_v3(monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("mpe2", reason="mpe2 is not installed (the core suite's venv has no peers)")
     v4 = _bench.load_mpe2_spread().module
     _block_imports(monkeypatch, "mpe2.simple_spread_v4")
     monkeypatch.setitem(sys.modules, "mpe2.simple_spread_v3", v4)  # stands in for mpe2 1.1's module
