@@ -27,7 +27,8 @@ of multiple underwater robots", corrected as in the project's modelling spec (`s
 
 Normalised generalised force in the body frame, applied (zero-order hold) over the control period.
 `a_j >= 0` is scaled by `tau_max[j]`, `a_j < 0` by `-tau_min[j]`; out-of-box actions are clipped,
-NaN/inf actions raise `ValueError`.
+NaN/inf actions raise `ValueError`, and so do actions that are not real numbers (bool, complex, datetime,
+string or object arrays: NumPy would convert them silently).
 
 | Index | `force` mode       | `thrust_yaw` mode | Unit  | Default range (actuator limits on) |
 |-------|--------------------|-------------------|-------|------------------------------------|
@@ -81,14 +82,19 @@ By default every vehicle starts uniformly within `init_pos_noise` m of its slot 
 2 `safety_radius` apart), heading the path tangent +- `init_heading_noise` rad, surge speed
 `init_speed` +- `init_speed_noise` m/s, at rest in sway and yaw. The leader starts at theta_0 = 0 and
 the followers at the spec's steady consensus lag (`theta_init="steady"`). `reset(options={"eta": ...,
-"nu": ...})` sets poses / body velocities, as an (N, 3) array or a dict keyed by agent. Scenario
+"nu": ...})` sets poses / body velocities, as an (N, 3) array of real numbers or a dict keyed by agent;
+any other key is an error naming the known ones (PettingZoo's `api_test` probe `{"options": 1}`
+excepted, which is ignored). Scenario
 presets `paper_circle`, `paper_sinusoid` and `paper_sinusoid_sin` use the paper's initial conditions.
 
 ### Episode end
 
 * Termination (the whole fleet): a collision (centres closer than `safety_radius`, unless
   `terminate_on_collision=False`, as in the paper presets, where it is only reported in `infos`),
-  divergence (a position error above `divergence_bound`), or a non-finite state.
+  divergence (a position error above `divergence_bound`), or a non-finite plant (a plant step that would
+  leave 1e9 in any component of eta or nu, e.g. bang-bang actions with unlimited actuators, is undone:
+  the terminal step's outputs describe the last state within that bound and are finite).
+  `infos[agent]["end_reason"]` says which (1, 2, 3).
 * Truncation: `max_cycles` control steps.
 
 ### Info
@@ -115,6 +121,7 @@ it `dict(info)`. The fields, one schema for every entry point (`auv_formation_en
 | `collision`, `min_distance` | bool, float | nearest vehicle closer than `safety_radius`; its distance (m) |
 | `leader_access`, `leader_theta`, `leader_theta_dot` | bool, float, float | a_i0 this step, and theta_0 and U_0/|p'(theta_0)| as the agent knows them (0 without access) |
 | `t` | float | time (s) |
+| `end_reason` | int | why the fleet's episode ended at this step: 0 it did not (or truncation), 1 collision, 2 divergence (position error above `divergence_bound`), 3 non-finite plant: a plant step that would leave 1e9 (m, rad, m/s, rad/s) in any component is undone and ends the episode, so every output stays finite |
 | `messages` | (N, 10) | last message from every vehicle: valid, age s, theta, theta_dot, x, y, psi, u, v, r |
 | `reward_tracking` ... `reward_collision` | float | each weighted reward term -w_k c_k |
 | `truth_payload_mass`, `truth_current`, `truth_theta_leader` | float, (2,), float | privileged ground truth, only with `privileged_info=True` (evaluation code opts in) |
@@ -174,7 +181,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from ..config import EnvConfig, make_config
 from ..core.info import agent_infos
@@ -183,7 +191,8 @@ from ..core.task import OWN_DIM
 from ..errors import close_matches, did_you_mean
 from ..task import Task, bind_task, task_obs_space_bounds
 
-__all__ = ["AUVFormationParallelEnv", "env", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
+__all__ = ["REAL_KINDS", "RESET_OPTIONS", "AUVFormationParallelEnv", "check_real", "check_reset_option_keys", "env",
+           "non_real_reason", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
 
 TRAIL_LENGTH = 400
 _SMALL_ACTIONS = 256  # validate_actions sums up to this many values as Python floats (faster than np.sum)
@@ -211,6 +220,46 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         raise ValueError(f"non-finite (NaN or inf) action for {', '.join(bad)}{more}; actions must be finite")
 
 
+REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
+_REAL_TYPES = "an int or float array (or list)"
+
+
+def non_real_reason(value: object) -> str | None:
+    """Why ``value`` is not real numbers (an action, a pose), or None: booleans, complex numbers, dates, strings
+    and objects are refused instead of being converted (NumPy turns True into 1.0, drops an imaginary part
+    with only a ComplexWarning, and reads "1.5" as 1.5). Array-likes (torch tensors, ...) are judged by the
+    dtype NumPy gives them."""
+    if isinstance(value, (np.ndarray, np.generic)):
+        kind = value.dtype.kind
+        return None if kind in REAL_KINDS else f"dtype {value.dtype}"
+    if isinstance(value, bool):
+        return "a bool"
+    if isinstance(value, (int, float)):
+        return None
+    if isinstance(value, (list, tuple)):
+        return next((r for r in map(non_real_reason, value) if r is not None), None)
+    if isinstance(value, (str, bytes, complex, dict, set)) or value is None:
+        return f"a {type(value).__name__}"
+    try:
+        kind = np.asarray(value).dtype.kind
+    except Exception:  # noqa: BLE001 - an object NumPy cannot read is not numbers
+        return f"a {type(value).__name__}"
+    return None if kind in REAL_KINDS else f"a {type(value).__name__} of dtype kind {kind!r}"
+
+
+def check_real(value: object, what: str, shape: str) -> None:
+    """Raise ValueError naming ``what`` (e.g. ``"action for auv_1"``) if ``value`` is not real numbers."""
+    reason = non_real_reason(value)
+    if reason is not None:
+        raise ValueError(f"{what} must be numeric, real numbers ({_REAL_TYPES}) of shape {shape}, got {reason}: "
+                         f"{_short_repr(value)}")
+
+
+def _short_repr(value: object, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _did_you_mean(name: object, allowed: list[str]) -> str:
     close = close_matches(str(name), allowed)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -223,6 +272,25 @@ def validate_seed(seed: object) -> int:
     if not 0 <= int(seed) <= MAX_SEED:
         raise ValueError(f"seed must be None or an integer in [0, 2**64 - 1], got {seed!r}")
     return int(seed)
+
+
+RESET_OPTIONS = ("eta", "nu")
+_API_TEST_PROBE = "options"  # pettingzoo.test.api_test calls reset(seed=0, options={"options": 1})
+
+
+def check_reset_option_keys(options: dict) -> None:
+    """Unknown reset options are an error naming the known ones and the closest spelling, like unknown config
+    keywords. One exception: the key ``"options"`` with a value that is not a dict is PettingZoo's
+    ``api_test`` checking that ``reset`` takes an ``options`` argument (it passes ``{"options": 1}``), and is
+    ignored; ``{"options": {...}}`` (options nested in options) is an error."""
+    unknown = [k for k in options if k not in RESET_OPTIONS]
+    if unknown == [_API_TEST_PROBE] and not isinstance(options[_API_TEST_PROBE], dict):
+        return
+    if unknown:
+        named = ", ".join(f"{k!r}" + _did_you_mean(k, list(RESET_OPTIONS)) for k in unknown)
+        nested = " (options nested inside options: pass options={'eta': ..., 'nu': ...})" \
+            if isinstance(options.get(_API_TEST_PROBE), dict) else ""
+        raise ValueError(f"unknown reset option(s) {named}{nested}; the reset options are {list(RESET_OPTIONS)}")
 
 
 class AUVFormationParallelEnv(ParallelEnv):
@@ -332,6 +400,10 @@ class AUVFormationParallelEnv(ParallelEnv):
         if actions.keys() != self._index.keys():
             self._check_agent_keys(actions)
         dim = self.config.action_dim
+        for name in self.possible_agents:  # before any conversion: NumPy would turn bools, strings, ... into floats
+            value = actions[name]
+            if type(value) is not np.ndarray or value.dtype.kind not in REAL_KINDS:
+                check_real(value, f"action for {name}", f"({dim},)")
         try:  # one conversion for all agents; if it fails, the loop below names the agent whose action is wrong
             out = np.array([actions[name] for name in self.possible_agents], dtype=np.float64)[None]
         except (TypeError, ValueError):
@@ -339,16 +411,27 @@ class AUVFormationParallelEnv(ParallelEnv):
         if out is None or out.shape != self._actions.shape:
             out = self._actions
             for name, i in self._index.items():
-                value = actions[name]
-                try:
-                    row = np.asarray(value, dtype=np.float64)
-                except (TypeError, ValueError) as exc:
-                    raise ValueError(f"action for {name} must be numeric of shape ({dim},), got {value!r}") from exc
-                if row.shape != (dim,):
-                    raise ValueError(f"action for {name} must have shape ({dim},), got {row.shape}")
-                out[0, i] = row
+                out[0, i] = self._agent_row(name, actions[name])
         validate_actions(out[0], self.possible_agents, dim)
         return out
+
+    def _agent_row(self, name: str, value: object) -> np.ndarray:
+        """One agent's action as a float64 (A,) row, or a ValueError naming the agent (type, then shape)."""
+        dim = self.config.action_dim
+        check_real(value, f"action for {name}", f"({dim},)")
+        try:
+            row = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action for {name} must be numeric of shape ({dim},), got {value!r}") from exc
+        if row.shape != (dim,):
+            raise ValueError(f"action for {name} must have shape ({dim},), got {row.shape}")
+        return row
+
+    def check_agent_action(self, name: str, value: object) -> None:
+        """Everything ``step`` checks of one agent's action (type, shape, finiteness); the AEC env runs it at each
+        agent's turn, so that a bad action is refused when it is given, not at the last agent's turn."""
+        row = self._agent_row(name, value)
+        validate_actions(row[None], [name], self.config.action_dim)
 
     def _check_agent_keys(self, actions: dict) -> None:
         missing = [a for a in self.possible_agents if a not in actions]
@@ -367,9 +450,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             return None, None
         if not isinstance(options, dict):
             raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        unknown = set(options) - {"eta", "nu"}
-        if unknown:  # tolerated (pettingzoo's api_test passes arbitrary options), but never silently
-            gymnasium.logger.warn(f"ignoring unknown reset option(s) {sorted(unknown)}; known: 'eta', 'nu'")
+        check_reset_option_keys(options)
         return (self._fleet_option(options, "eta"), self._fleet_option(options, "nu"))
 
     def _fleet_option(self, options: dict, key: str) -> np.ndarray | None:
@@ -381,6 +462,7 @@ class AUVFormationParallelEnv(ParallelEnv):
             if set(value) != set(self.possible_agents):
                 raise ValueError(f"options[{key!r}] as a dict needs exactly the agents {self.possible_agents}")
             value = [value[a] for a in self.possible_agents]
+        check_real(value, f"options[{key!r}]", f"({n}, 3)")
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -453,9 +535,20 @@ def parallel_env(**kwargs: Any) -> AUVFormationParallelEnv:
     return AUVFormationParallelEnv(**kwargs)
 
 
+class _CheckedAEC(parallel_to_aec_wrapper):
+    """PettingZoo's ``parallel_to_aec`` wrapper that checks each agent's action at its own turn (a bad one raises
+    then and is not stored), instead of at the last agent's turn, when the parallel step runs."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if not (self.terminations.get(agent) or self.truncations.get(agent)):
+            self.env.check_agent_action(agent, action)
+        super().step(action)
+
+
 def raw_env(**kwargs: Any):
-    """The AEC environment derived from the parallel one (``parallel_to_aec``)."""
-    return parallel_to_aec(AUVFormationParallelEnv(**kwargs))
+    """The AEC environment derived from the parallel one (``parallel_to_aec``, each action checked at its turn)."""
+    return OrderEnforcingWrapper(_CheckedAEC(AUVFormationParallelEnv(**kwargs)))
 
 
 def env(**kwargs: Any):
