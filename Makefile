@@ -20,6 +20,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
+	# benchmarl declares torchvision, and the only build for torch 2.13 is a CUDA one that cannot load beside
+	# the CPU torch ("operator torchvision::nms does not exist"); nothing needs it (docs/marl.md), so it goes
+	$(PY) -m pip uninstall -y -q torchvision
 	touch $(STAMP)
 
 $(STAMP_GYM): pyproject.toml

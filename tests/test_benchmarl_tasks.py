@@ -152,3 +152,14 @@ def test_ladder_runs_skips_and_resumes_from_its_checkpoint(tmp_path):
     assert [r["frames"] for r in read_curve(run / "curve.csv")] == [FRAMES, 2 * FRAMES, 3 * FRAMES]
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["default"]["mappo"]["seeds"] == [0]
+
+
+def test_torchvision_loads_or_is_absent():
+    """BenchMARL declares torchvision, and the only build for torch 2.13 on the index is a CUDA one that fails
+    at import beside the CPU torch; ``make`` removes it, and TorchRL then sees it absent. Installed, it must load."""
+    import importlib.util
+
+    if importlib.util.find_spec("torchvision") is not None:
+        import torchvision
+
+        assert torchvision.__version__
