@@ -224,7 +224,9 @@ def _action_pool(env: Any) -> list[dict[str, np.ndarray]]:
 def ours_parallel_loop(n_agents: int) -> Loop:
     from auv_formation_env import auv_formation_v0
 
-    return _parallel_loop(auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW))
+    env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)
+    pin_numba_threads(1)()  # a single env steps on the serial kernels: the row's read-back count says 1 as well
+    return _parallel_loop(env)
 
 
 def mpe2_loop(peer: Peer, n_agents: int) -> Loop:
