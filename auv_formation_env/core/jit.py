@@ -68,8 +68,8 @@ import numba
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["announce_cold_start", "invalidate_stale_cache", "is_cached", "njit", "njit_parallel", "njit_serial",
-           "pool_usable", "prange", "unmanaged"]
+__all__ = ["announce_cold_start", "invalidate_stale_cache", "is_cached", "njit", "njit_kernel", "njit_parallel",
+           "njit_serial", "pool_usable", "prange", "unmanaged"]
 
 prange = numba.prange
 OPENMP_SPIN_COUNT = "10000"  # GOMP_SPINCOUNT of numba's pool threads (module docstring)
@@ -102,14 +102,63 @@ def _set_llvm_options() -> None:
 _set_llvm_options()
 
 
+# ------------------------------------------------------------------------------ one optimisation per kernel
+_UNITS: set[str] = set()  # numba library names (qualified names) of the core's units called only from kernels
+
+
+def _optimise_once(optimise_final_module: Callable) -> Callable:
+    """numba's ``CPUCodeLibrary._optimize_final_module``, without LLVM's full module pipeline for the core's units.
+
+    numba compiles every ``@njit`` function as its own library and optimises each library after linking in
+    the (already optimised) libraries of its callees: the core's call tree is 5-6 levels deep, so the units
+    at the bottom went through LLVM's O3 pipeline once per level above them, and most of a cold start was
+    that (``docs/reliability.md``, "First start"). A unit's library now gets only numba's function passes
+    and its cheap (O0) inlining pass; the kernel that Python calls links them all and runs the full pipeline
+    once, over the whole tree. No fast-math and no FP contraction at any level: the same IEEE operations in
+    the same order, so the same bits.
+    """
+    def optimise(library: Any) -> None:
+        if library.name not in _UNITS:
+            optimise_final_module(library)
+            return
+        mpm_cheap, mpb_cheap = library._codegen._module_pass_manager(
+            loop_vectorize=library._codegen._loopvect, slp_vectorize=False, opt=library._codegen._opt_level,
+            cost="cheap")
+        mpm_cheap.run(library._final_module, mpb_cheap)
+
+    optimise.__wrapped__ = optimise_final_module  # type: ignore[attr-defined]
+    return optimise
+
+
+def _install_optimise_once() -> None:
+    from numba.core import codegen
+
+    library = codegen.CPUCodeLibrary
+    if not hasattr(library._optimize_final_module, "__wrapped__"):
+        library._optimize_final_module = _optimise_once(library._optimize_final_module)
+
+
+_install_optimise_once()
+
+
+def njit_kernel(fn: Callable) -> Callable:
+    """:func:`njit` for a kernel that Python calls: its library gets LLVM's full pipeline, over the linked
+    libraries of all the units it calls (:func:`_optimise_once`)."""
+    return numba.njit(_nrt=False, **_OPTIONS)(fn)
+
+
 def njit(fn: Callable) -> Callable:
     """Compile ``fn`` for the CPU, cached, single-threaded, without reference counting (module docstring):
     ``fn`` must not allocate arrays (no ``np.empty``, no array expressions) nor return one.
+
+    ``fn`` is a unit of the kernels (:func:`njit_kernel`), which optimise it fully when they link it in
+    (:func:`_optimise_once`); called from Python directly (tests, the warm-up) it runs less optimised code.
 
     Not ``inline="always"`` for the per-copy units: inside a parallel loop numba 0.68 loses the array writes
     of inlined units (seen here). A real call passes the ``core.state`` namedtuples by value, so the units
     below the per-copy orchestrators take the copy's arrays and scalars instead.
     """
+    _UNITS.add(fn.__qualname__)
     return numba.njit(_nrt=False, **_OPTIONS)(fn)
 
 
@@ -164,7 +213,9 @@ else:
 
 
 def njit_parallel(fn: Callable) -> Callable:
-    """Compile ``fn`` with ``prange`` loops spread over numba's thread pool."""
+    """Compile ``fn`` with ``prange`` loops spread over numba's thread pool; a unit of a kernel
+    (:func:`njit_kernel`), like those of :func:`njit`."""
+    _UNITS.add(fn.__qualname__)
     return numba.njit(parallel=True, **_OPTIONS)(fn)
 
 
@@ -181,7 +232,7 @@ def njit_serial(fn: Callable) -> Callable:
                                      fn.__closure__)
     twin.__qualname__ = f"{fn.__qualname__}_serial"
     twin.__doc__, twin.__module__ = fn.__doc__, fn.__module__
-    return njit(twin)
+    return njit_kernel(twin)
 
 
 _POOL = {"forked_gnu_openmp": False}  # set in a forked child whose parent had started GNU OpenMP

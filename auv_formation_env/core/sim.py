@@ -37,7 +37,7 @@ from . import channel, rng
 from .chunks import chunk_bounds, chunk_of, chunk_size
 from .current import initial_current
 from .info import C_CURRENT, info_copy
-from .jit import announce_cold_start, njit, njit_parallel, njit_serial, pool_usable, prange, unmanaged
+from .jit import announce_cold_start, njit, njit_kernel, njit_parallel, njit_serial, pool_usable, prange, unmanaged
 from .mathfn import sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
 from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_copy
@@ -118,7 +118,7 @@ _step_copies = njit_parallel(_step_loop)
 step_kernel_serial = njit_serial(_step_loop)  # below PARALLEL_MIN_BATCH copies: no thread pool (module docstring)
 
 
-@njit
+@njit_kernel
 def step_kernel(P, S, O, W, action, with_task: bool) -> None:
     """:func:`_step_loop` over numba's thread pool."""
     _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
@@ -246,7 +246,7 @@ _reset_copies = njit_parallel(_reset_loop)
 reset_kernel_serial = njit_serial(_reset_loop)
 
 
-@njit
+@njit_kernel
 def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
     """:func:`_reset_loop` over numba's thread pool."""
     _reset_copies(unmanaged(P), unmanaged(R), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(mask),
@@ -326,12 +326,12 @@ def use_threads(serial: bool) -> None:
         _THREADS.n = want
 
 
-@njit
+@njit_kernel
 def task_kernel(P, S, O, W) -> None:
     task_chunk(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), 0, S.t.shape[0])
 
 
-@njit
+@njit_kernel
 def info_kernel(P, S, O) -> None:
     pu, su, ou = unmanaged(P), unmanaged(S), unmanaged(O)
     for b in range(su.t.shape[0]):
