@@ -54,3 +54,33 @@ def test_warm_up_does_not_import_the_vector_env():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+KERNELS = ("step_kernel", "reset_kernel", "step_kernel_serial", "reset_kernel_serial", "task_kernel", "info_kernel")
+UNITS = ("_step_chunk", "_reset_one", "_reset_copy", "_initial_state")
+
+
+@pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")
+def test_only_the_kernels_python_calls_get_the_full_llvm_pipeline():
+    for name in KERNELS:
+        assert getattr(sim, name).py_func.__qualname__ not in jit._UNITS, name
+    for name in UNITS:
+        assert getattr(sim, name).py_func.__qualname__ in jit._UNITS, name
+    assert sim._step_copies.py_func.__qualname__ in jit._UNITS  # the pooled loops: units of step/reset_kernel
+
+
+@pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")
+def test_units_have_no_python_entry_points_and_kernels_do():
+    for name in UNITS:
+        options = getattr(sim, name).targetoptions
+        assert options.get("no_cpython_wrapper") and options.get("no_cfunc_wrapper"), name
+    for name in KERNELS:
+        assert not getattr(sim, name).targetoptions.get("no_cpython_wrapper"), name
+
+
+def test_optimise_once_is_installed_once():
+    from numba.core import codegen
+
+    jit._install_optimise_once()  # a second import of the policy must not wrap numba's method twice
+    installed = codegen.CPUCodeLibrary._optimize_final_module
+    assert hasattr(installed, "__wrapped__") and not hasattr(installed.__wrapped__, "__wrapped__")

@@ -12,7 +12,7 @@ its single-env bits: ``tests/test_vector.py``).
 
 from __future__ import annotations
 
-from .jit import njit
+from .jit import njit_unit
 
 __all__ = ["CHUNK_SIZES", "MIN_CHUNKS_PER_THREAD", "chunk_bounds", "chunk_of", "chunk_size", "n_chunks"]
 
@@ -29,7 +29,7 @@ def chunk_size(n_batch: int, threads: int) -> int:
     return CHUNK_SIZES[-1]
 
 
-@njit
+@njit_unit
 def chunk_of(P, b: int) -> int:
     """The chunk of copy b (2^``P.chunk_shift`` copies per chunk): its row of the per-chunk scratch. A shift:
     with the chunk size a run-time value, ``b // size`` is an integer division with Python's floor rounding,
@@ -37,7 +37,7 @@ def chunk_of(P, b: int) -> int:
     return b >> P.chunk_shift
 
 
-@njit
+@njit_unit
 def chunk_bounds(P, c: int, n_batch: int) -> tuple[int, int]:
     """(lo, hi): chunk c holds copies lo..hi-1 of ``n_batch`` (the last chunk may be short)."""
     lo = c << P.chunk_shift

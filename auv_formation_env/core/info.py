@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .jit import njit
+from .jit import njit, njit_unit
 from .task import REWARD_TERMS
 
 __all__ = ["COLUMNS", "END_COLLISION", "END_DIVERGED", "END_NONE", "END_NONFINITE", "INFO_FIELDS", "N_COLUMNS",
@@ -154,7 +154,7 @@ def end_reason_of(terminated: bool, nonfinite: bool, diverged: bool) -> int:
     return END_DIVERGED if diverged else END_COLLISION
 
 
-@njit
+@njit_unit
 def info_copy(P, S, O, b: int) -> None:
     """Every per-agent info field of copy b into its packed rows O.info[b] (N, N_COLUMNS)."""
     cx = S.cur_mean[b, 0] + S.cur_w[b, 0] if P.has_current else 0.0

@@ -69,7 +69,7 @@ from numba import types
 from numba.extending import intrinsic
 
 __all__ = ["announce_cold_start", "invalidate_stale_cache", "is_cached", "njit", "njit_kernel", "njit_parallel",
-           "njit_serial", "pool_usable", "prange", "unmanaged"]
+           "njit_serial", "njit_unit", "pool_usable", "prange", "unmanaged"]
 
 prange = numba.prange
 OPENMP_SPIN_COUNT = "10000"  # GOMP_SPINCOUNT of numba's pool threads (module docstring)
@@ -147,6 +147,15 @@ def njit_kernel(fn: Callable) -> Callable:
     return numba.njit(_nrt=False, **_OPTIONS)(fn)
 
 
+def njit_unit(fn: Callable) -> Callable:
+    """:func:`njit` for a unit that only compiled code calls (it takes the ``core.state`` namedtuples ``P``, ``S``,
+    ...): without numba's Python and C entry points. Those would unbox and box every array of the namedtuples:
+    generating, optimising and emitting them was a third of a cold start (``docs/reliability.md``, "First
+    start"). Calling such a unit from Python is not possible (numba would jump to a null entry point)."""
+    _UNITS.add(fn.__qualname__)
+    return numba.njit(_nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True, **_OPTIONS)(fn)
+
+
 def njit(fn: Callable) -> Callable:
     """Compile ``fn`` for the CPU, cached, single-threaded, without reference counting (module docstring):
     ``fn`` must not allocate arrays (no ``np.empty``, no array expressions) nor return one.
@@ -214,9 +223,9 @@ else:
 
 def njit_parallel(fn: Callable) -> Callable:
     """Compile ``fn`` with ``prange`` loops spread over numba's thread pool; a unit of a kernel
-    (:func:`njit_kernel`), like those of :func:`njit`."""
+    (:func:`njit_kernel`) without entry points from Python, like those of :func:`njit_unit`."""
     _UNITS.add(fn.__qualname__)
-    return numba.njit(parallel=True, **_OPTIONS)(fn)
+    return numba.njit(parallel=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, **_OPTIONS)(fn)
 
 
 def njit_serial(fn: Callable) -> Callable:

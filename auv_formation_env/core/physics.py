@@ -41,7 +41,7 @@ from . import channel
 from .chunks import chunk_of
 from .consensus import consensus_rk4, law, law_of, law_slope, leader_rk4, tanh
 from .current import advance_fluctuation
-from .jit import njit
+from .jit import njit, njit_unit
 from .mathfn import sincos_array
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
@@ -136,7 +136,7 @@ def advance_plant(x, tau, minv, dm, hc, current, has_current: bool, h: float, su
         plant_rk4(x, 0.0, h, args, rk)
 
 
-@njit
+@njit_unit
 def physics_head(P, S, W, b: int, action) -> None:
     """Steps 1-2 of copy b up to the followers' integration: tau, payload events, the leader's new
     theta_0, and the deg, p, q of the followers' ODE (into W)."""
@@ -179,7 +179,7 @@ def current_components(cur_mean, cur_w, n: int, out) -> None:
             out[v + i] = cur_mean[c, 1] + cur_w[c, 1]
 
 
-@njit
+@njit_unit
 def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
     """Steps 2-3 for copies lo..hi-1 together (after :func:`physics_head` of each): the followers'
     consensus and the plant, each one loop over all the chunk's vehicles (``rk`` the chunk's RK4 scratch),
@@ -244,7 +244,7 @@ def undo_blown(rows, blown, n: int, x) -> None:
                     x[k * v + i] = rows[6 * i + k]
 
 
-@njit
+@njit_unit
 def physics_tail(P, S, W, b: int) -> None:
     """Steps 4-6 of copy b (after :func:`physics_chunk`): the clock, the Gauss-Markov current, the channel
     and the consensus state."""
@@ -352,7 +352,7 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
         slope[i] = law_slope(g, gamma, beta, eps)
 
 
-@njit
+@njit_unit
 def consensus_state(P, S, W, b: int) -> None:
     """:func:`consensus_terms` of copy b (spec §3.3, Eq. 16) into S.cons, S.valid, S.age, S.xi, S.theta_dot."""
     c = chunk_of(P, b)
@@ -384,7 +384,7 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
         theta_ddot[i] = slope[i] * xi_dot  # -(gamma + beta_c g'(xi)) xi_dot (spec §3.3)
 
 
-@njit
+@njit_unit
 def sense_copy(P, S, W, b: int) -> None:
     """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)

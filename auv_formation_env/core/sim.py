@@ -37,7 +37,17 @@ from . import channel, rng
 from .chunks import chunk_bounds, chunk_of, chunk_size
 from .current import initial_current
 from .info import C_CURRENT, info_copy
-from .jit import announce_cold_start, njit, njit_kernel, njit_parallel, njit_serial, pool_usable, prange, unmanaged
+from .jit import (
+    announce_cold_start,
+    njit,
+    njit_kernel,
+    njit_parallel,
+    njit_serial,
+    njit_unit,
+    pool_usable,
+    prange,
+    unmanaged,
+)
 from .mathfn import sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
 from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_copy
@@ -90,7 +100,7 @@ class ResetParams(NamedTuple):
 
 
 # ---------------------------------------------------------------------------------------------- kernels
-@njit
+@njit_unit
 def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant) -> None:
     """Copies lo..hi-1's step: the physics (per copy, then the chunk's integrations at once, core.physics),
     then (unless a user task replaces it) the task layer and the infos."""
@@ -124,7 +134,7 @@ def step_kernel(P, S, O, W, action, with_task: bool) -> None:
     _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
 
 
-@njit
+@njit_unit
 def _initial_payload(P, R, S, b: int) -> None:
     n = S.dm.shape[1]
     k = R.fixed_events.shape[0]
@@ -154,7 +164,7 @@ def _too_close(x, n: int, min_separation: float) -> bool:
     return False
 
 
-@njit
+@njit_unit
 def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
     """Fixed poses/velocities where given (eta/nu of shape (N, 3)), else uniform around the slots."""
     n = S.theta.shape[1]
@@ -190,7 +200,7 @@ def _initial_state(P, R, S, W, b: int, eta, nu) -> None:
             x[6 * i + 5] = 0.0
 
 
-@njit
+@njit_unit
 def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     n = S.theta.shape[1]
     S.t[b] = 0.0
@@ -216,7 +226,7 @@ def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     sense_copy(P, S, W, b)
 
 
-@njit
+@njit_unit
 def sense_copy_rates(P, S, W, b: int) -> None:
     """The rate each vehicle broadcasts first: its consensus rate from the empty channel at reset."""
     consensus_state(P, S, W, b)
@@ -224,7 +234,7 @@ def sense_copy_rates(P, S, W, b: int) -> None:
         S.sender_rate[b, i] = S.theta_dot[b, i]
 
 
-@njit
+@njit_unit
 def _reset_one(P, R, S, O, W, b: int, eta, nu, with_task: bool) -> None:
     _reset_copy(P, R, S, O, W, b, eta, nu)
     if with_task:

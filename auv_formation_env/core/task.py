@@ -50,7 +50,7 @@ import numpy as np
 
 from .channel import MSG_FIELDS
 from .chunks import chunk_of
-from .jit import njit
+from .jit import njit, njit_unit
 from .mathfn import sincos, sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
 
@@ -335,7 +335,7 @@ def message_table(table, age, timeout: float, msg) -> None:
                 msg[i, j, 2 + f] = table[i, j, f]
 
 
-@njit
+@njit_unit
 def task_head(P, S, O, W, b: int) -> None:
     """Reference and errors of copy b after its physics."""
     ref = O.ref[b]
@@ -345,7 +345,7 @@ def task_head(P, S, O, W, b: int) -> None:
            O.formation_error[b], O.min_distance[b], O.collision[b])
 
 
-@njit
+@njit_unit
 def task_tail(P, S, O, W, b: int) -> None:
     """Observation, reward, termination and the infos' message table of copy b (after :func:`task_head` and the
     heading errors' sin and cos in ``W.he_sin``, ``W.he_cos``)."""
@@ -361,7 +361,7 @@ def task_tail(P, S, O, W, b: int) -> None:
     message_table(table, age, P.timeout, O.messages[b])
 
 
-@njit
+@njit_unit
 def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
     """The task layer of copies lo..hi-1 after their physics: reference and errors per copy, the sin and cos of
     every heading error of the chunk in one loop (which vectorises), then observation, reward, termination and
@@ -375,7 +375,7 @@ def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
         task_tail(P, S, O, W, b)
 
 
-@njit
+@njit_unit
 def task_copy(P, S, O, W, b: int) -> None:
     """The task layer of copy b alone (:func:`task_chunk`)."""
     task_chunk(P, S, O, W, b, b + 1)
