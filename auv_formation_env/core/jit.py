@@ -280,7 +280,7 @@ COLD_START_NOTE = (
     "{seconds} on 2 cores, and later processes load it from the cache in about a second. Pre-warm it with "
     "`python -m auv_formation_env.core.warmup` (e.g. in a Dockerfile or a CI step)."
 )
-COLD_START_SECONDS = "a few minutes"  # a single env's cold start, measured (docs/reliability.md)
+COLD_START_SECONDS = "one to two minutes"  # a single env's cold start, measured (docs/reliability.md)
 _ANNOUNCED = {"done": False}
 
 
