@@ -36,7 +36,7 @@ demo: $(STAMP)
 
 test: $(STAMP) $(STAMP_GYM)
 	$(VENV)/bin/ruff check .
-	$(PY) -m auv_formation_env.core.warmup
+	$(PY) -m auv_formation_env.warmup
 	$(PY) -m pytest -q -n 2
 	$(PY_GYM) -c "import gymnasium, sys; print('core suite under gymnasium', gymnasium.__version__, file=sys.stderr)"
 	$(PY_GYM) -m pytest -q -n 2 $(CORE_SUITE)

@@ -28,7 +28,7 @@ def test_notice_once_per_process_when_cold(fresh_notice, capsys):
     cold = _kernel({})
     assert jit.announce_cold_start((cold,)) is True
     err = capsys.readouterr().err
-    assert "compiling the simulator core" in err and "python -m auv_formation_env.core.warmup" in err
+    assert "compiling the simulator core" in err and "python -m auv_formation_env.warmup" in err
     assert len(err.strip().splitlines()) == 1
     assert jit.announce_cold_start((cold,)) is False  # once per process
     assert capsys.readouterr().err == ""
@@ -50,7 +50,7 @@ def test_the_real_kernels_are_cached_once_used():
 
 
 def test_warm_up_does_not_import_the_vector_env():
-    code = "import sys, auv_formation_env.core.warmup; print('auv_formation_env.vector' in sys.modules)"
+    code = "import sys, auv_formation_env.warmup; print('auv_formation_env.vector' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"

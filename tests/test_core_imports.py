@@ -15,9 +15,6 @@ import auv_formation_env.core as core
 
 CORE = Path(core.__file__).parent
 MODULES = sorted(p.stem for p in CORE.glob("*.py") if p.stem != "__init__")
-# core/warmup.py builds a vector env and a config to compile every kernel; engineer R moves that out of core
-# (issue 22). Until that branch is merged its upward imports are expected.
-PENDING = {"warmup"}
 
 
 def _type_checking_block(node: ast.AST) -> bool:
@@ -69,8 +66,6 @@ def test_the_checker_sees_relative_absolute_and_lazy_upward_imports():
 def test_a_core_module_imports_nothing_above_core(module):
     importlib.import_module(f"auv_formation_env.core.{module}")
     upward = _upward(module)
-    if module in PENDING and upward:
-        pytest.xfail(f"core/{module}.py still imports {upward} (engineer R's change, issue 22, removes it)")
     assert not upward, f"core/{module}.py imports above core outside TYPE_CHECKING: {upward}"
 
 

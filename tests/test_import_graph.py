@@ -24,15 +24,6 @@ SOURCES = {PACKAGE: ROOT / PACKAGE, f"{PACKAGE}.baselines": ROOT / "baselines", 
            f"{PACKAGE}.scripts": ROOT / "scripts"}
 CORE = f"{PACKAGE}.core"
 
-# Upward imports out of core/ that A's branch (issue 23, core imports) removes; listed so this test can run
-# before the merge. Each is an expected failure of its own test case, not a skip: once the import is gone the
-# case passes (xfail is not strict), and the entry should be deleted.
-CORE_UPWARD_PENDING_A = {
-    f"{CORE}.sim -> {PACKAGE}.config",
-    f"{CORE}.state -> {PACKAGE}.config",
-    f"{CORE}.warmup -> {PACKAGE}.config",
-    f"{CORE}.warmup -> {PACKAGE}.vector",
-}
 
 
 def module_files() -> dict[str, Path]:
@@ -153,8 +144,5 @@ def test_no_import_cycle():
 
 
 @pytest.mark.parametrize("edge", CORE_UPWARD or ["(none)"])
-def test_core_imports_nothing_above_it(edge, request):
-    if edge in CORE_UPWARD_PENDING_A:
-        request.applymarker(pytest.mark.xfail(reason="removed on A's branch (issue 23: core imports); expected "
-                                              "to pass after the merge", strict=False))
+def test_core_imports_nothing_above_it(edge):
     assert edge == "(none)", f"core/ imports a module above it: {edge}"

@@ -132,17 +132,9 @@ def test_readme_has_code_blocks():
     assert PY_BLOCKS and SHELL
 
 
-# The README shows the task API (issue 23) that A's branch adds; before that branch is merged the block's
-# import fails. Expected failure, not a skip: it passes (and should lose this guard) once Task exists.
-TASK_API_PENDING = "auv_formation_env.Task arrives with A's branch (issue 23, the task API)"
-
 
 @pytest.mark.parametrize("block", PY_BLOCKS, ids=[b.label for b in PY_BLOCKS])
-def test_python_block_runs(block, tmp_path, request):
-    import auv_formation_env
-
-    if "import Task" in block.code and not hasattr(auv_formation_env, "Task"):
-        request.applymarker(pytest.mark.xfail(reason=TASK_API_PENDING, strict=False))
+def test_python_block_runs(block, tmp_path):
     script = tmp_path / "block.py"
     script.write_text(block.code, encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
@@ -227,7 +219,6 @@ def test_training_example_runs_as_a_smoke_version(tmp_path):
 # what the README promises, beyond its code: its length, its links, its tables, its measured figures
 
 LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
-PENDING_DOCS = {"docs/tasks.md": TASK_API_PENDING}  # written on another branch; checked once it exists
 MAX_LINES = 260  # "a user's page, at most about 250 lines" (issue 23); the rest lives in docs/
 
 
@@ -240,11 +231,9 @@ def test_readme_is_a_page_not_a_notebook():
 
 
 @pytest.mark.parametrize("target", sorted(set(LINK.findall(TEXT))))
-def test_readme_links_exist(target, request):
+def test_readme_links_exist(target):
     if target.startswith(("http://", "https://")):
         return
-    if target in PENDING_DOCS and not (ROOT / target).exists():
-        request.applymarker(pytest.mark.xfail(reason=PENDING_DOCS[target], strict=False))
     assert (ROOT / target).exists(), f"README links {target!r}, which does not exist"
 
 

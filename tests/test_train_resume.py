@@ -93,23 +93,14 @@ def test_resume_names_a_folder_without_checkpoints(tmp_path):
     assert resume_file(tmp_path).name == "step_1024.zip"
 
 
-# R (issue 22) makes every preset finite by construction; before that branch is merged, the paper presets'
-# unlimited actuators can send non-finite observations into PPO ("Expected parameter loc ... invalid values").
-PAPER_NON_FINITE = "paper presets: non-finite observations until R's finite-by-construction env (issue 22) merges"
-
-
+# The paper presets' unlimited actuators (one action unit is 1e6 N) used to send non-finite observations into
+# PPO ("Expected parameter loc ... invalid values", 0.2.5); the env is finite by construction since 0.3.0.
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_the_trainer_runs_on_every_env_preset(preset, tmp_path):
     flags = ["--scenario", preset, "--copies", "1", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1",
              "--max-cycles", "64", "--total-steps", "384", "--eval-freq", "0", "--net-arch", "16", "--progress-bar",
              "false", "--out", str(tmp_path), "--run-name", preset]
-    try:
-        status = main(flags)
-    except ValueError as exc:
-        if preset.startswith("paper") and "invalid values" in str(exc):
-            pytest.xfail(f"{PAPER_NON_FINITE}: {exc}")
-        raise
-    assert status == 0
+    assert main(flags) == 0
     summary = json.loads((tmp_path / preset / "summary.json").read_text())
     assert summary["steps"] >= 384
     curve = json.loads((tmp_path / preset / "curve.json").read_text())

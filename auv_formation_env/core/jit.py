@@ -278,7 +278,7 @@ if hasattr(os, "register_at_fork"):
 COLD_START_NOTE = (
     "auv_formation_env: compiling the simulator core (numba machine code for this CPU) once; this takes "
     "{seconds} on 2 cores, and later processes load it from the cache in about a second. Pre-warm it with "
-    "`python -m auv_formation_env.core.warmup` (e.g. in a Dockerfile or a CI step)."
+    "`python -m auv_formation_env.warmup` (e.g. in a Dockerfile or a CI step)."
 )
 COLD_START_SECONDS = "one to two minutes"  # a single env's cold start, measured (docs/reliability.md)
 _ANNOUNCED = {"done": False}

@@ -1,4 +1,4 @@
-"""Compile (or load from numba's cache) every kernel of the core once: ``python -m auv_formation_env.core.warmup``.
+"""Compile (or load from numba's cache) every kernel of the core once: ``python -m auv_formation_env.warmup``.
 
 The first construction of an env in a fresh install compiles the core (about a minute on two cores); later
 processes load the cached machine code in about a second. ``make test`` runs this first, so that the test
@@ -18,12 +18,12 @@ __all__ = ["warm_up"]
 def warm_up() -> float:
     """Build and step every kind of simulator the package uses (a single env's serial kernels, the batched
     pool kernels from ``PARALLEL_MIN_BATCH`` copies on, the Python task path); returns the wall time (s).
-    The vector env adds nothing compiled to the simulator's kernels, so it is not imported here (``core``
-    imports nothing above it but the config)."""
+    It lives above ``core`` because it needs a config (``core`` imports nothing above it); the vector env
+    adds nothing compiled to the simulator's kernels, so it is not built here."""
     start = time.perf_counter()
-    from ..config import make_config
-    from . import paths, rng, vehicle
-    from .sim import PARALLEL_MIN_BATCH, FormationSim
+    from .config import make_config
+    from .core import paths, rng, vehicle
+    from .core.sim import PARALLEL_MIN_BATCH, FormationSim
 
     cfg = make_config(path="sinusoid", current="gauss_markov", payload_random_mass=10.0, max_cycles=4)
     for batch in (1, PARALLEL_MIN_BATCH):
