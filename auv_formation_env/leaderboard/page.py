@@ -40,7 +40,7 @@ import numpy as np
 from . import metrics as _metrics
 from .metrics import METRICS, bootstrap_ci
 from .report import TABLE_METRICS, format_value
-from .store import trajectory_path
+from .store import json_default, sanitize, trajectory_path
 
 __all__ = ["CHROMIUM_NAMES", "PAGE_FILE", "find_chromium", "headless_chromium", "metric_definitions", "provenance",
            "render_page", "write_page"]
@@ -514,32 +514,15 @@ JS = r"""
 
 
 def _json_script(data: dict) -> str:
-    text = json.dumps(data, allow_nan=False, separators=(",", ":"), default=_json_default)
+    text = json.dumps(data, allow_nan=False, separators=(",", ":"), default=json_default)
     return text.replace("</", "<\\/").replace("<!--", "<\\!--")
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
-
-
-def _finite(x: Any) -> Any:
-    """NaN / inf -> None, recursively (strict JSON)."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    return x
 
 
 def render_page(summary: dict, records: Sequence[dict], out_dir: str, plots: Sequence[str] = (),
                 table_metrics: Sequence[str] | None = None) -> str:
     """The page as one HTML string (see the module docstring)."""
     tm = tuple(table_metrics or TABLE_METRICS)
-    data = _finite(page_data(summary, records, tm))
+    data = sanitize(page_data(summary, records, tm))
     prim = data["primary"]
     label, unit, lower = METRICS[prim]
     options = "".join(f'<option value="{_e(s)}">{_e(s)}</option>' for s in data["scenarios"])

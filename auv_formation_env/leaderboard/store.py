@@ -37,6 +37,7 @@ __all__ = [
     "LeaderboardBusyError",
     "TRAJ_DIR",
     "folder_lock",
+    "json_default",
     "load_records",
     "record_problems",
     "remove_stale_temporaries",
@@ -299,7 +300,7 @@ class EpisodeWriter:
         self.fd = os.open(path, flags, 0o644)
 
     def append(self, rec: dict) -> None:
-        data = (json.dumps(rec, allow_nan=False, default=_json_default) + "\n").encode("utf-8")
+        data = (json.dumps(rec, allow_nan=False, default=json_default) + "\n").encode("utf-8")
         view = memoryview(data)
         while view:
             view = view[os.write(self.fd, view):]
@@ -343,7 +344,8 @@ def folder_lock(out_dir: str) -> Iterator[None]:
         os.close(fd)
 
 
-def _json_default(x: Any) -> Any:
+def json_default(x: Any) -> Any:
+    """``json.dumps``' ``default=``: NumPy scalars and arrays as Python values."""
     if isinstance(x, np.generic):
         return x.item()
     if isinstance(x, np.ndarray):
