@@ -17,9 +17,9 @@ from collections.abc import Callable
 
 import pytest
 
+from auv_formation_env.leaderboard import jobs as T
 from auv_formation_env.leaderboard import runner as R
 from auv_formation_env.leaderboard import store as S
-from auv_formation_env.leaderboard import tasks as T
 from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, Scenario, canonical, resolve_scenarios
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -27,8 +27,8 @@ POLICIES = ["zero", "random"]
 HAS_PROC = os.path.isdir("/proc/self")
 
 
-def _tasks() -> list[T.Task]:
-    return T.make_tasks(POLICIES, resolve_scenarios(["payload_step"], n_seeds=2, horizon_scale=0.02))
+def _tasks() -> list[T.Job]:
+    return T.make_jobs(POLICIES, resolve_scenarios(["payload_step"], n_seeds=2, horizon_scale=0.02))
 
 
 def _strip_timing(rec: dict) -> dict:
@@ -39,7 +39,7 @@ def _strip_timing(rec: dict) -> dict:
 def reference(tmp_path_factory) -> tuple[list[bytes], dict[str, dict]]:
     """A clean episode file of 4 real episodes (its lines) and its records by key."""
     out = str(tmp_path_factory.mktemp("reference"))
-    records = R.run_tasks(_tasks(), out, workers=1, progress=False)
+    records = R.run_jobs(_tasks(), out, workers=1, progress=False)
     assert len(records) == 4 and all(r["status"] == "ok" for r in records)
     with open(os.path.join(out, S.EPISODES_FILE), "rb") as fh:
         lines = fh.read().split(b"\n")[:-1]
@@ -49,7 +49,7 @@ def reference(tmp_path_factory) -> tuple[list[bytes], dict[str, dict]]:
 def _resume(out: str) -> tuple[list[dict], list[str]]:
     """Resume the reference run in ``out``; returns (records of all tasks, keys run anew)."""
     rerun: list[str] = []
-    records = R.run_tasks(_tasks(), out, workers=1, progress=False, on_record=lambda r: rerun.append(r["key"]))
+    records = R.run_jobs(_tasks(), out, workers=1, progress=False, on_record=lambda r: rerun.append(r["key"]))
     return records, rerun
 
 
@@ -251,8 +251,8 @@ def test_every_record_is_one_write_of_one_line(tmp_path, monkeypatch, reference)
 def test_one_run_at_a_time_per_folder(tmp_path):
     with S.folder_lock(str(tmp_path)):
         with pytest.raises(S.LeaderboardBusyError, match=rf"another leaderboard run \(pid {os.getpid()}\)"):
-            R.run_tasks(_tasks(), str(tmp_path), workers=1, progress=False)
-    assert len(R.run_tasks(_tasks(), str(tmp_path), workers=1, progress=False)) == 4  # released
+            R.run_jobs(_tasks(), str(tmp_path), workers=1, progress=False)
+    assert len(R.run_jobs(_tasks(), str(tmp_path), workers=1, progress=False)) == 4  # released
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -496,11 +496,11 @@ def _neg_tracking(terms):
     return -terms["tracking"]
 
 
-def callable_scenario_tasks() -> list[T.Task]:
+def callable_scenario_tasks() -> list[T.Job]:
     """One short episode of a scenario with a ``reward_fn`` keyword (a module-level function)."""
     base = resolve_scenarios(["payload_step"], n_seeds=1, horizon_scale=0.02)[0]
     items = tuple(sorted([*base.env_items, ("reward_fn", _neg_tracking)]))
-    return T.make_tasks(["zero"], [Scenario(base.name, base.description, items, base.seeds, base.horizon)])
+    return T.make_jobs(["zero"], [Scenario(base.name, base.description, items, base.seeds, base.horizon)])
 
 
 RESUME_IN_FRESH_PROCESS = """
@@ -509,14 +509,14 @@ from auv_formation_env.leaderboard import runner as R
 sys.path.insert(0, sys.argv[2])
 tests = importlib.import_module(sys.argv[3])  # under the module name pytest gave it (part of the hash)
 new = []
-R.run_tasks(tests.callable_scenario_tasks(), sys.argv[1], workers=1, progress=False, on_record=new.append)
+R.run_jobs(tests.callable_scenario_tasks(), sys.argv[1], workers=1, progress=False, on_record=new.append)
 print(len(new))
 """
 
 
 def test_scenario_with_a_callable_resumes_in_a_fresh_process(tmp_path):
     """The records of a scenario with a callable keyword are found again by a new run in a new process."""
-    assert len(R.run_tasks(callable_scenario_tasks(), str(tmp_path), workers=1, progress=False)) == 1
+    assert len(R.run_jobs(callable_scenario_tasks(), str(tmp_path), workers=1, progress=False)) == 1
     env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     argv = [str(tmp_path), os.path.dirname(os.path.abspath(__file__)), __name__]
     res = subprocess.run([sys.executable, "-c", RESUME_IN_FRESH_PROCESS, *argv], cwd=ROOT, env=env,

@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 
 from auv_formation_env import auv_formation_v0
+from auv_formation_env.leaderboard import jobs as T
 from auv_formation_env.leaderboard import runner
 from auv_formation_env.leaderboard import store as S
-from auv_formation_env.leaderboard import tasks as T
 from auv_formation_env.leaderboard import workers as W
 from auv_formation_env.leaderboard.metrics import DEFAULT_TOL
 from auv_formation_env.leaderboard.ray_backend import check_backend, run_ray
@@ -210,8 +210,8 @@ def test_export_loads_as_a_fleet_policy_with_the_modules_actions(exported):
 
 def test_export_runs_through_the_leaderboard(exported, tmp_path):
     _, path = exported
-    tasks = T.make_tasks([str(path)], _scenarios(seeds=1))
-    records = runner.run_tasks(tasks, str(tmp_path / "lb"), workers=1, progress=False)
+    tasks = T.make_jobs([str(path)], _scenarios(seeds=1))
+    records = runner.run_jobs(tasks, str(tmp_path / "lb"), workers=1, progress=False)
     assert [r["status"] for r in records] == ["ok", "ok"], [r["reason"] for r in records]
     assert all(np.isfinite(r["metrics"]["rms_error"]) for r in records)
 
@@ -296,8 +296,8 @@ def test_rllib_two_iterations_export_a_policy_the_leaderboard_runs(ray_local, tm
         obs, _, _, _, infos = env.step(actions)
 
     # a leaderboard episode of it on the Ray backend
-    tasks = T.make_tasks([str(run / "policy.pt")], _scenarios(("payload_step",), seeds=1))
-    (rec,) = runner.run_tasks(tasks, str(tmp_path / "lb"), progress=False, backend="ray")
+    tasks = T.make_jobs([str(run / "policy.pt")], _scenarios(("payload_step",), seeds=1))
+    (rec,) = runner.run_jobs(tasks, str(tmp_path / "lb"), progress=False, backend="ray")
     assert rec["status"] == "ok" and np.isfinite(rec["metrics"]["rms_error"]), rec["reason"]
 
     # --resume continues the iteration count from a checkpoint
@@ -339,16 +339,16 @@ def test_ray_backend_gives_the_local_records_tables_and_trajectories(ray_local, 
     # resuming on Ray runs nothing new and leaves the file as it is
     before = (tmp_path / "b" / S.EPISODES_FILE).read_bytes()
     new: list[dict] = []
-    tasks = T.make_tasks(names, _scenarios(scen))
-    runner.run_tasks(tasks, str(tmp_path / "b"), progress=False, backend="ray", on_record=new.append)
+    tasks = T.make_jobs(names, _scenarios(scen))
+    runner.run_jobs(tasks, str(tmp_path / "b"), progress=False, backend="ray", on_record=new.append)
     assert new == [] and (tmp_path / "b" / S.EPISODES_FILE).read_bytes() == before
 
 
 def test_a_ray_worker_killed_mid_episode_loses_nothing_and_writes_each_episode_once(ray_local, tmp_path):
     killer = _name(KillOncePolicy)
     scen = _scenarios(("payload_step",), seeds=3)
-    tasks = T.make_tasks([killer, "zero"], scen)
-    records = runner.run_tasks(tasks, str(tmp_path), progress=False, backend="ray")
+    tasks = T.make_jobs([killer, "zero"], scen)
+    records = runner.run_jobs(tasks, str(tmp_path), progress=False, backend="ray")
     kills = sorted(p.name for p in ray_local.iterdir() if p.name.startswith("KillOncePolicy-"))
     assert kills == [f"KillOncePolicy-{s}" for s in scen[0].seeds]  # each seed's first attempt died
     assert all(len(p.read_text().split()) == 1 for p in ray_local.iterdir() if p.name in kills)
@@ -361,7 +361,7 @@ def test_a_ray_worker_killed_mid_episode_loses_nothing_and_writes_each_episode_o
 
 def test_a_task_whose_worker_dies_on_every_attempt_stops_the_run(ray_local, tmp_path):
     scen = _scenarios(("payload_step",), seeds=1)
-    tasks = T.make_tasks(["zero", _name(KillAlwaysPolicy)], scen)
+    tasks = T.make_jobs(["zero", _name(KillAlwaysPolicy)], scen)
     finished: list[dict] = []
     with pytest.raises(W.WorkerCrashed, match=r"its Ray worker died .* on all 2 attempts.*rerun to resume"):
         run_ray(tasks, str(tmp_path), DEFAULT_TOL, finished.append, max_retries=1)

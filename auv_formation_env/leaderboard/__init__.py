@@ -11,13 +11,13 @@ Modules, each importing only those listed before it:
 * :mod:`.metrics`: per-episode metrics from infos, bootstrap CIs, ranks;
 * :mod:`.scenarios`: the suite (:data:`LEADERBOARD_SCENARIOS`);
 * :mod:`.registry`: policy names (``zero``, ``smc:tuned``, ``agent:ppo``, paths, ``module:Class``) to objects;
-* :mod:`.tasks`: the task model (one policy x scenario x seed, its record key);
+* :mod:`.jobs`: the job model (one episode: policy x scenario x seed, its record key);
 * :mod:`.store`: the episode store (``episodes.jsonl``, its validation and repair, the trajectory files);
 * :mod:`.episode`: one episode (what a worker of any backend runs);
 * :mod:`.workers`: the local backend's process pool;
 * :mod:`.ray_backend`: the same episodes as Ray tasks (``backend="ray", address=None``);
 * :mod:`.report`: Markdown, CSV, plots; :mod:`.page`: the static page ``leaderboard.html``;
-* :mod:`.runner`: the driver (``run_tasks``, ``run_leaderboard``) and the command line.
+* :mod:`.runner`: the driver (``run_jobs``, ``run_leaderboard``) and the command line.
 
 Importing this package imports the env (and so PettingZoo) only when an episode is run, and ray only when
 the Ray backend runs.

@@ -3,7 +3,7 @@
 :func:`run_episode` returns the episode's record (``status`` ``ok``, ``skipped``: the policy cannot run the
 scenario, ``error``: it failed mid-episode; ``metrics``, see :mod:`.metrics`; ``timing``: ``wall_time_s``,
 ``cpu_time_s`` of the episode loop, ``wall_time_per_step`` in ms) and, on request, its series.
-:func:`run_task` is what a worker of either backend (the local pool, :mod:`.ray_backend`) runs for one task.
+:func:`run_job` is what a worker of either backend (the local pool, :mod:`.ray_backend`) runs for one task.
 """
 
 from __future__ import annotations
@@ -16,13 +16,13 @@ from typing import Any
 
 import numpy as np
 
+from .jobs import Job, record_key
 from .metrics import DEFAULT_TOL, episode_metrics
 from .registry import make_policy
 from .scenarios import Scenario
 from .store import save_trajectory
-from .tasks import Task, record_key
 
-__all__ = ["run_episode", "run_task"]
+__all__ = ["run_episode", "run_job"]
 
 _SERIES_KEYS = ("pos_error", "formation_error", "consensus_error", "theta", "leader_theta_dot", "truth_theta_leader")
 _STEP_KEYS = ("tau", "action", "nu", "collision")
@@ -149,7 +149,7 @@ def _one_thread() -> None:
             pass
 
 
-def run_task(task: Task, out_dir: str | None, tol: float) -> dict:
+def run_job(task: Job, out_dir: str | None, tol: float) -> dict:
     """Run one task's episode and return its record; saves the trajectory under ``out_dir`` if the task asks.
 
     Checkpoint policies are cached per process; everything else is built afresh per episode so no state

@@ -1,8 +1,8 @@
 """The leaderboard's Ray backend: every episode a Ray task, on a local Ray instance or a Ray cluster.
 
 ``auv-formation leaderboard --backend ray [--address ADDR]`` (``run_leaderboard(..., backend="ray")``) runs
-the same :class:`~.tasks.Task` list as the local process pool, through the same
-:func:`~.episode.run_task`, so the records (keys, metrics, statuses, reasons) are the local backend's.
+the same :class:`~.jobs.Job` list as the local process pool, through the same
+:func:`~.episode.run_job`, so the records (keys, metrics, statuses, reasons) are the local backend's.
 What stays on the driver (the process that runs the command) is what makes a run resumable and
 crash-safe: it alone appends records to ``episodes.jsonl`` (one line, one write, fsync; see
 :class:`~.store.EpisodeWriter`), holds the output folder's lock and writes the trajectory files (a task
@@ -35,9 +35,9 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from ..errors import did_you_mean
-from .episode import run_task
+from .episode import run_job
+from .jobs import Job
 from .store import trajectory_path
-from .tasks import Task
 from .workers import WorkerCrashed
 
 __all__ = ["BACKENDS", "DEFAULT_MAX_RETRIES", "RayUnavailableError", "check_backend", "import_ray", "local_runtime_env",
@@ -105,11 +105,11 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
         ray.shutdown()
 
 
-def _episode(task: Task, tol: float) -> tuple[dict, bytes | None]:
+def _episode(task: Job, tol: float) -> tuple[dict, bytes | None]:
     """One episode on a Ray worker: the record and, if the task asks for one, the trajectory file's bytes
     (written to a private temporary folder by the local backend's own code, then read back)."""
     with tempfile.TemporaryDirectory(prefix="auv-leaderboard-") as tmp:
-        rec = run_task(task, tmp if task.save_trajectory else None, tol)
+        rec = run_job(task, tmp if task.save_trajectory else None, tol)
         path = trajectory_path(tmp, rec["key"])
         if not os.path.exists(path):
             return rec, None
@@ -129,7 +129,7 @@ def write_trajectory(out_dir: str, key: str, data: bytes) -> str:
     return path
 
 
-def _failure(ray: Any, exc: BaseException, task: Task, n_done: int, n_todo: int, retries: int) -> WorkerCrashed:
+def _failure(ray: Any, exc: BaseException, task: Job, n_done: int, n_todo: int, retries: int) -> WorkerCrashed:
     first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
     if isinstance(exc, ray.exceptions.RayTaskError):
         what = f"it raised outside the episode's own error handling ({type(exc).__name__}: {first[:300]})"
@@ -141,7 +141,7 @@ def _failure(ray: Any, exc: BaseException, task: Task, n_done: int, n_todo: int,
 
 
 def run_ray(
-    todo: Sequence[Task],
+    todo: Sequence[Job],
     out_dir: str,
     tol: float,
     finish: Callable[[dict], None],
@@ -157,7 +157,7 @@ def run_ray(
         raise ValueError(f"max_retries must be an integer >= 0, got {max_retries!r}")
     with ray_session(address, workers) as ray:
         remote = ray.remote(num_cpus=1, max_retries=max_retries)(_episode)
-        pending: dict[Any, Task] = {remote.remote(task, tol): task for task in todo}
+        pending: dict[Any, Job] = {remote.remote(task, tol): task for task in todo}
         n_done = 0
         try:
             while pending:

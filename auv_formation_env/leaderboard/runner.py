@@ -1,6 +1,6 @@
 """The leaderboard's driver: run policies x scenarios x seeds (resumably, on a backend), report, and its CLI.
 
-:func:`run_tasks` runs the tasks not yet in ``episodes.jsonl`` (:mod:`.store`) on the local process pool
+:func:`run_jobs` runs the tasks not yet in ``episodes.jsonl`` (:mod:`.store`) on the local process pool
 (:mod:`.workers`) or on Ray (:mod:`.ray_backend`), appending each finished record in this process only;
 :func:`run_leaderboard` resolves names, runs, and writes the Markdown, CSV, plots (:mod:`.report`) and the
 page (:mod:`.page`); :func:`main` is ``auv-formation leaderboard``.
@@ -18,7 +18,8 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from .episode import run_task
+from .episode import run_job
+from .jobs import Job, make_jobs, pending_jobs
 from .metrics import DEFAULT_TOL
 from .store import (
     EPISODES_FILE,
@@ -29,10 +30,9 @@ from .store import (
     remove_stale_temporaries,
     sanitize,
 )
-from .tasks import Task, make_tasks, pending_tasks
 from .workers import WorkerCrashed, run_pool
 
-__all__ = ["DEFAULT_OUT", "LeaderboardTerminated", "build_parser", "main", "run_leaderboard", "run_tasks"]
+__all__ = ["DEFAULT_OUT", "LeaderboardTerminated", "build_parser", "main", "run_leaderboard", "run_jobs"]
 
 
 class LeaderboardTerminated(SystemExit):
@@ -67,8 +67,8 @@ def _termination_signals() -> Iterator[None]:
             signal.signal(sig, old)
 
 
-def run_tasks(
-    tasks: Sequence[Task],
+def run_jobs(
+    tasks: Sequence[Job],
     out_dir: str,
     workers: int = 2,
     resume: bool = True,
@@ -100,7 +100,7 @@ def run_tasks(
             os.replace(path, path + ".bak")
         done = {r["key"]: r for r in load_records(path, repair=True)}
         remove_stale_temporaries(out_dir)
-        todo = pending_tasks(tasks, done, max_episodes)
+        todo = pending_jobs(tasks, done, max_episodes)
         bar = None
         if progress and todo:
             from tqdm.auto import tqdm
@@ -123,7 +123,7 @@ def run_tasks(
                     run_ray(todo, out_dir, tol, finish, workers=workers, address=address)
                 elif workers <= 1 or len(todo) <= 1:
                     for t in todo:
-                        finish(run_task(t, out_dir, tol))
+                        finish(run_job(t, out_dir, tol))
                 else:
                     run_pool(todo, out_dir, tol, workers, finish)
             finally:
@@ -182,8 +182,8 @@ def run_leaderboard(
     names = list(dict.fromkeys(names))
     skipped = pol.skipped_sources() if not policies else []
     t0 = time.perf_counter()
-    tasks = make_tasks(names, scen)
-    records = run_tasks(tasks, out_dir, workers=workers, resume=resume, progress=progress, tol=tol,
+    tasks = make_jobs(names, scen)
+    records = run_jobs(tasks, out_dir, workers=workers, resume=resume, progress=progress, tol=tol,
                         max_episodes=max_episodes, backend=backend, address=address)
     elapsed = time.perf_counter() - t0
     summary = summarize(records, scen, names, primary=primary, skipped_sources=skipped)

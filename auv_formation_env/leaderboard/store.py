@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .tasks import RECORD_VERSION
+from .jobs import RECORD_VERSION
 
 __all__ = [
     "EPISODES_FILE",

@@ -18,8 +18,8 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures.process import BrokenProcessPool
 
-from .episode import run_task
-from .tasks import Task
+from .episode import run_job
+from .jobs import Job
 
 __all__ = ["WorkerCrashed", "run_pool", "stop_workers"]
 
@@ -104,7 +104,7 @@ def stop_workers(pool: cf.ProcessPoolExecutor) -> None:
             p.join(timeout=1.0)
 
 
-def run_pool(todo: Sequence[Task], out_dir: str, tol: float, workers: int, finish: Callable[[dict], None]) -> None:
+def run_pool(todo: Sequence[Job], out_dir: str, tol: float, workers: int, finish: Callable[[dict], None]) -> None:
     """Run ``todo`` on ``workers`` spawned processes, ``finish(record)`` in this process as each ends; on any
     exception (Ctrl-C, SIGTERM, a failed write) the workers are stopped before it propagates."""
     ctx = mp.get_context("spawn")  # torch-safe; workers import what they need
@@ -112,7 +112,7 @@ def run_pool(todo: Sequence[Task], out_dir: str, tol: float, workers: int, finis
                                   initargs=(list(sys.path), os.getpid(), _USE_PDEATHSIG))
     n_done = 0
     try:
-        futures = [pool.submit(run_task, t, out_dir, tol) for t in todo]
+        futures = [pool.submit(run_job, t, out_dir, tol) for t in todo]
         for fut in cf.as_completed(futures):
             finish(fut.result())
             n_done += 1
