@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from auv_formation_env.core.chunks import n_chunks
-from auv_formation_env.core.jit import njit_parallel, prange
+from auv_formation_env.core.jit import njit_kernel, njit_parallel, prange
 from auv_formation_env.core.physics import advance_plant
 
 __all__ = ["PlantChunks", "plant_chunks", "plant_floor_loop", "plant_steps"]
@@ -48,8 +48,8 @@ class PlantChunks(NamedTuple):
 
 
 @njit_parallel
-def plant_steps(x, tau, minv, dm, current, vehicles, rk, hc, has_current: bool, h: float, substeps: int,
-                n_steps: int) -> None:
+def _plant_periods(x, tau, minv, dm, current, vehicles, rk, hc, has_current: bool, h: float, substeps: int,
+                   n_steps: int) -> None:
     """``n_steps`` control periods of the plant of every chunk: per period one parallel loop over the chunks,
     each ``advance_plant`` (``substeps`` RK4 steps of length h with tau and the current held), as a step does."""
     for _ in range(n_steps):
@@ -57,6 +57,14 @@ def plant_steps(x, tau, minv, dm, current, vehicles, rk, hc, has_current: bool, 
             v = vehicles[c]
             advance_plant(x[c, :6 * v], tau[c, :3 * v], minv[c, :3 * v], dm[c, :v], hc, current[c, :2 * v],
                           has_current, h, substeps, rk[c])
+
+
+@njit_kernel
+def plant_steps(x, tau, minv, dm, current, vehicles, rk, hc, has_current: bool, h: float, substeps: int,
+                n_steps: int) -> None:
+    """Python's entry to :func:`_plant_periods`: a parallel loop has no entry point from Python of its own
+    (``core.jit.njit_parallel``), so a kernel calls it, as ``core.sim.step_kernel`` calls the step's loop."""
+    _plant_periods(x, tau, minv, dm, current, vehicles, rk, hc, has_current, h, substeps, n_steps)
 
 
 def _components(rows: np.ndarray, width: int, lo: int, hi: int) -> np.ndarray:
