@@ -399,6 +399,8 @@ class FormationSim:
         self.task = Task() if task is None else task
         self.compiled = bool(self.task.compiled)
         self.hooked = bool(getattr(self.task, "hooked", False))
+        # user code runs in a step or reset: snapshot what it may leave half-written, for the rollback
+        self.guarded = not self.compiled or self.hooked or cfg.reward_fn is not None
         obs_dim = getattr(self.task, "obs_dim", None)
         self.task_obs: np.ndarray | None = None  # the hooks' observation, out["obs"] where present
         if obs_dim is not None:
@@ -510,8 +512,7 @@ class FormationSim:
         With a task or ``reward_fn``, a reset that fails restores the simulator as it was.
         """
         m = np.ones(self.B, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-        guarded = not self.compiled or self.hooked or self.cfg.reward_fn is not None
-        before = (self._snapshot(), self.seeds.copy(), self.episode.copy(), self.task_info) if guarded else None
+        before = (self._snapshot(), self.seeds.copy(), self.episode.copy(), self.task_info) if self.guarded else None
         try:
             self._reset(m, seeds, eta, nu)
         except BaseException:
@@ -556,8 +557,7 @@ class FormationSim:
         (:meth:`renew_outputs`).
         """
         a = np.ascontiguousarray(action, dtype=np.float64)
-        guarded = not self.compiled or self.hooked or self.cfg.reward_fn is not None
-        before = self._snapshot() if guarded else None
+        before = self._snapshot() if self.guarded else None
         previous = (self.outputs, self.task_obs, self.task_info)
         if renew_outputs:  # evaluate need not write every row: it then starts from the old values
             self.renew_outputs(keep=None if self.compiled else np.ones(self.B, dtype=bool))
