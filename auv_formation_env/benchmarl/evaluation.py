@@ -25,7 +25,7 @@ from benchmarl.experiment.callback import Callback
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ..leaderboard.metrics import DEFAULT_TOL, convergence_time, evaluation_window, rms_error
+from ..leaderboard.metrics import rms_metric
 from ..torchrl import AUVFormationTorchRLEnv
 
 __all__ = ["CURVE_FIELDS", "SELECTION_SEED_BASE", "SelectionEval", "append_curve_row", "evaluate_policy", "read_curve",
@@ -73,8 +73,7 @@ def _copy_metrics(td: TensorDictBase, b: int) -> tuple[float, float]:
     t = np.concatenate([first["t"][:, 0].numpy(), after["t"][:, 0].numpy()])
     err = np.concatenate([first["pos_error"].numpy(), after["pos_error"].numpy()])
     ret = float(td["next", "auv", "reward"][b, :k, :, 0].sum(0).mean())
-    tc = np.full(err.shape[1], np.inf) if terminated else convergence_time(t, err, DEFAULT_TOL)
-    rms = rms_error(err, evaluation_window(t, tc))
+    rms = rms_metric(t, err, terminated)
     finite = rms[np.isfinite(rms)]
     return ret, float(finite.mean()) if finite.size else math.nan
 

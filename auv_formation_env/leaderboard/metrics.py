@@ -85,6 +85,7 @@ __all__ = [
     "paired_difference_ci",
     "rank_table",
     "rms_error",
+    "rms_metric",
     "saturation_fraction",
 ]
 
@@ -164,6 +165,15 @@ def rms_error(err: np.ndarray, window: np.ndarray) -> np.ndarray:
     n = w.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.sqrt(np.where(w, e * e, 0.0).sum(axis=0) / n)
+
+
+def rms_metric(t: np.ndarray, err: np.ndarray, terminated: bool = False, tol: float = DEFAULT_TOL) -> np.ndarray:
+    """(N,) the leaderboard's ``rms_error`` per AUV of one episode: the RMS slot error after each AUV's
+    convergence time, over the last half of the samples for one that never converged; a terminated episode
+    counts as never converged (as :func:`episode_metrics`). ``t`` (T,), ``err`` (T, N)."""
+    e = np.asarray(err, dtype=float)
+    tc = np.full(e.shape[1], np.inf) if terminated else convergence_time(t, e, tol)
+    return rms_error(e, evaluation_window(t, tc))
 
 
 def iae(err: np.ndarray, window: np.ndarray, dt: float) -> np.ndarray:

@@ -1,0 +1,553 @@
+"""Evolution strategies from scratch over the batched core: a decentralised MLP policy, no controller inside.
+
+The learner is OpenAI-ES (Salimans et al. 2017, "Evolution Strategies as a Scalable Alternative to
+Reinforcement Learning"): antithetic Gaussian perturbations of the policy's parameters, centred-rank fitness
+shaping, weight decay and Adam on the estimated gradient. What makes it fit this benchmark is that a whole
+population is one batched rollout: copy ``b`` of an :class:`~auv_formation_env.vector.AUVFormationVectorEnv`
+runs candidate ``b``'s parameters (a per-copy batched matmul), so an iteration of 64 candidates x 2 episodes
+costs one vector-env rollout of 128 copies. The policy is the one every learner here ships: each AUV maps its
+own observation to its own normalised action with shared parameters (``tanh`` MLP, ``tanh`` head), so it runs on
+any fleet size; it is exported torch-only (:func:`export_run`, ``agents.mlp_policy``) and loaded by
+``agents.load`` like every other agent.
+
+Fitness (what the population is ranked on): the RMS slot error ``|p - p_d|`` over the steps after the first
+``window`` fraction of a training episode (capped at ``error_cap`` m per sample; after a termination every
+remaining sample counts ``error_cap``), averaged over the candidate's episodes; over several training
+configurations ``-mean_c log(rms_c)`` (so a 10 % gain counts the same on an easy and a hard configuration).
+It is the quantity the leaderboard ranks on (its ``rms_error`` starts at each AUV's convergence time instead of
+a fixed fraction), with the env's own reward terms left out: no shaping, no classical controller.
+
+Training configurations (``scenarios``): ``"default"`` (the default RL scenario), any leaderboard scenario's
+configuration by name (its env keywords only, never its seeds), ``"currents_lossy"`` (the MARL ladder's mid
+rung), or ``"generalist"``: every iteration draws ``draws`` new configurations from the SB3 generalist's
+domain randomisation (``agents.mixture.GENERALIST``: fleet sizes 2-10, paths, currents, payloads, channels),
+shared by the whole population (common random numbers). Training seeds are drawn from ``[10**6, 2**31)``;
+selection seeds are ``SELECTION_SEED_BASE + k`` (50 000 + k), both disjoint from the leaderboard's (< 1000).
+
+Every ``eval_every`` iterations the centre parameters run deterministically on the selection seeds at the
+leaderboard horizon and are scored with the leaderboard's ``rms_error`` (``leaderboard.metrics.rms_metric``);
+the best centre so far is kept (checkpoint selection never sees a leaderboard seed). A run directory holds
+``config.json``, ``state.npz`` (parameters, Adam moments, the generator's state, best centre; rewritten
+atomically every ``checkpoint_every`` iterations) and ``curve.csv``; rerunning the same command resumes, and a
+resumed run is bit-identical to an uninterrupted one (the generator's state travels in the checkpoint).
+
+CLI::
+
+    python -m auv_formation_env.agents.es train --out runs/es_default --scenarios default --iterations 600
+    python -m auv_formation_env.agents.es export --run runs/es_default --out agents/checkpoints/es_default.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from auv_formation_env.config import EnvConfig, make_config
+from auv_formation_env.core.info import C_POS, C_T
+from auv_formation_env.errors import did_you_mean
+from auv_formation_env.leaderboard.metrics import rms_metric
+from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS
+from auv_formation_env.vector import AUVFormationVectorEnv
+
+__all__ = ["CURVE_FIELDS", "ESConfig", "MLPShapes", "SELECTION_SEED_BASE", "export_run", "mlp_act", "train"]
+
+SELECTION_SEED_BASE = 50_000
+TRAIN_SEED_RANGE = (10**6, 2**31)
+FITNESS_FLOOR = 1e-3  # m, inside the log of the multi-configuration fitness
+CURVE_FIELDS = ("iteration", "frames", "agent_steps", "wall_s", "fitness_mean", "fitness_best", "sigma", "select_score",
+                "select_rms", "select_return")
+#: named training configurations besides the leaderboard scenarios (env keywords)
+EXTRA_SCENARIOS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "currents_lossy": {"current": "gauss_markov", "current_speed": 0.2, "current_sigma": 0.1, "current_tau": 60.0,
+                       "packet_loss": 0.5, "comm_period": 4.0, "modem_latency": 1.0},
+}
+GENERALIST = "generalist"
+
+
+@dataclass(frozen=True)
+class ESConfig:
+    """One ES run (every field is a CLI flag of the same name)."""
+
+    scenarios: tuple[str, ...] = ("default",)  # training configurations (module docstring)
+    hidden: tuple[int, ...] = (32,)  # hidden layer sizes of the tanh MLP
+    pairs: int = 32  # antithetic pairs per iteration (population 2 * pairs)
+    episodes: int = 2  # episodes per candidate per training configuration
+    draws: int = 4  # configurations per iteration with the "generalist" scenario
+    horizon: int = 240  # control steps per training episode
+    window: float = 1.0 / 3.0  # fitness counts the steps after this fraction of the episode
+    error_cap: float = 20.0  # m, per-sample cap of the fitness error
+    sigma: float = 0.05  # perturbation standard deviation (parameter units) at the first iteration
+    sigma_decay: float = 1.0  # sigma at iteration k: max(sigma_min, sigma * sigma_decay**k)
+    sigma_min: float = 0.01
+    lr: float = 0.03  # Adam step size
+    weight_decay: float = 0.005  # L2 pull towards 0 added to the gradient estimate
+    iterations: int = 600
+    eval_every: int = 25  # iterations between selection evaluations of the centre
+    checkpoint_every: int = 25
+    select_seeds: int = 8  # selection episodes per evaluation configuration
+    eval_horizon: int = 600  # control steps of a selection episode (the leaderboard's horizon)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_config(self)
+
+    def as_json(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+def scenario_names() -> tuple[str, ...]:
+    return (*EXTRA_SCENARIOS, *LEADERBOARD_SCENARIOS, GENERALIST)
+
+
+def _check_config(cfg: ESConfig) -> None:
+    names = scenario_names()
+    if not cfg.scenarios:
+        raise ValueError(f"scenarios must name at least one of {', '.join(names)}")
+    for name in cfg.scenarios:
+        if name not in names:
+            raise ValueError(f"scenarios: unknown {name!r}; allowed: {', '.join(names)}{did_you_mean(name, names)}")
+    if GENERALIST in cfg.scenarios and len(cfg.scenarios) > 1:
+        raise ValueError(f"scenarios: {GENERALIST!r} draws its own configurations; give it alone")
+    ints = {"pairs": 1, "episodes": 1, "draws": 1, "horizon": 2, "iterations": 0, "eval_every": 1,
+            "checkpoint_every": 1, "select_seeds": 1, "eval_horizon": 2, "seed": 0}
+    for key, floor in ints.items():
+        value = getattr(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < floor:
+            raise ValueError(f"{key} must be an integer >= {floor}, got {value!r}")
+    if not cfg.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in cfg.hidden):
+        raise ValueError(f"hidden must be one or more positive integers, got {cfg.hidden!r}")
+    if not (isinstance(cfg.sigma_decay, (int, float)) and 0 < cfg.sigma_decay <= 1):
+        raise ValueError(f"sigma_decay must be a number in (0, 1], got {cfg.sigma_decay!r}")
+    for key in ("sigma", "sigma_min", "lr", "error_cap"):
+        value = getattr(cfg, key)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{key} must be a finite number > 0, got {value!r}")
+    if not (isinstance(cfg.weight_decay, (int, float)) and 0 <= cfg.weight_decay < 1):
+        raise ValueError(f"weight_decay must be a number in [0, 1), got {cfg.weight_decay!r}")
+    if not (isinstance(cfg.window, (int, float)) and 0 <= cfg.window < 1):
+        raise ValueError(f"window must be a number in [0, 1), got {cfg.window!r}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# the policy: a tanh MLP with a tanh head, one parameter vector per copy
+
+
+@dataclass(frozen=True)
+class MLPShapes:
+    """Layer shapes of ``obs_dim -> hidden... -> act_dim``: ``[(W (out, in), b (out,)), ...]`` in a flat vector."""
+
+    obs_dim: int
+    hidden: tuple[int, ...]
+    act_dim: int
+
+    @property
+    def layers(self) -> list[tuple[int, int]]:
+        sizes = [self.obs_dim, *self.hidden, self.act_dim]
+        return list(zip(sizes[1:], sizes[:-1], strict=True))  # (out, in)
+
+    @property
+    def size(self) -> int:
+        return sum(o * i + o for o, i in self.layers)
+
+    def unpack(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(..., P) parameters -> [(W (..., out, in), b (..., out)), ...] float32 views of one copy."""
+        lead, at, out = theta.shape[:-1], 0, []
+        flat = np.asarray(theta, dtype=np.float32)
+        for o, i in self.layers:
+            w = flat[..., at:at + o * i].reshape(*lead, o, i)
+            at += o * i
+            out.append((w, flat[..., at:at + o]))
+            at += o
+        return out
+
+    def init(self, rng: np.random.Generator) -> np.ndarray:
+        """Hidden layers ~ N(0, 1/fan_in), biases and the output layer zero: the initial policy acts 0."""
+        theta, at = np.zeros(self.size), 0
+        for k, (o, i) in enumerate(self.layers):
+            if k < len(self.layers) - 1:
+                theta[at:at + o * i] = rng.standard_normal(o * i) / math.sqrt(i)
+            at += o * i + o
+        return theta
+
+
+def mlp_act(layers: Sequence[tuple[np.ndarray, np.ndarray]], obs: np.ndarray) -> np.ndarray:
+    """(B, N, D) observations through per-copy layers [(W (B, out, in), b (B, out))] -> (B, N, A) in [-1, 1]."""
+    x = np.asarray(obs, dtype=np.float32)
+    for w, b in layers:  # tanh between the layers and as the head
+        x = np.tanh(np.matmul(x, np.swapaxes(w, -1, -2)) + b[..., None, :])
+    return x
+
+
+# ---------------------------------------------------------------------------------------------------
+# rollouts
+
+
+def scenario_config(name: str, horizon: int) -> EnvConfig:
+    """The env configuration of a named training / evaluation scenario with episodes of ``horizon`` steps."""
+    if name in EXTRA_SCENARIOS:
+        return make_config(max_cycles=horizon, **EXTRA_SCENARIOS[name])
+    return LEADERBOARD_SCENARIOS[name].config(horizon=horizon)
+
+
+def env_action(a: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """The policy's (X, Y, N) action in the env's action mode (``thrust_yaw`` drops Y, as
+    ``agents.sb3_policy.ActionConverter`` does when the policy travels there)."""
+    return np.ascontiguousarray(a[..., [0, 2]] if cfg.action_dim == 2 else a, dtype=np.float64)
+
+
+def rollout_errors(venv: AUVFormationVectorEnv, layers: Sequence[tuple[np.ndarray, np.ndarray]],
+                   seeds: Sequence[int], steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run every copy ``steps`` steps from ``seeds`` (no auto-reset: the simulator is stepped directly).
+
+    Returns ``t`` (B, T + 1) s, ``err`` (B, T + 1, N) m (the slot errors, the reset's included) and
+    ``ended`` (B,) int: the step at which each copy's episode ended (``steps`` if it did not); samples after
+    it repeat the last ones and must not be counted; ``ret`` (B,) the env's return up to the end (sum over
+    steps of the shaped reward, mean over agents: the leaderboard's ``return``).
+    """
+    cfg = venv.config
+    _, infos = venv.reset(seed=list(seeds))
+    sim = venv.sim
+    b = venv.num_envs
+    t = np.empty((b, steps + 1))
+    err = np.empty((b, steps + 1, cfg.n_agents))
+    t[:, 0], err[:, 0] = infos["t"], infos["pos_error"]
+    ended = np.full(b, steps)
+    ret = np.zeros(b)
+    alive = np.ones(b, dtype=bool)
+    obs = sim.out["obs"]
+    for k in range(steps):
+        out = sim.step(env_action(mlp_act(layers, obs), cfg))
+        obs = out["obs"]
+        t[:, k + 1] = out["info"][:, 0, C_T]
+        err[:, k + 1] = out["info"][..., C_POS]
+        ret += np.where(alive, out["reward"].mean(axis=1), 0.0)
+        stop = alive & (out["terminated"] | out["truncated"])
+        ended[stop] = k + 1
+        alive &= ~stop
+        if not alive.any():
+            t[:, k + 2:], err[:, k + 2:] = t[:, k + 1:k + 2], err[:, k + 1:k + 2]
+            break
+    return t, err, ended, ret
+
+
+def fitness_rms(err: np.ndarray, ended: np.ndarray, window: float, cap: float) -> np.ndarray:
+    """(B,) the training fitness's RMS error per copy (module docstring): samples after ``window`` of the
+    episode, capped at ``cap`` m, every sample after the end counting ``cap``."""
+    steps = err.shape[1] - 1
+    k = np.arange(1, steps + 1)
+    e = np.minimum(err[:, 1:], cap)
+    e = np.where((k[None, :] > ended[:, None])[..., None], cap, e)
+    counted = k > int(window * steps)
+    return np.sqrt(np.mean(e[:, counted] ** 2, axis=(1, 2)))
+
+
+def selection_rms(t: np.ndarray, err: np.ndarray, ended: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+    """(B,) the leaderboard's ``rms_error`` of each copy's episode (fleet mean; NaN if none is finite)."""
+    out = np.empty(t.shape[0])
+    for b in range(t.shape[0]):
+        k = int(ended[b]) + 1
+        rms = rms_metric(t[b, :k], err[b, :k], bool(terminated[b]))
+        finite = rms[np.isfinite(rms)]
+        out[b] = finite.mean() if finite.size else math.nan
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# the trainer
+
+
+class _Trainer:
+    """State and steps of one run (see :func:`train`)."""
+
+    def __init__(self, cfg: ESConfig, run_dir: Path) -> None:
+        self.cfg, self.dir = cfg, run_dir
+        probe = scenario_config("default", cfg.horizon)
+        self.trained = probe  # the action units and observation layout the policy is trained in
+        self.shapes = MLPShapes(observation_width(probe), tuple(cfg.hidden), 3)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.theta = self.shapes.init(self.rng)
+        self.m = np.zeros_like(self.theta)
+        self.v = np.zeros_like(self.theta)
+        self.best = self.theta.copy()
+        self.best_score = -math.inf
+        self.iteration = 0
+        self.frames = 0
+        self.agent_steps = 0
+        self.wall = 0.0
+        self.curve: list[dict[str, float]] = []
+        self._venvs: dict[Any, AUVFormationVectorEnv] = {}
+
+    # -- environments -------------------------------------------------------------------------------
+
+    def _venv(self, cfg: EnvConfig, copies: int) -> AUVFormationVectorEnv:
+        key = (cfg, copies)
+        if key not in self._venvs:
+            if len(self._venvs) > 16:
+                self._venvs.clear()
+            self._venvs[key] = AUVFormationVectorEnv(num_envs=copies, config=cfg)
+        return self._venvs[key]
+
+    def training_configs(self) -> list[EnvConfig]:
+        """This iteration's training configurations (drawn from the generator for ``generalist``)."""
+        if self.cfg.scenarios != (GENERALIST,):
+            return [scenario_config(n, self.cfg.horizon) for n in self.cfg.scenarios]
+        from .mixture import GENERALIST as DISTRIBUTION
+
+        sizes = DISTRIBUTION.fleet_sizes
+        out = []
+        for _ in range(self.cfg.draws):
+            n = int(sizes[self.rng.integers(len(sizes))])
+            drawn, _ = DISTRIBUTION.draw(self.rng, n)
+            out.append(dataclasses.replace(drawn, max_cycles=self.cfg.horizon))
+        return out
+
+    def selection_configs(self) -> list[tuple[str, EnvConfig]]:
+        """What the centre is selected on: the training scenarios, or for ``generalist`` a fixed set of draws
+        from a generator of its own (the same in every run and evaluation)."""
+        h = self.cfg.eval_horizon
+        if self.cfg.scenarios != (GENERALIST,):
+            return [(n, scenario_config(n, h)) for n in self.cfg.scenarios]
+        from .mixture import GENERALIST as DISTRIBUTION
+
+        rng = np.random.default_rng(SELECTION_SEED_BASE)
+        out = []
+        for k, n in enumerate((3, 3, 5, 10)):
+            drawn, _ = DISTRIBUTION.draw(rng, n)
+            out.append((f"draw_{k}_n{n}", dataclasses.replace(drawn, max_cycles=h)))
+        return out
+
+    # -- one iteration ------------------------------------------------------------------------------
+
+    def step(self) -> dict[str, float]:
+        cfg = self.cfg
+        sigma = self.sigma()
+        eps = self.rng.standard_normal((cfg.pairs, self.theta.size))
+        cand = np.concatenate([self.theta + sigma * eps, self.theta - sigma * eps])
+        pop = cand.shape[0]
+        layers = self.shapes.unpack(np.repeat(cand, cfg.episodes, axis=0))
+        logs = []
+        for env_cfg in self.training_configs():
+            seeds = self.rng.integers(*TRAIN_SEED_RANGE, size=cfg.episodes)
+            venv = self._venv(env_cfg, pop * cfg.episodes)
+            _, err, ended, _ = rollout_errors(venv, layers, np.tile(seeds, pop).tolist(), cfg.horizon)
+            rms = fitness_rms(err, ended, cfg.window, cfg.error_cap).reshape(pop, cfg.episodes).mean(1)
+            logs.append(np.log(np.maximum(rms, FITNESS_FLOOR)))
+            self.frames += venv.num_envs * cfg.horizon
+            self.agent_steps += venv.num_envs * cfg.horizon * env_cfg.n_agents
+        fitness = -np.mean(logs, axis=0)
+        self._update(eps, fitness, sigma)
+        self.iteration += 1
+        return {"fitness_mean": float(np.mean(fitness)), "fitness_best": float(np.max(fitness)), "sigma": sigma}
+
+    def sigma(self) -> float:
+        cfg = self.cfg
+        return max(cfg.sigma_min, cfg.sigma * cfg.sigma_decay**self.iteration) if cfg.sigma_decay < 1 else cfg.sigma
+
+    def _update(self, eps: np.ndarray, fitness: np.ndarray, sigma: float) -> None:
+        """Centred ranks, the antithetic gradient estimate, weight decay, one Adam step."""
+        cfg = self.cfg
+        ranks = np.argsort(np.argsort(fitness)).astype(float) / (fitness.size - 1) - 0.5
+        grad = (ranks[:cfg.pairs] - ranks[cfg.pairs:]) @ eps / (2 * cfg.pairs * sigma)
+        descent = -grad + cfg.weight_decay * self.theta
+        self.m = 0.9 * self.m + 0.1 * descent
+        self.v = 0.999 * self.v + 0.001 * descent * descent
+        k = self.iteration + 1
+        self.theta = self.theta - cfg.lr * (self.m / (1 - 0.9**k)) / (np.sqrt(self.v / (1 - 0.999**k)) + 1e-8)
+
+    # -- selection ----------------------------------------------------------------------------------
+
+    def evaluate(self, theta: np.ndarray) -> tuple[dict[str, float], float]:
+        """The leaderboard's RMS metric of ``theta`` on every selection configuration (selection seeds), and
+        the mean env return over all of them."""
+        n = self.cfg.select_seeds
+        layers = self.shapes.unpack(np.repeat(theta[None], n, axis=0))
+        out, returns = {}, []
+        for name, env_cfg in self.selection_configs():
+            venv = self._venv(env_cfg, n)
+            seeds = [SELECTION_SEED_BASE + k for k in range(n)]
+            t, err, ended, ret = rollout_errors(venv, layers, seeds, env_cfg.max_cycles)
+            terminated = ended < env_cfg.max_cycles
+            rms = selection_rms(t, err, ended, terminated)
+            out[name] = float(np.nanmean(rms)) if np.isfinite(rms).any() else math.inf
+            returns.append(float(ret.mean()))
+        return out, float(np.mean(returns))
+
+    def select(self, row: dict[str, float], wall: float) -> None:
+        per, ret = self.evaluate(self.theta)
+        score = -float(np.mean([math.log(max(v, FITNESS_FLOOR)) for v in per.values()]))
+        if score > self.best_score:
+            self.best_score, self.best = score, self.theta.copy()
+        self.curve.append({"iteration": self.iteration, "frames": self.frames, "agent_steps": self.agent_steps,
+                           "wall_s": wall, **row, "select_score": score, "select_return": ret,
+                           "select_rms": float(math.exp(-score)), **{f"rms_{k}": v for k, v in per.items()}})
+        print(f"[es] {self.dir.name} it {self.iteration} frames {self.frames} fitness {row['fitness_mean']:.3f} "
+              f"select rms {math.exp(-score):.4f} m (" + ", ".join(f"{k} {v:.3f}" for k, v in per.items()) + ")",
+              flush=True)
+
+    # -- checkpoints --------------------------------------------------------------------------------
+
+    def save(self) -> None:
+        state = {"theta": self.theta, "m": self.m, "v": self.v, "best": self.best,
+                 "scalars": np.array([self.iteration, self.frames, self.agent_steps]),
+                 "floats": np.array([self.best_score, self.wall]),
+                 "rng": np.array(json.dumps(self.rng.bit_generator.state))}
+        buf = io.BytesIO()
+        np.savez(buf, **state)
+        write_atomic(self.dir / "state.npz", buf.getvalue())
+        write_atomic(self.dir / "curve.csv", curve_csv(self.curve).encode())
+
+    def load(self) -> None:
+        with np.load(self.dir / "state.npz") as z:
+            self.theta, self.m, self.v, self.best = z["theta"], z["m"], z["v"], z["best"]
+            self.iteration, self.frames, self.agent_steps = (int(x) for x in z["scalars"])
+            self.best_score, self.wall = (float(x) for x in z["floats"])
+            self.rng.bit_generator.state = json.loads(str(z["rng"]))
+        self.curve = read_curve_csv(self.dir / "curve.csv")
+
+
+def observation_width(cfg: EnvConfig) -> int:
+    from auv_formation_env.core.task import observation_dim
+
+    return observation_dim(cfg.n_neighbors)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def curve_csv(rows: list[dict[str, float]]) -> str:
+    fields = list(CURVE_FIELDS) + sorted({k for r in rows for k in r} - set(CURVE_FIELDS))
+    lines = [",".join(fields)] + [",".join(repr(float(r.get(k, math.nan))) for k in fields) for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def read_curve_csv(path: Path) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _open_run(cfg: ESConfig, run_dir: Path) -> _Trainer:
+    """A trainer for ``run_dir``: fresh, or resumed from its checkpoint when the configuration matches."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    trainer = _Trainer(cfg, run_dir)
+    saved_path = run_dir / "config.json"
+    if saved_path.exists():
+        saved = json.loads(saved_path.read_text())
+        mine = cfg.as_json()
+        differ = [k for k in mine if k != "iterations" and saved.get(k) != mine[k]]
+        if differ:
+            raise ValueError(f"{run_dir} holds a run with another configuration ({', '.join(differ)} differ: "
+                             f"{ {k: saved.get(k) for k in differ} }); use another --out or the same flags")
+        if (run_dir / "state.npz").exists():
+            trainer.load()
+    write_atomic(saved_path, json.dumps(cfg.as_json(), indent=1).encode())
+    return trainer
+
+
+def train(cfg: ESConfig, run_dir: str | Path) -> dict[str, Any]:
+    """Run (or resume) ``cfg`` in ``run_dir`` up to ``cfg.iterations``; returns the run's summary."""
+    trainer = _open_run(cfg, Path(run_dir))
+    start = time.perf_counter() - trainer.wall
+    if trainer.iteration == 0 and not trainer.curve:
+        trainer.select({"fitness_mean": math.nan, "fitness_best": math.nan, "sigma": trainer.sigma()}, 0.0)
+    while trainer.iteration < cfg.iterations:
+        row = trainer.step()
+        trainer.wall = time.perf_counter() - start
+        if trainer.iteration % cfg.eval_every == 0 or trainer.iteration == cfg.iterations:
+            trainer.select(row, trainer.wall)
+        if trainer.iteration % cfg.checkpoint_every == 0 or trainer.iteration == cfg.iterations:
+            trainer.save()
+    trainer.save()
+    return {"iterations": trainer.iteration, "frames": trainer.frames, "agent_steps": trainer.agent_steps,
+            "wall_s": trainer.wall, "best_select_rms": math.exp(-trainer.best_score)}
+
+
+# ---------------------------------------------------------------------------------------------------
+# export
+
+
+def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
+    """The run's selected centre as a torch-only policy file (``agents.mlp_policy``) with its card."""
+    from auv_formation_env import __version__
+
+    from .mlp_policy import export_mlp_policy
+
+    run_dir = Path(run_dir)
+    cfg = ESConfig(**{k: tuple(v) if isinstance(v, list) else v
+                      for k, v in json.loads((run_dir / "config.json").read_text()).items()})
+    trainer = _open_run(cfg, run_dir)
+    layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in trainer.shapes.unpack(trainer.best)]
+    best_row = max(trainer.curve, key=lambda r: r["select_score"])
+    card = {"kind": "es", "algo": "OpenAI-ES (antithetic, centred ranks, Adam)",
+            "library": f"auv_formation_env.agents.es {__version__}", "residual": "none",
+            "budget": {"iterations": trainer.iteration, "frames": trainer.frames, "agent_steps": trainer.agent_steps,
+                       "wall_s": round(trainer.wall, 1)},
+            "seeds": [cfg.seed], "selection_seeds": [SELECTION_SEED_BASE + k for k in range(cfg.select_seeds)],
+            "selected": {"iteration": int(best_row["iteration"]), "frames": int(best_row["frames"]),
+                         "select_rms": best_row["select_rms"]},
+            "train_config": cfg.as_json(), "curve": trainer.curve, "name": name or Path(path).stem}
+    env = {"max_cycles": 600}
+    return export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
+
+
+# ---------------------------------------------------------------------------------------------------
+# CLI
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m auv_formation_env.agents.es", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train (or resume) an ES run")
+    t.add_argument("--out", required=True, help="run directory (resumes when it holds the same run)")
+    defaults = ESConfig()
+    for f in dataclasses.fields(ESConfig):
+        value = getattr(defaults, f.name)
+        if isinstance(value, tuple):
+            kind = int if f.name == "hidden" else str
+            t.add_argument(f"--{f.name.replace('_', '-')}", nargs="+", type=kind, default=list(value))
+        else:
+            t.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value)
+    e = sub.add_parser("export", help="export a run's selected policy")
+    e.add_argument("--run", required=True)
+    e.add_argument("--out", required=True, help="the .pt file to write (its .json card beside it)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "export":
+            print(export_run(args.run, args.out))
+            return 0
+        kw = {f.name: getattr(args, f.name) for f in dataclasses.fields(ESConfig)}
+        cfg = ESConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
+        print(json.dumps(train(cfg, args.out)))
+        return 0
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

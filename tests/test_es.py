@@ -1,0 +1,104 @@
+"""The ES trainer (agents.es): configuration errors, learning, bit-identical resume, the policy's maths."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agents.es import ESConfig, MLPShapes, _open_run, fitness_rms, mlp_act, train
+
+SMALL = dict(pairs=4, episodes=1, horizon=40, select_seeds=2, eval_horizon=40, eval_every=2, checkpoint_every=2)
+
+
+def test_unknown_scenario_names_the_allowed_ones_and_the_closest():
+    with pytest.raises(ValueError, match=r"scenarios: unknown 'current_constnt'.*current_constant"):
+        ESConfig(scenarios=("current_constnt",))
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("pairs", 0, "pairs must be an integer >= 1"),
+    ("sigma", -0.1, "sigma must be a finite number > 0"),
+    ("window", 1.0, r"window must be a number in \[0, 1\)"),
+    ("hidden", (), "hidden must be one or more positive integers"),
+    ("scenarios", ("generalist", "default"), "give it alone"),
+])
+def test_bad_fields_are_named(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        ESConfig(**{field: value})
+
+
+def test_a_run_dir_with_another_configuration_is_refused_and_kept(tmp_path):
+    train(ESConfig(iterations=2, **SMALL), tmp_path)
+    before = (tmp_path / "state.npz").read_bytes()
+    with pytest.raises(ValueError, match="sigma differ"):
+        _open_run(ESConfig(iterations=2, sigma=0.2, **SMALL), tmp_path)
+    assert (tmp_path / "state.npz").read_bytes() == before
+
+
+def test_resumed_run_is_bit_identical_to_an_uninterrupted_one(tmp_path):
+    whole = tmp_path / "whole"
+    train(ESConfig(iterations=4, **SMALL), whole)
+    split = tmp_path / "split"
+    train(ESConfig(iterations=2, **SMALL), split)
+    train(ESConfig(iterations=4, **SMALL), split)  # a rerun with more iterations resumes
+    a, b = np.load(whole / "state.npz"), np.load(split / "state.npz")
+    for key in ("theta", "m", "v", "best", "scalars", "rng"):
+        assert np.array_equal(a[key], b[key]), key
+    assert (whole / "curve.csv").read_text().splitlines()[0] == (split / "curve.csv").read_text().splitlines()[0]
+    assert json.loads((whole / "config.json").read_text())["iterations"] == 4
+
+
+def test_es_learns_to_track_from_scratch(tmp_path):
+    """From the zero policy (initial RMS of tens of metres) a few iterations cut the training error."""
+    cfg = ESConfig(iterations=16, pairs=8, episodes=1, horizon=60, select_seeds=2, eval_horizon=60, eval_every=16,
+                   checkpoint_every=16, lr=0.05)
+    train(cfg, tmp_path)
+    rows = [ln.split(",") for ln in (tmp_path / "curve.csv").read_text().splitlines()]
+    col = rows[0].index("select_rms")
+    first, last = float(rows[1][col]), float(rows[-1][col])
+    assert last < 0.8 * first, (first, last)
+
+
+def test_fitness_counts_the_window_caps_errors_and_charges_the_end():
+    err = np.zeros((2, 11, 3))
+    err[:, 1:] = 1.0
+    err[1, 6:] = 100.0  # capped
+    ended = np.array([10, 10])
+    rms = fitness_rms(err, ended, window=0.5, cap=20.0)
+    assert rms[0] == pytest.approx(1.0) and rms[1] == pytest.approx(20.0)
+    ended_early = fitness_rms(np.ones((1, 11, 3)), np.array([5]), window=0.0, cap=20.0)
+    assert ended_early[0] == pytest.approx(np.sqrt((5 * 1 + 5 * 400) / 10))
+
+
+def test_mlp_act_is_the_per_copy_tanh_mlp():
+    shapes = MLPShapes(5, (4,), 3)
+    rng = np.random.default_rng(0)
+    theta = rng.standard_normal((2, shapes.size))
+    obs = rng.standard_normal((2, 3, 5)).astype(np.float32)
+    out = mlp_act(shapes.unpack(theta), obs)
+    for b in range(2):
+        (w1, b1), (w2, b2) = shapes.unpack(theta[b])
+        ref = np.tanh(np.tanh(obs[b] @ w1.T + b1) @ w2.T + b2)
+        np.testing.assert_allclose(out[b], ref, rtol=1e-5, atol=1e-6)
+    assert np.all(np.abs(out) <= 1.0)
+
+
+def test_initial_policy_acts_zero():
+    shapes = MLPShapes(42, (32,), 3)
+    theta = shapes.init(np.random.default_rng(1))
+    out = mlp_act(shapes.unpack(theta[None]), np.ones((1, 3, 42), dtype=np.float32))
+    assert np.all(out == 0.0)
+
+
+def test_ladder_frames_to_pd_level_reads_the_iqm_curve():
+    pytest.importorskip("rliable")  # the ladder's statistics (the clients extra; not in the core venv)
+    from scripts.es_ladder import frames_to_level
+
+    curves = [[{"frames": f, "rms_error": e} for f, e in zip((0, 10, 20), errs, strict=True)]
+              for errs in ((9.0, 0.5, 0.1), (8.0, 0.4, 0.1), (7.0, 3.0, 0.2))]
+    # rliable's IQM trims a quarter at each end: nothing of 3 runs, so it is their mean here (1.3 at 10 frames)
+    assert frames_to_level(curves, 1.4) == 10
+    assert frames_to_level(curves, 0.5) == 20
+    assert frames_to_level(curves, 0.05) is None
