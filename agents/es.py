@@ -90,6 +90,8 @@ class ESConfig:
     horizon: int = 240  # control steps per training episode
     window: float = 1.0 / 3.0  # fitness counts the steps after this fraction of the episode
     error_cap: float = 20.0  # m, per-sample cap of the fitness error
+    obs_norm: bool = True  # normalise observations by running training statistics (ARS V2, OpenAI-ES)
+    obs_std_floor: float = 0.01  # smallest standard deviation a feature is divided by
     sigma: float = 0.05  # perturbation standard deviation (parameter units) at the first iteration
     sigma_decay: float = 1.0  # sigma at iteration k: max(sigma_min, sigma * sigma_decay**k)
     sigma_min: float = 0.01
@@ -132,7 +134,9 @@ def _check_config(cfg: ESConfig) -> None:
         raise ValueError(f"hidden must be one or more positive integers, got {cfg.hidden!r}")
     if not (isinstance(cfg.sigma_decay, (int, float)) and 0 < cfg.sigma_decay <= 1):
         raise ValueError(f"sigma_decay must be a number in (0, 1], got {cfg.sigma_decay!r}")
-    for key in ("sigma", "sigma_min", "lr", "error_cap"):
+    if not isinstance(cfg.obs_norm, bool):
+        raise ValueError(f"obs_norm must be True or False, got {cfg.obs_norm!r}")
+    for key in ("sigma", "sigma_min", "lr", "error_cap", "obs_std_floor"):
         value = getattr(cfg, key)
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise ValueError(f"{key} must be a finite number > 0, got {value!r}")
@@ -184,9 +188,66 @@ class MLPShapes:
         return theta
 
 
-def mlp_act(layers: Sequence[tuple[np.ndarray, np.ndarray]], obs: np.ndarray) -> np.ndarray:
-    """(B, N, D) observations through per-copy layers [(W (B, out, in), b (B, out))] -> (B, N, A) in [-1, 1]."""
+Normaliser = tuple[np.ndarray, np.ndarray]  # (mean (D,), 1 / std (D,)) float32
+
+
+class ObsStats:
+    """Running per-feature sums of the observations seen in training; :meth:`normaliser` gives the policy's
+    ``(obs - mean) / max(std, floor)`` (ARS V2, Mania et al. 2018; OpenAI-ES). Updated once per iteration from
+    every candidate's rollouts, after the update (a candidate always acts with the statistics of before)."""
+
+    def __init__(self, dim: int) -> None:
+        self.count = 0.0
+        self.total = np.zeros(dim)
+        self.total_sq = np.zeros(dim)
+
+    def add(self, obs: np.ndarray) -> None:
+        x = np.asarray(obs, dtype=np.float64).reshape(-1, self.total.size)
+        self.count += x.shape[0]
+        self.total += x.sum(axis=0)
+        self.total_sq += (x * x).sum(axis=0)
+
+    def merge(self, other: ObsStats) -> None:
+        self.count += other.count
+        self.total += other.total
+        self.total_sq += other.total_sq
+
+    def normaliser(self, floor: float) -> Normaliser:
+        if self.count == 0:
+            return np.zeros(self.total.size, np.float32), np.ones(self.total.size, np.float32)
+        mean = self.total / self.count
+        var = np.maximum(self.total_sq / self.count - mean * mean, 0.0)
+        return mean.astype(np.float32), (1.0 / np.maximum(np.sqrt(var), floor)).astype(np.float32)
+
+    def as_array(self) -> np.ndarray:
+        return np.concatenate([[self.count], self.total, self.total_sq])
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> ObsStats:
+        dim = (a.size - 1) // 2
+        out = cls(dim)
+        out.count, out.total, out.total_sq = float(a[0]), a[1:1 + dim].copy(), a[1 + dim:].copy()
+        return out
+
+
+def fold_normaliser(layers: list[tuple[np.ndarray, np.ndarray]], norm: Normaliser | None
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The same network without an input normaliser: W1' = W1 / std, b1' = b1 - W1' mean (for the export)."""
+    if norm is None:
+        return layers
+    mean, inv_std = (np.asarray(v, dtype=np.float64) for v in norm)
+    w, b = (np.asarray(v, dtype=np.float64) for v in layers[0])
+    w1 = w * inv_std[None, :]
+    return [(w1, b - w1 @ mean), *layers[1:]]
+
+
+def mlp_act(layers: Sequence[tuple[np.ndarray, np.ndarray]], obs: np.ndarray, norm: Normaliser | None = None
+            ) -> np.ndarray:
+    """(B, N, D) observations (normalised by ``norm`` if given) through per-copy layers
+    [(W (B, out, in), b (B, out))] -> (B, N, A) in [-1, 1]."""
     x = np.asarray(obs, dtype=np.float32)
+    if norm is not None:
+        x = (x - norm[0]) * norm[1]
     for w, b in layers:  # tanh between the layers and as the head
         x = np.tanh(np.matmul(x, np.swapaxes(w, -1, -2)) + b[..., None, :])
     return x
@@ -210,8 +271,11 @@ def env_action(a: np.ndarray, cfg: EnvConfig) -> np.ndarray:
 
 
 def rollout_errors(venv: AUVFormationVectorEnv, layers: Sequence[tuple[np.ndarray, np.ndarray]],
-                   seeds: Sequence[int], steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Run every copy ``steps`` steps from ``seeds`` (no auto-reset: the simulator is stepped directly).
+                   seeds: Sequence[int], steps: int, norm: Normaliser | None = None, stats: ObsStats | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run every copy ``steps`` steps from ``seeds`` (no auto-reset: the simulator is stepped directly),
+    acting with ``layers`` on observations normalised by ``norm``; ``stats`` (if given) gathers every
+    observation the copies act on while their episode runs.
 
     Returns ``t`` (B, T + 1) s, ``err`` (B, T + 1, N) m (the slot errors, the reset's included) and
     ``ended`` (B,) int: the step at which each copy's episode ended (``steps`` if it did not); samples after
@@ -230,7 +294,9 @@ def rollout_errors(venv: AUVFormationVectorEnv, layers: Sequence[tuple[np.ndarra
     alive = np.ones(b, dtype=bool)
     obs = sim.out["obs"]
     for k in range(steps):
-        out = sim.step(env_action(mlp_act(layers, obs), cfg))
+        if stats is not None:
+            stats.add(obs[alive])
+        out = sim.step(env_action(mlp_act(layers, obs, norm), cfg))
         obs = out["obs"]
         t[:, k + 1] = out["info"][:, 0, C_T]
         err[:, k + 1] = out["info"][..., C_POS]
@@ -283,6 +349,8 @@ class _Trainer:
         self.m = np.zeros_like(self.theta)
         self.v = np.zeros_like(self.theta)
         self.best = self.theta.copy()
+        self.stats = ObsStats(self.shapes.obs_dim)
+        self.best_norm = self.norm()
         self.best_score = -math.inf
         self.iteration = 0
         self.frames = 0
@@ -339,19 +407,24 @@ class _Trainer:
         cand = np.concatenate([self.theta + sigma * eps, self.theta - sigma * eps])
         pop = cand.shape[0]
         layers = self.shapes.unpack(np.repeat(cand, cfg.episodes, axis=0))
+        norm, seen = self.norm(), ObsStats(self.shapes.obs_dim)
         logs = []
         for env_cfg in self.training_configs():
             seeds = self.rng.integers(*TRAIN_SEED_RANGE, size=cfg.episodes)
             venv = self._venv(env_cfg, pop * cfg.episodes)
-            _, err, ended, _ = rollout_errors(venv, layers, np.tile(seeds, pop).tolist(), cfg.horizon)
+            _, err, ended, _ = rollout_errors(venv, layers, np.tile(seeds, pop).tolist(), cfg.horizon, norm, seen)
             rms = fitness_rms(err, ended, cfg.window, cfg.error_cap).reshape(pop, cfg.episodes).mean(1)
             logs.append(np.log(np.maximum(rms, FITNESS_FLOOR)))
             self.frames += venv.num_envs * cfg.horizon
             self.agent_steps += venv.num_envs * cfg.horizon * env_cfg.n_agents
         fitness = -np.mean(logs, axis=0)
         self._update(eps, fitness, sigma)
+        self.stats.merge(seen)
         self.iteration += 1
         return {"fitness_mean": float(np.mean(fitness)), "fitness_best": float(np.max(fitness)), "sigma": sigma}
+
+    def norm(self) -> Normaliser | None:
+        return self.stats.normaliser(self.cfg.obs_std_floor) if self.cfg.obs_norm else None
 
     def sigma(self) -> float:
         cfg = self.cfg
@@ -370,16 +443,16 @@ class _Trainer:
 
     # -- selection ----------------------------------------------------------------------------------
 
-    def evaluate(self, theta: np.ndarray) -> tuple[dict[str, float], float]:
-        """The leaderboard's RMS metric of ``theta`` on every selection configuration (selection seeds), and
-        the mean env return over all of them."""
+    def evaluate(self, theta: np.ndarray, norm: Normaliser | None) -> tuple[dict[str, float], float]:
+        """The leaderboard's RMS metric of ``theta`` (with ``norm``) on every selection configuration (selection
+        seeds), and the mean env return over all of them."""
         n = self.cfg.select_seeds
         layers = self.shapes.unpack(np.repeat(theta[None], n, axis=0))
         out, returns = {}, []
         for name, env_cfg in self.selection_configs():
             venv = self._venv(env_cfg, n)
             seeds = [SELECTION_SEED_BASE + k for k in range(n)]
-            t, err, ended, ret = rollout_errors(venv, layers, seeds, env_cfg.max_cycles)
+            t, err, ended, ret = rollout_errors(venv, layers, seeds, env_cfg.max_cycles, norm)
             terminated = ended < env_cfg.max_cycles
             rms = selection_rms(t, err, ended, terminated)
             out[name] = float(np.nanmean(rms)) if np.isfinite(rms).any() else math.inf
@@ -387,10 +460,11 @@ class _Trainer:
         return out, float(np.mean(returns))
 
     def select(self, row: dict[str, float], wall: float) -> None:
-        per, ret = self.evaluate(self.theta)
+        norm = self.norm()
+        per, ret = self.evaluate(self.theta, norm)
         score = -float(np.mean([math.log(max(v, FITNESS_FLOOR)) for v in per.values()]))
         if score > self.best_score:
-            self.best_score, self.best = score, self.theta.copy()
+            self.best_score, self.best, self.best_norm = score, self.theta.copy(), norm
         self.curve.append({"iteration": self.iteration, "frames": self.frames, "agent_steps": self.agent_steps,
                            "wall_s": wall, **row, "select_score": score, "select_return": ret,
                            "select_rms": float(math.exp(-score)), **{f"rms_{k}": v for k, v in per.items()}})
@@ -401,7 +475,8 @@ class _Trainer:
     # -- checkpoints --------------------------------------------------------------------------------
 
     def save(self) -> None:
-        state = {"theta": self.theta, "m": self.m, "v": self.v, "best": self.best,
+        state = {"theta": self.theta, "m": self.m, "v": self.v, "best": self.best, "stats": self.stats.as_array(),
+                 "best_norm": np.zeros((2, 0)) if self.best_norm is None else np.stack(self.best_norm),
                  "scalars": np.array([self.iteration, self.frames, self.agent_steps]),
                  "floats": np.array([self.best_score, self.wall]),
                  "rng": np.array(json.dumps(self.rng.bit_generator.state))}
@@ -416,6 +491,8 @@ class _Trainer:
             self.iteration, self.frames, self.agent_steps = (int(x) for x in z["scalars"])
             self.best_score, self.wall = (float(x) for x in z["floats"])
             self.rng.bit_generator.state = json.loads(str(z["rng"]))
+            self.stats = ObsStats.from_array(z["stats"])
+            self.best_norm = (z["best_norm"][0], z["best_norm"][1]) if z["best_norm"].size else None
         self.curve = read_curve_csv(self.dir / "curve.csv")
 
 
@@ -497,7 +574,8 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
     cfg = ESConfig(**{k: tuple(v) if isinstance(v, list) else v
                       for k, v in json.loads((run_dir / "config.json").read_text()).items()})
     trainer = _open_run(cfg, run_dir)
-    layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in trainer.shapes.unpack(trainer.best)]
+    layers = [(w.astype(np.float32), b.astype(np.float32))
+              for w, b in fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)]
     best_row = max(trainer.curve, key=lambda r: r["select_score"])
     card = {"kind": "es", "algo": "OpenAI-ES (antithetic, centred ranks, Adam)",
             "library": f"auv_formation_env.agents.es {__version__}", "residual": "none",

@@ -102,3 +102,30 @@ def test_ladder_frames_to_pd_level_reads_the_iqm_curve():
     assert frames_to_level(curves, 1.4) == 10
     assert frames_to_level(curves, 0.5) == 20
     assert frames_to_level(curves, 0.05) is None
+
+
+def test_the_exported_network_folds_the_normaliser_in():
+    from agents.es import ObsStats, fold_normaliser
+
+    rng = np.random.default_rng(2)
+    stats = ObsStats(5)
+    stats.add(rng.normal(3.0, 0.5, (100, 4, 5)))
+    mean, inv_std = stats.normaliser(floor=0.01)
+    np.testing.assert_allclose(mean, 3.0, atol=0.1)
+    np.testing.assert_allclose(1.0 / inv_std, 0.5, atol=0.05)
+    shapes = MLPShapes(5, (4,), 3)
+    theta = rng.standard_normal(shapes.size)
+    obs = rng.normal(3.0, 0.5, (1, 3, 5)).astype(np.float32)
+    normalised = mlp_act(shapes.unpack(theta[None]), obs, (mean, inv_std))
+    folded = fold_normaliser(shapes.unpack(theta), (mean, inv_std))
+    plain = mlp_act([(w[None].astype(np.float32), b[None].astype(np.float32)) for w, b in folded], obs)
+    np.testing.assert_allclose(plain, normalised, atol=2e-5)
+
+
+def test_a_constant_feature_is_divided_by_the_floor_not_zero():
+    from agents.es import ObsStats
+
+    stats = ObsStats(2)
+    stats.add(np.array([[1.0, 0.0], [3.0, 0.0]]))
+    _, inv_std = stats.normaliser(floor=0.01)
+    assert inv_std[0] == pytest.approx(1.0) and inv_std[1] == pytest.approx(100.0)
