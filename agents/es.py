@@ -103,6 +103,7 @@ class ESConfig:
     select_seeds: int = 8  # selection episodes per evaluation configuration
     eval_horizon: int = 600  # control steps of a selection episode (the leaderboard's horizon)
     seed: int = 0
+    init_from: str = ""  # a run directory whose selected centre (and statistics) this run starts from
 
     def __post_init__(self) -> None:
         _check_config(self)
@@ -122,6 +123,10 @@ def _check_config(cfg: ESConfig) -> None:
     for name in cfg.scenarios:
         if name not in names:
             raise ValueError(f"scenarios: unknown {name!r}; allowed: {', '.join(names)}{did_you_mean(name, names)}")
+    if not isinstance(cfg.init_from, str):
+        raise ValueError(f"init_from must be a run directory (a string), got {cfg.init_from!r}")
+    if cfg.init_from and not (Path(cfg.init_from) / "state.npz").is_file():
+        raise ValueError(f"init_from: {cfg.init_from!r} holds no ES run (no state.npz)")
     if GENERALIST in cfg.scenarios and len(cfg.scenarios) > 1:
         raise ValueError(f"scenarios: {GENERALIST!r} draws its own configurations; give it alone")
     ints = {"pairs": 1, "episodes": 1, "draws": 1, "horizon": 2, "iterations": 0, "eval_every": 1,
@@ -357,6 +362,7 @@ class _Trainer:
         self.agent_steps = 0
         self.wall = 0.0
         self.curve: list[dict[str, float]] = []
+        self.parent: dict[str, Any] = {}  # the budget of the run this one started from (init_from)
         self._venvs: dict[Any, AUVFormationVectorEnv] = {}
 
     # -- environments -------------------------------------------------------------------------------
@@ -479,20 +485,36 @@ class _Trainer:
                  "best_norm": np.zeros((2, 0)) if self.best_norm is None else np.stack(self.best_norm),
                  "scalars": np.array([self.iteration, self.frames, self.agent_steps]),
                  "floats": np.array([self.best_score, self.wall]),
-                 "rng": np.array(json.dumps(self.rng.bit_generator.state))}
+                 "rng": np.array(json.dumps(self.rng.bit_generator.state)), "parent": np.array(json.dumps(self.parent))}
         buf = io.BytesIO()
         np.savez(buf, **state)
         write_atomic(self.dir / "state.npz", buf.getvalue())
         write_atomic(self.dir / "curve.csv", curve_csv(self.curve).encode())
+
+    def start_from(self, parent_dir: Path) -> None:
+        """A curriculum stage: start at another run's selected centre and observation statistics."""
+        parent = _Trainer(ESConfig(**_config_fields(json.loads((parent_dir / "config.json").read_text()))),
+                          parent_dir)
+        parent.load()
+        if parent.shapes != self.shapes:
+            raise ValueError(f"init_from: {str(parent_dir)!r} has the network {parent.shapes}, this run {self.shapes}")
+        self.theta, self.stats, self.best_norm = parent.best.copy(), parent.stats, parent.best_norm
+        self.best = self.theta.copy()
+        ancestors = parent.parent.get("frames", 0), parent.parent.get("agent_steps", 0), parent.parent.get("wall_s", 0)
+        self.parent = {"run": str(parent_dir), "iterations": parent.iteration + parent.parent.get("iterations", 0),
+                       "frames": parent.frames + ancestors[0], "agent_steps": parent.agent_steps + ancestors[1],
+                       "wall_s": parent.wall + ancestors[2]}
 
     def load(self) -> None:
         with np.load(self.dir / "state.npz") as z:
             self.theta, self.m, self.v, self.best = z["theta"], z["m"], z["v"], z["best"]
             self.iteration, self.frames, self.agent_steps = (int(x) for x in z["scalars"])
             self.best_score, self.wall = (float(x) for x in z["floats"])
+            self.parent = json.loads(str(z["parent"])) if "parent" in z else {}
             self.rng.bit_generator.state = json.loads(str(z["rng"]))
-            self.stats = ObsStats.from_array(z["stats"])
-            self.best_norm = (z["best_norm"][0], z["best_norm"][1]) if z["best_norm"].size else None
+            if "stats" in z:  # a run from before observation normalisation has neither (and obs_norm False)
+                self.stats = ObsStats.from_array(z["stats"])
+                self.best_norm = (z["best_norm"][0], z["best_norm"][1]) if z["best_norm"].size else None
         self.curve = read_curve_csv(self.dir / "curve.csv")
 
 
@@ -538,8 +560,15 @@ def _open_run(cfg: ESConfig, run_dir: Path) -> _Trainer:
                              f"{ {k: saved.get(k) for k in differ} }); use another --out or the same flags")
         if (run_dir / "state.npz").exists():
             trainer.load()
+    if cfg.init_from and not (run_dir / "state.npz").exists():
+        trainer.start_from(Path(cfg.init_from))
     write_atomic(saved_path, json.dumps(cfg.as_json(), indent=1).encode())
     return trainer
+
+
+def _config_fields(saved: dict[str, Any]) -> dict[str, Any]:
+    """``ESConfig`` keywords from a saved ``config.json`` (lists back to tuples)."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
 
 
 def train(cfg: ESConfig, run_dir: str | Path) -> dict[str, Any]:
@@ -571,16 +600,17 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
     from .mlp_policy import export_mlp_policy
 
     run_dir = Path(run_dir)
-    cfg = ESConfig(**{k: tuple(v) if isinstance(v, list) else v
-                      for k, v in json.loads((run_dir / "config.json").read_text()).items()})
+    cfg = ESConfig(**_config_fields(json.loads((run_dir / "config.json").read_text())))
     trainer = _open_run(cfg, run_dir)
     layers = [(w.astype(np.float32), b.astype(np.float32))
               for w, b in fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)]
     best_row = max(trainer.curve, key=lambda r: r["select_score"])
     card = {"kind": "es", "algo": "OpenAI-ES (antithetic, centred ranks, Adam)",
             "library": f"auv_formation_env.agents.es {__version__}", "residual": "none",
-            "budget": {"iterations": trainer.iteration, "frames": trainer.frames, "agent_steps": trainer.agent_steps,
-                       "wall_s": round(trainer.wall, 1)},
+            "budget": {"iterations": trainer.iteration + trainer.parent.get("iterations", 0),
+                       "frames": trainer.frames + trainer.parent.get("frames", 0),
+                       "agent_steps": trainer.agent_steps + trainer.parent.get("agent_steps", 0),
+                       "wall_s": round(trainer.wall + trainer.parent.get("wall_s", 0.0), 1)},
             "seeds": [cfg.seed], "selection_seeds": [SELECTION_SEED_BASE + k for k in range(cfg.select_seeds)],
             "selected": {"iteration": int(best_row["iteration"]), "frames": int(best_row["frames"]),
                          "select_rms": best_row["select_rms"]},
@@ -591,6 +621,13 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
 
 # ---------------------------------------------------------------------------------------------------
 # CLI
+
+
+def _flag(text: str) -> bool:
+    words = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+    if text.lower() not in words:
+        raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+    return words[text.lower()]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -604,6 +641,8 @@ def _parser() -> argparse.ArgumentParser:
         if isinstance(value, tuple):
             kind = int if f.name == "hidden" else str
             t.add_argument(f"--{f.name.replace('_', '-')}", nargs="+", type=kind, default=list(value))
+        elif isinstance(value, bool):
+            t.add_argument(f"--{f.name.replace('_', '-')}", type=_flag, default=value, metavar="{true,false}")
         else:
             t.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value)
     e = sub.add_parser("export", help="export a run's selected policy")

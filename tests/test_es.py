@@ -129,3 +129,31 @@ def test_a_constant_feature_is_divided_by_the_floor_not_zero():
     stats.add(np.array([[1.0, 0.0], [3.0, 0.0]]))
     _, inv_std = stats.normaliser(floor=0.01)
     assert inv_std[0] == pytest.approx(1.0) and inv_std[1] == pytest.approx(100.0)
+
+
+def test_cli_reads_booleans_as_words_and_refuses_others(tmp_path, capsys):
+    from agents.es import _parser, main
+
+    assert _parser().parse_args(["train", "--out", "x", "--obs-norm", "false"]).obs_norm is False
+    with pytest.raises(SystemExit) as exc:
+        _parser().parse_args(["train", "--out", "x", "--obs-norm", "maybe"])
+    assert exc.value.code == 2
+    assert main(["train", "--out", str(tmp_path), "--pairs", "0"]) == 2
+    assert "pairs must be an integer >= 1" in capsys.readouterr().err
+
+
+def test_a_curriculum_stage_starts_at_the_parents_selected_centre_and_counts_its_budget(tmp_path):
+    from agents.es import _Trainer
+
+    parent = tmp_path / "parent"
+    train(ESConfig(iterations=2, **SMALL), parent)
+    with pytest.raises(ValueError, match="holds no ES run"):
+        ESConfig(init_from=str(tmp_path / "nowhere"))
+    child = tmp_path / "child"
+    stage = ESConfig(iterations=0, init_from=str(parent), **{**SMALL, "horizon": 60})
+    train(stage, child)
+    p, c = _Trainer(ESConfig(**SMALL), parent), _Trainer(stage, child)
+    p.load()
+    c.load()
+    assert np.array_equal(c.theta, p.best)
+    assert c.parent["frames"] == p.frames > 0 and c.parent["iterations"] == 2
