@@ -14,9 +14,14 @@
 * ``agents.centralized.CentralizedAUVFormationEnv``: the whole fleet as one Gymnasium agent.
 * ``agents.rllib`` (``auv-formation train --backend rllib``): shared-policy PPO on RLlib / Ray; its exported
   ``policy.pt`` (with ``policy.json``) loads with :func:`load` too (:mod:`agents.rllib_policy`).
+* ``agents.mlp_policy``: the one torch-only export format of MLP policies (``<name>.pt`` + ``<name>.json``:
+  network, env, card); :func:`load` dispatches a ``.pt`` on its ``kind`` (``rllib-ppo-actor``: the RLlib
+  loader; ``benchmarl``, ``es``: :func:`~agents.mlp_policy.load_mlp_policy`). ``agents.torchrl_policy`` writes
+  BenchMARL policies in it.
 
-Each shipped checkpoint ``agents/checkpoints/<name>.zip`` has a card ``<name>.json`` (command, steps,
-wall time, machine, evaluation) and a training curve ``<name>.png``.
+Each shipped SB3 checkpoint ``agents/checkpoints/<name>.zip`` has a card ``<name>.json`` (command, steps,
+wall time, machine, evaluation) and a training curve ``<name>.png``; each shipped export
+``agents/checkpoints/<name>.pt`` has its ``<name>.json`` (network, env and card) and ``<name>.png`` (its curve).
 """
 
 from __future__ import annotations
@@ -39,9 +44,19 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'agents' has no attribute {name!r}")
 
 
-def available() -> list[str]:
-    """Names of the shipped checkpoints."""
-    return sorted(p.stem for p in CHECKPOINT_DIR.glob("*.zip"))
+#: the files a shipped name may be: an SB3 checkpoint, or a torch-only policy export (agents.mlp_policy)
+SUFFIXES = (".zip", ".pt")
+
+
+def available(suffix: str | None = None) -> list[str]:
+    """Names of the shipped checkpoints: SB3 ``.zip`` models and torch-only ``.pt`` exports (``suffix``: only
+    those of one kind, ``".zip"`` or ``".pt"``)."""
+    from auv_formation_env.errors import did_you_mean
+
+    if suffix is not None and suffix not in SUFFIXES:
+        raise ValueError(f"suffix must be one of {', '.join(SUFFIXES)} or None, got {suffix!r}"
+                         f"{did_you_mean(suffix, SUFFIXES)}")
+    return sorted({p.stem for s in ((suffix,) if suffix else SUFFIXES) for p in CHECKPOINT_DIR.glob(f"*{s}")})
 
 
 def _is_path(name_or_path: str | Path) -> bool:
@@ -61,16 +76,28 @@ def _resolve(name_or_path: Any) -> tuple[Path, str]:
                         f"{type(name_or_path).__name__} {name_or_path!r:.60}")
     if _is_path(name_or_path):
         return Path(name_or_path), Path(name_or_path).stem
-    path = CHECKPOINT_DIR / f"{name_or_path}.zip"
-    if not path.is_file():
+    found = [p for p in (CHECKPOINT_DIR / f"{name_or_path}{s}" for s in SUFFIXES) if p.is_file()]
+    if not found:
         shipped = available()
         raise CheckpointError(f"unknown checkpoint {name_or_path!r}; shipped: {', '.join(shipped) or 'none'}"
-                              f"{did_you_mean(name_or_path, shipped)} (or pass the path of a .zip)")
-    return path, name_or_path
+                              f"{did_you_mean(name_or_path, shipped)} (or pass the path of a .zip or .pt)")
+    return found[0], name_or_path
+
+
+def _load_export(path: Path, config: Any, name: str):
+    """An RLlib export through its own loader; every other kind through ``load_mlp_policy``."""
+    from .mlp_policy import RLLIB_KIND, export_kind, load_mlp_policy
+
+    if export_kind(path) == RLLIB_KIND:
+        from .rllib_policy import load_rllib_policy
+
+        return load_rllib_policy(path, config, name=name)
+    return load_mlp_policy(path, config, name=name)
 
 
 def load(name_or_path: str | Path, config: Any = None):
-    """A trained policy from a shipped checkpoint name, a ``.zip`` path or an RLlib export's ``.pt`` path.
+    """A trained policy from a shipped checkpoint name, a ``.zip`` path or a policy export's ``.pt`` path (an
+    RLlib, BenchMARL or ES export: :mod:`agents.mlp_policy`, dispatched on the ``kind`` its ``.json`` records).
 
     ``config``: the :class:`~auv_formation_env.config.EnvConfig` the policy will act in (``env.config``);
     None uses the one the checkpoint was trained for. Its observation / action sizes must match the
@@ -90,10 +117,8 @@ def load(name_or_path: str | Path, config: Any = None):
     path, name = _resolve(name_or_path)
     if config is not None and not isinstance(config, EnvConfig):
         raise TypeError(f"config must be an EnvConfig (env.config) or None, got {type(config).__name__}")
-    if path.suffix == ".pt":  # an RLlib export (agents.rllib): policy.pt + policy.json, torch only
-        from .rllib_policy import load_rllib_policy
-
-        return load_rllib_policy(path, config)
+    if path.suffix == ".pt":  # a policy export (.pt + .json, torch only), dispatched on its kind
+        return _load_export(path, config, "" if _is_path(name_or_path) else name)
     model, meta = load_model(path)
     try:
         return SB3Policy(model, meta, config=config, name=name)

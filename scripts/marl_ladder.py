@@ -2,6 +2,7 @@
 
     python scripts/marl_ladder.py --out /work/marl_runs --rungs default --seeds 0 1 2 --frames 150000
     python scripts/marl_ladder.py --out /work/marl_runs --summary      # IQM and bootstrap CIs of what exists
+    python scripts/marl_ladder.py --out /work/marl_runs --export agents/checkpoints   # the best run of each
 
 Rungs: ``default`` (the default RL scenario), ``mid`` (``currents_lossy``: Gauss-Markov current and a lossy
 acoustic channel), ``wedge10`` (``fleet_wedge_10``). Every algorithm of a rung gets the same frame budget
@@ -16,6 +17,9 @@ its checkpoints (every ``--eval-every`` frames, the last one kept). A rerun skip
 and resumes the others from their latest checkpoint (the budget may be raised to extend finished runs with
 ``--extend``). ``OUT/summary.json`` and ``OUT/summary.md``: per rung and algorithm, IQM over seeds of the
 final metric with a 95 % stratified bootstrap CI (rliable's ``aggregate_iqm`` and ``get_interval_estimates``).
+``--export DIR``: per rung and algorithm, the seed with the lowest final RMS metric on the selection seeds, its last
+checkpoint exported torch-only (``agents.torchrl_policy``, the format of ``agents.mlp_policy``) as
+``DIR/benchmarl_<algo>[_<rung>].pt`` with its card ``.json`` and curve ``.png``.
 """
 
 from __future__ import annotations
@@ -78,12 +82,8 @@ def bootstrap_ci(x: np.ndarray, reps: int = 2000, alpha: float = 0.05, seed: int
 
 
 def summarise(out: Path) -> dict[str, Any]:
-    table: dict[str, Any] = {}
-    for result in sorted(out.glob("*/*/seed_*/result.json")):
-        r = json.loads(result.read_text())
-        table.setdefault(r["rung"], {}).setdefault(r["algorithm"], []).append(r)
     summary: dict[str, Any] = {}
-    for rung, algos in table.items():
+    for rung, algos in finished_runs(out).items():
         for algo, runs in algos.items():
             entry = {"seeds": sorted(r["seed"] for r in runs), "frames": runs[0]["frames_budget"]}
             for key in ("final_rms_error", "final_return", "frames_per_s", "wall_s"):
@@ -184,29 +184,80 @@ def evaluator_row(experiment: Any, eval_kwargs: dict[str, Any], args: argparse.N
 
 
 # ---------------------------------------------------------------------------------------------- export
+def finished_runs(out: Path) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """``{rung: {algo: [result.json of each finished seed]}}`` (read only)."""
+    table: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for result in sorted(out.glob("*/*/seed_*/result.json")):
+        r = json.loads(result.read_text())
+        table.setdefault(r["rung"], {}).setdefault(r["algorithm"], []).append(r)
+    return table
+
+
+def export_name(algo: str, rung: str) -> str:
+    """``benchmarl_<algo>`` on the default rung, ``benchmarl_<algo>_<rung>`` on the others."""
+    return f"benchmarl_{algo}" if rung == "default" else f"benchmarl_{algo}_{rung}"
+
+
+def final_rms(run_dir: Path) -> float:
+    """The last row's RMS metric of a run's ``curve.csv`` (evaluated after all training), inf if not finite."""
+    rows = read_curve(run_dir / "curve.csv")
+    value = rows[-1]["rms_error"] if rows else math.nan
+    return value if math.isfinite(value) else math.inf
+
+
+def export_card(out: Path, best: dict[str, Any], runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The card of the exported run ``best`` among ``runs`` (the seeds of one rung and algorithm)."""
+    rung, algo, seed = best["rung"], best["algorithm"], best["seed"]
+    run_dir = out / rung / algo / f"seed_{seed}"
+    c = best["config"]
+    command = (f"python scripts/marl_ladder.py --rungs {rung} --seeds {' '.join(str(r['seed']) for r in runs)} "
+               f"--frames {best['frames_budget']} --frames-per-batch {c['frames_per_batch']} --n-envs {c['n_envs']} "
+               f"--off-policy-steps {c['off_policy_steps']} --eval-every {c['eval_every']} --select-seeds "
+               f"{best['selection_seeds']} --train-horizon {best['train_horizon']}")
+    return {
+        "name": export_name(algo, rung),
+        "budget": {"frames": int(best["frames"]), "wall_s": round(float(best["wall_s"]), 1),
+                   "frames_per_s": round(float(best["frames_per_s"]), 1),
+                   "note": "frames: env steps of one copy (BenchMARL's count); wall_s: BenchMARL's training time of "
+                           f"the run on a shared 2-core machine (load {', '.join(f'{x:.1f}' for x in best['load'])})"},
+        "seeds": sorted(int(r["seed"]) for r in runs),
+        "selection_seeds": [SELECTION_SEED_BASE + k for k in range(int(best["selection_seeds"]))],
+        "curve": read_curve(run_dir / "curve.csv"),
+        "extras": {
+            "task": best["task"], "rung": rung, "run_seed": seed,
+            "selected": "the seed with the lowest final RMS metric on the selection seeds (curve.csv's last row, "
+                        "after all training) among the rung's seeds; its last checkpoint",
+            "final_rms_error_per_seed": {str(r["seed"]): final_rms(out / rung / algo / f"seed_{r['seed']}")
+                                         for r in runs},
+            "final_rms_error": best["final_rms_error"], "final_return": best["final_return"],
+            "eval_horizon": best["eval_horizon"], "train_horizon": best["train_horizon"],
+            "curve_fields": "frames; wall_s; return (mean episode return); rms_error, rms_error_median (m, the "
+                            "leaderboard's metric): on the selection seeds, deterministic actions",
+            "command": command, "model": "BenchMARL's MLP yaml (256 x 256 tanh), shared parameters",
+        },
+    }
+
+
 def export_best(out: Path, folder: Path) -> list[Path]:
-    """Per rung and algorithm, export the finished run with the lowest final RMS metric (its last checkpoint)
-    with ``agents.torchrl_policy`` (torch-only, with a card: algo, library, budget, seeds, curve)."""
-    from auv_formation_env.agents.torchrl_policy import export_benchmarl_policy
-    from benchmarl.experiment import Experiment
+    """Per rung and algorithm, export the finished run with the lowest final RMS metric on the selection seeds
+    (its last checkpoint) with ``agents.torchrl_policy`` into ``folder`` as ``benchmarl_<algo>[_<rung>].pt``
+    (+ ``.json``, the card; + ``.png``, its curve). Reads ``out``, writes nothing there."""
+    from auv_formation_env.agents.mlp_policy import plot_curve
+    from auv_formation_env.agents.torchrl_policy import export_benchmarl_checkpoint
 
     folder.mkdir(parents=True, exist_ok=True)
     written = []
-    for rung, algos in summarise(out).items():
-        for algo, entry in algos.items():
-            runs = [json.loads(p.read_text()) for p in sorted((out / rung / algo).glob("seed_*/result.json"))]
-            best = min(runs, key=lambda r: r["final_rms_error"] if math.isfinite(r["final_rms_error"]) else math.inf)
-            run_dir = out / rung / algo / f"seed_{best['seed']}"
-            ckpt = latest_checkpoint(run_dir)
+    for rung, algos in finished_runs(out).items():
+        for algo, runs in algos.items():
+            best = min(runs, key=lambda r: final_rms(out / rung / algo / f"seed_{r['seed']}"))
+            ckpt = latest_checkpoint(out / rung / algo / f"seed_{best['seed']}")
             if ckpt is None:
+                print(f"[ladder] {rung}/{algo}/seed_{best['seed']}: no checkpoint, not exported", flush=True)
                 continue
-            experiment = Experiment.reload_from_file(str(ckpt))
-            card = {"algo": algo, "task": best["task"], "frames": best["frames"],
-                    "frames_budget": best["frames_budget"], "seed": best["seed"], "seeds_trained": entry["seeds"],
-                    "final_rms_error": best["final_rms_error"],
-                    "selection_seeds": f"{SELECTION_SEED_BASE} + k, k < {best['selection_seeds']}",
-                    "curve": read_curve(run_dir / "curve.csv")}
-            written.append(export_benchmarl_policy(experiment, folder / f"benchmarl_{algo}_{rung}.pt", card))
+            path = export_benchmarl_checkpoint(ckpt, folder / f"{export_name(algo, rung)}.pt",
+                                               export_card(out, best, runs))
+            plot_curve(path)
+            written.append(path)
     return written
 
 
@@ -226,7 +277,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--select-seeds", type=int, default=8)
     p.add_argument("--extend", action="store_true", help="also rerun finished runs (with a larger --frames)")
     p.add_argument("--summary", action="store_true", help="only write the summary of the finished runs")
-    p.add_argument("--export", type=Path, default=None, help="export the best run per rung and algorithm here")
+    p.add_argument("--export", type=Path, default=None,
+                   help="only export the best run per rung and algorithm into this folder (agents/checkpoints ships "
+                        "them); reads --out, writes nothing there")
     args = p.parse_args(argv)
     if args.eval_every % args.frames_per_batch or args.frames_per_batch % (args.n_envs):
         p.error("--eval-every must be a multiple of --frames-per-batch, and that one of --n-envs")
@@ -245,8 +298,9 @@ def main(argv: list[str] | None = None) -> int:
                         print(f"[ladder] done {rung}/{algo}/seed_{seed}: rms {result['final_rms_error']:.3f} m, "
                               f"{result['frames_per_s']:.0f} frames/s", flush=True)
                     summarise(args.out)
-    summarise(args.out)
-    print((args.out / "summary.md").read_text())
+    if args.export is None or args.summary:
+        summarise(args.out)
+        print((args.out / "summary.md").read_text())
     if args.export is not None:
         for path in export_best(args.out, args.export):
             print(f"[ladder] exported {path} ({path.stat().st_size} bytes)")
