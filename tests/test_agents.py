@@ -297,7 +297,7 @@ def test_keyboard_interrupt_saves_model(tmp_path, monkeypatch):
 
 
 def test_shipped_checkpoints_load_and_act():
-    names = agents.available()
+    names = agents.available(".zip")  # the SB3 models (the torch-only exports: tests/test_cards.py)
     assert "ppo" in names
     for name in names:
         path = agents.CHECKPOINT_DIR / f"{name}.zip"

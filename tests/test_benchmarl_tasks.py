@@ -101,34 +101,50 @@ def test_ladder_statistics_and_atomic_curve(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+EXPORT_CARD = {"budget": {"frames": FRAMES, "wall_s": 1.0}, "seeds": [0], "selection_seeds": [], "curve": []}
+
+
 @pytest.mark.parametrize("algo", ["mappo", "maddpg"])
 def test_export_matches_benchmarl_deterministic_policy(algo, tmp_path):
+    """The export (agents.mlp_policy's format, kind benchmarl, head tanh), from the live experiment and from its
+    checkpoint file, acts as BenchMARL's deterministic policy does."""
+    import json
+
     import torch
     from benchmarl.experiment import Experiment
     from benchmarl.models.mlp import MlpConfig
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from agents.torchrl_policy import MAX_BYTES, TorchRLPolicy, export_benchmarl_policy
+    from agents.mlp_policy import MAX_BYTES, load_mlp_policy
+    from agents.torchrl_policy import export_benchmarl_checkpoint, export_benchmarl_policy
     from scripts.marl_ladder import algorithm_config
 
     torch.set_num_threads(1)
     task = AUVFormationTask.DEFAULT.get_task(config={"max_cycles": STEPS, "render_mode": None})
-    config = experiment_config(save_folder=str(tmp_path), loggers=[], **{**TINY, "evaluation": False, "render": False},
+    config = experiment_config(save_folder=str(tmp_path), loggers=[], **{**TINY, "evaluation": False, "render": False,
+                                                                        "checkpoint_at_end": True},
                                off_policy_collected_frames_per_batch=FRAMES, off_policy_n_envs_per_worker=ENVS,
                                off_policy_n_optimizer_steps=2, off_policy_train_batch_size=8)
     experiment = Experiment(task=task, algorithm_config=algorithm_config(algo), model_config=MlpConfig.get_from_yaml(),
                             critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=config)
     experiment.run()
-    path = export_benchmarl_policy(experiment, tmp_path / f"{algo}.pt", {"algo": algo, "frames": FRAMES})
-    assert path.stat().st_size < MAX_BYTES
-    policy = TorchRLPolicy.load(path)
-    assert policy.card["algo"] == algo and policy.card["residual"] == "none"
+    path = export_benchmarl_policy(experiment, tmp_path / f"{algo}.pt", EXPORT_CARD)
+    assert path.stat().st_size + path.with_suffix(".json").stat().st_size < MAX_BYTES
+    policy = load_mlp_policy(path)
+    assert (policy.card["kind"], policy.card["algo"], policy.card["residual"]) == ("benchmarl", algo, "none")
+    assert policy.meta["head"] == "tanh" and policy.card["library"] == "benchmarl"
     td = experiment.test_env.reset()
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         expected = experiment.policy(td.clone())["auv", "action"].numpy()
-    np.testing.assert_allclose(policy.act(td["auv", "observation"].numpy()), expected, rtol=1e-5, atol=1e-6)
-    with pytest.raises(ValueError, match="width"):
-        policy.act(np.zeros((3, 5), dtype=np.float32))
+    obs = td["auv", "observation"].numpy()
+    for b in range(obs.shape[0]):
+        np.testing.assert_allclose(policy.act(obs[b], None), expected[b], rtol=1e-5, atol=1e-6)
+    (ckpt,) = tmp_path.rglob("checkpoints/checkpoint_*.pt")
+    again = export_benchmarl_checkpoint(ckpt, tmp_path / "from_checkpoint" / f"{algo}.pt", EXPORT_CARD)
+    meta, meta_again = (json.loads(p.with_suffix(".json").read_text()) for p in (path, again))
+    assert meta == meta_again
+    weights, weights_again = (torch.load(p, weights_only=True) for p in (path, again))
+    assert all(torch.equal(weights[k], weights_again[k]) for k in weights) and weights.keys() == weights_again.keys()
 
 
 def test_ladder_runs_skips_and_resumes_from_its_checkpoint(tmp_path):

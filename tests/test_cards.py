@@ -5,6 +5,11 @@ card seeds. Two of those seeds are re-evaluated here with the same tooling (``ag
 give the stored figures to a tolerance far below what a behaviour change (another observation layout,
 another action scale, another reward) produces. The seeds that selected the checkpoint, the ones the card
 reports and the leaderboard's must be three disjoint sets.
+
+Each torch-only export ``agents/checkpoints/<name>.pt`` (``agents.mlp_policy``) loads, has a complete card
+(algo, library and version, residual none, budget, seeds, curve, selection seeds disjoint from the
+leaderboard's), a curve figure, stays under 2 MB, and reproduces its curve's last RMS metric on its selection
+seeds through the leaderboard's episode runner.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ from auv_formation_env.agents.sb3_policy import env_config_from_meta, load_model
 
 from auv_formation_env import agents  # noqa: E402
 
-CARDS = agents.available()
+CARDS = agents.available(".zip")
+EXPORTS = agents.available(".pt")
 #: absolute tolerance on an episode return (a return is a sum of ~500-600 per-step rewards, each in [-7, 0];
 #: re-running the same code gives the same figure to the card's rounding, 1e-4)
 RETURN_TOL = 0.05
@@ -64,3 +70,55 @@ def test_card_shows_disjoint_selection_report_and_leaderboard_seeds(name):
     assert prov["disjoint"] is True
     # "agents.select" also matches the cards written since the module became agents.selection
     assert "best" in card["selected"] or card["selected"] == "final.zip" or "agents.select" in card["selected"]
+
+
+# ---------------------------------------------------------------------------------------------- torch-only exports
+
+
+def _export_card(name: str) -> dict:
+    return json.loads((agents.CHECKPOINT_DIR / f"{name}.json").read_text())
+
+
+@pytest.mark.parametrize("name", EXPORTS)
+def test_export_loads_with_a_complete_card_under_the_size_limit(name):
+    from auv_formation_env.agents.mlp_policy import CARD_REQUIRED, KINDS, MAX_BYTES, MLPPolicy, curve_rows
+
+    policy = agents.load(name)
+    assert isinstance(policy, MLPPolicy) and policy.name == name
+    card = _export_card(name)
+    assert set(CARD_REQUIRED) <= set(card) and card["kind"] in KINDS and card["residual"] == "none"
+    assert card["algo"] and card["library"] and card["library_version"] and card["seeds"]
+    assert card["budget"]["wall_s"] > 0 and (card["budget"].get("frames") or card["budget"].get("env_steps"))
+    assert curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt") and all("rms_error" in row for row in curve_rows(
+        agents.CHECKPOINT_DIR / f"{name}.pt"))
+    board = {x for v in leaderboard_seeds().values() for x in v}
+    assert card["selection_seeds"] and not set(card["selection_seeds"]) & board
+    files = [agents.CHECKPOINT_DIR / f"{name}{s}" for s in (".pt", ".json")]
+    assert sum(f.stat().st_size for f in files) < MAX_BYTES
+    assert (agents.CHECKPOINT_DIR / f"{name}.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("name", EXPORTS)
+def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
+    """The curve's last row was computed by the trainer's own evaluation (BenchMARL's policy on the native
+    TorchRL env); the export through ``agents.load`` and the leaderboard's episode runner on the PettingZoo
+    env must give the same figure (the convention of a shipped export: the curve's last row's ``rms_error`` is the
+    mean leaderboard RMS metric on its selection seeds at ``extras.eval_horizon`` steps, default 600)."""
+    import numpy as np
+    from auv_formation_env.agents.mlp_policy import curve_rows
+
+    from auv_formation_env.leaderboard.episode import run_episode
+    from auv_formation_env.leaderboard.scenarios import Scenario
+
+    card = _export_card(name)
+    horizon = int(card.get("extras", {}).get("eval_horizon", 600))
+    scenario = Scenario("selection", "the export's selection seeds", tuple(card["env"].items()),
+                        tuple(card["selection_seeds"]), horizon)
+    policy = agents.load(name, config=scenario.config())
+    rms = []
+    for seed in scenario.seeds:
+        rec, _ = run_episode(f"agent:{name}", scenario, seed, policy=policy)
+        assert rec["status"] == "ok", rec["reason"]
+        rms.append(rec["metrics"]["rms_error"])
+    final = curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt")[-1]["rms_error"]
+    assert float(np.nanmean(rms)) == pytest.approx(final, rel=1e-4)

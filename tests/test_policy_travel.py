@@ -30,7 +30,7 @@ from auv_formation_env.leaderboard import episode as E  # noqa: E402
 from auv_formation_env.leaderboard import registry as P  # noqa: E402
 from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, Scenario  # noqa: E402
 
-SHIPPED = agents.available()
+SHIPPED = agents.available(".zip")  # the SB3 models (the torch-only exports: tests/test_mlp_policy.py)
 
 
 def _steps(policy, config, n: int = 3, seed: int = 0) -> dict:
@@ -153,7 +153,7 @@ def test_classical_controllers_declare_they_run_anywhere():
     assert baselines.REGISTRY["asmc"].capabilities["action_modes"] == ("force", "thrust_yaw")
 
 
-@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("name", agents.available())  # the SB3 models and the torch-only exports
 @pytest.mark.parametrize("scenario", list(LEADERBOARD_SCENARIOS))
 def test_shipped_agents_run_on_every_default_scenario(name, scenario):
     cfg = LEADERBOARD_SCENARIOS[scenario].config(horizon=5)

@@ -229,7 +229,8 @@ def _rewrite_meta(path: Path, **changes) -> None:
     ({"output": "means"}, r"'output' must be one of mean_log_std, mean, got 'means'; did you mean 'mean'\?"),
     ({"env": {"n_agents": 0}}, r"'env' is not a valid environment configuration"),
     ({"hidden": [32]}, r"does not hold the network its policy.json describes"),
-    ({"format": 2}, r"'format', 'kind', 'algo' must be 1, 'rllib-ppo-actor', 'ppo'"),
+    ({"format": 2}, r"'format' must be 1 \(this version of agents\), got 2"),
+    ({"algo": "sac"}, r"'kind', 'algo', 'head' must be 'rllib-ppo-actor', 'ppo', 'clip' for an RLlib export"),
 ])
 def test_bad_export_metadata_names_the_file_and_the_key(exported, changes, message):
     from auv_formation_env.agents import CheckpointError

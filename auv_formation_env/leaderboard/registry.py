@@ -6,9 +6,10 @@ Policy names:
 ``random``               uniform actions in [-1, 1], seeded by ``reset(seed)``
 ``<controller>:<preset>`` every classical controller of ``baselines.REGISTRY`` x its gain presets,
                           e.g. ``smc:tuned``, ``asmc:paper`` (``baselines.make_controller``)
-``agent:<name>``         every shipped checkpoint (``agents.available()`` or ``agents/checkpoints/*.zip``),
-                          loaded with ``agents.load(name, config=...)``
-``path/to/model.zip``    a checkpoint file (``agents.load(path, config=...)``)
+``agent:<name>``         every shipped checkpoint (``agents.available()`` or ``agents/checkpoints/*.zip`` and
+                          ``*.pt``: SB3 models and torch-only policy exports), loaded with
+                          ``agents.load(name, config=...)``
+``path/to/model.zip``    a checkpoint file (``agents.load(path, config=...)``; also a policy export's ``.pt``)
 ``module:Class``         a user policy: ``Class(config)`` (or ``Class()`` if it takes no argument); it must
                           be callable as ``policy(observations, infos) -> {agent: action}`` and may define
                           ``reset(seed=None)``, ``can_run(config) -> (bool, reason)`` (the
@@ -163,7 +164,7 @@ def agent_names() -> list[str]:
     if not names:
         ckpt_dir = os.path.join(os.path.dirname(os.path.abspath(mod.__file__)), "checkpoints")
         if os.path.isdir(ckpt_dir):
-            names = sorted(f[:-4] for f in os.listdir(ckpt_dir) if f.endswith(".zip"))
+            names = sorted({os.path.splitext(f)[0] for f in os.listdir(ckpt_dir) if f.endswith((".zip", ".pt"))})
     return [f"agent:{n}" for n in names]
 
 
@@ -185,7 +186,7 @@ def skipped_sources() -> list[str]:
     if why:
         out.append(why)
     elif not agent_names():
-        out.append("package 'agents' ships no checkpoint (agents.available() / agents/checkpoints/*.zip empty)")
+        out.append("package 'agents' ships no checkpoint (agents.available() / agents/checkpoints/*.zip, *.pt empty)")
     return out
 
 
@@ -221,7 +222,7 @@ def policy_family(name: str) -> str:
 
 
 def _allowed() -> str:
-    return ", ".join(available_policies()) + ", a checkpoint path (*.zip) or module:Class"
+    return ", ".join(available_policies()) + ", a checkpoint path (*.zip, or a policy export's *.pt) or module:Class"
 
 
 def check_policy(name: str) -> str:

@@ -244,8 +244,8 @@ def build_parser():
     )
     p.add_argument("--policies", "-p", action="append", metavar="NAMES",
                    help="comma-separated policy names (default: every available one; see --list): zero, random, "
-                   "controller:preset, agent:name, path/to/model.zip (SB3), runs/<run>/policy.pt (an RLlib export with "
-                   "its policy.json), module:Class")
+                   "controller:preset, agent:name, path/to/model.zip (SB3), path/to/policy.pt (a policy export with "
+                   "its .json: RLlib, BenchMARL, ES), module:Class")
     p.add_argument("--scenarios", "-s", action="append", metavar="NAMES",
                    help="comma-separated scenario names (default: all, or the quick subset)")
     p.add_argument("--quick", action="store_true",
