@@ -50,8 +50,8 @@ from auv_formation_env.errors import did_you_mean
 from .sb3_policy import CheckpointError, CheckpointNotFoundError, SB3Policy, object_problem, obs_slots
 
 __all__ = ["ACTIVATIONS", "BUDGET_KEYS", "CARD_KEYS", "EXPORT_FORMAT", "HEADS", "KINDS", "MAX_BYTES", "META_KEYS",
-           "MLPPolicy", "OUTPUTS", "TorchActor", "build_actor", "export_kind", "export_mlp_policy", "load_mlp_policy",
-           "meta_path", "plot_curve", "read_mlp_meta"]
+           "MLPPolicy", "OUTPUTS", "TorchActor", "build_actor", "evaluate_export", "export_kind", "export_mlp_policy",
+           "load_mlp_policy", "meta_path", "plot_curve", "read_mlp_meta"]
 
 EXPORT_FORMAT = 1
 WEIGHTS_SUFFIX = ".pt"
@@ -513,10 +513,16 @@ class MLPPolicy(SB3Policy):
         return f"MLPPolicy({self.name!r}, {m['algo']} ({m['kind']}), {m['hidden']} {m['activation']}, head {m['head']})"
 
 
+def _default_name(meta: dict[str, Any], path: Path) -> str:
+    """The card's ``name``; else an RLlib run's folder (its file is always ``policy.pt``) or the file's stem."""
+    return meta.get("name") or (path.resolve().parent.name if meta["kind"] == RLLIB_KIND else path.stem)
+
+
 def load_mlp_policy(path: str | Path, config: EnvConfig | None = None, name: str = "",
                     cls: type[MLPPolicy] = MLPPolicy) -> MLPPolicy:
     """The policy exported to ``path`` (the ``.pt``, its ``.json`` beside it), acting in ``config`` (None: the
-    config it was trained for); ``name`` defaults to the card's, then the file's folder. Errors:
+    config it was trained for); ``name`` defaults to the card's, then the file's stem (an RLlib run's folder).
+    Errors:
     :class:`CheckpointNotFoundError` for a missing file, :class:`CheckpointError` (a ``ValueError``) naming the
     file for invalid metadata, weights that do not match it, or a config the policy cannot act in;
     ``TypeError`` for a config of the wrong type. ``cls``: the policy class (a subclass of :class:`MLPPolicy`)."""
@@ -529,9 +535,35 @@ def load_mlp_policy(path: str | Path, config: EnvConfig | None = None, name: str
     meta = read_mlp_meta(path)
     net = _load_network(path, meta)
     try:
-        return cls(TorchActor(net, meta), meta, config=config, name=name or meta.get("name") or path.parent.name)
+        return cls(TorchActor(net, meta), meta, config=config, name=name or _default_name(meta, path))
     except ValueError as exc:
         raise CheckpointError(f"{str(path)!r}: {exc}") from exc
+
+
+# ---------------------------------------------------------------------------------------------------
+# a held-out evaluation for the card, as the SB3 cards have
+
+
+def evaluate_export(policy: MLPPolicy, seeds: Sequence[int], compare: Sequence[str] = ("zero", "pd")) -> dict[str, Any]:
+    """The SB3 cards' evaluation (``agents.evaluate``: one episode per seed on the config the policy was trained
+    for, at its own horizon, deterministic actions) of an export against ``compare`` (``zero``, ``random`` or a
+    baseline controller, tuned): mean and per-seed episode returns, mean position error, terminated fraction."""
+    from .evaluate import evaluate_actor, evaluate_named
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return policy.model.predict(policy.adapt_observation(obs))[0]
+
+    config = policy.trained
+    ev = {"export": evaluate_actor(act, config, seeds), **{k: evaluate_named(k, config, seeds) for k in compare}}
+    return {
+        "seeds": [int(s) for s in seeds],
+        "metric": f"mean over the {len(seeds)} seeds of the episode return (sum over steps of the agents' mean "
+                  "reward), deterministic policy, the training config at its own horizon",
+        "mean_return": {k: round(v["mean_return"], 2) for k, v in ev.items()},
+        "returns_per_seed": {k: v["returns"] for k, v in ev.items()},
+        "mean_pos_error_m": {k: round(v["mean_pos_error_m"], 3) for k, v in ev.items()},
+        "terminated_fraction": {k: v["terminated_fraction"] for k, v in ev.items()},
+    }
 
 
 # ---------------------------------------------------------------------------------------------------

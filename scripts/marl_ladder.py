@@ -241,21 +241,27 @@ def export_card(out: Path, best: dict[str, Any], runs: list[dict[str, Any]]) -> 
 def export_best(out: Path, folder: Path) -> list[Path]:
     """Per rung and algorithm, export the finished run with the lowest final RMS metric on the selection seeds
     (its last checkpoint) with ``agents.torchrl_policy`` into ``folder`` as ``benchmarl_<algo>[_<rung>].pt``
-    (+ ``.json``, the card; + ``.png``, its curve). Reads ``out``, writes nothing there."""
-    from auv_formation_env.agents.mlp_policy import plot_curve
+    (+ ``.json``, the card, with a held-out evaluation on the SB3 cards' seeds 20000-20009 against zero and tuned
+    PD in ``extras.held_out``; + ``.png``, its curve). Reads ``out``, writes nothing there."""
+    from auv_formation_env.agents.make_checkpoints import CARD_SEEDS
+    from auv_formation_env.agents.mlp_policy import evaluate_export, load_mlp_policy, plot_curve
     from auv_formation_env.agents.torchrl_policy import export_benchmarl_checkpoint
 
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for rung, algos in finished_runs(out).items():
         for algo, runs in algos.items():
+            if algo not in ALGORITHMS:  # another trainer's runs in the same tree (agents.es): it exports its own
+                continue
             best = min(runs, key=lambda r: final_rms(out / rung / algo / f"seed_{r['seed']}"))
             ckpt = latest_checkpoint(out / rung / algo / f"seed_{best['seed']}")
             if ckpt is None:
                 print(f"[ladder] {rung}/{algo}/seed_{best['seed']}: no checkpoint, not exported", flush=True)
                 continue
-            path = export_benchmarl_checkpoint(ckpt, folder / f"{export_name(algo, rung)}.pt",
-                                               export_card(out, best, runs))
+            target, card = folder / f"{export_name(algo, rung)}.pt", export_card(out, best, runs)
+            path = export_benchmarl_checkpoint(ckpt, target, card)
+            card["extras"]["held_out"] = evaluate_export(load_mlp_policy(path), CARD_SEEDS)  # seen by no selection
+            path = export_benchmarl_checkpoint(ckpt, target, card)
             plot_curve(path)
             written.append(path)
     return written
