@@ -122,3 +122,20 @@ def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
         rms.append(rec["metrics"]["rms_error"])
     final = curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt")[-1]["rms_error"]
     assert float(np.nanmean(rms)) == pytest.approx(final, rel=1e-4)
+
+
+@pytest.mark.parametrize("name", EXPORTS)
+def test_export_held_out_figures_reproduce_on_two_of_its_seeds(name):
+    from auv_formation_env.agents.mlp_policy import evaluate_export
+
+    held_out = _export_card(name).get("extras", {}).get("held_out")
+    if held_out is None:
+        pytest.skip(f"{name}'s card has no held-out evaluation")
+    seeds = held_out["seeds"]
+    board = {x for v in leaderboard_seeds().values() for x in v}
+    assert not set(seeds) & (board | set(_export_card(name)["selection_seeds"]))
+    stored = dict(zip(seeds, held_out["returns_per_seed"]["export"], strict=True))
+    picked = [seeds[0], seeds[-1]]
+    got = evaluate_export(agents.load(name), picked, compare=())["returns_per_seed"]["export"]
+    for seed, value in zip(picked, got, strict=True):
+        assert value == pytest.approx(stored[seed], abs=RETURN_TOL), f"{name}: seed {seed}"
