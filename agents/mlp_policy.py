@@ -51,7 +51,7 @@ from .sb3_policy import CheckpointError, CheckpointNotFoundError, SB3Policy, obj
 
 __all__ = ["ACTIVATIONS", "BUDGET_KEYS", "CARD_KEYS", "EXPORT_FORMAT", "HEADS", "KINDS", "MAX_BYTES", "META_KEYS",
            "MLPPolicy", "OUTPUTS", "TorchActor", "build_actor", "evaluate_export", "export_kind", "export_mlp_policy",
-           "load_mlp_policy", "meta_path", "plot_curve", "read_mlp_meta"]
+           "load_mlp_policy", "meta_path", "meta_problem", "plot_curve", "read_mlp_meta"]
 
 EXPORT_FORMAT = 1
 WEIGHTS_SUFFIX = ".pt"
@@ -235,7 +235,7 @@ def _card_problem(meta: dict[str, Any], folder: Path | None) -> str | None:
     return next((p for key, check in checks if key in meta and (p := check())), None)
 
 
-def _meta_problem(meta: Any, folder: Path | None) -> str | None:
+def meta_problem(meta: Any, folder: Path | None) -> str | None:
     """The first thing wrong with a parsed ``.json``, or None (``folder``: where a CSV curve must be)."""
     problem = object_problem(meta, META_KEYS)
     if problem:
@@ -259,7 +259,7 @@ def _meta_problem(meta: Any, folder: Path | None) -> str | None:
 
 
 def _check_meta(meta: Any, path: Path) -> dict[str, Any]:
-    problem = _meta_problem(meta, path.parent)
+    problem = meta_problem(meta, path.parent)
     if problem:
         raise CheckpointError(f"{str(meta_path(path))!r} is not a valid policy export: {problem}")
     return meta
@@ -394,7 +394,7 @@ def export_mlp_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarra
         "activation": activation, "output": _output_kind(int(arrays[-1][0].shape[0]), action_dim), "head": head}
     if log_std is not None:
         meta["log_std"] = [float(x) for x in log_std]
-    problem = _meta_problem(meta, path.parent if isinstance(card.get("curve"), str) else None)
+    problem = meta_problem(meta, path.parent if isinstance(card.get("curve"), str) else None)
     if problem:
         raise ValueError(f"cannot export {str(path)!r}: {problem}")
     net = build_actor(obs_dim, meta["hidden"], activation, int(arrays[-1][0].shape[0]))

@@ -41,10 +41,10 @@ from .mlp_policy import (
     build_actor,
     load_mlp_policy,
     meta_path,
+    meta_problem,
     read_mlp_meta,
     write_export,
 )
-from .mlp_policy import _meta_problem as _mlp_meta_problem
 from .sb3_policy import CheckpointError, obs_slots
 
 __all__ = ["ACTIVATIONS", "EXPORT_FORMAT", "META_KEYS", "OUTPUTS", "RLlibPolicy", "TorchActor", "build_actor",
@@ -135,7 +135,7 @@ def _rllib_problem(meta: dict[str, Any]) -> str | None:
 
 
 def _check_meta(meta: Any, path: Path) -> dict[str, Any]:
-    problem = _mlp_meta_problem(meta, path.parent) or _rllib_problem(meta)
+    problem = meta_problem(meta, path.parent) or _rllib_problem(meta)
     if problem:
         raise CheckpointError(f"{str(meta_path(path))!r} is not a valid RLlib policy export: {problem}")
     return meta
