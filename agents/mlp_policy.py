@@ -14,11 +14,13 @@ An export is two files side by side:
     a state-independent log standard deviation per action entry, for ``deterministic=False``);
   - env: ``env`` (the ``make_config`` keywords it was trained for) and ``obs_slots`` (the neighbour slots k
     its ``18 + 8 k`` observation reads);
-  - card: ``kind`` (:data:`KINDS`), ``algo``, ``name``, ``library`` and ``library_version``, ``residual``
-    (``"none"``: no classical controller inside the policy), ``budget`` (:data:`BUDGET_KEYS`: frames or env
-    steps, wall time), ``seeds`` (the training seeds), ``selection_seeds`` (the seeds that chose this policy;
-    disjoint from every leaderboard scenario's, checked at export and at load), ``curve`` (the training
-    curve: a list of rows, or the name of a CSV file beside the export) and ``extras`` (free-form).
+  - card: ``kind`` (:data:`KINDS`), ``algo``, ``name``, ``library`` (its name, with its version or with
+    ``library_version`` beside it), ``residual`` (``"none"``: no classical controller inside the policy),
+    ``budget`` (:data:`BUDGET_KEYS`: frames, env or agent steps, iterations or generations; wall time),
+    ``seeds`` (the training seeds), ``selection_seeds`` (the seeds that chose this policy; disjoint from every
+    leaderboard scenario's, checked at export and at load), ``curve`` (the training curve: a list of rows, or
+    the name of a CSV file beside the export), ``selected`` (how the policy was picked: text or an object),
+    ``train_config`` (an object) and ``extras`` (free-form).
     RLlib exports written before the card (``kind`` ``rllib-ppo-actor``) may lack the card keys and carry
     their own (:data:`RLLIB_KEYS`).
 
@@ -34,6 +36,7 @@ spelling.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
@@ -68,17 +71,18 @@ NETWORK_KEYS = ("format", "obs_dim", "action_dim", "hidden", "activation", "outp
 ENV_KEYS = ("env", "obs_slots")
 #: the card: what the policy is, how it was trained and chosen (the keys ``export_mlp_policy(card=...)`` takes)
 CARD_KEYS = ("kind", "algo", "name", "library", "library_version", "residual", "budget", "seeds", "selection_seeds",
-             "curve", "extras")
+             "curve", "selected", "train_config", "extras")
 #: the run keys of the RLlib exports written before the card
-RLLIB_KEYS = ("iterations", "env_steps", "ray_version", "checkpoint", "train_config")
+RLLIB_KEYS = ("iterations", "env_steps", "ray_version", "checkpoint")
 META_KEYS = NETWORK_KEYS + ENV_KEYS + CARD_KEYS + RLLIB_KEYS
 #: what every export has (the RLlib ones written before the card included)
 REQUIRED_KEYS = ("format", "kind", "algo", "env", "obs_dim", "action_dim", "obs_slots", "hidden", "activation",
                  "output")
 #: what every export but a pre-card RLlib one has too
-CARD_REQUIRED = ("library", "library_version", "residual", "budget", "seeds", "selection_seeds", "curve")
-BUDGET_KEYS = ("frames", "env_steps", "iterations", "generations", "wall_s", "frames_per_s", "machine", "note")
-_BUDGET_COUNTS = ("frames", "env_steps", "iterations", "generations")
+CARD_REQUIRED = ("library", "residual", "budget", "seeds", "selection_seeds", "curve")
+BUDGET_KEYS = ("frames", "env_steps", "agent_steps", "iterations", "generations", "wall_s", "frames_per_s", "machine",
+               "note")
+_BUDGET_COUNTS = ("frames", "env_steps", "agent_steps", "iterations", "generations")
 
 
 def meta_path(path: str | Path) -> Path:
@@ -215,6 +219,10 @@ def _curve_problem(curve: Any, folder: Path | None) -> str | None:
     return None
 
 
+def _object_problem(meta: dict[str, Any], key: str) -> str | None:
+    return None if isinstance(meta[key], dict) else f"{key!r} must be an object, got {type(meta[key]).__name__}"
+
+
 def _card_problem(meta: dict[str, Any], folder: Path | None) -> str | None:
     """The card's checks; a pre-card RLlib export may lack the card keys (those it has are checked)."""
     legacy = meta["kind"] == RLLIB_KIND
@@ -230,8 +238,9 @@ def _card_problem(meta: dict[str, Any], folder: Path | None) -> str | None:
               ("seeds", lambda: _seeds_problem(meta, "seeds")),
               ("selection_seeds", lambda: _selection_problem(meta)),
               ("curve", lambda: _curve_problem(meta["curve"], folder)),
-              ("extras", lambda: None if isinstance(meta["extras"], dict) else
-               f"'extras' must be an object, got {type(meta['extras']).__name__}"))
+              ("selected", lambda: None if isinstance(meta["selected"], (str, dict)) else
+               f"'selected' must be a string or an object, got {type(meta['selected']).__name__}"),
+              *((key, functools.partial(_object_problem, meta, key)) for key in ("train_config", "extras")))
     return next((p for key, check in checks if key in meta and (p := check())), None)
 
 

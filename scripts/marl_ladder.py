@@ -230,6 +230,7 @@ def export_card(out: Path, best: dict[str, Any], runs: list[dict[str, Any]]) -> 
             "final_rms_error_per_seed": {str(r["seed"]): final_rms(out / rung / algo / f"seed_{r['seed']}")
                                          for r in runs},
             "final_rms_error": best["final_rms_error"], "final_return": best["final_return"],
+            "selection_rms": final_rms(run_dir),  # this policy's mean RMS metric on the selection seeds
             "eval_horizon": best["eval_horizon"], "train_horizon": best["train_horizon"],
             "curve_fields": "frames; wall_s; return (mean episode return); rms_error, rms_error_median (m, the "
                             "leaderboard's metric): on the selection seeds, deterministic actions",

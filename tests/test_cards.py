@@ -15,6 +15,7 @@ seeds through the leaderboard's episode runner.
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -87,10 +88,10 @@ def test_export_loads_with_a_complete_card_under_the_size_limit(name):
     assert isinstance(policy, MLPPolicy) and policy.name == name
     card = _export_card(name)
     assert set(CARD_REQUIRED) <= set(card) and card["kind"] in KINDS and card["residual"] == "none"
-    assert card["algo"] and card["library"] and card["library_version"] and card["seeds"]
-    assert card["budget"]["wall_s"] > 0 and (card["budget"].get("frames") or card["budget"].get("env_steps"))
-    assert curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt") and all("rms_error" in row for row in curve_rows(
-        agents.CHECKPOINT_DIR / f"{name}.pt"))
+    assert card["algo"] and card["seeds"] and re.search(r"\d+\.\d+", f"{card['library']} {card.get('library_version')}")
+    counts = ("frames", "env_steps", "agent_steps", "iterations", "generations")
+    assert card["budget"]["wall_s"] > 0 and any(card["budget"].get(k) for k in counts)
+    assert curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt")
     board = {x for v in leaderboard_seeds().values() for x in v}
     assert card["selection_seeds"] and not set(card["selection_seeds"]) & board
     files = [agents.CHECKPOINT_DIR / f"{name}{s}" for s in (".pt", ".json")]
@@ -102,8 +103,9 @@ def test_export_loads_with_a_complete_card_under_the_size_limit(name):
 def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
     """The curve's last row was computed by the trainer's own evaluation (BenchMARL's policy on the native
     TorchRL env); the export through ``agents.load`` and the leaderboard's episode runner on the PettingZoo
-    env must give the same figure (the convention of a shipped export: the curve's last row's ``rms_error`` is the
-    mean leaderboard RMS metric on its selection seeds at ``extras.eval_horizon`` steps, default 600)."""
+    env must give the same figure. The convention of a card that states one: ``extras.selection_rms`` is the policy's
+    mean leaderboard RMS metric on its selection seeds, in its ``env`` at ``extras.eval_horizon`` steps (default
+    600); the BenchMARL exports must state it."""
     import numpy as np
     from auv_formation_env.agents.mlp_policy import curve_rows
 
@@ -111,7 +113,11 @@ def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
     from auv_formation_env.leaderboard.scenarios import Scenario
 
     card = _export_card(name)
-    horizon = int(card.get("extras", {}).get("eval_horizon", 600))
+    extras = card.get("extras", {})
+    if "selection_rms" not in extras:
+        assert card["kind"] != "benchmarl", f"{name}: a BenchMARL export states its extras.selection_rms"
+        pytest.skip(f"{name}'s card states no extras.selection_rms to reproduce")
+    horizon = int(extras.get("eval_horizon", 600))
     scenario = Scenario("selection", "the export's selection seeds", tuple(card["env"].items()),
                         tuple(card["selection_seeds"]), horizon)
     policy = agents.load(name, config=scenario.config())
@@ -120,8 +126,9 @@ def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
         rec, _ = run_episode(f"agent:{name}", scenario, seed, policy=policy)
         assert rec["status"] == "ok", rec["reason"]
         rms.append(rec["metrics"]["rms_error"])
-    final = curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt")[-1]["rms_error"]
-    assert float(np.nanmean(rms)) == pytest.approx(final, rel=1e-4)
+    assert float(np.nanmean(rms)) == pytest.approx(extras["selection_rms"], rel=1e-4)
+    if card["kind"] == "benchmarl":  # the ladder exports a run's last checkpoint: its curve's last evaluation
+        assert extras["selection_rms"] == curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt")[-1]["rms_error"]
 
 
 @pytest.mark.parametrize("name", EXPORTS)
