@@ -590,11 +590,20 @@ def curve_rows(path: str | Path) -> list[dict[str, float]]:
     return [{k: math.nan if v is None else float(v) for k, v in row.items()} for row in curve]
 
 
+#: the curve keys :func:`plot_curve` draws by default: the first of each group that the rows hold
+DEFAULT_PANELS = ((("rms_error", "select_rms"), "RMS slot error (m)"), (("return", "select_return"), "episode return"))
+
+
+def _panels(rows: list[dict[str, float]]) -> list[tuple[str, str]]:
+    keys = {k for r in rows for k in r}
+    return [(next((k for k in group if k in keys), group[0]), label) for group, label in DEFAULT_PANELS]
+
+
 def plot_curve(path: str | Path, png: str | Path | None = None, x: str = "frames",
-               panels: Sequence[tuple[str, str]] = (("rms_error", "RMS slot error (m)"),
-                                                    ("return", "episode return"))) -> Path:
-    """Draw an export's training curve (its card's ``curve``: ``x`` against each panel's key) to ``png``
-    (default: the ``.png`` beside the export); returns the path."""
+               panels: Sequence[tuple[str, str]] | None = None) -> Path:
+    """Draw an export's training curve (its card's ``curve``: ``x`` against each panel's ``(key, label)``;
+    default :data:`DEFAULT_PANELS`: the RMS metric and the return, BenchMARL's or ``agents.es``'s names) to
+    ``png`` (default: the ``.png`` beside the export); returns the path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -604,6 +613,7 @@ def plot_curve(path: str | Path, png: str | Path | None = None, x: str = "frames
     path = Path(path)
     meta = read_mlp_meta(path)
     rows = curve_rows(path)
+    panels = _panels(rows) if panels is None else panels
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.2), dpi=90)
     for ax, (key, label) in zip(np.atleast_1d(axes), panels, strict=True):
         pts = [(r[x], r[key]) for r in rows if x in r and key in r]
