@@ -275,3 +275,25 @@ def test_a_copied_export_loads_from_its_path_with_its_card_name(tmp_path):
         shutil.copy(agents.CHECKPOINT_DIR / f"{name}{suffix}", tmp_path / f"copy{suffix}")
     policy = agents.load(tmp_path / "copy.pt")
     assert policy.name == name and repr(policy).startswith(f"MLPPolicy({name!r}")
+
+
+def test_an_rllib_export_written_before_the_card_loads_unchanged(tmp_path):
+    """The ``policy.json`` of an RLlib export as agents.rllib wrote it before the card and the head existed."""
+    from auv_formation_env.agents.rllib_policy import RLlibPolicy
+
+    layers = _layers(out=2 * ACT)
+    path = export_mlp_policy(tmp_path / "run" / "policy.pt", layers, activation="tanh", head="clip", env={},
+                             card={**CARD, "kind": "rllib-ppo-actor", "algo": "ppo"})
+    old = {"format": 1, "kind": "rllib-ppo-actor", "algo": "ppo", "env": {}, "action_dim": ACT, "name": "old_run",
+           "iterations": 2, "env_steps": 400, "ray_version": "2.61.0", "checkpoint": "runs/old_run/checkpoint",
+           "train_config": {"lr": 3e-4}, "obs_dim": OBS, "hidden": list(HIDDEN), "activation": "tanh",
+           "output": "mean_log_std", "obs_slots": 3}
+    path.with_suffix(".json").write_text(json.dumps(old))
+    policy = agents.load(path)
+    assert isinstance(policy, RLlibPolicy) and policy.name == "old_run" and policy.meta["head"] == "clip"
+    obs = np.random.default_rng(0).uniform(-1, 1, (3, OBS)).astype(np.float32)
+    np.testing.assert_allclose(policy.act(obs, None), np.clip(_numpy_means(layers, obs), -1, 1), rtol=1e-5,
+                               atol=1e-6)
+    _rewrite(path, head="tanh")  # an RLlib export reads its Gaussian's mean clipped, as RLlib does
+    with pytest.raises(CheckpointError, match=r"'kind', 'algo', 'head' must be 'rllib-ppo-actor', 'ppo', 'clip'"):
+        agents.load(path)
