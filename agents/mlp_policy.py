@@ -186,10 +186,10 @@ def _seeds_problem(meta: dict[str, Any], key: str) -> str | None:
 
 
 def leaderboard_seed_set() -> set[int]:
-    """Every seed of every leaderboard scenario (default and quick sets)."""
-    from .make_checkpoints import leaderboard_seeds
+    """Every seed of every leaderboard scenario (the quick sets are their first seeds)."""
+    from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS
 
-    return {x for v in leaderboard_seeds().values() for x in v}
+    return {int(x) for s in LEADERBOARD_SCENARIOS.values() for x in s.seeds}
 
 
 def _selection_problem(meta: dict[str, Any]) -> str | None:

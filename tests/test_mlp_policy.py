@@ -297,3 +297,10 @@ def test_an_rllib_export_written_before_the_card_loads_unchanged(tmp_path):
     _rewrite(path, head="tanh")  # an RLlib export reads its Gaussian's mean clipped, as RLlib does
     with pytest.raises(CheckpointError, match=r"'kind', 'algo', 'head' must be 'rllib-ppo-actor', 'ppo', 'clip'"):
         agents.load(path)
+
+
+def test_the_seeds_an_export_must_avoid_are_the_leaderboards():
+    from auv_formation_env.agents.make_checkpoints import leaderboard_seeds
+    from auv_formation_env.agents.mlp_policy import leaderboard_seed_set
+
+    assert leaderboard_seed_set() == {x for v in leaderboard_seeds().values() for x in v}
