@@ -554,7 +554,9 @@ def _open_run(cfg: ESConfig, run_dir: Path) -> _Trainer:
     if saved_path.exists():
         saved = json.loads(saved_path.read_text())
         mine = cfg.as_json()
-        differ = [k for k in mine if k != "iterations" and saved.get(k) != mine[k]]
+        # a key the saved run lacks was added later, with a default that keeps the old behaviour
+        defaults = ESConfig().as_json()
+        differ = [k for k in mine if k != "iterations" and saved.get(k, defaults[k]) != mine[k]]
         if differ:
             raise ValueError(f"{run_dir} holds a run with another configuration ({', '.join(differ)} differ: "
                              f"{ {k: saved.get(k) for k in differ} }); use another --out or the same flags")
@@ -597,7 +599,8 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
     """The run's selected centre as a torch-only policy file (``agents.mlp_policy``) with its card."""
     from auv_formation_env import __version__
 
-    from .mlp_policy import export_mlp_policy
+    from .make_checkpoints import CARD_SEEDS
+    from .mlp_policy import evaluate_export, export_mlp_policy, load_mlp_policy, plot_curve
 
     run_dir = Path(run_dir)
     cfg = ESConfig(**_config_fields(json.loads((run_dir / "config.json").read_text())))
@@ -605,7 +608,7 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
     layers = [(w.astype(np.float32), b.astype(np.float32))
               for w, b in fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)]
     best_row = max(trainer.curve, key=lambda r: r["select_score"])
-    card = {"kind": "es", "algo": "OpenAI-ES (antithetic, centred ranks, Adam)",
+    card = {"kind": "es", "algo": "OpenAI-ES",
             "library": f"auv_formation_env.agents.es {__version__}", "residual": "none",
             "budget": {"iterations": trainer.iteration + trainer.parent.get("iterations", 0),
                        "frames": trainer.frames + trainer.parent.get("frames", 0),
@@ -616,7 +619,12 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
                          "select_rms": best_row["select_rms"]},
             "train_config": cfg.as_json(), "curve": trainer.curve, "name": name or Path(path).stem}
     env = {"max_cycles": 600}
-    return export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
+    path = export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
+    # the SB3 cards' held-out evaluation (seeds 20000-20009: seen by no selection) against zero and tuned PD
+    card["extras"] = {"held_out": evaluate_export(load_mlp_policy(path), CARD_SEEDS)}
+    path = export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
+    plot_curve(path)
+    return path
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -619,7 +619,10 @@ def plot_curve(path: str | Path, png: str | Path | None = None, x: str = "frames
         pts = [(r[x], r[key]) for r in rows if x in r and key in r]
         if pts:
             ax.plot(*zip(*pts, strict=True), "o-")
-        ax.set(xlabel=x.replace("_", " "), ylabel=label, title=f"{meta['algo']} ({meta['kind']}): {key}")
+        ax.set(xlabel=x.replace("_", " "), ylabel=label, title=f"{meta['algo']} ({meta['kind']})")
+        ax.title.set_fontsize(9)
+        if "rms" in key and pts and all(v > 0 for _, v in pts):  # errors span metres to centimetres
+            ax.set_yscale("log")
         ax.grid(alpha=0.3)
         ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     fig.suptitle(f"{meta.get('name') or path.stem}: selection seeds, deterministic policy", fontsize=9)
