@@ -595,6 +595,21 @@ def train(cfg: ESConfig, run_dir: str | Path) -> dict[str, Any]:
 # export
 
 
+def stage_curve(trainer: _Trainer) -> list[dict[str, float]]:
+    """The run's curve after the curves of the stages it started from (``init_from``), each row numbered
+    (``stage``) and counted from the start of the first stage (frames, agent steps, iterations, wall time)."""
+    if not trainer.parent:
+        return [{**r, "stage": 1.0} for r in trainer.curve]
+    parent_dir = Path(trainer.parent["run"])
+    parent = _Trainer(ESConfig(**_config_fields(json.loads((parent_dir / "config.json").read_text()))), parent_dir)
+    parent.load()
+    before = stage_curve(parent)
+    stage = before[-1]["stage"] + 1.0 if before else 1.0
+    offset = {k: trainer.parent.get(k, 0) for k in ("iterations", "frames", "agent_steps")}
+    offset["iteration"], offset["wall_s"] = offset.pop("iterations"), trainer.parent.get("wall_s", 0.0)
+    return before + [{**r, **{k: r[k] + v for k, v in offset.items() if k in r}, "stage": stage} for r in trainer.curve]
+
+
 def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
     """The run's selected centre as a torch-only policy file (``agents.mlp_policy``) with its card."""
     from auv_formation_env import __version__
@@ -608,6 +623,7 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
     layers = [(w.astype(np.float32), b.astype(np.float32))
               for w, b in fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)]
     best_row = max(trainer.curve, key=lambda r: r["select_score"])
+    curve = stage_curve(trainer)
     card = {"kind": "es", "algo": "OpenAI-ES",
             "library": f"auv_formation_env.agents.es {__version__}", "residual": "none",
             "budget": {"iterations": trainer.iteration + trainer.parent.get("iterations", 0),
@@ -617,7 +633,7 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
             "seeds": [cfg.seed], "selection_seeds": [SELECTION_SEED_BASE + k for k in range(cfg.select_seeds)],
             "selected": {"iteration": int(best_row["iteration"]), "frames": int(best_row["frames"]),
                          "select_rms": best_row["select_rms"]},
-            "train_config": cfg.as_json(), "curve": trainer.curve, "name": name or Path(path).stem}
+            "train_config": cfg.as_json(), "curve": curve, "name": name or Path(path).stem}
     env = {"max_cycles": 600}
     path = export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
     # the SB3 cards' held-out evaluation (seeds 20000-20009: seen by no selection) against zero and tuned PD

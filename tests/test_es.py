@@ -157,3 +157,8 @@ def test_a_curriculum_stage_starts_at_the_parents_selected_centre_and_counts_its
     c.load()
     assert np.array_equal(c.theta, p.best)
     assert c.parent["frames"] == p.frames > 0 and c.parent["iterations"] == 2
+    from agents.es import stage_curve
+
+    curve = stage_curve(c)  # the card's curve: both stages, the second counted from the start of the first
+    assert [r["stage"] for r in curve] == [1.0] * len(p.curve) + [2.0] * len(c.curve)
+    assert curve[len(p.curve)]["frames"] == p.frames + c.curve[0]["frames"]
