@@ -25,10 +25,12 @@ each alike (until 0.2.2 each case ran its R loops in turn):
 * the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
   difference is the PettingZoo layer. Of that layer, stacking and checking the actions
   (``env._stack_actions``) and building one step's per-agent dicts of observations, rewards, flags and
-  infos (``env._agent_dicts``) are timed on their own too, and so is the layer's floor: the five dicts of
-  N entries from values built beforehand (no PettingZoo env can hand out a step in less). Issue 9 asks that
-  the dicts do not dominate a step (under half of ``env.step``), issue 24 that the layer be at most 1.5x its
-  floor;
+  infos (``env._agent_dicts``; of them the observations and the infos alone too) are timed on their own, and
+  so is the layer's floor (``layer_floor_loop``): the least any PettingZoo env over an array core must do per
+  step with nothing behind it, the actions gathered into the core's array, one copy of the observations and
+  of the info values, the five dicts of N entries (the five dicts alone from values built beforehand, the
+  floor until 0.3.0's development, are a row too). Issue 9 asks that the dicts do not dominate a step (under
+  half of ``env.step``), issue 24 that the layer be at most 1.5x its floor;
 * scale: the single env (parallel API) at N = 3, 10, 64, 256 and the vector env at B = 64 ... 16384 x the
   same N on all the threads, each beside its plant floor. A cell is skipped, and says why, when its
   simulator would need more than 1 GiB or its step more than 5 s (estimated from the cell before it).
@@ -95,7 +97,7 @@ VMAS_TARGET_BATCHES = (1024, 4096)  # issue 24: ours / vmas simple_spread >= 2x 
 BATCHED_VS_VMAS_TARGET = 2.0
 BATCHED_ABSOLUTE_TARGET = 5e6  # issue 24: agent-steps/s at N = 3, B = 1024 and 4096, on all the threads
 FLEET_TARGET = (10, 256, 2.0)  # issue 24: cost per agent-step at N = 256 at most 2x that at N = 10
-LAYER_FLOOR_TARGET = 1.5  # issue 24: the PettingZoo layer at most 1.5x its floor (the five dicts alone)
+LAYER_FLOOR_TARGET = 1.5  # issue 24: the PettingZoo layer at most 1.5x its floor (bench_split, layer_floor_loop)
 DICTS_SHARE_LIMIT = 0.5  # the per-agent dicts must not dominate a step (issue 9): under half of env.step
 # seconds each timed loop lasts at least: the 2-core machine's speed changes within seconds (README, Speed), and
 # 0.2.4's loops of 400 steps or 40960 // B steps lasted 6-40 ms for ours, so a median of them caught one speed
@@ -372,9 +374,10 @@ def _impl(peer: Peer | PeerMissing) -> dict[str, str]:
 
 
 def dicts_floor_loop(agents: Sequence[str], outputs: Sequence[Sequence[Any]]) -> Loop:
-    """``run(n)``: n times the five per-agent dicts of a step with nothing behind them: each ``dict(zip(agents,
-    values))`` of values built beforehand (``outputs``: observations, rewards, terminations, truncations,
-    infos, one value per agent each). No PettingZoo env can hand out its step in less."""
+    """``run(n)``: n times the five per-agent dicts of a step from values built beforehand: each ``dict(zip(agents,
+    values))`` (``outputs``: observations, rewards, terminations, truncations, infos, one value per agent each).
+    The layer's floor until 0.3.0's development (the *five dicts* row); it leaves out work that every env over an
+    array core must do (:func:`layer_floor_loop`)."""
     obs, rewards, terms, truncs, infos = (tuple(v) for v in outputs)
     if any(len(v) != len(agents) for v in (obs, rewards, terms, truncs, infos)):
         raise ValueError(f"the dicts' floor needs one value per agent ({len(agents)}), got "
@@ -388,22 +391,79 @@ def dicts_floor_loop(agents: Sequence[str], outputs: Sequence[Sequence[Any]]) ->
     return run
 
 
-def bench_split(plan: Plan) -> dict[str, Any]:
-    """``env._sim.step`` alone, stacking and checking the actions alone (``env._stack_actions``), building the
-    per-agent dicts of one step's outputs alone (``env._agent_dicts``: observations, rewards, flags, infos), the
-    floor of those dicts (:func:`dicts_floor_loop`, from one step's outputs) and the whole ``env.step`` at
-    N = 3, interleaved repeat by repeat. The layer is ``env.step`` minus the core; what the actions and the
-    dicts timed alone leave of it is the rest (``rest_us_per_step``)."""
+@dataclass(frozen=True)
+class StepArrays:
+    """One step's outputs as the simulator leaves them for one copy (copies, so nothing stands behind them):
+    observations (N, D), rewards (N,), the fleet's flags (1,) bool, packed info rows (N, C), messages (N, N, 10)."""
+
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: np.ndarray
+    messages: np.ndarray
+
+    @classmethod
+    def of(cls, out: dict[str, Any]) -> StepArrays:
+        """From a simulator's ``out`` views (copy 0)."""
+        return cls(*(np.array(out[k][0]) for k in ("obs", "reward")),
+                   *(np.array(out[k][:1]) for k in ("terminated", "truncated")),
+                   *(np.array(out[k][0]) for k in ("info", "messages")))
+
+
+def layer_floor_loop(agents: Sequence[str], actions: Sequence[dict[str, Any]], arrays: StepArrays) -> Loop:
+    """``run(n)``: n steps of the least work that any PettingZoo parallel env over an array core must do to take a
+    step's actions and hand out its five dicts, with nothing behind it (no checks, no simulator), each part in
+    its cheapest form:
+
+    * the actions: the N values gathered from the dict (``agent_values``, one C call) and converted into the
+      core's (1, N, A) float64 array (``np.array``): ``env._sim.step`` is timed from such arrays, so the layer
+      (``env.step`` - core) holds this conversion;
+    * the observations: one copy of the (N, D) block, an array per agent (an observation handed out is never
+      written later, and the simulator writes its block in place at the next step);
+    * the rewards as Python floats, the two flags for every agent;
+    * the infos: one copy of the step's packed info rows and of its message table (the values the infos hold,
+      taken out of the arrays the next step overwrites, as for the observations) and a fresh dict per agent
+      (a step's infos are its own).
+
+    The five dicts from values built beforehand (:func:`dicts_floor_loop`) leave out the conversion and the
+    copies: a floor no env handing out this contract can reach (0.3.0's first measurement: 7.6x it).
+    """
+    from auv_formation_env.auv_formation.auv_formation import agent_values
+
+    values = agent_values(agents)
+    pool = tuple(actions)
+    a = arrays
+
+    def run(n: int) -> None:
+        for k in range(n):
+            np.array(values(pool[k % len(pool)]), dtype=np.float64)[None]
+            dict(zip(agents, a.obs.copy())), dict(zip(agents, a.reward.tolist()))  # noqa: B905 - one row per agent
+            dict.fromkeys(agents, a.terminated.item()), dict.fromkeys(agents, a.truncated.item())
+            a.info.copy(), a.messages.copy()
+            {agent: {} for agent in agents}  # noqa: B018 - built and dropped, as a step's infos
+
+    return run
+
+
+def bench_split(plan: Plan, n_agents: int = SPLIT_AGENTS) -> dict[str, Any]:
+    """Where a step of the parallel API goes, at ``n_agents`` (the benchmark: N = 3), every part timed alone and
+    all of them interleaved repeat by repeat: ``env._sim.step`` (the core), stacking and checking the actions
+    (``env._stack_actions``), the per-agent dicts of one step's outputs (``env._agent_dicts``: observations,
+    rewards, flags, infos), of those the observations (``env._observations``) and the infos (``env._infos``)
+    alone, the layer's floor (:func:`layer_floor_loop`), the five dicts from values built beforehand
+    (:func:`dicts_floor_loop`) and the whole ``env.step``. The layer is ``env.step`` minus the core; what the
+    actions and the dicts timed alone leave of it is the rest (``rest_us_per_step``)."""
     from auv_formation_env import auv_formation_v0
 
-    case = f"auv_formation_v0 step split N={SPLIT_AGENTS}"
-    meta = {"group": "split", "side": "ours", "n_agents": SPLIT_AGENTS}
-    env = auv_formation_v0.parallel_env(n_agents=SPLIT_AGENTS, **THROUGHPUT_KW)
+    case = f"auv_formation_v0 step split N={n_agents}"
+    meta = {"group": "split", "side": "ours", "n_agents": n_agents}
+    env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)
     sim = getattr(env, "_sim", None)
-    if not all(callable(f) for f in (getattr(sim, "step", None), getattr(env, "_agent_dicts", None),
-                                     getattr(env, "_stack_actions", None))):
-        return _bench.missing_row(case, "the env has no _sim.step(actions), _stack_actions(actions) or "
-                                  "_agent_dicts(): split not measured", **meta)
+    parts = ("_stack_actions", "_agent_dicts", "_observations", "_infos")
+    if not callable(getattr(sim, "step", None)) or not all(callable(getattr(env, p, None)) for p in parts):
+        return _bench.missing_row(case, "the env has no _sim.step(actions), _stack_actions(actions), "
+                                  "_agent_dicts(), _observations() or _infos(): split not measured", **meta)
     env.reset(seed=0)
     pool = _action_pool(env)
     arrays = [np.stack([a[name] for name in env.possible_agents]).astype(np.float64)[None] for a in pool]
@@ -415,10 +475,6 @@ def bench_split(plan: Plan) -> dict[str, Any]:
         for k in range(n):
             sim.step(arrays[k % ACTION_POOL])
 
-    def dicts(n: int) -> None:
-        for _ in range(n):
-            env._agent_dicts()
-
     def actions(n: int) -> None:
         for k in range(n):
             env._stack_actions(pool[k % ACTION_POOL])
@@ -429,24 +485,32 @@ def bench_split(plan: Plan) -> dict[str, Any]:
                 env.reset()
             env.step(pool[k % ACTION_POOL])
 
-    loops = [core, actions, dicts, dicts_floor_loop(env.possible_agents, outputs), full]
-    timings = _bench.time_loops(loops, plan.parallel_steps, plan.repeats, plan.window_s)
-    core_t, full_t = timings[0], timings[-1]
-    core_s, actions_s, dicts_s, floor_s, full_s = (t.seconds_per_step for t in timings)
-    core_us, actions_us, dicts_us, floor_us, full_us = (1e6 * statistics.median(t) for t in
-                                                        (core_s, actions_s, dicts_s, floor_s, full_s))
-    layer_us = full_us - core_us
+    loops = {"core": core, "actions": actions, "dicts": _repeat_call(env._agent_dicts),
+             "observations": _repeat_call(env._observations), "infos": _repeat_call(env._infos),
+             "floor": layer_floor_loop(env.possible_agents, pool, StepArrays.of(env._sim.out)),
+             "five_dicts": dicts_floor_loop(env.possible_agents, outputs), "full": full}
+    timed = dict(zip(loops, _bench.time_loops(list(loops.values()), plan.parallel_steps, plan.repeats,
+                                              plan.window_s), strict=True))
+    us = {name: 1e6 * statistics.median(t.seconds_per_step) for name, t in timed.items()}
+    layer_us = us["full"] - us["core"]
     return {
-        "case": case, **meta, **_bench.rates(full_t, SPLIT_AGENTS), "core_steps_per_loop": core_t.steps,
-        "core_us_per_step": core_us, "full_us_per_step": full_us, "layer_us_per_step": layer_us,
-        "layer_share": layer_us / full_us, "dicts_us_per_step": dicts_us, "dicts_share": dicts_us / full_us,
-        "actions_us_per_step": actions_us, "rest_us_per_step": layer_us - actions_us - dicts_us,
-        "repeats_actions_us_per_step": [1e6 * s for s in actions_s],
-        "floor_us_per_step": floor_us, "layer_over_floor": layer_us / floor_us,
-        "dicts_over_floor": dicts_us / floor_us, "repeats_dicts_us_per_step": [1e6 * s for s in dicts_s],
-        "repeats_floor_us_per_step": [1e6 * s for s in floor_s],
-        "repeats_core_us_per_step": [1e6 * s for s in core_s], "repeats_full_us_per_step": [1e6 * s for s in full_s],
+        "case": case, **meta, **_bench.rates(timed["full"], n_agents), "core_steps_per_loop": timed["core"].steps,
+        **{f"{name}_us_per_step": value for name, value in us.items()},
+        "layer_us_per_step": layer_us, "layer_share": layer_us / us["full"], "dicts_share": us["dicts"] / us["full"],
+        "rest_us_per_step": layer_us - us["actions"] - us["dicts"],
+        "layer_over_floor": layer_us / us["floor"], "dicts_over_floor": us["dicts"] / us["floor"],
+        "layer_over_five_dicts": layer_us / us["five_dicts"],
+        **{f"repeats_{name}_us_per_step": [1e6 * s for s in t.seconds_per_step] for name, t in timed.items()},
     }
+
+
+def _repeat_call(method: Callable[[], Any]) -> Loop:
+    """``run(n)``: ``method()`` n times."""
+    def run(n: int) -> None:
+        for _ in range(n):
+            method()
+
+    return run
 
 
 # ------------------------------------------------------------------------------------------ scale table
@@ -706,7 +770,7 @@ def _fleet_ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def _layer_ratio(split: dict[str, Any] | None) -> dict[str, Any]:
     """The PettingZoo layer's cost over its floor's (:func:`bench_split`; target: at most)."""
-    label = f"PettingZoo layer (`env.step` - core) / its floor (the five dicts alone), N={SPLIT_AGENTS}"
+    label = f"PettingZoo layer (`env.step` - core) / its floor (`layer_floor_loop`), N={SPLIT_AGENTS}"
     entry = _unmeasured(label, LAYER_FLOOR_TARGET, (split,))
     if entry is not None:
         return {**entry, "at_most": True}
@@ -779,9 +843,14 @@ def _split_lines(row: dict[str, Any]) -> list[list[str]]:
              ("of it: stacking and checking the actions (`env._stack_actions`)", row["actions_us_per_step"], ""),
              ("of it: the per-agent dicts (`env._agent_dicts`)", row["dicts_us_per_step"],
               f"issue 9: under {100 * DICTS_SHARE_LIMIT:.0f} % of the step: {verdict}"),
+             ("of those: the observations (`env._observations`)", row["observations_us_per_step"], ""),
+             ("of those: the infos (`env._infos`)", row["infos_us_per_step"], ""),
              ("of it: the rest (bookkeeping, and the parts run beside the core instead of alone)",
               row["rest_us_per_step"], ""),
-             ("the layer's floor: the five dicts from values built beforehand", row["floor_us_per_step"], ""),
+             ("the layer's floor: actions to an array, an obs copy, the five dicts (`layer_floor_loop`)",
+              row["floor_us_per_step"], ""),
+             ("the five dicts alone, from values built beforehand (the floor until 0.3.0's development)",
+              row["five_dicts_us_per_step"], f"the layer is {row['layer_over_five_dicts']:.2f}x it"),
              ("whole `env.step`", row["full_us_per_step"], "")]
     return [[f"{name}, N={n}", _bench.fmt(us, 2), _bench.fmt(us / n, 2), f"{100 * us / row['full_us_per_step']:.0f} %",
              note] for name, us, note in parts]

@@ -123,7 +123,11 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
             assert row["dicts_share"] == pytest.approx(row["dicts_us_per_step"] / row["full_us_per_step"])
             assert row["layer_over_floor"] == pytest.approx(row["layer_us_per_step"] / row["floor_us_per_step"])
             assert row["dicts_over_floor"] == pytest.approx(row["dicts_us_per_step"] / row["floor_us_per_step"])
-            assert len(row["repeats_floor_us_per_step"]) == result["plan"]["repeats"]
+            assert row["layer_over_five_dicts"] == pytest.approx(row["layer_us_per_step"]
+                                                                 / row["five_dicts_us_per_step"])
+            for part in ("core", "actions", "dicts", "observations", "infos", "floor", "five_dicts", "full"):
+                assert row[f"{part}_us_per_step"] > 0
+                assert len(row[f"repeats_{part}_us_per_step"]) == result["plan"]["repeats"]
             assert row["actions_us_per_step"] > 0
             assert row["rest_us_per_step"] == pytest.approx(row["layer_us_per_step"] - row["actions_us_per_step"]
                                                             - row["dicts_us_per_step"])
@@ -264,7 +268,7 @@ def test_ratios_carry_issue_24s_targets_on_equal_threads() -> None:
     assert (single["ratio"], single["target"], single["at_most"], single["meets_target"]) == (3.0, 2.0, True, False)
     batched = entries["batched B=64 N=256 / N=10, cost per agent-step"]  # B=256 N=256 skipped: the largest B of both
     assert batched["ratio"] == pytest.approx(3.0) and batched["meets_target"] is False
-    layer = entries["PettingZoo layer (`env.step` - core) / its floor (the five dicts alone), N=3"]
+    layer = entries["PettingZoo layer (`env.step` - core) / its floor (`layer_floor_loop`), N=3"]
     assert (layer["ratio"], layer["target"], layer["meets_target"]) == (3.0, 1.5, False)
     lines = {e["comparison"]: benchmark._ratio_line(e) for e in entries.values()}
     assert lines[layer["comparison"]][1:] == ["3.00x", "<= 1.5x", "no"]

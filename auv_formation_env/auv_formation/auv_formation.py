@@ -175,7 +175,9 @@ from __future__ import annotations
 
 import copy
 import math
+import operator
 from collections import deque
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium
@@ -199,15 +201,20 @@ _SMALL_ACTIONS = 256  # validate_actions sums up to this many values as Python f
 MAX_SEED = 2**64 - 1
 
 
+def finite_sum(actions: np.ndarray) -> bool:
+    """True if the sum of ``actions`` is finite, and then every action is: a NaN or inf makes the sum non-finite
+    (so may a huge sum of finite values: False only says to look closer). Summed as Python floats when small
+    (faster than ``np.sum``)."""
+    return math.isfinite(sum(actions.ravel().tolist()) if actions.size <= _SMALL_ACTIONS else np.sum(actions))
+
+
 def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: int) -> None:
     """Reject wrong shapes and non-finite actions, naming the offending copy (if batched) and agent(s)."""
     if actions.ndim < 2 or actions.shape[-1] != action_dim or actions.shape[-2] != len(agent_names):
         raise ValueError(
             f"actions must have shape (..., {len(agent_names)}, {action_dim}) as (agents, action), got {actions.shape}"
         )
-    # fast path: a NaN or inf makes the sum non-finite (so may a huge sum); summed as Python floats when small
-    total = sum(actions.ravel().tolist()) if actions.size <= _SMALL_ACTIONS else np.sum(actions)
-    if math.isfinite(total):
+    if finite_sum(actions):
         return
     finite = np.isfinite(actions).all(axis=-1)
     if not finite.all():
@@ -222,6 +229,24 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
 
 REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
 _REAL_TYPES = "an int or float array (or list)"
+_NDARRAY = frozenset((np.ndarray,))  # the one type step's one-pass check takes as it is (subclasses: check_real)
+_DTYPE_KIND = operator.attrgetter("dtype.kind")
+
+
+def agent_values(agents: Sequence[str]) -> Callable[[dict], tuple]:
+    """``values(d)``: the values of ``d`` for ``agents``, in their order, as a tuple, in one C call
+    (``operator.itemgetter``, which returns a bare value for one key: wrapped here); a KeyError names a missing
+    agent. The env gathers a step's actions with it, and the benchmark's layer floor does the same."""
+    if len(agents) == 1:
+        only = agents[0]
+        return lambda d: (d[only],)
+    return operator.itemgetter(*agents)
+
+
+def real_arrays(values: tuple) -> bool:
+    """True if every value is an ``np.ndarray`` (not a subclass) of a real dtype (:data:`REAL_KINDS`): what
+    :func:`check_real` accepts without a closer look. False says nothing: :func:`check_real` then judges."""
+    return _NDARRAY.issuperset(map(type, values)) and REAL_KINDS.issuperset(map(_DTYPE_KIND, values))
 
 
 def non_real_reason(value: object) -> str | None:
@@ -327,6 +352,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._out: dict[str, Any] = {}
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._actions = np.zeros((1, n, c.action_dim))
+        self._values = agent_values(self.possible_agents)  # a step's N actions in one call (_stack_actions)
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -363,22 +389,20 @@ class AUVFormationParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
-        a = self._stack_actions(actions)
-        self._out = self._sim.step(a)
+        self._out = self._sim.step(self._stack_actions(actions))
         if self.render_mode is not None:
             self._record_trail()
-        obs, rewards, terminations, truncations, infos = self._agent_dicts()
+        dicts = self._agent_dicts()
         first = self.possible_agents[0]  # the flags are the fleet's: every agent holds the same
-        if terminations[first] or truncations[first]:
+        if dicts[2][first] or dicts[3][first]:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return obs, rewards, terminations, truncations, infos
+        return dicts
 
     def _agent_dicts(self) -> tuple[dict, dict, dict, dict, dict]:
         """The per-agent dicts of the last step's outputs: observations, rewards, terminations, truncations,
-        infos (the benchmark's step split times this on its own, beside its floor: the five dicts from values
-        built beforehand).
+        infos (the benchmark's step split times this on its own, beside the layer's floor).
 
         Every array here has exactly one row per agent, so the zips are not ``strict``: on Python 3.11 a
         ``zip(..., strict=True)`` of three agents costs half as much again as a plain one (the keyword
@@ -391,7 +415,26 @@ class AUVFormationParallelEnv(ParallelEnv):
                 self._infos())
 
     def _stack_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
-        """(1, N, A) float64 actions from the {agent: action} dict, every problem named before any change."""
+        """(1, N, A) float64 actions from the {agent: action} dict, every problem named before any change.
+
+        The common case takes one pass: an exact ``dict`` of the N agents (a missing key raises there, and
+        inserts nothing), each action an ``np.ndarray`` of a real dtype (:func:`real_arrays`), together of
+        shape (N, A) and all finite. Anything else, and every error, goes through :meth:`_checked_actions`,
+        each check in turn: the same errors, in the same order, as if the fast pass did not exist.
+        """
+        if type(actions) is dict and len(actions) == len(self._index):
+            try:
+                values = self._values(actions)
+                out = np.array(values, dtype=np.float64)[None] if real_arrays(values) else None
+            except (KeyError, TypeError, ValueError):  # a missing agent; actions of different shapes
+                out = None
+            if out is not None and out.shape == self._actions.shape and finite_sum(out):
+                return out
+        return self._checked_actions(actions)
+
+    def _checked_actions(self, actions: object) -> np.ndarray:
+        """:meth:`_stack_actions` one check at a time: the type of ``actions``, its keys, each action's type,
+        then its shape, then finiteness, the first problem raised with the agent's name."""
         if not isinstance(actions, dict):
             raise TypeError(
                 f"actions must be a dict {{agent: action of shape ({self.config.action_dim},)}} for the agents "

@@ -1,0 +1,153 @@
+"""The PettingZoo layer's one-pass action check (issue 24): ``env._stack_actions`` takes the common case, an exact
+dict of the agents' real-number arrays, in one pass, and everything else through ``env._checked_actions``. Both
+must give the same array, or the same error, for every input; and the benchmark's layer floor is built from
+copies of a step's outputs (nothing behind it)."""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+import pytest
+from auv_formation_env.scripts import benchmark
+
+from auv_formation_env import auv_formation_v0
+from auv_formation_env.auv_formation.auv_formation import agent_values, real_arrays
+
+
+class _Subclass(np.ndarray):
+    """An ndarray subclass: check_real judges it (the one pass takes plain ndarrays only)."""
+
+
+def _rows(n: int, dtype: object = np.float32) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(n)
+    return {f"auv_{i}": rng.uniform(-1, 1, 3).astype(dtype) for i in range(n)}
+
+
+def _with(actions: dict, agent: str, value: object) -> dict:
+    return {**actions, agent: value}
+
+
+def _cases() -> list[tuple[str, object]]:
+    good = _rows(3)
+    big_endian = {a: v.astype(">f8") for a, v in good.items()}
+    return [
+        ("float32", good),
+        ("float64", _rows(3, np.float64)),
+        ("int", {a: np.array([1, 0, -1]) for a in good}),
+        ("uint8", {a: np.array([1, 0, 2], dtype=np.uint8) for a in good}),
+        ("float16", _rows(3, np.float16)),
+        ("big_endian", big_endian),
+        ("lists", {a: v.tolist() for a, v in good.items()}),
+        ("masked", _with(good, "auv_1", np.ma.array([0.1, 0.2, 0.3], mask=[0, 1, 0]))),
+        ("subclass", _with(good, "auv_0", np.array([0.1, 0.2, 0.3]).view(_Subclass))),
+        ("scalar", _with(good, "auv_2", np.float32(0.5))),
+        ("all_scalars", {a: np.float64(0.5) for a in good}),
+        ("ordered_dict", collections.OrderedDict(good)),
+        ("reversed_keys", dict(reversed(list(good.items())))),
+        ("huge_finite", {a: np.full(3, 1e308) for a in good}),  # the sum overflows; every action is finite
+        ("nan", _with(good, "auv_1", np.array([0.0, np.nan, 0.0], np.float32))),
+        ("inf", _with(good, "auv_2", np.array([np.inf, 0.0, 0.0]))),
+        ("bool", _with(good, "auv_1", np.array([True, False, True]))),
+        ("strings", _with(good, "auv_0", np.array(["1.0", "0", "0"]))),
+        ("object", _with(good, "auv_1", np.array([0.1, 0.0, 0.0], dtype=object))),
+        ("complex", _with(good, "auv_2", np.array([0.1, 0.0, 0.0], dtype=complex))),
+        ("all_row_vectors", {a: v[None] for a, v in good.items()}),  # (1, 3) each: (N, 1, A) together
+        ("all_short", {a: v[:2] for a, v in good.items()}),
+        ("ragged", _with(good, "auv_0", np.zeros(4))),
+        ("missing", {"auv_0": good["auv_0"], "auv_2": good["auv_2"]}),
+        ("extra", _with(good, "auv_3", np.zeros(3))),
+        ("misspelt", {"auv_0": good["auv_0"], "auv_1": good["auv_1"], "auv2": good["auv_2"]}),
+        ("not_a_dict", list(good.values())),
+        ("none_value", _with(good, "auv_1", None)),
+    ]
+
+
+def _outcome(call: object, actions: object) -> tuple[str, object]:
+    try:
+        out = call(actions)
+    except Exception as exc:  # noqa: BLE001 - the outcome compared is the exception itself
+        return "raised", (type(exc), str(exc))
+    return "returned", (out.dtype, out.shape, out.copy())
+
+
+@pytest.mark.parametrize(("name", "actions"), _cases(), ids=[c[0] for c in _cases()])
+def test_one_pass_gives_what_every_check_in_turn_gives(name: str, actions: object) -> None:
+    env = auv_formation_v0.parallel_env(n_agents=3)
+    env.reset(seed=0)
+    fast, checked = _outcome(env._stack_actions, actions), _outcome(env._checked_actions, actions)
+    assert fast[0] == checked[0], (fast, checked)
+    if fast[0] == "raised":
+        assert fast[1] == checked[1]
+    else:
+        (dtype, shape, value), (dtype_c, shape_c, value_c) = fast[1], checked[1]
+        assert (dtype, shape) == (dtype_c, shape_c) == (np.float64, (1, 3, 3))
+        assert np.array_equal(value, value_c)
+
+
+def test_a_defaultdict_missing_an_agent_is_refused_and_left_as_it_was() -> None:
+    env = auv_formation_v0.parallel_env(n_agents=3)
+    env.reset(seed=0)
+    actions = collections.defaultdict(lambda: np.zeros(3), {"auv_0": np.zeros(3), "auv_1": np.zeros(3),
+                                                             "auv_x": np.zeros(3)})
+    with pytest.raises(ValueError, match=r"missing for agent\(s\) \['auv_2'\]"):
+        env.step(actions)
+    assert sorted(actions) == ["auv_0", "auv_1", "auv_x"]  # the lookup inserted nothing
+
+
+def test_the_stacked_actions_never_alias_the_callers_arrays() -> None:
+    env = auv_formation_v0.parallel_env(n_agents=3)
+    env.reset(seed=0)
+    actions = _rows(3, np.float64)
+    out = env._stack_actions(actions)
+    assert not any(np.shares_memory(out, v) for v in actions.values())
+    np.testing.assert_array_equal(out[0], np.stack(list(actions.values())))
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_agent_values_is_a_tuple_in_the_agents_order_at_every_fleet_size(n: int) -> None:
+    agents = [f"auv_{i}" for i in range(n)]
+    values = agent_values(agents)
+    d = {a: i for i, a in enumerate(reversed(agents))}
+    assert values(d) == tuple(d[a] for a in agents)
+    with pytest.raises(KeyError):
+        values({})
+
+
+def test_real_arrays_takes_only_plain_real_ndarrays() -> None:
+    assert real_arrays((np.zeros(3, np.float32), np.zeros(3, np.int64), np.zeros(3, np.uint8)))
+    for odd in ([0.0, 0.0, 0.0], np.float64(0.0), np.ma.zeros(3), np.zeros(3).view(_Subclass), np.zeros(3, bool),
+                np.zeros(3, complex), np.zeros(3, object)):
+        assert not real_arrays((np.zeros(3), odd)), odd
+
+
+def test_every_fleet_size_steps_through_the_one_pass_path_like_the_checked_one() -> None:
+    for n in (1, 10):
+        env, twin = (auv_formation_v0.parallel_env(n_agents=n, max_cycles=20) for _ in range(2))
+        for e in (env, twin):
+            e.reset(seed=3)
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            actions = {a: rng.uniform(-1, 1, 3).astype(np.float32) for a in env.possible_agents}
+            fast = env.step(actions)
+            twin._stack_actions = twin._checked_actions  # the same env, with every check in turn
+            slow = twin.step(actions)
+            for a in env.possible_agents:
+                np.testing.assert_array_equal(fast[0][a], slow[0][a])
+                assert fast[1][a] == slow[1][a]
+
+
+def test_the_layer_floor_runs_on_copies_of_a_step_and_leaves_them_as_they_were() -> None:
+    env = auv_formation_v0.parallel_env(n_agents=3)
+    env.reset(seed=0)
+    out = env._sim.out
+    arrays = benchmark.StepArrays.of(out)
+    assert arrays.obs.shape == out["obs"].shape[1:] and arrays.obs.dtype == np.float32
+    assert arrays.reward.shape == (3,) and arrays.terminated.shape == arrays.truncated.shape == (1,)
+    assert arrays.info.shape == out["info"].shape[1:] and arrays.messages.shape == (3, 3, 10)
+    for name in ("obs", "reward", "info", "messages"):
+        assert not np.shares_memory(getattr(arrays, name), out[name]), name
+    before = {k: v.copy() for k, v in vars(arrays).items()}
+    benchmark.layer_floor_loop(env.possible_agents, [_rows(3)], arrays)(3)
+    for name, value in before.items():
+        np.testing.assert_array_equal(getattr(arrays, name), value)
