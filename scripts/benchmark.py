@@ -25,10 +25,11 @@ each alike (until 0.2.2 each case ran its R loops in turn):
 * the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
   difference is the PettingZoo layer. Of that layer, stacking and checking the actions
   (``env._stack_actions``) and building one step's per-agent dicts of observations, rewards, flags and
-  infos (``env._agent_dicts``; of them the observations and the infos alone too) are timed on their own, and
-  so is the layer's floor (``layer_floor_loop``): the least any PettingZoo env over an array core must do per
-  step with nothing behind it, the actions gathered into the core's array, one copy of the observations and
-  of the info values, the five dicts of N entries (the five dicts alone from values built beforehand, the
+  infos (``env._agent_dicts``; of them the lazily built infos alone too) are timed on their own, and
+  so is the least env over the same simulator (``layer_floor_loop``: per step what any PettingZoo env over an
+  array core must do with no checks, the actions gathered into the core's array, one copy of the
+  observations and of the info values, the five dicts of N entries). The layer's floor is that step minus the
+  core, as the layer is ``env.step`` minus the core (the five dicts alone from values built beforehand, the
   floor until 0.3.0's development, are a row too). Issue 9 asks that the dicts do not dominate a step (under
   half of ``env.step``), issue 24 that the layer be at most 1.5x its floor;
 * scale: the single env (parallel API) at N = 3, 10, 64, 256 and the vector env at B = 64 ... 16384 x the
@@ -391,34 +392,16 @@ def dicts_floor_loop(agents: Sequence[str], outputs: Sequence[Sequence[Any]]) ->
     return run
 
 
-@dataclass(frozen=True)
-class StepArrays:
-    """One step's outputs as the simulator leaves them for one copy (copies, so nothing stands behind them):
-    observations (N, D), rewards (N,), the fleet's flags (1,) bool, packed info rows (N, C), messages (N, N, 10)."""
+def layer_floor_loop(sim: Any, agents: Sequence[str], actions: Sequence[dict[str, Any]]) -> Loop:
+    """``run(n)``: n steps of the least PettingZoo parallel env over the simulator ``sim``, with no checks and
+    nothing else behind it: per step the least work that any env over an array core must do to take a step's
+    actions and hand out its five dicts, each part in its cheapest form, beside the same core step as
+    ``env.step``'s. The layer's floor is this loop's cost minus the core's (:func:`bench_split`), as the layer is
+    ``env.step``'s minus the core's: both then pay for running beside the core (its caches, the branch
+    predictor, the allocator; at N = 3 the same work alone costs about a third less). Per step:
 
-    obs: np.ndarray
-    reward: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    info: np.ndarray
-    messages: np.ndarray
-
-    @classmethod
-    def of(cls, out: dict[str, Any]) -> StepArrays:
-        """From a simulator's ``out`` views (copy 0)."""
-        return cls(*(np.array(out[k][0]) for k in ("obs", "reward")),
-                   *(np.array(out[k][:1]) for k in ("terminated", "truncated")),
-                   *(np.array(out[k][0]) for k in ("info", "messages")))
-
-
-def layer_floor_loop(agents: Sequence[str], actions: Sequence[dict[str, Any]], arrays: StepArrays) -> Loop:
-    """``run(n)``: n steps of the least work that any PettingZoo parallel env over an array core must do to take a
-    step's actions and hand out its five dicts, with nothing behind it (no checks, no simulator), each part in
-    its cheapest form:
-
-    * the actions: the N values gathered from the dict (``agent_values``, one C call) and converted into the
-      core's (1, N, A) float64 array (``np.array``): ``env._sim.step`` is timed from such arrays, so the layer
-      (``env.step`` - core) holds this conversion;
+    * the actions: the N values gathered from the dict in one C call (``agent_values``, the env's) and converted
+      into the core's (1, N, A) float64 array (``np.array``);
     * the observations: one copy of the (N, D) block, an array per agent (an observation handed out is never
       written later, and the simulator writes its block in place at the next step);
     * the rewards as Python floats, the two flags for every agent;
@@ -426,21 +409,20 @@ def layer_floor_loop(agents: Sequence[str], actions: Sequence[dict[str, Any]], a
       taken out of the arrays the next step overwrites, as for the observations) and a fresh dict per agent
       (a step's infos are its own).
 
-    The five dicts from values built beforehand (:func:`dicts_floor_loop`) leave out the conversion and the
-    copies: a floor no env handing out this contract can reach (0.3.0's first measurement: 7.6x it).
+    The five dicts from values built beforehand (:func:`dicts_floor_loop`) leave out the conversion, the copies
+    and the core beside them: a floor that no env handing out this contract can reach.
     """
     from auv_formation_env.auv_formation.auv_formation import agent_values
 
     values = agent_values(agents)
     pool = tuple(actions)
-    a = arrays
 
     def run(n: int) -> None:
         for k in range(n):
-            np.array(values(pool[k % len(pool)]), dtype=np.float64)[None]
-            dict(zip(agents, a.obs.copy())), dict(zip(agents, a.reward.tolist()))  # noqa: B905 - one row per agent
-            dict.fromkeys(agents, a.terminated.item()), dict.fromkeys(agents, a.truncated.item())
-            a.info.copy(), a.messages.copy()
+            out = sim.step(np.array(values(pool[k % len(pool)]), dtype=np.float64)[None])
+            dict(zip(agents, out["obs"][0].copy())), dict(zip(agents, out["reward"].tolist()[0]))  # noqa: B905
+            dict.fromkeys(agents, out["terminated"].item()), dict.fromkeys(agents, out["truncated"].item())
+            out["info"][0].copy(), out["messages"][0].copy()
             {agent: {} for agent in agents}  # noqa: B018 - built and dropped, as a step's infos
 
     return run
@@ -450,20 +432,21 @@ def bench_split(plan: Plan, n_agents: int = SPLIT_AGENTS) -> dict[str, Any]:
     """Where a step of the parallel API goes, at ``n_agents`` (the benchmark: N = 3), every part timed alone and
     all of them interleaved repeat by repeat: ``env._sim.step`` (the core), stacking and checking the actions
     (``env._stack_actions``), the per-agent dicts of one step's outputs (``env._agent_dicts``: observations,
-    rewards, flags, infos), of those the observations (``env._observations``) and the infos (``env._infos``)
-    alone, the layer's floor (:func:`layer_floor_loop`), the five dicts from values built beforehand
-    (:func:`dicts_floor_loop`) and the whole ``env.step``. The layer is ``env.step`` minus the core; what the
-    actions and the dicts timed alone leave of it is the rest (``rest_us_per_step``)."""
+    rewards, flags, infos), of those the lazily built infos (``core.info.agent_infos``, as ``_agent_dicts``
+    calls it) alone, the least env over the same simulator (:func:`layer_floor_loop`), the five dicts from values built
+    beforehand (:func:`dicts_floor_loop`) and the whole ``env.step``. The layer is ``env.step`` minus the core,
+    its floor the least env's step minus the core; what the actions and the dicts timed alone leave of the
+    layer is the rest (``rest_us_per_step``)."""
     from auv_formation_env import auv_formation_v0
 
     case = f"auv_formation_v0 step split N={n_agents}"
     meta = {"group": "split", "side": "ours", "n_agents": n_agents}
     env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)
     sim = getattr(env, "_sim", None)
-    parts = ("_stack_actions", "_agent_dicts", "_observations", "_infos")
-    if not callable(getattr(sim, "step", None)) or not all(callable(getattr(env, p, None)) for p in parts):
-        return _bench.missing_row(case, "the env has no _sim.step(actions), _stack_actions(actions), "
-                                  "_agent_dicts(), _observations() or _infos(): split not measured", **meta)
+    if not all(callable(f) for f in (getattr(sim, "step", None), getattr(env, "_agent_dicts", None),
+                                     getattr(env, "_stack_actions", None))):
+        return _bench.missing_row(case, "the env has no _sim.step(actions), _stack_actions(actions) or "
+                                  "_agent_dicts(): split not measured", **meta)
     env.reset(seed=0)
     pool = _action_pool(env)
     arrays = [np.stack([a[name] for name in env.possible_agents]).astype(np.float64)[None] for a in pool]
@@ -486,12 +469,13 @@ def bench_split(plan: Plan, n_agents: int = SPLIT_AGENTS) -> dict[str, Any]:
             env.step(pool[k % ACTION_POOL])
 
     loops = {"core": core, "actions": actions, "dicts": _repeat_call(env._agent_dicts),
-             "observations": _repeat_call(env._observations), "infos": _repeat_call(env._infos),
-             "floor": layer_floor_loop(env.possible_agents, pool, StepArrays.of(env._sim.out)),
+             "infos": _infos_loop(env),
+             "least_env": layer_floor_loop(sim, env.possible_agents, pool),
              "five_dicts": dicts_floor_loop(env.possible_agents, outputs), "full": full}
     timed = dict(zip(loops, _bench.time_loops(list(loops.values()), plan.parallel_steps, plan.repeats,
                                               plan.window_s), strict=True))
     us = {name: 1e6 * statistics.median(t.seconds_per_step) for name, t in timed.items()}
+    us["floor"] = us["least_env"] - us["core"]
     layer_us = us["full"] - us["core"]
     return {
         "case": case, **meta, **_bench.rates(timed["full"], n_agents), "core_steps_per_loop": timed["core"].steps,
@@ -501,7 +485,22 @@ def bench_split(plan: Plan, n_agents: int = SPLIT_AGENTS) -> dict[str, Any]:
         "layer_over_floor": layer_us / us["floor"], "dicts_over_floor": us["dicts"] / us["floor"],
         "layer_over_five_dicts": layer_us / us["five_dicts"],
         **{f"repeats_{name}_us_per_step": [1e6 * s for s in t.seconds_per_step] for name, t in timed.items()},
+        "repeats_floor_us_per_step": [1e6 * (e - c) for e, c in zip(timed["least_env"].seconds_per_step,
+                                                                     timed["core"].seconds_per_step, strict=True)],
     }
+
+
+def _infos_loop(env: Any) -> Loop:
+    """``run(n)``: n times one step's lazily built infos of ``env``, as ``env._agent_dicts`` builds them."""
+    from auv_formation_env.core.info import agent_infos
+
+    out, agents, privileged = env._sim.out, env.possible_agents, env.config.privileged_info
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            agent_infos(out["info"][0], out["messages"][0], agents, privileged)
+
+    return run
 
 
 def _repeat_call(method: Callable[[], Any]) -> Loop:
@@ -843,12 +842,12 @@ def _split_lines(row: dict[str, Any]) -> list[list[str]]:
              ("of it: stacking and checking the actions (`env._stack_actions`)", row["actions_us_per_step"], ""),
              ("of it: the per-agent dicts (`env._agent_dicts`)", row["dicts_us_per_step"],
               f"issue 9: under {100 * DICTS_SHARE_LIMIT:.0f} % of the step: {verdict}"),
-             ("of those: the observations (`env._observations`)", row["observations_us_per_step"], ""),
-             ("of those: the infos (`env._infos`)", row["infos_us_per_step"], ""),
+             ("of those: the infos, built on first use (`core.info.agent_infos`)", row["infos_us_per_step"], ""),
              ("of it: the rest (bookkeeping, and the parts run beside the core instead of alone)",
               row["rest_us_per_step"], ""),
-             ("the layer's floor: actions to an array, an obs copy, the five dicts (`layer_floor_loop`)",
-              row["floor_us_per_step"], ""),
+             ("the least env over the same core: actions to an array, the copies, the five dicts "
+              "(`layer_floor_loop`)", row["least_env_us_per_step"], ""),
+             ("the layer's floor: the least env's step - core", row["floor_us_per_step"], ""),
              ("the five dicts alone, from values built beforehand (the floor until 0.3.0's development)",
               row["five_dicts_us_per_step"], f"the layer is {row['layer_over_five_dicts']:.2f}x it"),
              ("whole `env.step`", row["full_us_per_step"], "")]

@@ -116,7 +116,7 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
             assert len(row["repeats_us_per_agent_step"]) == repeats
             assert row["steps_per_loop"] == 3 and result["plan"]["window_s"] == 0  # --steps 3 alone: exact
     for row in _rows(result, "split"):
-        _check_row(row, ("core_us_per_step", "full_us_per_step", "floor_us_per_step", *THROUGHPUT_FIELDS))
+        _check_row(row, ("core_us_per_step", "full_us_per_step", "least_env_us_per_step", *THROUGHPUT_FIELDS))
         if "missing" not in row:
             assert row["layer_us_per_step"] == pytest.approx(row["full_us_per_step"] - row["core_us_per_step"])
             assert row["dicts_us_per_step"] > 0
@@ -125,8 +125,12 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
             assert row["dicts_over_floor"] == pytest.approx(row["dicts_us_per_step"] / row["floor_us_per_step"])
             assert row["layer_over_five_dicts"] == pytest.approx(row["layer_us_per_step"]
                                                                  / row["five_dicts_us_per_step"])
-            for part in ("core", "actions", "dicts", "observations", "infos", "floor", "five_dicts", "full"):
+            # the floor is the least env's step minus the core's, as the layer is env.step's minus the core's (over
+            # 3 steps a difference of any sign)
+            assert row["floor_us_per_step"] == pytest.approx(row["least_env_us_per_step"] - row["core_us_per_step"])
+            for part in ("core", "actions", "dicts", "infos", "least_env", "five_dicts", "full"):
                 assert row[f"{part}_us_per_step"] > 0
+            for part in ("core", "actions", "dicts", "infos", "least_env", "floor", "five_dicts", "full"):
                 assert len(row[f"repeats_{part}_us_per_step"]) == result["plan"]["repeats"]
             assert row["actions_us_per_step"] > 0
             assert row["rest_us_per_step"] == pytest.approx(row["layer_us_per_step"] - row["actions_us_per_step"]

@@ -1,7 +1,7 @@
 """The PettingZoo layer's one-pass action check (issue 24): ``env._stack_actions`` takes the common case, an exact
 dict of the agents' real-number arrays, in one pass, and everything else through ``env._checked_actions``. Both
-must give the same array, or the same error, for every input; and the benchmark's layer floor is built from
-copies of a step's outputs (nothing behind it)."""
+must give the same array, or the same error, for every input. And the benchmark's layer floor, the least env over
+the same simulator, steps it as the env does."""
 
 from __future__ import annotations
 
@@ -12,11 +12,19 @@ import pytest
 from auv_formation_env.scripts import benchmark
 
 from auv_formation_env import auv_formation_v0
-from auv_formation_env.auv_formation.auv_formation import agent_values, real_arrays
+from auv_formation_env.auv_formation.auv_formation import REAL_DTYPES, REAL_KINDS, agent_values
 
 
 class _Subclass(np.ndarray):
     """An ndarray subclass: check_real judges it (the one pass takes plain ndarrays only)."""
+
+
+class _BadDtype:
+    """An object whose dtype cannot be read."""
+
+    @property
+    def dtype(self) -> np.dtype:
+        raise RuntimeError("no dtype here")
 
 
 def _rows(n: int, dtype: object = np.float32) -> dict[str, np.ndarray]:
@@ -60,6 +68,7 @@ def _cases() -> list[tuple[str, object]]:
         ("misspelt", {"auv_0": good["auv_0"], "auv_1": good["auv_1"], "auv2": good["auv_2"]}),
         ("not_a_dict", list(good.values())),
         ("none_value", _with(good, "auv_1", None)),
+        ("unreadable_dtype", _with(good, "auv_1", _BadDtype())),
     ]
 
 
@@ -114,11 +123,12 @@ def test_agent_values_is_a_tuple_in_the_agents_order_at_every_fleet_size(n: int)
         values({})
 
 
-def test_real_arrays_takes_only_plain_real_ndarrays() -> None:
-    assert real_arrays((np.zeros(3, np.float32), np.zeros(3, np.int64), np.zeros(3, np.uint8)))
-    for odd in ([0.0, 0.0, 0.0], np.float64(0.0), np.ma.zeros(3), np.zeros(3).view(_Subclass), np.zeros(3, bool),
-                np.zeros(3, complex), np.zeros(3, object)):
-        assert not real_arrays((np.zeros(3), odd)), odd
+def test_the_one_pass_dtypes_are_the_real_kinds_in_the_machines_byte_order() -> None:
+    assert {d.kind for d in REAL_DTYPES} == set(REAL_KINDS) and all(d.isnative for d in REAL_DTYPES)
+    for dtype in (np.float16, np.float32, np.float64, np.longdouble, np.int8, np.int64, np.uint8, np.uint64):
+        assert np.dtype(dtype) in REAL_DTYPES, dtype
+    for dtype in (bool, complex, object, "U3", "S3", "datetime64[s]", "timedelta64[s]", np.dtype("f8").newbyteorder()):
+        assert np.dtype(dtype) not in REAL_DTYPES, dtype
 
 
 def test_every_fleet_size_steps_through_the_one_pass_path_like_the_checked_one() -> None:
@@ -137,17 +147,14 @@ def test_every_fleet_size_steps_through_the_one_pass_path_like_the_checked_one()
                 assert fast[1][a] == slow[1][a]
 
 
-def test_the_layer_floor_runs_on_copies_of_a_step_and_leaves_them_as_they_were() -> None:
-    env = auv_formation_v0.parallel_env(n_agents=3)
-    env.reset(seed=0)
-    out = env._sim.out
-    arrays = benchmark.StepArrays.of(out)
-    assert arrays.obs.shape == out["obs"].shape[1:] and arrays.obs.dtype == np.float32
-    assert arrays.reward.shape == (3,) and arrays.terminated.shape == arrays.truncated.shape == (1,)
-    assert arrays.info.shape == out["info"].shape[1:] and arrays.messages.shape == (3, 3, 10)
-    for name in ("obs", "reward", "info", "messages"):
-        assert not np.shares_memory(getattr(arrays, name), out[name]), name
-    before = {k: v.copy() for k, v in vars(arrays).items()}
-    benchmark.layer_floor_loop(env.possible_agents, [_rows(3)], arrays)(3)
-    for name, value in before.items():
-        np.testing.assert_array_equal(getattr(arrays, name), value)
+def test_the_layer_floor_is_a_least_env_stepping_the_same_simulator_under_the_same_actions() -> None:
+    """The floor's loop hands the simulator the actions an env would (the same trajectory as ``env.step``)."""
+    env, twin = (auv_formation_v0.parallel_env(n_agents=3, max_cycles=50) for _ in range(2))
+    for e in (env, twin):
+        e.reset(seed=5)
+    pool = [_rows(3), {a: -v for a, v in _rows(3).items()}]
+    benchmark.layer_floor_loop(env._sim, env.possible_agents, pool)(4)
+    for k in range(4):
+        twin.step(pool[k % 2])
+    np.testing.assert_array_equal(env._sim.out["obs"], twin._sim.out["obs"])
+    np.testing.assert_array_equal(env.state(), twin.state())

@@ -193,8 +193,9 @@ from ..core.task import OWN_DIM
 from ..errors import close_matches, did_you_mean
 from ..task import Task, bind_task, task_obs_space_bounds
 
-__all__ = ["REAL_KINDS", "RESET_OPTIONS", "AUVFormationParallelEnv", "check_real", "check_reset_option_keys", "env",
-           "non_real_reason", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
+__all__ = ["REAL_DTYPES", "REAL_KINDS", "RESET_OPTIONS", "AUVFormationParallelEnv", "agent_values", "check_real",
+           "check_reset_option_keys", "env", "finite_sum", "non_real_reason", "parallel_env", "raw_env",
+           "validate_actions", "validate_seed"]
 
 TRAIL_LENGTH = 400
 _SMALL_ACTIONS = 256  # validate_actions sums up to this many values as Python floats (faster than np.sum)
@@ -229,8 +230,11 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
 
 REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
 _REAL_TYPES = "an int or float array (or list)"
-_NDARRAY = frozenset((np.ndarray,))  # the one type step's one-pass check takes as it is (subclasses: check_real)
-_DTYPE_KIND = operator.attrgetter("dtype.kind")
+# the dtypes that step's one pass takes as they are (AUVFormationParallelEnv._stack_actions): NumPy's integers and
+# floats (REAL_KINDS) in the machine's byte order, what check_real accepts of an array, or of an array-like by the
+# dtype np.asarray gives it (its own)
+REAL_DTYPES = frozenset(np.dtype(c) for c in np.typecodes["AllInteger"] + np.typecodes["Float"])
+_DTYPE = operator.attrgetter("dtype")
 
 
 def agent_values(agents: Sequence[str]) -> Callable[[dict], tuple]:
@@ -241,12 +245,6 @@ def agent_values(agents: Sequence[str]) -> Callable[[dict], tuple]:
         only = agents[0]
         return lambda d: (d[only],)
     return operator.itemgetter(*agents)
-
-
-def real_arrays(values: tuple) -> bool:
-    """True if every value is an ``np.ndarray`` (not a subclass) of a real dtype (:data:`REAL_KINDS`): what
-    :func:`check_real` accepts without a closer look. False says nothing: :func:`check_real` then judges."""
-    return _NDARRAY.issuperset(map(type, values)) and REAL_KINDS.issuperset(map(_DTYPE_KIND, values))
 
 
 def non_real_reason(value: object) -> str | None:
@@ -353,6 +351,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._actions = np.zeros((1, n, c.action_dim))
         self._values = agent_values(self.possible_agents)  # a step's N actions in one call (_stack_actions)
+        self._n_agents, self._action_shape = n, self._actions.shape
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -380,8 +379,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._trails.clear()
         self._record_trail()
-        obs = self._observations()
-        infos = self._infos()
+        obs, _, _, _, infos = self._agent_dicts()
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -401,34 +399,47 @@ class AUVFormationParallelEnv(ParallelEnv):
         return dicts
 
     def _agent_dicts(self) -> tuple[dict, dict, dict, dict, dict]:
-        """The per-agent dicts of the last step's outputs: observations, rewards, terminations, truncations,
-        infos (the benchmark's step split times this on its own, beside the layer's floor).
+        """The per-agent dicts of the last step's (or reset's) outputs: observations, rewards, terminations,
+        truncations, infos; the one place they are built (the benchmark's step split times this on its own).
 
-        Every array here has exactly one row per agent, so the zips are not ``strict``: on Python 3.11 a
-        ``zip(..., strict=True)`` of three agents costs half as much again as a plain one (the keyword
-        argument), about 0.1 us a dict. ``tolist()`` of the whole (1, N) rewards skips a view of copy 0.
+        Observations: fresh arrays (the simulator writes its block in place at the next step). Infos: each an
+        :class:`~auv_formation_env.core.info.AgentInfo` built on first use (``core.info.agent_infos``), with a
+        task's extra infos. Every array here has exactly one row per agent, so the zips are not ``strict``: on
+        Python 3.11 a ``zip(..., strict=True)`` of three agents costs half as much again as a plain one (the
+        keyword argument), about 0.1 us a dict. ``tolist()`` of the whole (1, N) rewards skips a view of copy 0.
         """
         out, agents = self._out, self.possible_agents
         rewards = dict(zip(agents, out["reward"].tolist()[0]))  # noqa: B905 - docstring
         term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
-        return (self._observations(), rewards, dict.fromkeys(agents, term), dict.fromkeys(agents, trunc),
-                self._infos())
+        infos = agent_infos(out["info"][0], out["messages"][0], agents, self.config.privileged_info)
+        if self._sim.task_info:
+            self._add_task_infos(infos)
+        return (dict(zip(agents, out["obs"][0].copy())), rewards, dict.fromkeys(agents, term),  # noqa: B905
+                dict.fromkeys(agents, trunc), infos)
+
+    def _add_task_infos(self, infos: dict[str, dict]) -> None:
+        """A task's extra infos (``sim.task_info``: (1, N) or (1, N, ...) arrays) into each agent's infos."""
+        for name, value in self._sim.task_info.items():
+            for agent, v in zip(self.possible_agents, value[0].tolist() if value.ndim == 2 else value[0], strict=True):
+                infos[agent][name] = v
 
     def _stack_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         """(1, N, A) float64 actions from the {agent: action} dict, every problem named before any change.
 
         The common case takes one pass: an exact ``dict`` of the N agents (a missing key raises there, and
-        inserts nothing), each action an ``np.ndarray`` of a real dtype (:func:`real_arrays`), together of
-        shape (N, A) and all finite. Anything else, and every error, goes through :meth:`_checked_actions`,
-        each check in turn: the same errors, in the same order, as if the fast pass did not exist.
+        inserts nothing), each action of one of :data:`REAL_DTYPES` (arrays, and array-likes that carry a NumPy
+        dtype: what :func:`check_real` accepts without a closer look), together of shape (N, A), all finite.
+        Anything else, and every error, goes through :meth:`_checked_actions`, each check in turn: the same
+        errors, in the same order, as if the one pass did not exist.
         """
-        if type(actions) is dict and len(actions) == len(self._index):
+        if type(actions) is dict and len(actions) == self._n_agents:
             try:
                 values = self._values(actions)
-                out = np.array(values, dtype=np.float64)[None] if real_arrays(values) else None
-            except (KeyError, TypeError, ValueError):  # a missing agent; actions of different shapes
+                real = REAL_DTYPES.issuperset(map(_DTYPE, values))  # in C; a list or a float has no dtype: raises
+                out = np.array(values, dtype=np.float64)[None] if real else None
+            except Exception:  # noqa: BLE001 - a missing agent, no (or an unreadable) dtype, mixed shapes: not this case
                 out = None
-            if out is not None and out.shape == self._actions.shape and finite_sum(out):
+            if out is not None and out.shape == self._action_shape and finite_sum(out):
                 return out
         return self._checked_actions(actions)
 
@@ -515,18 +526,6 @@ class AUVFormationParallelEnv(ParallelEnv):
         if np.any(np.abs(arr) > 1e7):
             raise ValueError(f"options[{key!r}] entries must be within +-1e7 (m, rad, m/s, rad/s)")
         return arr
-
-    def _observations(self) -> dict[str, np.ndarray]:
-        obs = self._out["obs"][0].copy()  # the simulator's arrays change in place at the next step
-        return dict(zip(self.possible_agents, obs))  # noqa: B905 - one row per agent (_agent_dicts)
-
-    def _infos(self) -> dict[str, dict]:
-        out = self._out
-        infos = agent_infos(out["info"][0], out["messages"][0], self.possible_agents, self.config.privileged_info)
-        for name, value in self._sim.task_info.items():  # a task's extra infos, per agent
-            for agent, v in zip(self.possible_agents, value[0].tolist() if value.ndim == 2 else value[0], strict=True):
-                infos[agent][name] = v
-        return infos
 
     def state(self) -> np.ndarray:
         """Centralised-critic state (see the docs page); needs a reset first."""

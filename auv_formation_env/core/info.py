@@ -309,11 +309,12 @@ def agent_infos(info: np.ndarray, messages: np.ndarray, agents: list[str], privi
     rows, msgs = info.copy(), messages.copy()
     firsts = rows[:, _FIRST_COLUMN].tolist()
     infos: dict[str, dict[str, Any]] = {}
-    for i, agent in enumerate(agents):
-        d = _PendingAgentInfo()
+    i = 0  # counted by hand: on Python 3.11 the cheapest form of this loop (enumerate or a zip cost more)
+    for agent in agents:
+        infos[agent] = d = _PendingAgentInfo()
         d._source = (rows, msgs, i, privileged)
         _set(d, _FIRST, firsts[i])  # never empty: C code such as json's takes an empty dict's size as is
-        infos[agent] = d
+        i += 1
     return infos
 
 
