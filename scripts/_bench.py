@@ -4,7 +4,8 @@
   ``simple_spread_v3`` of mpe2 1.1), :func:`load_vmas` and :func:`load_supersuit` return a :class:`Peer`
   or raise :class:`PeerMissing` with the reason; :func:`missing_row` turns that into a table row marked
   ``missing`` and says so on stderr. A peer is never dropped silently.
-* Timing (:func:`time_loops`: loops interleaved, each over a window of a given length), machine
+* Timing (:func:`time_loops`: loops interleaved, each over a window of a given length; :func:`time_rounds`: the
+  fastest of many short interleaved rounds, for costs taken as differences), machine
   description and load (:func:`machine_info`, :func:`machine_load`), an argparse parser whose errors are
   one line and exit 2 (:class:`BenchParser`), atomic JSON output (:func:`write_json_atomic`) and Markdown
   tables (:func:`markdown_table`).
@@ -150,6 +151,40 @@ def time_loops(steps: Sequence[Callable[[int], None]], n_steps: int, repeats: in
             step(count)
             out.append((time.perf_counter() - t0) / count)
     return [Timing(t, c) for t, c in zip(times, counts, strict=True)]
+
+
+@dataclass(frozen=True)
+class RoundTiming:
+    """One loop timed in short rounds: seconds per step of its fastest round (its cost) and of its median round,
+    the steps each round ran and the rounds."""
+
+    seconds_per_step: float
+    median_seconds_per_step: float
+    steps: int
+    rounds: int
+
+
+def time_rounds(steps: Sequence[Callable[[int], None]], n_steps: int, rounds: int,
+                round_s: float = 0.0) -> list[RoundTiming]:
+    """Time several loops in many short rounds, interleaved round by round; each loop's cost is its fastest round.
+
+    For costs that are taken as differences of loops (the PettingZoo layer: ``env.step`` minus the core) the
+    windows of :func:`time_loops` do not serve on a shared machine: a 0.5 s window holds tens of preemptions,
+    and the median of five such windows moved a layer / floor ratio between 1.3x and 3.5x in four runs of one
+    sitting (load 4-5 on 2 cores). A round of ``round_s`` seconds (``n_steps`` each with ``round_s`` 0; at
+    least ``n_steps``, :func:`window_steps`) is mostly not preempted, and the fastest of a few hundred is the
+    loop's own cost: stable to a few per cent under that load, and the same estimator on every side.
+    """
+    for step in steps:
+        step(min(n_steps, 20))  # warm-up
+    counts = [window_steps(step, n_steps, round_s) for step in steps]
+    times: list[list[float]] = [[] for _ in steps]
+    for _ in range(rounds):
+        for step, count, out in zip(steps, counts, times, strict=True):
+            t0 = time.perf_counter()
+            step(count)
+            out.append((time.perf_counter() - t0) / count)
+    return [RoundTiming(min(t), statistics.median(t), c, rounds) for t, c in zip(times, counts, strict=True)]
 
 
 def rates(timing: Timing, agents_per_step: int) -> dict[str, Any]:

@@ -30,8 +30,11 @@ each alike (until 0.2.2 each case ran its R loops in turn):
   array core must do with no checks, the actions gathered into the core's array, one copy of the
   observations and of the info values, the five dicts of N entries). The layer's floor is that step minus the
   core, as the layer is ``env.step`` minus the core (the five dicts alone from values built beforehand, the
-  floor until 0.3.0's development, are a row too). Issue 9 asks that the dicts do not dominate a step (under
-  half of ``env.step``), issue 24 that the layer be at most 1.5x its floor;
+  floor until 0.3.0's development, are a row too). These parts are differences of loops of 10-40 µs a step,
+  so the split times them otherwise: all interleaved in 300 rounds of about 1 ms, each part's cost its fastest
+  round's (``_bench.time_rounds``; the medians of 0.5 s windows moved the layer / floor ratio between 1.3x
+  and 3.5x under a load of 4-5). Issue 9 asks that the dicts do not dominate a step (under half of
+  ``env.step``), issue 24 that the layer be at most 1.5x its floor;
 * scale: the single env (parallel API) at N = 3, 10, 64, 256 and the vector env at B = 64 ... 16384 x the
   same N on all the threads, each beside its plant floor. A cell is skipped, and says why, when its
   simulator would need more than 1 GiB or its step more than 5 s (estimated from the cell before it).
@@ -87,6 +90,8 @@ THROUGHPUT_KW: dict[str, Any] = {"max_cycles": 10**9, "terminate_on_collision": 
 VMAS_SCENARIOS = ("simple_spread", "navigation")
 BATCHED_AGENTS = 3
 SPLIT_AGENTS = 3
+SPLIT_ROUNDS = 300  # the step split: the fastest of this many rounds of at least SPLIT_ROUND_S each, per part
+SPLIT_ROUND_S = 0.001  # a round a preemption seldom hits on a loaded machine (time slices are a few ms)
 ACTION_POOL = 64  # pre-drawn random actions cycled through by the parallel-API loops
 THREAD_COUNTS = (1, 2)  # the batched rows run ours (numba) and VMAS (torch) at each, equal on both sides
 # extra environment of the start-up probes (the smoke tests add NUMBA_DISABLE_JIT=1 to skip a cold compile;
@@ -130,6 +135,8 @@ class Plan:
     scale_repeats: int
     scale_window_s: float
     scale_steps: int | None  # fewest steps per scale loop; None: 8192 // (B N) (at least 1)
+    split_rounds: int  # short rounds of the step split, each part's cost its fastest (_bench.time_rounds)
+    split_round_s: float  # seconds each round lasts at least; 0: exactly parallel_steps steps
     startup_repeats: int  # warm start-ups per env kind (the cold one runs once)
     startup_specs: tuple[dict[str, Any], ...]
     quick: bool
@@ -170,6 +177,8 @@ def make_plan(repeats: int | None, steps: int | None, quick: bool, window_s: flo
         scale_repeats=min(reps, SCALE_REPEATS),
         scale_window_s=min(window, SCALE_WINDOW_S),
         scale_steps=steps if steps is not None else (2 if quick else None),
+        split_rounds=3 if quick else SPLIT_ROUNDS,
+        split_round_s=0.0 if quick or steps is not None else SPLIT_ROUND_S,
         startup_repeats=min(reps, 3),
         startup_specs=tuple(specs),
         quick=quick,
@@ -429,8 +438,10 @@ def layer_floor_loop(sim: Any, agents: Sequence[str], actions: Sequence[dict[str
 
 
 def bench_split(plan: Plan, n_agents: int = SPLIT_AGENTS) -> dict[str, Any]:
-    """Where a step of the parallel API goes, at ``n_agents`` (the benchmark: N = 3), every part timed alone and
-    all of them interleaved repeat by repeat: ``env._sim.step`` (the core), stacking and checking the actions
+    """Where a step of the parallel API goes, at ``n_agents`` (the benchmark: N = 3), every part timed alone, all
+    of them interleaved in ``plan.split_rounds`` short rounds, each part's cost its fastest round's
+    (``_bench.time_rounds``: the layer and its floor are differences of loops, which 0.5 s windows leave to the
+    machine's load): ``env._sim.step`` (the core), stacking and checking the actions
     (``env._stack_actions``), the per-agent dicts of one step's outputs (``env._agent_dicts``: observations,
     rewards, flags, infos), of those the lazily built infos (``core.info.agent_infos``, as ``_agent_dicts``
     calls it) alone, the least env over the same simulator (:func:`layer_floor_loop`), the five dicts from values built
@@ -472,21 +483,22 @@ def bench_split(plan: Plan, n_agents: int = SPLIT_AGENTS) -> dict[str, Any]:
              "infos": _infos_loop(env),
              "least_env": layer_floor_loop(sim, env.possible_agents, pool),
              "five_dicts": dicts_floor_loop(env.possible_agents, outputs), "full": full}
-    timed = dict(zip(loops, _bench.time_loops(list(loops.values()), plan.parallel_steps, plan.repeats,
-                                              plan.window_s), strict=True))
-    us = {name: 1e6 * statistics.median(t.seconds_per_step) for name, t in timed.items()}
+    timed = dict(zip(loops, _bench.time_rounds(list(loops.values()), plan.parallel_steps, plan.split_rounds,
+                                               plan.split_round_s), strict=True))
+    us = {name: 1e6 * t.seconds_per_step for name, t in timed.items()}
     us["floor"] = us["least_env"] - us["core"]
     layer_us = us["full"] - us["core"]
+    full_s = timed["full"].seconds_per_step
     return {
-        "case": case, **meta, **_bench.rates(timed["full"], n_agents), "core_steps_per_loop": timed["core"].steps,
+        "case": case, **meta, "steps_per_s": 1.0 / full_s, "agent_steps_per_s": n_agents / full_s,
+        "us_per_agent_step": 1e6 * full_s / n_agents, "rounds": plan.split_rounds,
+        "steps_per_round": {name: t.steps for name, t in timed.items()}, "threads": _bench.thread_counts(),
         **{f"{name}_us_per_step": value for name, value in us.items()},
         "layer_us_per_step": layer_us, "layer_share": layer_us / us["full"], "dicts_share": us["dicts"] / us["full"],
         "rest_us_per_step": layer_us - us["actions"] - us["dicts"],
         "layer_over_floor": layer_us / us["floor"], "dicts_over_floor": us["dicts"] / us["floor"],
         "layer_over_five_dicts": layer_us / us["five_dicts"],
-        **{f"repeats_{name}_us_per_step": [1e6 * s for s in t.seconds_per_step] for name, t in timed.items()},
-        "repeats_floor_us_per_step": [1e6 * (e - c) for e, c in zip(timed["least_env"].seconds_per_step,
-                                                                     timed["core"].seconds_per_step, strict=True)],
+        **{f"median_round_{name}_us_per_step": 1e6 * t.median_seconds_per_step for name, t in timed.items()},
     }
 
 

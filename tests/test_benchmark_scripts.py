@@ -130,8 +130,10 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
             assert row["floor_us_per_step"] == pytest.approx(row["least_env_us_per_step"] - row["core_us_per_step"])
             for part in ("core", "actions", "dicts", "infos", "least_env", "five_dicts", "full"):
                 assert row[f"{part}_us_per_step"] > 0
-            for part in ("core", "actions", "dicts", "infos", "least_env", "floor", "five_dicts", "full"):
-                assert len(row[f"repeats_{part}_us_per_step"]) == result["plan"]["repeats"]
+            assert row["rounds"] == result["plan"]["split_rounds"] == 3  # --quick
+            for part in ("core", "actions", "dicts", "infos", "least_env", "five_dicts", "full"):
+                assert row[f"median_round_{part}_us_per_step"] >= row[f"{part}_us_per_step"]  # a round's fastest
+                assert row["steps_per_round"][part] == 3  # --steps 3 alone: exact
             assert row["actions_us_per_step"] > 0
             assert row["rest_us_per_step"] == pytest.approx(row["layer_us_per_step"] - row["actions_us_per_step"]
                                                             - row["dicts_us_per_step"])
@@ -442,6 +444,29 @@ def test_a_window_gives_every_loop_the_steps_that_fill_it() -> None:
     assert benchmark.make_plan(None, 7, False).window_s == benchmark.make_plan(None, None, True).window_s == 0
     exact = _bench.time_loops([loop("fast", 0.0)], n_steps=3, repeats=2)[0]
     assert exact.steps == 3 and runs["fast"][-2:] == [3, 3]
+
+
+def test_rounds_interleave_every_loop_and_keep_each_ones_fastest_round() -> None:
+    """The split's timer: loops alternate round by round; a loop's cost is its fastest round, its median beside it."""
+    calls: list[tuple[str, int]] = []
+    slow_rounds = iter([5e-3, 1e-4, 1e-4])  # the first timed round of "b" is slowed down, as by a preemption
+
+    def loop(name: str) -> benchmark.Loop:
+        def run(n: int) -> None:
+            calls.append((name, n))
+            if name == "b" and len(calls) > 2:
+                time.sleep(next(slow_rounds))
+
+        return run
+
+    a, b = _bench.time_rounds([loop("a"), loop("b")], n_steps=4, rounds=3)
+    assert calls == [("a", 4), ("b", 4)] + [("a", 4), ("b", 4)] * 3  # warm-ups, then round by round
+    assert (a.rounds, a.steps, b.steps) == (3, 4, 4)
+    assert a.seconds_per_step <= a.median_seconds_per_step
+    assert 1e-4 / 4 <= b.seconds_per_step < 5e-3 / 4  # sleep() may overshoot, never undershoot; not the slow round
+    plan = benchmark.make_plan(None, None, False)
+    assert (plan.split_rounds, plan.split_round_s) == (benchmark.SPLIT_ROUNDS, benchmark.SPLIT_ROUND_S)
+    assert benchmark.make_plan(None, 7, False).split_round_s == benchmark.make_plan(None, None, True).split_round_s == 0
 
 
 # ------------------------------------------------------------------------------------------ train benchmark
