@@ -352,6 +352,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._actions = np.zeros((1, n, c.action_dim))
         self._values = agent_values(self.possible_agents)  # a step's N actions in one call (_stack_actions)
         self._n_agents, self._action_shape = n, self._actions.shape
+        self._privileged = c.privileged_info
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -387,12 +388,11 @@ class AUVFormationParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
-        self._out = self._sim.step(self._stack_actions(actions))
+        self._out = out = self._sim.step(self._stack_actions(actions))
         if self.render_mode is not None:
             self._record_trail()
         dicts = self._agent_dicts()
-        first = self.possible_agents[0]  # the flags are the fleet's: every agent holds the same
-        if dicts[2][first] or dicts[3][first]:
+        if out["terminated"].item() or out["truncated"].item():  # the fleet's flags, every agent's in the dicts
             self.agents = []
         if self.render_mode == "human":
             self.render()
@@ -411,7 +411,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         out, agents = self._out, self.possible_agents
         rewards = dict(zip(agents, out["reward"].tolist()[0]))  # noqa: B905 - docstring
         term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
-        infos = agent_infos(out["info"][0], out["messages"][0], agents, self.config.privileged_info)
+        infos = agent_infos(out["info"][0], out["messages"][0], agents, self._privileged)
         if self._sim.task_info:
             self._add_task_infos(infos)
         return (dict(zip(agents, out["obs"][0].copy())), rewards, dict.fromkeys(agents, term),  # noqa: B905
