@@ -170,8 +170,8 @@ def time_rounds(steps: Sequence[Callable[[int], None]], n_steps: int, rounds: in
 
     For costs that are taken as differences of loops (the PettingZoo layer: ``env.step`` minus the core) the
     windows of :func:`time_loops` do not serve on a shared machine: a 0.5 s window holds tens of preemptions,
-    and the median of five such windows moved a layer / floor ratio between 1.3x and 3.5x in four runs of one
-    sitting (load 4-5 on 2 cores). A round of ``round_s`` seconds (``n_steps`` each with ``round_s`` 0; at
+    and with the median of five such windows the same env's layer / floor ratio read 1.7x in one run and 3.5x
+    in the next (load 4-5 on 2 cores). A round of ``round_s`` seconds (``n_steps`` each with ``round_s`` 0; at
     least ``n_steps``, :func:`window_steps`) is mostly not preempted, and the fastest of a few hundred is the
     loop's own cost: stable to a few per cent under that load, and the same estimator on every side.
     """

@@ -32,9 +32,9 @@ each alike (until 0.2.2 each case ran its R loops in turn):
   core, as the layer is ``env.step`` minus the core (the five dicts alone from values built beforehand, the
   floor until 0.3.0's development, are a row too). These parts are differences of loops of 10-40 µs a step,
   so the split times them otherwise: all interleaved in 300 rounds of about 1 ms, each part's cost its fastest
-  round's (``_bench.time_rounds``; the medians of 0.5 s windows moved the layer / floor ratio between 1.3x
-  and 3.5x under a load of 4-5). Issue 9 asks that the dicts do not dominate a step (under half of
-  ``env.step``), issue 24 that the layer be at most 1.5x its floor;
+  round's (``_bench.time_rounds``; with the medians of 0.5 s windows the same env's layer / floor read 1.7x
+  in one run and 3.5x in the next, under a load of 4-5). Issue 9 asks that the dicts do not dominate a step
+  (under half of ``env.step``), issue 24 that the layer be at most 1.5x its floor;
 * scale: the single env (parallel API) at N = 3, 10, 64, 256 and the vector env at B = 64 ... 16384 x the
   same N on all the threads, each beside its plant floor. A cell is skipped, and says why, when its
   simulator would need more than 1 GiB or its step more than 5 s (estimated from the cell before it).
