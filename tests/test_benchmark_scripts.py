@@ -116,14 +116,24 @@ def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
             assert len(row["repeats_us_per_agent_step"]) == repeats
             assert row["steps_per_loop"] == 3 and result["plan"]["window_s"] == 0  # --steps 3 alone: exact
     for row in _rows(result, "split"):
-        _check_row(row, ("core_us_per_step", "full_us_per_step", "floor_us_per_step", *THROUGHPUT_FIELDS))
+        _check_row(row, ("core_us_per_step", "full_us_per_step", "least_env_us_per_step", *THROUGHPUT_FIELDS))
         if "missing" not in row:
             assert row["layer_us_per_step"] == pytest.approx(row["full_us_per_step"] - row["core_us_per_step"])
             assert row["dicts_us_per_step"] > 0
             assert row["dicts_share"] == pytest.approx(row["dicts_us_per_step"] / row["full_us_per_step"])
             assert row["layer_over_floor"] == pytest.approx(row["layer_us_per_step"] / row["floor_us_per_step"])
             assert row["dicts_over_floor"] == pytest.approx(row["dicts_us_per_step"] / row["floor_us_per_step"])
-            assert len(row["repeats_floor_us_per_step"]) == result["plan"]["repeats"]
+            assert row["layer_over_five_dicts"] == pytest.approx(row["layer_us_per_step"]
+                                                                 / row["five_dicts_us_per_step"])
+            # the floor is the least env's step minus the core's, as the layer is env.step's minus the core's (over
+            # 3 steps a difference of any sign)
+            assert row["floor_us_per_step"] == pytest.approx(row["least_env_us_per_step"] - row["core_us_per_step"])
+            for part in ("core", "actions", "dicts", "infos", "least_env", "five_dicts", "full"):
+                assert row[f"{part}_us_per_step"] > 0
+            assert row["rounds"] == result["plan"]["split_rounds"] == 3  # --quick
+            for part in ("core", "actions", "dicts", "infos", "least_env", "five_dicts", "full"):
+                assert row[f"median_round_{part}_us_per_step"] >= row[f"{part}_us_per_step"]  # a round's fastest
+                assert row["steps_per_round"][part] == 3  # --steps 3 alone: exact
             assert row["actions_us_per_step"] > 0
             assert row["rest_us_per_step"] == pytest.approx(row["layer_us_per_step"] - row["actions_us_per_step"]
                                                             - row["dicts_us_per_step"])
@@ -264,7 +274,7 @@ def test_ratios_carry_issue_24s_targets_on_equal_threads() -> None:
     assert (single["ratio"], single["target"], single["at_most"], single["meets_target"]) == (3.0, 2.0, True, False)
     batched = entries["batched B=64 N=256 / N=10, cost per agent-step"]  # B=256 N=256 skipped: the largest B of both
     assert batched["ratio"] == pytest.approx(3.0) and batched["meets_target"] is False
-    layer = entries["PettingZoo layer (`env.step` - core) / its floor (the five dicts alone), N=3"]
+    layer = entries["PettingZoo layer (`env.step` - core) / its floor (`layer_floor_loop`), N=3"]
     assert (layer["ratio"], layer["target"], layer["meets_target"]) == (3.0, 1.5, False)
     lines = {e["comparison"]: benchmark._ratio_line(e) for e in entries.values()}
     assert lines[layer["comparison"]][1:] == ["3.00x", "<= 1.5x", "no"]
@@ -434,6 +444,29 @@ def test_a_window_gives_every_loop_the_steps_that_fill_it() -> None:
     assert benchmark.make_plan(None, 7, False).window_s == benchmark.make_plan(None, None, True).window_s == 0
     exact = _bench.time_loops([loop("fast", 0.0)], n_steps=3, repeats=2)[0]
     assert exact.steps == 3 and runs["fast"][-2:] == [3, 3]
+
+
+def test_rounds_interleave_every_loop_and_keep_each_ones_fastest_round() -> None:
+    """The split's timer: loops alternate round by round; a loop's cost is its fastest round, its median beside it."""
+    calls: list[tuple[str, int]] = []
+    slow_rounds = iter([5e-3, 1e-4, 1e-4])  # the first timed round of "b" is slowed down, as by a preemption
+
+    def loop(name: str) -> benchmark.Loop:
+        def run(n: int) -> None:
+            calls.append((name, n))
+            if name == "b" and len(calls) > 2:
+                time.sleep(next(slow_rounds))
+
+        return run
+
+    a, b = _bench.time_rounds([loop("a"), loop("b")], n_steps=4, rounds=3)
+    assert calls == [("a", 4), ("b", 4)] + [("a", 4), ("b", 4)] * 3  # warm-ups, then round by round
+    assert (a.rounds, a.steps, b.steps) == (3, 4, 4)
+    assert a.seconds_per_step <= a.median_seconds_per_step
+    assert 1e-4 / 4 <= b.seconds_per_step < 5e-3 / 4  # sleep() may overshoot, never undershoot; not the slow round
+    plan = benchmark.make_plan(None, None, False)
+    assert (plan.split_rounds, plan.split_round_s) == (benchmark.SPLIT_ROUNDS, benchmark.SPLIT_ROUND_S)
+    assert benchmark.make_plan(None, 7, False).split_round_s == benchmark.make_plan(None, None, True).split_round_s == 0
 
 
 # ------------------------------------------------------------------------------------------ train benchmark

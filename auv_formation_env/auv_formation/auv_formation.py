@@ -175,7 +175,9 @@ from __future__ import annotations
 
 import copy
 import math
+import operator
 from collections import deque
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium
@@ -191,12 +193,20 @@ from ..core.task import OWN_DIM
 from ..errors import close_matches, did_you_mean
 from ..task import Task, bind_task, task_obs_space_bounds
 
-__all__ = ["REAL_KINDS", "RESET_OPTIONS", "AUVFormationParallelEnv", "check_real", "check_reset_option_keys", "env",
-           "non_real_reason", "parallel_env", "raw_env", "validate_actions", "validate_seed"]
+__all__ = ["REAL_DTYPES", "REAL_KINDS", "RESET_OPTIONS", "AUVFormationParallelEnv", "agent_values", "check_real",
+           "check_reset_option_keys", "env", "finite_sum", "non_real_reason", "parallel_env", "raw_env",
+           "validate_actions", "validate_seed"]
 
 TRAIL_LENGTH = 400
 _SMALL_ACTIONS = 256  # validate_actions sums up to this many values as Python floats (faster than np.sum)
 MAX_SEED = 2**64 - 1
+
+
+def finite_sum(actions: np.ndarray) -> bool:
+    """True if the sum of ``actions`` is finite, and then every action is: a NaN or inf makes the sum non-finite
+    (so may a huge sum of finite values: False only says to look closer). Summed as Python floats when small
+    (faster than ``np.sum``)."""
+    return math.isfinite(sum(actions.ravel().tolist()) if actions.size <= _SMALL_ACTIONS else np.sum(actions))
 
 
 def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: int) -> None:
@@ -205,9 +215,7 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         raise ValueError(
             f"actions must have shape (..., {len(agent_names)}, {action_dim}) as (agents, action), got {actions.shape}"
         )
-    # fast path: a NaN or inf makes the sum non-finite (so may a huge sum); summed as Python floats when small
-    total = sum(actions.ravel().tolist()) if actions.size <= _SMALL_ACTIONS else np.sum(actions)
-    if math.isfinite(total):
+    if finite_sum(actions):
         return
     finite = np.isfinite(actions).all(axis=-1)
     if not finite.all():
@@ -222,6 +230,21 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
 
 REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
 _REAL_TYPES = "an int or float array (or list)"
+# the dtypes that step's one pass takes as they are (AUVFormationParallelEnv._stack_actions): NumPy's integers and
+# floats (REAL_KINDS) in the machine's byte order, what check_real accepts of an array, or of an array-like by the
+# dtype np.asarray gives it (its own)
+REAL_DTYPES = frozenset(np.dtype(c) for c in np.typecodes["AllInteger"] + np.typecodes["Float"])
+_DTYPE = operator.attrgetter("dtype")
+
+
+def agent_values(agents: Sequence[str]) -> Callable[[dict], tuple]:
+    """``values(d)``: the values of ``d`` for ``agents``, in their order, as a tuple, in one C call
+    (``operator.itemgetter``, which returns a bare value for one key: wrapped here); a KeyError names a missing
+    agent. The env gathers a step's actions with it, and the benchmark's layer floor does the same."""
+    if len(agents) == 1:
+        only = agents[0]
+        return lambda d: (d[only],)
+    return operator.itemgetter(*agents)
 
 
 def non_real_reason(value: object) -> str | None:
@@ -327,6 +350,9 @@ class AUVFormationParallelEnv(ParallelEnv):
         self._out: dict[str, Any] = {}
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._actions = np.zeros((1, n, c.action_dim))
+        self._values = agent_values(self.possible_agents)  # a step's N actions in one call (_stack_actions)
+        self._n_agents, self._action_shape = n, self._actions.shape
+        self._privileged = c.privileged_info
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -354,8 +380,7 @@ class AUVFormationParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._trails.clear()
         self._record_trail()
-        obs = self._observations()
-        infos = self._infos()
+        obs, _, _, _, infos = self._agent_dicts()
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -363,35 +388,64 @@ class AUVFormationParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
-        a = self._stack_actions(actions)
-        self._out = self._sim.step(a)
+        self._out = out = self._sim.step(self._stack_actions(actions))
         if self.render_mode is not None:
             self._record_trail()
-        obs, rewards, terminations, truncations, infos = self._agent_dicts()
-        first = self.possible_agents[0]  # the flags are the fleet's: every agent holds the same
-        if terminations[first] or truncations[first]:
+        dicts = self._agent_dicts()
+        if out["terminated"].item() or out["truncated"].item():  # the fleet's flags, every agent's in the dicts
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return obs, rewards, terminations, truncations, infos
+        return dicts
 
     def _agent_dicts(self) -> tuple[dict, dict, dict, dict, dict]:
-        """The per-agent dicts of the last step's outputs: observations, rewards, terminations, truncations,
-        infos (the benchmark's step split times this on its own, beside its floor: the five dicts from values
-        built beforehand).
+        """The per-agent dicts of the last step's (or reset's) outputs: observations, rewards, terminations,
+        truncations, infos; the one place they are built (the benchmark's step split times this on its own).
 
-        Every array here has exactly one row per agent, so the zips are not ``strict``: on Python 3.11 a
-        ``zip(..., strict=True)`` of three agents costs half as much again as a plain one (the keyword
-        argument), about 0.1 us a dict. ``tolist()`` of the whole (1, N) rewards skips a view of copy 0.
+        Observations: fresh arrays (the simulator writes its block in place at the next step). Infos: each an
+        :class:`~auv_formation_env.core.info.AgentInfo` built on first use (``core.info.agent_infos``), with a
+        task's extra infos. Every array here has exactly one row per agent, so the zips are not ``strict``: on
+        Python 3.11 a ``zip(..., strict=True)`` of three agents costs half as much again as a plain one (the
+        keyword argument), about 0.1 us a dict. ``tolist()`` of the whole (1, N) rewards skips a view of copy 0.
         """
         out, agents = self._out, self.possible_agents
         rewards = dict(zip(agents, out["reward"].tolist()[0]))  # noqa: B905 - docstring
         term, trunc = out["terminated"].item(), out["truncated"].item()  # (1,) bool arrays: Python bools
-        return (self._observations(), rewards, dict.fromkeys(agents, term), dict.fromkeys(agents, trunc),
-                self._infos())
+        infos = agent_infos(out["info"][0], out["messages"][0], agents, self._privileged)
+        if self._sim.task_info:
+            self._add_task_infos(infos)
+        return (dict(zip(agents, out["obs"][0].copy())), rewards, dict.fromkeys(agents, term),  # noqa: B905
+                dict.fromkeys(agents, trunc), infos)
+
+    def _add_task_infos(self, infos: dict[str, dict]) -> None:
+        """A task's extra infos (``sim.task_info``: (1, N) or (1, N, ...) arrays) into each agent's infos."""
+        for name, value in self._sim.task_info.items():
+            for agent, v in zip(self.possible_agents, value[0].tolist() if value.ndim == 2 else value[0], strict=True):
+                infos[agent][name] = v
 
     def _stack_actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
-        """(1, N, A) float64 actions from the {agent: action} dict, every problem named before any change."""
+        """(1, N, A) float64 actions from the {agent: action} dict, every problem named before any change.
+
+        The common case takes one pass: an exact ``dict`` of the N agents (a missing key raises there, and
+        inserts nothing), each action of one of :data:`REAL_DTYPES` (arrays, and array-likes that carry a NumPy
+        dtype: what :func:`check_real` accepts without a closer look), together of shape (N, A), all finite.
+        Anything else, and every error, goes through :meth:`_checked_actions`, each check in turn: the same
+        errors, in the same order, as if the one pass did not exist.
+        """
+        if type(actions) is dict and len(actions) == self._n_agents:
+            try:
+                values = self._values(actions)
+                real = REAL_DTYPES.issuperset(map(_DTYPE, values))  # in C; a list or a float has no dtype: raises
+                out = np.array(values, dtype=np.float64)[None] if real else None
+            except Exception:  # noqa: BLE001 - a missing agent, no (or an unreadable) dtype, mixed shapes: not this case
+                out = None
+            if out is not None and out.shape == self._action_shape and finite_sum(out):
+                return out
+        return self._checked_actions(actions)
+
+    def _checked_actions(self, actions: object) -> np.ndarray:
+        """:meth:`_stack_actions` one check at a time: the type of ``actions``, its keys, each action's type,
+        then its shape, then finiteness, the first problem raised with the agent's name."""
         if not isinstance(actions, dict):
             raise TypeError(
                 f"actions must be a dict {{agent: action of shape ({self.config.action_dim},)}} for the agents "
@@ -472,18 +526,6 @@ class AUVFormationParallelEnv(ParallelEnv):
         if np.any(np.abs(arr) > 1e7):
             raise ValueError(f"options[{key!r}] entries must be within +-1e7 (m, rad, m/s, rad/s)")
         return arr
-
-    def _observations(self) -> dict[str, np.ndarray]:
-        obs = self._out["obs"][0].copy()  # the simulator's arrays change in place at the next step
-        return dict(zip(self.possible_agents, obs))  # noqa: B905 - one row per agent (_agent_dicts)
-
-    def _infos(self) -> dict[str, dict]:
-        out = self._out
-        infos = agent_infos(out["info"][0], out["messages"][0], self.possible_agents, self.config.privileged_info)
-        for name, value in self._sim.task_info.items():  # a task's extra infos, per agent
-            for agent, v in zip(self.possible_agents, value[0].tolist() if value.ndim == 2 else value[0], strict=True):
-                infos[agent][name] = v
-        return infos
 
     def state(self) -> np.ndarray:
         """Centralised-critic state (see the docs page); needs a reset first."""
