@@ -634,7 +634,7 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
             "selected": {"iteration": int(best_row["iteration"]), "frames": int(best_row["frames"]),
                          "select_rms": best_row["select_rms"]},
             "train_config": cfg.as_json(), "curve": curve, "name": name or Path(path).stem}
-    env = {"max_cycles": 600}
+    env: dict[str, Any] = {}  # the default scenario's units and layout (every training configuration shares them)
     path = export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
     # the SB3 cards' held-out evaluation (seeds 20000-20009: seen by no selection) against zero and tuned PD
     card["extras"] = {"held_out": evaluate_export(load_mlp_policy(path), CARD_SEEDS)}

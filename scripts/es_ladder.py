@@ -112,6 +112,46 @@ def table(out: Path, n_seeds: int) -> str:
     return text
 
 
+def _cells(out: Path, levels: dict[str, float]) -> dict[str, dict[str, str]]:
+    """{algorithm: {rung: "IQM [CI], frames to PD's level"}} over the finished runs."""
+    cells: dict[str, dict[str, str]] = {}
+    for rung in RUNGS:
+        for algo_dir in sorted((out / rung).glob("*")):
+            results = [json.loads(p.read_text()) for p in sorted(algo_dir.glob("seed_*/result.json"))]
+            if not results:
+                continue
+            final = np.array([r["final_rms_error"] for r in results], dtype=float)
+            lo, hi = bootstrap_ci(final)
+            ci = f" [{lo:.3g}, {hi:.3g}]" if len(results) > 1 else f" ({len(results)} seed)"
+            reach = frames_to_level([read_curve(algo_dir / f"seed_{r['seed']}" / "curve.csv") for r in results],
+                                    levels[rung])
+            frames = int(np.median([r["frames"] for r in results]))
+            cells.setdefault(algo_dir.name, {})[rung] = (
+                f"{iqm(final):.3g}{ci}; {_short(frames)} frames; PD's level: "
+                f"{'never' if reach is None else f'at {_short(reach)}'}")
+    return cells
+
+
+def _short(frames: float) -> str:
+    return f"{frames / 1e6:.3g}M" if frames >= 1e6 else f"{frames / 1e3:.3g}k"
+
+
+def matrix(out: Path, n_seeds: int) -> str:
+    """The README's algorithm x rung table: per cell the IQM of the final RMS metric (m) [95 % CI], the
+    frames per run and the frames at which the IQM curve first reached tuned PD's level on the same seeds."""
+    levels = pd_levels(out, n_seeds)
+    cells = _cells(out, levels)
+    names = {"default": "default", "mid": "mid (currents + lossy)", "wedge10": "10-AUV wedge"}
+    head = "| algorithm | " + " | ".join(f"{names[r]}: PD {levels[r]:.3g} m" for r in RUNGS) + " |"
+    lines = [head, "|---" * (len(RUNGS) + 1) + "|"]
+    for algo in sorted(cells, key=lambda a: (a != "es", a)):
+        lines.append(f"| {algo.upper() if algo != 'es' else 'ES (agents.es)'} | "
+                     + " | ".join(cells[algo].get(r, "not run") for r in RUNGS) + " |")
+    text = "\n".join(lines) + "\n"
+    write_atomic(out / "ladder_matrix.md", text)
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("/work/marl_runs"))
@@ -123,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train-horizon", type=int, default=240)
     p.add_argument("--eval-every", type=int, default=25, help="iterations between selection evaluations")
     p.add_argument("--select-seeds", type=int, default=8)
-    p.add_argument("--table", action="store_true", help="only write the algorithm x rung table")
+    p.add_argument("--table", action="store_true", help="only write the algorithm x rung tables")
     args = p.parse_args(argv)
     if not args.table:
         for rung in args.rungs:
@@ -132,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[es-ladder] {rung} seed {seed}: final RMS {r['final_rms_error']:.3f} m, "
                       f"{r['frames']:,} frames in {r['wall_s']:.0f} s", flush=True)
     print(table(args.out, args.select_seeds))
+    print(matrix(args.out, args.select_seeds))
     return 0
 
 
