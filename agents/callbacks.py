@@ -20,6 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from .evaluate import DEFAULT_EVAL_SEEDS, evaluate_model, evaluate_named
 from .sb3_policy import save_model
+from .vec_env import STEP_INFO_KEYS
 
 if TYPE_CHECKING:
     from .train import TrainConfig
@@ -62,11 +63,10 @@ class TrainingStats(BaseCallback):
 
     def _on_step(self) -> bool:
         infos = self.locals.get("infos") or []
-        if infos and "reward_terms" in infos[0]:
-            for k in infos[0]["reward_terms"]:
-                self.sums[k] = self.sums.get(k, 0.0) + sum(inf["reward_terms"][k] for inf in infos)
-            for k in ("pos_error", "formation_error"):
-                self.sums[k] = self.sums.get(k, 0.0) + sum(inf[k] for inf in infos)
+        if infos and all(k in infos[0] for k in STEP_INFO_KEYS):
+            for k in STEP_INFO_KEYS:  # logged as reward_terms/<term> and errors/<name>
+                name = k.removeprefix("reward_")
+                self.sums[name] = self.sums.get(name, 0.0) + sum(inf[k] for inf in infos)
             self.count += len(infos)
         return True
 

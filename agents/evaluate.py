@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from auv_formation_env.config import EnvConfig
-from auv_formation_env.core.task import observation_dim
+from auv_formation_env.core.task import REWARD_TERMS, observation_dim
 
 from .features import extra_dim
 from .vec_env import AUVFormationSB3VecEnv
@@ -64,8 +64,8 @@ def evaluate_actor(
         fe = np.array([inf["formation_error"] for inf in infos]).reshape(b, n).mean(axis=1)
         pos_err[active] += pe[active]
         form_err[active] += fe[active]
-        for k in infos[0]["reward_terms"]:
-            v = np.array([inf["reward_terms"][k] for inf in infos]).reshape(b, n).mean(axis=1)
+        for k in REWARD_TERMS:
+            v = np.array([inf[f"reward_{k}"] for inf in infos]).reshape(b, n).mean(axis=1)
             term_sums.setdefault(k, np.zeros(b))[active] += v[active]
         ended = done.reshape(b, n)[:, 0] & active
         for i in np.flatnonzero(ended):

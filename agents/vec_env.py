@@ -7,8 +7,9 @@ policy is shared by all agents (parameter sharing) and ``num_envs = B * N``; sub
 Auto-reset follows SB3: when copy ``b`` ends, its ``N`` sub-envs return ``done=True``, the returned
 observation is the first one of the next episode, ``infos[i]["terminal_observation"]`` holds the
 finished episode's last observation and ``infos[i]["TimeLimit.truncated"]`` is ``truncated and not
-terminated``. Every step's ``infos[i]`` also carries ``reward_terms`` (the weighted reward terms of
-that agent, floats), ``pos_error`` and ``formation_error`` (m), for logging.
+terminated``. Every step's ``infos[i]`` also carries the weighted reward terms of that agent as flat floats
+under the env's own info keys (``reward_tracking``, ``reward_heading``, ... : ``core.info.INFO_FIELDS``;
+until 0.3.0 nested in a ``reward_terms`` dict), ``pos_error`` and ``formation_error`` (m), for logging.
 
 Seeding follows SB3 2.x: ``seed(s)`` stores ``s + i`` for every sub-env, used by the next ``reset()``
 only; copy ``b`` is seeded with the seed of its first sub-env (``s + b * N``). Copies without a seed
@@ -40,7 +41,8 @@ from auv_formation_env.vector import AUVFormationVectorEnv
 
 from .features import extra_dim, policy_input
 
-__all__ = ["AUVFormationSB3VecEnv", "SharedVecEnv", "batched_messages", "copy_dicts", "rows_action", "step_info_list"]
+__all__ = ["STEP_INFO_KEYS", "AUVFormationSB3VecEnv", "SharedVecEnv", "batched_messages", "copy_dicts", "rows_action",
+           "step_info_list"]
 
 def batched_messages(venv: AUVFormationVectorEnv) -> np.ndarray:
     """(B, N receiver, N sender, 10) of the vector env's current state (the ``infos["messages"]`` layout)."""
@@ -259,22 +261,20 @@ def rows_action(ctrl: Any, infos: dict[str, Any], n_copies: int, n_agents: int) 
     return ctrl.act_rows(fields).reshape(n_copies, n_agents, -1)
 
 
+STEP_INFO_KEYS = (*(f"reward_{k}" for k in REWARD_TERMS), "pos_error", "formation_error")  # step_info_list
+
+
 def step_info_list(infos: dict[str, Any], final: np.ndarray, n_agents: int) -> list[dict[str, Any]]:
-    """SB3's per-sub-env ``infos`` of one vector-env step: ``reward_terms`` (weighted terms, floats),
-    ``pos_error`` and ``formation_error`` (m) of each (copy, agent), from the finished episode's last step
-    for the copies that ended (``final`` (B,)) and from this step for the others."""
-    src = infos["final_info"] if final.any() else infos
-    cols = {k: src[f"reward_{k}"].reshape(-1) for k in REWARD_TERMS}
-    pos, form = src["pos_error"].reshape(-1), src["formation_error"].reshape(-1)
+    """SB3's per-sub-env ``infos`` of one vector-env step: the fields of :data:`STEP_INFO_KEYS` (floats, the
+    env's own keys: the weighted reward terms ``reward_<term>``, ``pos_error`` and ``formation_error`` (m)) of
+    each (copy, agent), from the finished episode's last step for the copies that ended (``final`` (B,)) and
+    from this step for the others."""
+    cols = {k: infos[k].reshape(-1) for k in STEP_INFO_KEYS}
     if final.any():
         live = np.repeat(~final, n_agents)
-        cols = {k: np.where(live, infos[f"reward_{k}"].reshape(-1), v) for k, v in cols.items()}
-        pos = np.where(live, infos["pos_error"].reshape(-1), pos)
-        form = np.where(live, infos["formation_error"].reshape(-1), form)
-    names = list(cols)
-    rows = zip(*(cols[k].tolist() for k in names), strict=True)
-    return [{"reward_terms": dict(zip(names, row, strict=True)), "pos_error": p, "formation_error": f}
-            for row, p, f in zip(rows, pos.tolist(), form.tolist(), strict=True)]
+        cols = {k: np.where(live, v, infos["final_info"][k].reshape(-1)) for k, v in cols.items()}
+    rows = zip(*(v.tolist() for v in cols.values()), strict=True)
+    return [dict(zip(STEP_INFO_KEYS, row, strict=True)) for row in rows]
 
 
 def _controller_factory(base: str | Callable[[EnvConfig], Any], preset: str) -> Callable[[EnvConfig], Any]:

@@ -14,7 +14,12 @@ torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
 from auv_formation_env.agents.centralized import CentralizedAUVFormationEnv  # noqa: E402
-from auv_formation_env.agents.vec_env import AUVFormationSB3VecEnv, batched_messages, copy_dicts  # noqa: E402
+from auv_formation_env.agents.vec_env import (  # noqa: E402
+    STEP_INFO_KEYS,
+    AUVFormationSB3VecEnv,
+    batched_messages,
+    copy_dicts,
+)
 
 from auv_formation_env import (  # noqa: E402
     agents,  # noqa: E402
@@ -51,7 +56,7 @@ def test_adapter_matches_single_pettingzoo_envs():
         obs, rew, done, infos = ad.step(act.reshape(b * n, a_dim))
         assert obs.shape == (b * n, ad.observation_space.shape[0]) and obs.dtype == np.float32
         for k, e in enumerate(envs):
-            o, r, te, tr, _ = e.step({ag: act[k, i] for i, ag in enumerate(names)})
+            o, r, te, tr, inf = e.step({ag: act[k, i] for i, ag in enumerate(names)})
             for i, ag in enumerate(names):
                 j = k * n + i
                 assert rew[j] == pytest.approx(r[ag], rel=1e-6, abs=1e-6)
@@ -62,8 +67,9 @@ def test_adapter_matches_single_pettingzoo_envs():
                 else:
                     assert "terminal_observation" not in infos[j]
                     np.testing.assert_array_equal(obs[j], o[ag])
-                assert set(infos[j]["reward_terms"]) == {"tracking", "heading", "formation", "effort", "rate",
-                                                         "collision"}
+                # flat, the env's own keys and values (the finished episode's last step where it ended)
+                assert {k: infos[j][k] for k in STEP_INFO_KEYS} == {k: inf[ag][k] for k in STEP_INFO_KEYS}
+                assert all(type(infos[j][k]) is float for k in STEP_INFO_KEYS) and "reward_terms" not in infos[j]
             if te[names[0]] or tr[names[0]]:
                 n_term += te[names[0]]
                 n_trunc += tr[names[0]]

@@ -84,3 +84,52 @@ def test_optimise_once_is_installed_once():
     jit._install_optimise_once()  # a second import of the policy must not wrap numba's method twice
     installed = codegen.CPUCodeLibrary._optimize_final_module
     assert hasattr(installed, "__wrapped__") and not hasattr(installed.__wrapped__, "__wrapped__")
+
+
+@pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")
+def test_a_unit_called_from_python_runs_its_twin_with_entry_points():
+    from auv_formation_env.core import rng
+
+    assert isinstance(rng.uniform_at, jit.UnitDispatcher)
+    key = np.uint64(12345)
+    value = rng.uniform_at(key, 3, 4, 5)  # would jump to a null entry point without the twin
+    twin = rng.uniform_at.python_twin()
+    assert twin is rng.uniform_at.python_twin()  # made once
+    assert twin.py_func.__qualname__ == "uniform_at_py" and not twin.targetoptions.get("no_cpython_wrapper")
+    assert value == twin(key, 3, 4, 5) == rng.uniform(np.array([key]), 3, 4, (6,))[0, 5]
+    assert 0.0 <= value < 1.0
+
+
+@pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")
+def test_units_compile_no_literal_specialisations_and_keep_the_bits():
+    from numba.core import types as nb_types
+
+    from auv_formation_env.core import rng
+
+    @jit.numba.njit
+    def draws(key, i):  # constant arguments: numba types them as literals first
+        return rng.uniform_at(key, 0, 4, i), rng.uniform_at(key, 10_000, 1, i), rng.normal_at(key, 1, 2, i, 2)
+
+    key = np.uint64(2**63 + 7)
+    got = draws(key, 1)
+    assert got == (rng.uniform_at(key, 0, 4, 1), rng.uniform_at(key, 10_000, 1, 1), rng.normal_at(key, 1, 2, 1, 2))
+    for unit in (rng.uniform_at, rng.normal_at):
+        for sig in unit.overloads:
+            assert not any(isinstance(t, nb_types.Literal) for t in sig), (unit, sig)
+
+
+@pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")
+def test_a_units_library_has_no_machine_code_and_caches_its_bitcode():
+    from numba.core import types as nb_types
+
+    from auv_formation_env.core import rng
+
+    sig = (nb_types.uint64, nb_types.int64, nb_types.int64, nb_types.int64)
+    rng.uniform_at.compile(sig)  # compiled, or loaded from the cache
+    cres = rng.uniform_at.overloads[sig]
+    assert not getattr(cres.library, "_compiled", False)  # LLVM's JIT never made machine code of it
+    assert cres.library.serialize_using_object_code()[1] == "bitcode"
+    twin = rng.uniform_at.python_twin()
+    twin(np.uint64(1), 0, 0, 0)
+    twin_cres = next(iter(twin.overloads.values()))
+    assert twin_cres.library.codegen._engine.is_symbol_defined(twin_cres.fndesc.llvm_func_name)  # machine code

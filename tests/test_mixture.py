@@ -71,7 +71,7 @@ def test_mixture_done_steps_carry_terminal_observations():
         term = info["terminal_observation"]
         assert term.shape == obs[i].shape and not np.array_equal(term, obs[i])
         assert info["TimeLimit.truncated"] is True
-        assert set(info["reward_terms"]) >= {"tracking", "effort"}
+        assert {"reward_tracking", "reward_effort", "pos_error"} <= set(info) and "reward_terms" not in info
 
 
 def test_generalist_draws_cover_the_conditions_it_promises():

@@ -66,10 +66,11 @@ from typing import Any
 
 import numba
 from numba import types
+from numba.core.registry import CPUDispatcher
 from numba.extending import intrinsic
 
 __all__ = ["announce_cold_start", "invalidate_stale_cache", "is_cached", "njit", "njit_kernel", "njit_parallel",
-           "njit_serial", "njit_unit", "pool_usable", "prange", "unmanaged"]
+           "njit_serial", "njit_unit", "pool_usable", "prange", "unmanaged", "UnitDispatcher"]
 
 prange = numba.prange
 OPENMP_SPIN_COUNT = "10000"  # GOMP_SPINCOUNT of numba's pool threads (module docstring)
@@ -143,32 +144,148 @@ _install_optimise_once()
 
 def njit_kernel(fn: Callable) -> Callable:
     """:func:`njit` for a kernel that Python calls: its library gets LLVM's full pipeline, over the linked
-    libraries of all the units it calls (:func:`_optimise_once`)."""
+    libraries of all the units it calls (:func:`_optimise_once`), and numba's Python and C entry points."""
     return numba.njit(_nrt=False, **_OPTIONS)(fn)
 
 
 def njit_unit(fn: Callable) -> Callable:
-    """:func:`njit` for a unit that only compiled code calls (it takes the ``core.state`` namedtuples ``P``, ``S``,
-    ...): without numba's Python and C entry points. Those would unbox and box every array of the namedtuples:
-    generating, optimising and emitting them was a third of a cold start (``docs/reliability.md``, "First
-    start"). Calling such a unit from Python is not possible (numba would jump to a null entry point)."""
-    _UNITS.add(fn.__qualname__)
-    return numba.njit(_nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True, **_OPTIONS)(fn)
+    """:func:`njit` for a unit taking the ``core.state`` namedtuples ``P``, ``S``, ... (a unit like any other,
+    :func:`_unit`; the name says which units the kernels' call tree is made of)."""
+    return _unit(fn, _nrt=False)
 
 
 def njit(fn: Callable) -> Callable:
     """Compile ``fn`` for the CPU, cached, single-threaded, without reference counting (module docstring):
     ``fn`` must not allocate arrays (no ``np.empty``, no array expressions) nor return one.
 
-    ``fn`` is a unit of the kernels (:func:`njit_kernel`), which optimise it fully when they link it in
-    (:func:`_optimise_once`); called from Python directly (tests, the warm-up) it runs less optimised code.
+    ``fn`` is a unit of the kernels (:func:`_unit`): compiled code calls its LLVM IR, which the kernel that
+    Python calls optimises and emits as machine code with its own (:func:`njit_kernel`); a call from Python
+    (tests, the warm-up) runs a twin compiled with entry points.
 
     Not ``inline="always"`` for the per-copy units: inside a parallel loop numba 0.68 loses the array writes
     of inlined units (seen here). A real call passes the ``core.state`` namedtuples by value, so the units
     below the per-copy orchestrators take the copy's arrays and scalars instead.
     """
+    return _unit(fn, _nrt=False)
+
+
+def njit_parallel(fn: Callable) -> Callable:
+    """Compile ``fn`` with ``prange`` loops spread over numba's thread pool; a unit of a kernel
+    (:func:`njit_kernel`, :func:`_unit`)."""
+    return _unit(fn, parallel=True)
+
+
+# ------------------------------------------------------------------------------ units: IR only, no machine code
+_NO_ENTRY = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+
+
+class UnitDispatcher(CPUDispatcher):
+    """numba's dispatcher for a unit of the kernels: compiled without entry points and without machine code.
+
+    Compiled code (a kernel, or another unit) calls the unit's LLVM IR, linked into the caller's library;
+    a unit's own library is optimised cheaply (:func:`_optimise_once`) and never emitted as machine code
+    (:func:`_finalize_unit`): most of a cold start was numba's Python and C entry points of every unit and
+    the machine code of every unit's library, once per level of the call tree above it, none of which a
+    kernel runs (``docs/reliability.md``, "First start"). A call from Python instead runs a twin of the
+    function with entry points (:meth:`python_twin`), compiled (or loaded from the cache) on the first such
+    call: the tests and the warm-up call some units directly, the env never does.
+    """
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.python_twin()(*args, **kwargs)
+
+    def get_call_template(self, args: tuple, kws: dict) -> Any:
+        """numba types a call from compiled code with the literal types of constant arguments first
+        (``uniform_at(key, 0, 4, i)``: ``Literal[int](0)``, ``Literal[int](4)``), and a dispatcher compiles one
+        specialisation per literal: ``uniform_at`` was compiled seven times. A unit compiles for the
+        non-literal types (int64) only; the kernel that links it sees the constants anyway. Integer
+        arguments only change type, not value, so the same bits."""
+        return super().get_call_template(tuple(types.unliteral(a) for a in args),
+                                         {k: types.unliteral(v) for k, v in kws.items()})
+
+    def python_twin(self) -> Any:
+        """The dispatcher of ``<name>_py``: the same code and options, with entry points (made once)."""
+        twin = self.__dict__.get("_python_twin")
+        if twin is None:
+            options = {k: v for k, v in self.targetoptions.items() if k not in _NO_ENTRY and k != "nopython"}
+            twin = numba.njit(cache=True, **options)(_renamed(self.py_func, "_py"))
+            self._python_twin = twin
+        return twin
+
+
+def _renamed(fn: Callable, suffix: str) -> Callable:
+    """A copy of ``fn`` named ``<name><suffix>`` (numba's cache names a function's files after its qualified name
+    and keys them on bytecode and signature only: a twin compiled differently needs its own name)."""
+    twin = types_module.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}{suffix}", fn.__defaults__,
+                                     fn.__closure__)
+    twin.__qualname__ = f"{fn.__qualname__}{suffix}"
+    twin.__doc__, twin.__module__ = fn.__doc__, fn.__module__
+    return twin
+
+
+def _unit(fn: Callable, **options: Any) -> Callable:
+    """``fn`` compiled as a unit of the kernels (:class:`UnitDispatcher`); ``fn`` itself under ``NUMBA_DISABLE_JIT``."""
+    if numba.config.DISABLE_JIT:
+        return fn
     _UNITS.add(fn.__qualname__)
-    return numba.njit(_nrt=False, **_OPTIONS)(fn)
+    targetoptions = {"nopython": True, "boundscheck": None, **_OPTIONS, **options, **_NO_ENTRY}
+    del targetoptions["cache"]
+    dispatcher = UnitDispatcher(py_func=fn, locals={}, targetoptions=targetoptions)
+    dispatcher.enable_caching()
+    return dispatcher
+
+
+def _finalize_unit(finalize_final_module: Callable) -> Callable:
+    """numba's ``CPUCodeLibrary._finalize_final_module``, which hands a library's module to LLVM's JIT to be
+    emitted as machine code, without that for the units' libraries (:class:`UnitDispatcher`): they are only
+    ever linked into the libraries of their callers, which are emitted."""
+    def finalize(library: Any) -> None:
+        if library.name not in _UNITS:
+            finalize_final_module(library)
+            return
+        library._finalize_dynamic_globals()
+        library._verify_declare_only_symbols()
+        library._finalized = True
+
+    finalize.__wrapped__ = finalize_final_module  # type: ignore[attr-defined]
+    return finalize
+
+
+def _serialize_unit(serialize_using_object_code: Callable) -> Callable:
+    """numba's cache serialises a library as its machine code (and bitcode); a unit's library has none, so
+    the cache keeps its bitcode, which is all its callers link."""
+    def serialize(library: Any) -> tuple:
+        if library.name not in _UNITS:
+            return serialize_using_object_code(library)
+        return library.serialize_using_bitcode()
+
+    serialize.__wrapped__ = serialize_using_object_code  # type: ignore[attr-defined]
+    return serialize
+
+
+def _set_env_if_emitted(set_env: Callable) -> Callable:
+    """numba's ``JITCPUCodegen.set_env`` writes the address of a function's environment into its global in
+    the JIT; a unit's global is not there (never emitted), so there is nothing to write (address 0)."""
+    def set_env_if_emitted(codegen: Any, env_name: str, env: Any) -> None:
+        if codegen._engine.get_global_value_address(env_name):
+            set_env(codegen, env_name, env)
+
+    set_env_if_emitted.__wrapped__ = set_env  # type: ignore[attr-defined]
+    return set_env_if_emitted
+
+
+def _install_unit_codegen() -> None:
+    from numba.core import codegen
+
+    patches = ((codegen.CPUCodeLibrary, "_finalize_final_module", _finalize_unit),
+               (codegen.CPUCodeLibrary, "serialize_using_object_code", _serialize_unit),
+               (codegen.JITCPUCodegen, "set_env", _set_env_if_emitted))
+    for owner, name, patch in patches:
+        if not hasattr(getattr(owner, name), "__wrapped__"):
+            setattr(owner, name, patch(getattr(owner, name)))
+
+
+_install_unit_codegen()
 
 
 def _strip_meminfo(context, builder, ty, value):
@@ -221,13 +338,6 @@ else:
     unmanaged = _unmanaged
 
 
-def njit_parallel(fn: Callable) -> Callable:
-    """Compile ``fn`` with ``prange`` loops spread over numba's thread pool; a unit of a kernel
-    (:func:`njit_kernel`) without entry points from Python, like those of :func:`njit_unit`."""
-    _UNITS.add(fn.__qualname__)
-    return numba.njit(parallel=True, no_cpython_wrapper=True, no_cfunc_wrapper=True, **_OPTIONS)(fn)
-
-
 def njit_serial(fn: Callable) -> Callable:
     """Compile a loop over copies (``fn``, also compiled by :func:`njit_parallel`) for the calling thread alone:
     its ``prange`` runs as ``range`` and never touches numba's threading layer (module docstring, "process
@@ -237,11 +347,7 @@ def njit_serial(fn: Callable) -> Callable:
     signature, not on ``parallel``: the serial compilation is therefore a copy of ``fn`` under its own name
     (``<name>_serial``), or it would load the parallel one's machine code from the cache (or overwrite it).
     """
-    twin = types_module.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}_serial", fn.__defaults__,
-                                     fn.__closure__)
-    twin.__qualname__ = f"{fn.__qualname__}_serial"
-    twin.__doc__, twin.__module__ = fn.__doc__, fn.__module__
-    return njit_kernel(twin)
+    return njit_kernel(_renamed(fn, "_serial"))
 
 
 _POOL = {"forked_gnu_openmp": False}  # set in a forked child whose parent had started GNU OpenMP
