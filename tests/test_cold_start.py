@@ -78,12 +78,15 @@ def test_units_have_no_python_entry_points_and_kernels_do():
         assert not getattr(sim, name).targetoptions.get("no_cpython_wrapper"), name
 
 
-def test_optimise_once_is_installed_once():
+def test_the_codegen_patches_are_installed_once():
     from numba.core import codegen
 
-    jit._install_optimise_once()  # a second import of the policy must not wrap numba's method twice
-    installed = codegen.CPUCodeLibrary._optimize_final_module
-    assert hasattr(installed, "__wrapped__") and not hasattr(installed.__wrapped__, "__wrapped__")
+    jit.install_unit_codegen()  # a second import of the policy must not wrap numba's methods twice
+    for owner, name in ((codegen.CPUCodeLibrary, "_optimize_final_module"),
+                        (codegen.CPUCodeLibrary, "_finalize_final_module"),
+                        (codegen.CPUCodeLibrary, "serialize_using_object_code"), (codegen.JITCPUCodegen, "set_env")):
+        installed = getattr(owner, name)
+        assert hasattr(installed, "__wrapped__") and not hasattr(installed.__wrapped__, "__wrapped__"), name
 
 
 @pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")
@@ -133,3 +136,17 @@ def test_a_units_library_has_no_machine_code_and_caches_its_bitcode():
     twin(np.uint64(1), 0, 0, 0)
     twin_cres = next(iter(twin.overloads.values()))
     assert twin_cres.library.codegen._engine.is_symbol_defined(twin_cres.fndesc.llvm_func_name)  # machine code
+
+
+def test_a_numba_function_named_like_a_unit_keeps_its_machine_code():
+    """The codegen patches know a unit by its compiled copy's name (``<name><unit>``), never by the plain name:
+    a user's ``tanh`` or ``reset`` compiled in the same process is numba's as always (without the mark it
+    would have had no machine code, and calling it would crash the process)."""
+    code = ("import numba\n"
+            "from auv_formation_env.core import channel, mathfn\n"
+            "def tanh(x):\n    return x + 1.0\n"
+            "def reset(x):\n    return 2.0 * x\n"
+            "print(numba.njit(tanh)(1.0), numba.njit(reset)(3.0), mathfn.tanh(0.0))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["2.0", "6.0", "0.0"]

@@ -1,10 +1,14 @@
 """The core's one compilation policy: numba ``njit`` with an on-disk cache and NumPy's float semantics.
 
-Every kernel of the core is decorated with :func:`njit` (or :func:`njit_parallel` for the loops over
-copies of a batched env). With ``NUMBA_DISABLE_JIT=1`` in the environment numba returns the plain Python
-functions, so the same code runs uncompiled (slowly) under a debugger or a coverage tool.
+The few functions Python calls, the kernels, are decorated with :func:`njit_kernel` (:func:`njit_serial` for
+the single env's loops over copies); everything they call, the units, with :func:`njit` (:func:`njit_unit`
+for those taking the ``core.state`` namedtuples, :func:`njit_parallel` for the loops over copies of a batched
+env). A unit is compiled to LLVM IR only, and each kernel optimises and emits the whole tree below it as
+machine code once (:class:`UnitDispatcher`, "units" below; ``docs/reliability.md``, "First start"). With
+``NUMBA_DISABLE_JIT=1`` in the environment numba returns the plain Python functions, so the same code runs
+uncompiled (slowly) under a debugger or a coverage tool.
 
-* ``cache=True``: compiled machine code is stored next to the sources (``__pycache__``) and reused by later
+* ``cache=True``: compiled code is stored next to the sources (``__pycache__``) and reused by later
   processes, so only the first start after an install or an edit pays for compilation.
 * ``error_model="numpy"``: a division by zero gives inf/NaN as in NumPy instead of raising.
 * no ``fastmath``: results are IEEE-exact and reproducible bit for bit.
@@ -70,7 +74,7 @@ from numba.core.registry import CPUDispatcher
 from numba.extending import intrinsic
 
 __all__ = ["announce_cold_start", "invalidate_stale_cache", "is_cached", "njit", "njit_kernel", "njit_parallel",
-           "njit_serial", "njit_unit", "pool_usable", "prange", "unmanaged", "UnitDispatcher"]
+           "install_unit_codegen", "njit_serial", "njit_unit", "pool_usable", "prange", "unmanaged", "UnitDispatcher"]
 
 prange = numba.prange
 OPENMP_SPIN_COUNT = "10000"  # GOMP_SPINCOUNT of numba's pool threads (module docstring)
@@ -104,7 +108,7 @@ _set_llvm_options()
 
 
 # ------------------------------------------------------------------------------ one optimisation per kernel
-_UNITS: set[str] = set()  # numba library names (qualified names) of the core's units called only from kernels
+_UNITS: set[str] = set()  # numba library names (qualified names, ending in UNIT_MARK) of the kernels' units
 
 
 def _optimise_once(optimise_final_module: Callable) -> Callable:
@@ -131,17 +135,6 @@ def _optimise_once(optimise_final_module: Callable) -> Callable:
     return optimise
 
 
-def _install_optimise_once() -> None:
-    from numba.core import codegen
-
-    library = codegen.CPUCodeLibrary
-    if not hasattr(library._optimize_final_module, "__wrapped__"):
-        library._optimize_final_module = _optimise_once(library._optimize_final_module)
-
-
-_install_optimise_once()
-
-
 def njit_kernel(fn: Callable) -> Callable:
     """:func:`njit` for a kernel that Python calls: its library gets LLVM's full pipeline, over the linked
     libraries of all the units it calls (:func:`_optimise_once`), and numba's Python and C entry points."""
@@ -149,9 +142,9 @@ def njit_kernel(fn: Callable) -> Callable:
 
 
 def njit_unit(fn: Callable) -> Callable:
-    """:func:`njit` for a unit taking the ``core.state`` namedtuples ``P``, ``S``, ... (a unit like any other,
-    :func:`_unit`; the name says which units the kernels' call tree is made of)."""
-    return _unit(fn, _nrt=False)
+    """:func:`njit` for a unit taking the ``core.state`` namedtuples ``P``, ``S``, ...: compiled like any other
+    unit; the name marks the per-copy and per-chunk orchestrators of the kernels' call tree."""
+    return njit(fn)
 
 
 def njit(fn: Callable) -> Callable:
@@ -208,29 +201,36 @@ class UnitDispatcher(CPUDispatcher):
         twin = self.__dict__.get("_python_twin")
         if twin is None:
             options = {k: v for k, v in self.targetoptions.items() if k not in _NO_ENTRY and k != "nopython"}
-            twin = numba.njit(cache=True, **options)(_renamed(self.py_func, "_py"))
+            name = self.py_func.__name__.removesuffix(UNIT_MARK) + "_py"
+            twin = numba.njit(cache=True, **options)(_renamed(self.py_func, name))
             self._python_twin = twin
         return twin
 
 
-def _renamed(fn: Callable, suffix: str) -> Callable:
-    """A copy of ``fn`` named ``<name><suffix>`` (numba's cache names a function's files after its qualified name
-    and keys them on bytecode and signature only: a twin compiled differently needs its own name)."""
-    twin = types_module.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}{suffix}", fn.__defaults__,
-                                     fn.__closure__)
-    twin.__qualname__ = f"{fn.__qualname__}{suffix}"
+def _renamed(fn: Callable, name: str) -> Callable:
+    """A copy of ``fn`` called ``name`` (its qualified name: the same prefix). numba's cache names a function's
+    files after its qualified name and keys them on bytecode and signature only, and the codegen patches know
+    a unit by its library's name, the qualified name: a compilation with other options needs its own name."""
+    twin = types_module.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = fn.__qualname__[:len(fn.__qualname__) - len(fn.__name__)] + name
     twin.__doc__, twin.__module__ = fn.__doc__, fn.__module__
     return twin
 
 
+UNIT_MARK = "<unit>"  # ends the qualified name of a unit's compiled copy: no Python function is named so
+
+
 def _unit(fn: Callable, **options: Any) -> Callable:
-    """``fn`` compiled as a unit of the kernels (:class:`UnitDispatcher`); ``fn`` itself under ``NUMBA_DISABLE_JIT``."""
+    """``fn`` compiled as a unit of the kernels (:class:`UnitDispatcher`), as a copy named ``<name><unit>``
+    (:data:`UNIT_MARK`): the codegen patches must never take another numba function of the same name (a
+    user's ``reset`` or ``tanh``) for a unit; ``fn`` itself under ``NUMBA_DISABLE_JIT``."""
     if numba.config.DISABLE_JIT:
         return fn
-    _UNITS.add(fn.__qualname__)
+    unit = _renamed(fn, fn.__name__ + UNIT_MARK)
+    _UNITS.add(unit.__qualname__)
     targetoptions = {"nopython": True, "boundscheck": None, **_OPTIONS, **options, **_NO_ENTRY}
     del targetoptions["cache"]
-    dispatcher = UnitDispatcher(py_func=fn, locals={}, targetoptions=targetoptions)
+    dispatcher = UnitDispatcher(py_func=unit, locals={}, targetoptions=targetoptions)
     dispatcher.enable_caching()
     return dispatcher
 
@@ -274,10 +274,14 @@ def _set_env_if_emitted(set_env: Callable) -> Callable:
     return set_env_if_emitted
 
 
-def _install_unit_codegen() -> None:
+def install_unit_codegen() -> None:
+    """Patch numba's code generation for the units (:func:`_optimise_once`, :func:`_finalize_unit`,
+    :func:`_serialize_unit`, :func:`_set_env_if_emitted`); run on import, once (a second call changes nothing).
+    Each patch leaves every library that is not a unit's to numba's own method."""
     from numba.core import codegen
 
-    patches = ((codegen.CPUCodeLibrary, "_finalize_final_module", _finalize_unit),
+    patches = ((codegen.CPUCodeLibrary, "_optimize_final_module", _optimise_once),
+               (codegen.CPUCodeLibrary, "_finalize_final_module", _finalize_unit),
                (codegen.CPUCodeLibrary, "serialize_using_object_code", _serialize_unit),
                (codegen.JITCPUCodegen, "set_env", _set_env_if_emitted))
     for owner, name, patch in patches:
@@ -285,7 +289,7 @@ def _install_unit_codegen() -> None:
             setattr(owner, name, patch(getattr(owner, name)))
 
 
-_install_unit_codegen()
+install_unit_codegen()
 
 
 def _strip_meminfo(context, builder, ty, value):
@@ -347,7 +351,7 @@ def njit_serial(fn: Callable) -> Callable:
     signature, not on ``parallel``: the serial compilation is therefore a copy of ``fn`` under its own name
     (``<name>_serial``), or it would load the parallel one's machine code from the cache (or overwrite it).
     """
-    return njit_kernel(_renamed(fn, "_serial"))
+    return njit_kernel(_renamed(fn, f"{fn.__name__}_serial"))
 
 
 _POOL = {"forked_gnu_openmp": False}  # set in a forked child whose parent had started GNU OpenMP
