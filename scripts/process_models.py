@@ -9,6 +9,11 @@ Each probe runs in a fresh interpreter (``NUMBA_THREADING_LAYER`` set per varian
 * ``speed``: steps per second of the vector env at B = 1024 and B = 4096 (N = 3) and of the parallel API at
   N = 3, the variants alternated round by round (``--rounds``), with the load average before and after.
 
+Nothing waits forever: a pool's workers get ``POOL_TIMEOUT_S`` (then the probe fails with "pool workers hung"),
+a child that is still running ``DUMP_AFTER_S`` after its start writes every thread's Python stack to stderr
+and exits (``faulthandler``), and the parent kills it at ``PROBE_TIMEOUT_S``; a hung probe is reported with the
+last lines of what it wrote. ``--repeat N`` runs every probe N times and counts the failures (a rare hang).
+
 Used to choose the design documented in ``docs/reliability.md``; the test suite runs the same process
 models for real (``tests/test_process_models.py``).
 """
@@ -26,7 +31,9 @@ from typing import Any
 
 import numpy as np
 
-PROBE_TIMEOUT_S = 120.0
+PROBE_TIMEOUT_S = 120.0  # the parent kills a probe's interpreter after this long
+DUMP_AFTER_S = PROBE_TIMEOUT_S - 15.0  # a child still running then dumps its threads' stacks and exits
+POOL_TIMEOUT_S = PROBE_TIMEOUT_S - 40.0  # a pool probe waits this long for its workers' results
 
 
 def _step_envs(seed: int) -> float:
@@ -52,8 +59,11 @@ def _pool_probe(method: str) -> dict[str, Any]:
 
     _step_envs(0)  # the parent uses the env first
     start = time.perf_counter()
-    with mp.get_context(method).Pool(2) as pool:
-        result = pool.map_async(_step_envs, [0, 1]).get(timeout=PROBE_TIMEOUT_S)
+    with mp.get_context(method).Pool(2) as pool:  # leaving the block terminates the workers, hung or not
+        try:
+            result = pool.map_async(_step_envs, [0, 1]).get(timeout=POOL_TIMEOUT_S)
+        except mp.TimeoutError:
+            return {"ok": False, "error": f"pool workers hung: no result within {POOL_TIMEOUT_S:g} s"}
     ok = result[0] == _step_envs(0)
     return {"ok": bool(ok), "seconds": time.perf_counter() - start}
 
@@ -156,16 +166,39 @@ def run_child(probe: str, variant: str, extra: list[str] | None = None,
     cmd = [sys.executable, __file__, "--child", probe, *(extra or [])]
     try:
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=PROBE_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return {"ok": False, "error": "hung (timeout)"}
+    except subprocess.TimeoutExpired as exc:
+        return {"ok": False, "error": f"hung: killed after {PROBE_TIMEOUT_S:g} s; {_tail(exc.stderr)}"}
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
     if proc.returncode != 0 or not lines:
-        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-        return {"ok": False, "error": f"exit {proc.returncode}: {tail}"}
+        return {"ok": False, "error": f"exit {proc.returncode}: {_tail(proc.stderr)}"}
     return json.loads(lines[-1])
 
 
+def _tail(stderr: str | bytes | None, n: int = 30) -> str:
+    """The last ``n`` lines a child wrote to stderr (with ``faulthandler``'s stacks of a hung one), one string."""
+    if isinstance(stderr, bytes):
+        stderr = stderr.decode(errors="replace")
+    lines = (stderr or "").strip().splitlines()
+    return " | ".join(lines[-n:]) if lines else "no output"
+
+
+def repeated(probe: str, variant: str, times: int, other_code: str | None = None) -> dict[str, Any]:
+    """:func:`run_child` ``times`` times: its result for one run, else the count of runs that were ok, their
+    median seconds and every failure's error."""
+    if times == 1:
+        return run_child(probe, variant, other_code=other_code)
+    runs = [run_child(probe, variant, other_code=other_code) for _ in range(times)]
+    ok = [r for r in runs if r.get("ok")]
+    seconds = [r["seconds"] for r in ok if "seconds" in r]
+    return {"ok": len(ok) == times, "runs": times, "ok_runs": len(ok),
+            "median_seconds": statistics.median(seconds) if seconds else None,
+            "errors": [r.get("error", "not ok") for r in runs if not r.get("ok")]}
+
+
 def _child(probe: str, window_s: float) -> None:
+    import faulthandler
+
+    faulthandler.dump_traceback_later(DUMP_AFTER_S, exit=True)  # a hang says where it is, then ends
     if probe.startswith("speed:"):
         out: dict[str, Any] = {"ok": True, "steps_per_s": _speed_once(probe.split(":")[1], window_s)}
     else:
@@ -191,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--probes", default="fork,supersuit,threads,forkserver,spawn")
     parser.add_argument("--speed", default="b1024,b4096,parallel", help="speed loops ('' for none)")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=1, help="runs of every probe (failures are counted)")
     parser.add_argument("--window", type=float, default=2.0, help="seconds per speed loop")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -200,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     layers = [v.strip() for v in args.layers.split(",") if v.strip()]
     report: dict[str, Any] = {"load_before": os.getloadavg(), "probes": {}, "speed": {}}
     for probe in [p for p in args.probes.split(",") if p]:
-        report["probes"][probe] = {v: run_child(probe, v, other_code=args.other_code) for v in layers}
+        report["probes"][probe] = {v: repeated(probe, v, args.repeat, args.other_code) for v in layers}
     loops = [k for k in args.speed.split(",") if k]
     for _ in range(args.rounds):  # alternate the variants round by round (the machine is shared)
         for kind in loops:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import sys
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -61,8 +62,49 @@ def sb3_steps(seed: int) -> np.ndarray:
 
 
 def _in_pool(method: str, fn, seeds: list[int]) -> list:
-    with ProcessPoolExecutor(2, mp_context=mp.get_context(method)) as pool:
-        return [f.result(timeout=TIMEOUT_S) for f in [pool.submit(fn, s) for s in seeds]]
+    """``fn(seed)`` for each seed on a pool of 2 workers started by ``method``. A worker that has not answered
+    within ``TIMEOUT_S`` of the pool's start fails the test, naming the method and the seed, and the pool's
+    workers are killed: leaving a ``with ProcessPoolExecutor`` block waits for every worker, forever for a
+    hung one."""
+    pool = ProcessPoolExecutor(2, mp_context=mp.get_context(method))
+    deadline = time.monotonic() + TIMEOUT_S
+    try:
+        futures = [pool.submit(fn, s) for s in seeds]
+        results = []
+        for seed, future in zip(seeds, futures, strict=True):
+            try:
+                results.append(future.result(timeout=max(deadline - time.monotonic(), 0.0)))
+            except TimeoutError:
+                pytest.fail(f"a {method!r} worker hung: no result for seed {seed} within {TIMEOUT_S:g} s")
+        return results
+    finally:
+        _stop(pool)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Shut ``pool`` down, killing its workers first if any is still busy (hung)."""
+    workers = list((pool._processes or {}).values())  # noqa: SLF001 - the executor has no public kill
+    busy = any(w.is_alive() for w in workers) and bool(pool._pending_work_items)  # noqa: SLF001
+    if busy:
+        for w in workers:
+            w.kill()
+    pool.shutdown(wait=not busy, cancel_futures=True)
+    for w in workers:
+        w.join(10.0)
+
+
+def _sleep(seconds: int) -> int:
+    time.sleep(seconds)
+    return seconds
+
+
+def test_a_hung_worker_fails_the_test_instead_of_hanging_it(monkeypatch):
+    method = "fork" if "fork" in METHODS else METHODS[0]
+    monkeypatch.setattr(sys.modules[__name__], "TIMEOUT_S", 3.0)
+    start = time.monotonic()
+    with pytest.raises(pytest.fail.Exception, match=rf"a '{method}' worker hung: no result for seed 600"):
+        _in_pool(method, _sleep, [0, 600])
+    assert time.monotonic() - start < 60.0  # not the 600 s the worker sleeps
 
 
 @pytest.mark.parametrize("method", METHODS)
