@@ -1,7 +1,8 @@
 """Compile (or load from numba's cache) every kernel of the core once: ``python -m auv_formation_env.warmup``.
 
-The first construction of an env in a fresh install compiles the core (about a minute on two cores); later
-processes load the cached machine code in about a second. ``make test`` runs this first, so that the test
+The first construction of an env in a fresh install compiles the core (about half a minute for a single env on
+two cores, about two minutes for the batched kernels of a vector env); later processes load the cached
+machine code in about a second. ``make test`` runs this first, so that the test
 processes (and the leaderboard's worker processes they start) find the cache filled instead of each
 compiling for itself.
 """

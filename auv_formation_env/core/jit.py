@@ -390,7 +390,7 @@ COLD_START_NOTE = (
     "{seconds} on 2 cores, and later processes load it from the cache in about a second. Pre-warm it with "
     "`python -m auv_formation_env.warmup` (e.g. in a Dockerfile or a CI step)."
 )
-COLD_START_SECONDS = "one to two minutes"  # a single env's cold start, measured (docs/reliability.md)
+COLD_START_SECONDS = "about half a minute"  # a single env's cold start, measured (docs/reliability.md)
 _ANNOUNCED = {"done": False}
 
 
