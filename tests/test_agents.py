@@ -68,8 +68,8 @@ def test_adapter_matches_single_pettingzoo_envs():
                     assert "terminal_observation" not in infos[j]
                     np.testing.assert_array_equal(obs[j], o[ag])
                 # flat, the env's own keys and values (the finished episode's last step where it ended)
-                assert {k: infos[j][k] for k in STEP_INFO_KEYS} == {k: inf[ag][k] for k in STEP_INFO_KEYS}
-                assert all(type(infos[j][k]) is float for k in STEP_INFO_KEYS) and "reward_terms" not in infos[j]
+                assert {key: infos[j][key] for key in STEP_INFO_KEYS} == {key: inf[ag][key] for key in STEP_INFO_KEYS}
+                assert all(type(infos[j][key]) is float for key in STEP_INFO_KEYS) and "reward_terms" not in infos[j]
             if te[names[0]] or tr[names[0]]:
                 n_term += te[names[0]]
                 n_trunc += tr[names[0]]
