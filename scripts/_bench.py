@@ -141,6 +141,14 @@ def time_loops(steps: Sequence[Callable[[int], None]], n_steps: int, repeats: in
     of the same length. On a shared machine whose speed changes within seconds, a window of a few
     milliseconds catches one speed only, and a median of a few of them is the luck of the draw.
     """
+    counts, times = _interleaved(steps, n_steps, repeats, window_s)
+    return [Timing(t, c) for t, c in zip(times, counts, strict=True)]
+
+
+def _interleaved(steps: Sequence[Callable[[int], None]], n_steps: int, repeats: int, window_s: float
+                 ) -> tuple[list[int], list[list[float]]]:
+    """Warm every loop up, size its window (:func:`window_steps`), then time ``repeats`` windows of each,
+    interleaved; returns the steps per window and the seconds per step of every window, per loop."""
     for step in steps:
         step(min(n_steps, 20))  # warm-up
     counts = [window_steps(step, n_steps, window_s) for step in steps]
@@ -150,7 +158,7 @@ def time_loops(steps: Sequence[Callable[[int], None]], n_steps: int, repeats: in
             t0 = time.perf_counter()
             step(count)
             out.append((time.perf_counter() - t0) / count)
-    return [Timing(t, c) for t, c in zip(times, counts, strict=True)]
+    return counts, times
 
 
 @dataclass(frozen=True)
@@ -175,15 +183,7 @@ def time_rounds(steps: Sequence[Callable[[int], None]], n_steps: int, rounds: in
     least ``n_steps``, :func:`window_steps`) is mostly not preempted, and the fastest of a few hundred is the
     loop's own cost: stable to a few per cent under that load, and the same estimator on every side.
     """
-    for step in steps:
-        step(min(n_steps, 20))  # warm-up
-    counts = [window_steps(step, n_steps, round_s) for step in steps]
-    times: list[list[float]] = [[] for _ in steps]
-    for _ in range(rounds):
-        for step, count, out in zip(steps, counts, times, strict=True):
-            t0 = time.perf_counter()
-            step(count)
-            out.append((time.perf_counter() - t0) / count)
+    counts, times = _interleaved(steps, n_steps, rounds, round_s)
     return [RoundTiming(min(t), statistics.median(t), c, rounds) for t, c in zip(times, counts, strict=True)]
 
 

@@ -90,44 +90,54 @@ def frames_to_level(curves: list[list[dict[str, float]]], level: float) -> float
     return None
 
 
+def aggregate(algo_dir: Path, level: float) -> dict[str, Any] | None:
+    """One algorithm on one rung over its finished seeds: the IQM of the final RMS metric and its rliable CI, the
+    frames at which the IQM curve first reached ``level`` (None: never), the median frames and wall time."""
+    results = [json.loads(p.read_text()) for p in sorted(algo_dir.glob("seed_*/result.json"))]
+    if not results:
+        return None
+    final = np.array([r["final_rms_error"] for r in results], dtype=float)
+    curves = [read_curve(algo_dir / f"seed_{r['seed']}" / "curve.csv") for r in results]
+    return {"seeds": len(results), "iqm": iqm(final), "ci": bootstrap_ci(final),
+            "reach": frames_to_level(curves, level), "frames": int(np.median([r["frames"] for r in results])),
+            "wall_s": float(np.median([r["wall_s"] for r in results]))}
+
+
+def aggregates(out: Path, levels: dict[str, float]) -> dict[str, dict[str, dict[str, Any]]]:
+    """{rung: {algorithm: :func:`aggregate`}} over every algorithm folder of every rung."""
+    found: dict[str, dict[str, dict[str, Any]]] = {}
+    for rung in RUNGS:
+        for algo_dir in sorted((out / rung).glob("*")):
+            agg = aggregate(algo_dir, levels[rung])
+            if agg is not None:
+                found.setdefault(rung, {})[algo_dir.name] = agg
+    return found
+
+
 def table(out: Path, n_seeds: int) -> str:
     levels = pd_levels(out, n_seeds)
     lines = ["| rung (tuned PD on the selection seeds) | algorithm | seeds | frames per run | wall per run | "
              "final RMS (m) IQM [95 % CI] | frames to PD's level |", "|---|---|---|---|---|---|---|"]
-    for rung in RUNGS:
-        for algo_dir in sorted((out / rung).glob("*")):
-            results = [json.loads(p.read_text()) for p in sorted(algo_dir.glob("seed_*/result.json"))]
-            if not results:
-                continue
-            final = np.array([r["final_rms_error"] for r in results], dtype=float)
-            lo, hi = bootstrap_ci(final)
-            curves = [read_curve(algo_dir / f"seed_{r['seed']}" / "curve.csv") for r in results]
-            reach = frames_to_level(curves, levels[rung])
-            wall = np.median([r["wall_s"] for r in results])
-            lines.append(f"| {rung} ({levels[rung]:.3f} m) | {algo_dir.name} | {len(results)} | "
-                         f"{int(np.median([r['frames'] for r in results])):,} | {wall / 60:.0f} min | "
-                         f"{iqm(final):.3g} [{lo:.3g}, {hi:.3g}] | {'never' if reach is None else f'{int(reach):,}'} |")
+    for rung, algos in aggregates(out, levels).items():
+        for algo, a in algos.items():
+            (lo, hi), reach = a["ci"], a["reach"]
+            lines.append(f"| {rung} ({levels[rung]:.3f} m) | {algo} | {a['seeds']} | {a['frames']:,} | "
+                         f"{a['wall_s'] / 60:.0f} min | {a['iqm']:.3g} [{lo:.3g}, {hi:.3g}] | "
+                         f"{'never' if reach is None else f'{int(reach):,}'} |")
     text = "\n".join(lines) + "\n"
     write_atomic(out / "ladder_table.md", text)
     return text
 
 
 def _cells(out: Path, levels: dict[str, float]) -> dict[str, dict[str, str]]:
-    """{algorithm: {rung: "IQM [CI], frames to PD's level"}} over the finished runs."""
+    """{algorithm: {rung: "IQM [CI]; frames; frames to PD's level"}} over the finished runs."""
     cells: dict[str, dict[str, str]] = {}
-    for rung in RUNGS:
-        for algo_dir in sorted((out / rung).glob("*")):
-            results = [json.loads(p.read_text()) for p in sorted(algo_dir.glob("seed_*/result.json"))]
-            if not results:
-                continue
-            final = np.array([r["final_rms_error"] for r in results], dtype=float)
-            lo, hi = bootstrap_ci(final)
-            ci = f" [{lo:.3g}, {hi:.3g}]" if len(results) > 1 else f" ({len(results)} seed)"
-            reach = frames_to_level([read_curve(algo_dir / f"seed_{r['seed']}" / "curve.csv") for r in results],
-                                    levels[rung])
-            frames = int(np.median([r["frames"] for r in results]))
-            cells.setdefault(algo_dir.name, {})[rung] = (
-                f"{iqm(final):.3g}{ci}; {_short(frames)} frames; PD's level: "
+    for rung, algos in aggregates(out, levels).items():
+        for algo, a in algos.items():
+            (lo, hi), reach = a["ci"], a["reach"]
+            ci = f" [{lo:.3g}, {hi:.3g}]" if a["seeds"] > 1 else f" ({a['seeds']} seed)"
+            cells.setdefault(algo, {})[rung] = (
+                f"{a['iqm']:.3g}{ci}; {_short(a['frames'])} frames; PD's level: "
                 f"{'never' if reach is None else f'at {_short(reach)}'}")
     return cells
 
