@@ -45,7 +45,6 @@ import dataclasses
 import io
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -57,14 +56,15 @@ import numpy as np
 
 from auv_formation_env.config import EnvConfig, make_config
 from auv_formation_env.core.info import C_POS, C_T
+from auv_formation_env.core.task import observation_dim
 from auv_formation_env.errors import did_you_mean
 from auv_formation_env.leaderboard.metrics import rms_metric
-from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS
+from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, SELECTION_SEED_BASE
+from auv_formation_env.leaderboard.store import write_atomically
 from auv_formation_env.vector import AUVFormationVectorEnv
 
 __all__ = ["CURVE_FIELDS", "ESConfig", "MLPShapes", "SELECTION_SEED_BASE", "export_run", "mlp_act", "train"]
 
-SELECTION_SEED_BASE = 50_000
 TRAIN_SEED_RANGE = (10**6, 2**31)
 FITNESS_FLOOR = 1e-3  # m, inside the log of the multi-configuration fitness
 CURVE_FIELDS = ("iteration", "frames", "agent_steps", "wall_s", "fitness_mean", "fitness_best", "sigma", "select_score",
@@ -72,8 +72,9 @@ CURVE_FIELDS = ("iteration", "frames", "agent_steps", "wall_s", "fitness_mean", 
 #: named training configurations besides the leaderboard scenarios (env keywords)
 EXTRA_SCENARIOS: dict[str, dict[str, Any]] = {
     "default": {},
-    "currents_lossy": {"current": "gauss_markov", "current_speed": 0.2, "current_sigma": 0.1, "current_tau": 60.0,
-                       "packet_loss": 0.5, "comm_period": 4.0, "modem_latency": 1.0},
+    # the MARL ladder's mid rung: current_turbulent's current and lossy_acoustics' channel together
+    "currents_lossy": {**LEADERBOARD_SCENARIOS["current_turbulent"].env_kwargs,
+                       **LEADERBOARD_SCENARIOS["lossy_acoustics"].env_kwargs},
 }
 GENERALIST = "generalist"
 
@@ -346,9 +347,9 @@ class _Trainer:
 
     def __init__(self, cfg: ESConfig, run_dir: Path) -> None:
         self.cfg, self.dir = cfg, run_dir
-        probe = scenario_config("default", cfg.horizon)
-        self.trained = probe  # the action units and observation layout the policy is trained in
-        self.shapes = MLPShapes(observation_width(probe), tuple(cfg.hidden), 3)
+        # every training configuration has the default's observation layout and (X, Y, N) force actions
+        self.shapes = MLPShapes(observation_dim(scenario_config("default", cfg.horizon).n_neighbors),
+                                tuple(cfg.hidden), 3)
         self.rng = np.random.default_rng(cfg.seed)
         self.theta = self.shapes.init(self.rng)
         self.m = np.zeros_like(self.theta)
@@ -488,8 +489,8 @@ class _Trainer:
                  "rng": np.array(json.dumps(self.rng.bit_generator.state)), "parent": np.array(json.dumps(self.parent))}
         buf = io.BytesIO()
         np.savez(buf, **state)
-        write_atomic(self.dir / "state.npz", buf.getvalue())
-        write_atomic(self.dir / "curve.csv", curve_csv(self.curve).encode())
+        write_atomically(self.dir / "state.npz", buf.getvalue())
+        write_atomically(self.dir / "curve.csv", curve_csv(self.curve).encode())
 
     def start_from(self, parent_dir: Path) -> None:
         """A curriculum stage: start at another run's selected centre and observation statistics."""
@@ -516,21 +517,6 @@ class _Trainer:
                 self.stats = ObsStats.from_array(z["stats"])
                 self.best_norm = (z["best_norm"][0], z["best_norm"][1]) if z["best_norm"].size else None
         self.curve = read_curve_csv(self.dir / "curve.csv")
-
-
-def observation_width(cfg: EnvConfig) -> int:
-    from auv_formation_env.core.task import observation_dim
-
-    return observation_dim(cfg.n_neighbors)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def curve_csv(rows: list[dict[str, float]]) -> str:
@@ -564,7 +550,7 @@ def _open_run(cfg: ESConfig, run_dir: Path) -> _Trainer:
             trainer.load()
     if cfg.init_from and not (run_dir / "state.npz").exists():
         trainer.start_from(Path(cfg.init_from))
-    write_atomic(saved_path, json.dumps(cfg.as_json(), indent=1).encode())
+    write_atomically(saved_path, json.dumps(cfg.as_json(), indent=1).encode())
     return trainer
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -26,21 +25,20 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..leaderboard.metrics import rms_metric
+from ..leaderboard.scenarios import SELECTION_SEED_BASE
+from ..leaderboard.store import write_atomically
 from ..torchrl import AUVFormationTorchRLEnv
 
 __all__ = ["CURVE_FIELDS", "SELECTION_SEED_BASE", "SelectionEval", "append_curve_row", "evaluate_policy", "read_curve",
            "write_atomic", "write_curve"]
 
-SELECTION_SEED_BASE = 50_000
 INFO_KEYS = ("pos_error", "t")
 CURVE_FIELDS = ("frames", "wall_s", "return", "rms_error", "rms_error_median")
 
 
 def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and ``os.replace`` (never a half-written file)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    """Write ``text`` to ``path`` atomically (``leaderboard.store.write_atomically``: never a half-written file)."""
+    write_atomically(path, text.encode())
 
 
 def read_curve(path: Path) -> list[dict[str, float]]:

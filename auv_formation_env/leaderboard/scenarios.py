@@ -49,6 +49,7 @@ __all__ = [
     "QUICK_SEEDS",
     "LEADERBOARD_SCENARIOS",
     "SCENARIOS",
+    "SELECTION_SEED_BASE",
     "Scenario",
     "canonical",
     "get_scenario",
@@ -345,6 +346,8 @@ SCENARIOS = LEADERBOARD_SCENARIOS
 
 QUICK_SCENARIOS = ("paper_circle", "payload_step", "lossy_acoustics", "underactuated")
 QUICK_SEEDS = 2
+#: first seed for choosing a checkpoint (``SELECTION_SEED_BASE + k``): above every scenario's seeds (all < 1000)
+SELECTION_SEED_BASE = 50_000
 QUICK_HORIZON_SCALE = 0.25
 
 

@@ -46,6 +46,7 @@ __all__ = [
     "save_trajectory",
     "scan_episode_file",
     "trajectory_path",
+    "write_atomically",
 ]
 
 EPISODES_FILE = "episodes.jsonl"
@@ -248,8 +249,9 @@ def _fsync_dir(folder: str) -> None:
         os.close(fd)
 
 
-def _write_atomically(path: str, data: bytes) -> None:
+def write_atomically(path: str | os.PathLike, data: bytes) -> None:
     """Replace ``path`` by ``data``: a temporary file in the same folder, fsync, ``os.replace``."""
+    path = os.fspath(path)
     tmp = f"{path}.tmp{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
@@ -270,7 +272,7 @@ def _repair(scan: EpisodeFileScan) -> None:
             fh.write(b"".join(raw + b"\n" for _, _, raw in scan.dropped))
             fh.flush()
             os.fsync(fh.fileno())
-    _write_atomically(scan.path, b"".join(line + b"\n" for line in scan.good_lines))
+    write_atomically(scan.path, b"".join(line + b"\n" for line in scan.good_lines))
 
 
 def load_records(path: str, repair: bool = False) -> list[dict]:
