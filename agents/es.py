@@ -50,7 +50,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -63,7 +63,7 @@ from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS, SELEC
 from auv_formation_env.leaderboard.store import write_atomically
 from auv_formation_env.vector import AUVFormationVectorEnv
 
-__all__ = ["CURVE_FIELDS", "ESConfig", "MLPShapes", "SELECTION_SEED_BASE", "export_run", "mlp_act", "train"]
+__all__ = ["CURVE_FIELDS", "ESConfig", "MLPShapes", "Net", "SELECTION_SEED_BASE", "export_run", "mlp_act", "train"]
 
 TRAIN_SEED_RANGE = (10**6, 2**31)
 FITNESS_FLOOR = 1e-3  # m, inside the log of the multi-configuration fitness
@@ -85,6 +85,7 @@ class ESConfig:
 
     scenarios: tuple[str, ...] = ("default",)  # training configurations (module docstring)
     hidden: tuple[int, ...] = (32,)  # hidden layer sizes of the tanh MLP
+    skip: bool = False  # a linear map from the observation beside the MLP, before the head (MLPShapes)
     pairs: int = 32  # antithetic pairs per iteration (population 2 * pairs)
     episodes: int = 2  # episodes per candidate per training configuration
     draws: int = 4  # configurations per iteration with the "generalist" scenario
@@ -140,8 +141,9 @@ def _check_config(cfg: ESConfig) -> None:
         raise ValueError(f"hidden must be one or more positive integers, got {cfg.hidden!r}")
     if not (isinstance(cfg.sigma_decay, (int, float)) and 0 < cfg.sigma_decay <= 1):
         raise ValueError(f"sigma_decay must be a number in (0, 1], got {cfg.sigma_decay!r}")
-    if not isinstance(cfg.obs_norm, bool):
-        raise ValueError(f"obs_norm must be True or False, got {cfg.obs_norm!r}")
+    for key in ("obs_norm", "skip"):
+        if not isinstance(getattr(cfg, key), bool):
+            raise ValueError(f"{key} must be True or False, got {getattr(cfg, key)!r}")
     for key in ("sigma", "sigma_min", "lr", "error_cap", "obs_std_floor"):
         value = getattr(cfg, key)
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -156,13 +158,26 @@ def _check_config(cfg: ESConfig) -> None:
 # the policy: a tanh MLP with a tanh head, one parameter vector per copy
 
 
+class Net(NamedTuple):
+    """The policy's parameters (of one copy, or of many along leading axes): the MLP's layers
+    ``[(W (..., out, in), b (..., out)), ...]`` and the linear skip ``S (..., A, D)`` (None without one)."""
+
+    layers: list[tuple[np.ndarray, np.ndarray]]
+    skip: np.ndarray | None
+
+
 @dataclass(frozen=True)
 class MLPShapes:
-    """Layer shapes of ``obs_dim -> hidden... -> act_dim``: ``[(W (out, in), b (out,)), ...]`` in a flat vector."""
+    """Layer shapes of ``obs_dim -> hidden... -> act_dim`` in a flat vector: ``[(W (out, in), b (out,)), ...]``,
+    then, with ``skip``, a linear map ``S (act_dim, obs_dim)`` whose output adds to the last layer's, before the
+    head: ``a = tanh(W_L h + b_L + S x)``. The skip puts the linear policies of random search (ARS, Mania et al.
+    2018) inside the MLP's class, so that a law linear in the observation (a PD-like law near the slot) is
+    reachable exactly; it starts at zero like the output layer."""
 
     obs_dim: int
     hidden: tuple[int, ...]
     act_dim: int
+    skip: bool = False
 
     @property
     def layers(self) -> list[tuple[int, int]]:
@@ -170,11 +185,15 @@ class MLPShapes:
         return list(zip(sizes[1:], sizes[:-1], strict=True))  # (out, in)
 
     @property
-    def size(self) -> int:
+    def mlp_size(self) -> int:
         return sum(o * i + o for o, i in self.layers)
 
-    def unpack(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(..., P) parameters -> [(W (..., out, in), b (..., out)), ...] float32 views of one copy."""
+    @property
+    def size(self) -> int:
+        return self.mlp_size + (self.act_dim * self.obs_dim if self.skip else 0)
+
+    def unpack(self, theta: np.ndarray) -> Net:
+        """(..., P) parameters -> :class:`Net` of float32 views."""
         lead, at, out = theta.shape[:-1], 0, []
         flat = np.asarray(theta, dtype=np.float32)
         for o, i in self.layers:
@@ -182,10 +201,11 @@ class MLPShapes:
             at += o * i
             out.append((w, flat[..., at:at + o]))
             at += o
-        return out
+        skip = flat[..., at:].reshape(*lead, self.act_dim, self.obs_dim) if self.skip else None
+        return Net(out, skip)
 
     def init(self, rng: np.random.Generator) -> np.ndarray:
-        """Hidden layers ~ N(0, 1/fan_in), biases and the output layer zero: the initial policy acts 0."""
+        """Hidden layers ~ N(0, 1/fan_in); biases, the output layer and the skip zero: the initial policy acts 0."""
         theta, at = np.zeros(self.size), 0
         for k, (o, i) in enumerate(self.layers):
             if k < len(self.layers) - 1:
@@ -236,27 +256,35 @@ class ObsStats:
         return out
 
 
-def fold_normaliser(layers: list[tuple[np.ndarray, np.ndarray]], norm: Normaliser | None
-                    ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The same network without an input normaliser: W1' = W1 / std, b1' = b1 - W1' mean (for the export)."""
+def fold_normaliser(net: Net, norm: Normaliser | None) -> Net:
+    """The same policy without an input normaliser (for the export): W1' = W1 / std, b1' = b1 - W1' mean, and
+    with a skip S' = S / std, b_L' = b_L - S' mean (float64)."""
+    layers = [(np.asarray(w, dtype=np.float64), np.asarray(b, dtype=np.float64)) for w, b in net.layers]
+    skip = None if net.skip is None else np.asarray(net.skip, dtype=np.float64)
     if norm is None:
-        return layers
+        return Net(layers, skip)
     mean, inv_std = (np.asarray(v, dtype=np.float64) for v in norm)
-    w, b = (np.asarray(v, dtype=np.float64) for v in layers[0])
-    w1 = w * inv_std[None, :]
-    return [(w1, b - w1 @ mean), *layers[1:]]
+    w1 = layers[0][0] * inv_std[None, :]
+    layers[0] = (w1, layers[0][1] - w1 @ mean)
+    if skip is not None:
+        skip = skip * inv_std[None, :]
+        layers[-1] = (layers[-1][0], layers[-1][1] - skip @ mean)
+    return Net(layers, skip)
 
 
-def mlp_act(layers: Sequence[tuple[np.ndarray, np.ndarray]], obs: np.ndarray, norm: Normaliser | None = None
-            ) -> np.ndarray:
-    """(B, N, D) observations (normalised by ``norm`` if given) through per-copy layers
-    [(W (B, out, in), b (B, out))] -> (B, N, A) in [-1, 1]."""
+def mlp_act(net: Net, obs: np.ndarray, norm: Normaliser | None = None) -> np.ndarray:
+    """(B, N, D) observations (normalised by ``norm`` if given) through per-copy parameters (:class:`Net`:
+    W (B, out, in), b (B, out), S (B, A, D)) -> (B, N, A) in [-1, 1]."""
     x = np.asarray(obs, dtype=np.float32)
     if norm is not None:
         x = (x - norm[0]) * norm[1]
-    for w, b in layers:  # tanh between the layers and as the head
-        x = np.tanh(np.matmul(x, np.swapaxes(w, -1, -2)) + b[..., None, :])
-    return x
+    h = x
+    for k, (w, b) in enumerate(net.layers):  # tanh between the layers and as the head
+        z = np.matmul(h, np.swapaxes(w, -1, -2)) + b[..., None, :]
+        if k == len(net.layers) - 1 and net.skip is not None:
+            z = z + np.matmul(x, np.swapaxes(net.skip, -1, -2))
+        h = np.tanh(z)
+    return h
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -276,11 +304,11 @@ def env_action(a: np.ndarray, cfg: EnvConfig) -> np.ndarray:
     return np.ascontiguousarray(a[..., [0, 2]] if cfg.action_dim == 2 else a, dtype=np.float64)
 
 
-def rollout_errors(venv: AUVFormationVectorEnv, layers: Sequence[tuple[np.ndarray, np.ndarray]],
+def rollout_errors(venv: AUVFormationVectorEnv, net: Net,
                    seeds: Sequence[int], steps: int, norm: Normaliser | None = None, stats: ObsStats | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run every copy ``steps`` steps from ``seeds`` (no auto-reset: the simulator is stepped directly),
-    acting with ``layers`` on observations normalised by ``norm``; ``stats`` (if given) gathers every
+    acting with ``net`` on observations normalised by ``norm``; ``stats`` (if given) gathers every
     observation the copies act on while their episode runs.
 
     Returns ``t`` (B, T + 1) s, ``err`` (B, T + 1, N) m (the slot errors, the reset's included) and
@@ -302,7 +330,7 @@ def rollout_errors(venv: AUVFormationVectorEnv, layers: Sequence[tuple[np.ndarra
     for k in range(steps):
         if stats is not None:
             stats.add(obs[alive])
-        out = sim.step(env_action(mlp_act(layers, obs, norm), cfg))
+        out = sim.step(env_action(mlp_act(net, obs, norm), cfg))
         obs = out["obs"]
         t[:, k + 1] = out["info"][:, 0, C_T]
         err[:, k + 1] = out["info"][..., C_POS]
@@ -349,7 +377,7 @@ class _Trainer:
         self.cfg, self.dir = cfg, run_dir
         # every training configuration has the default's observation layout and (X, Y, N) force actions
         self.shapes = MLPShapes(observation_dim(scenario_config("default", cfg.horizon).n_neighbors),
-                                tuple(cfg.hidden), 3)
+                                tuple(cfg.hidden), 3, cfg.skip)
         self.rng = np.random.default_rng(cfg.seed)
         self.theta = self.shapes.init(self.rng)
         self.m = np.zeros_like(self.theta)
@@ -413,13 +441,13 @@ class _Trainer:
         eps = self.rng.standard_normal((cfg.pairs, self.theta.size))
         cand = np.concatenate([self.theta + sigma * eps, self.theta - sigma * eps])
         pop = cand.shape[0]
-        layers = self.shapes.unpack(np.repeat(cand, cfg.episodes, axis=0))
+        net = self.shapes.unpack(np.repeat(cand, cfg.episodes, axis=0))
         norm, seen = self.norm(), ObsStats(self.shapes.obs_dim)
         logs = []
         for env_cfg in self.training_configs():
             seeds = self.rng.integers(*TRAIN_SEED_RANGE, size=cfg.episodes)
             venv = self._venv(env_cfg, pop * cfg.episodes)
-            _, err, ended, _ = rollout_errors(venv, layers, np.tile(seeds, pop).tolist(), cfg.horizon, norm, seen)
+            _, err, ended, _ = rollout_errors(venv, net, np.tile(seeds, pop).tolist(), cfg.horizon, norm, seen)
             rms = fitness_rms(err, ended, cfg.window, cfg.error_cap).reshape(pop, cfg.episodes).mean(1)
             logs.append(np.log(np.maximum(rms, FITNESS_FLOOR)))
             self.frames += venv.num_envs * cfg.horizon
@@ -454,12 +482,12 @@ class _Trainer:
         """The leaderboard's RMS metric of ``theta`` (with ``norm``) on every selection configuration (selection
         seeds), and the mean env return over all of them."""
         n = self.cfg.select_seeds
-        layers = self.shapes.unpack(np.repeat(theta[None], n, axis=0))
+        net = self.shapes.unpack(np.repeat(theta[None], n, axis=0))
         out, returns = {}, []
         for name, env_cfg in self.selection_configs():
             venv = self._venv(env_cfg, n)
             seeds = [SELECTION_SEED_BASE + k for k in range(n)]
-            t, err, ended, ret = rollout_errors(venv, layers, seeds, env_cfg.max_cycles, norm)
+            t, err, ended, ret = rollout_errors(venv, net, seeds, env_cfg.max_cycles, norm)
             terminated = ended < env_cfg.max_cycles
             rms = selection_rms(t, err, ended, terminated)
             out[name] = float(np.nanmean(rms)) if np.isfinite(rms).any() else math.inf
@@ -606,8 +634,8 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
     run_dir = Path(run_dir)
     cfg = ESConfig(**_config_fields(json.loads((run_dir / "config.json").read_text())))
     trainer = _open_run(cfg, run_dir)
-    layers = [(w.astype(np.float32), b.astype(np.float32))
-              for w, b in fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)]
+    folded = fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)
+    layers = [(w.astype(np.float32), b.astype(np.float32)) for w, b in folded.layers]
     best_row = max(trainer.curve, key=lambda r: r["select_score"])
     curve = stage_curve(trainer)
     card = {"kind": "es", "algo": "OpenAI-ES",
@@ -621,10 +649,11 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
                          "select_rms": best_row["select_rms"]},
             "train_config": cfg.as_json(), "curve": curve, "name": name or Path(path).stem}
     env: dict[str, Any] = {}  # the default scenario's units and layout (every training configuration shares them)
-    path = export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
+    net = {"layers": layers, "activation": "tanh", "head": "tanh", "env": env, "skip": folded.skip}
+    path = export_mlp_policy(path, card=card, **net)
     # the SB3 cards' held-out evaluation (seeds 20000-20009: seen by no selection) against zero and tuned PD
     card["extras"] = {"held_out": evaluate_export(load_mlp_policy(path), CARD_SEEDS)}
-    path = export_mlp_policy(path, layers, activation="tanh", head="tanh", env=env, card=card)
+    path = export_mlp_policy(path, card=card, **net)
     plot_curve(path)
     return path
 

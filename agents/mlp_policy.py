@@ -11,7 +11,9 @@ An export is two files side by side:
     standard deviations, RLlib's default), ``head`` (:data:`HEADS`: how the means become the action:
     ``clip`` to [-1, 1], RLlib's Gaussian mean, the default, so exports written before the key load
     unchanged; ``tanh``, BenchMARL's TanhNormal / TanhDelta mode and the ES policies), ``log_std`` (optional:
-    a state-independent log standard deviation per action entry, for ``deterministic=False``);
+    a state-independent log standard deviation per action entry, for ``deterministic=False``), ``skip``
+    (optional, default false: a bias-free ``Linear(obs_dim, out)`` of the observation added to the last
+    layer's output; the ``state_dict`` keys are then ``body.*`` and ``skip.weight``);
   - env: ``env`` (the ``make_config`` keywords it was trained for) and ``obs_slots`` (the neighbour slots k
     its ``18 + 8 k`` observation reads);
   - card: ``kind`` (:data:`KINDS`), ``algo``, ``name``, ``library`` (its name, with its version or with
@@ -67,7 +69,7 @@ RESIDUALS = ("none",)
 #: activation name (RLlib's ``fcnet_activation`` spelling) -> torch module class name
 ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU", "silu": "SiLU", "swish": "SiLU", "elu": "ELU", "linear": None}
 
-NETWORK_KEYS = ("format", "obs_dim", "action_dim", "hidden", "activation", "output", "head", "log_std")
+NETWORK_KEYS = ("format", "obs_dim", "action_dim", "hidden", "activation", "output", "head", "log_std", "skip")
 ENV_KEYS = ("env", "obs_slots")
 #: the card: what the policy is, how it was trained and chosen (the keys ``export_mlp_policy(card=...)`` takes)
 CARD_KEYS = ("kind", "algo", "name", "library", "library_version", "residual", "budget", "seeds", "selection_seeds",
@@ -90,8 +92,9 @@ def meta_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def build_actor(obs_dim: int, hidden: list[int], activation: str, out_dim: int):
-    """The exported network: ``Linear`` + activation per hidden size, then a ``Linear`` to ``out_dim``."""
+def build_actor(obs_dim: int, hidden: list[int], activation: str, out_dim: int, skip: bool = False):
+    """The exported network: ``Linear`` + activation per hidden size, then a ``Linear`` to ``out_dim``; with
+    ``skip``, a ``SkipMLP`` that adds a bias-free ``Linear(obs_dim, out_dim)`` of the observation to it."""
     import torch.nn as nn
 
     layers: list[nn.Module] = []
@@ -103,7 +106,34 @@ def build_actor(obs_dim: int, hidden: list[int], activation: str, out_dim: int):
             layers.append(getattr(nn, act)())
         width = size
     layers.append(nn.Linear(width, out_dim))
-    return nn.Sequential(*layers)
+    body = nn.Sequential(*layers)
+    return _skip_mlp_class()(body, nn.Linear(obs_dim, out_dim, bias=False)) if skip else body
+
+
+@functools.cache
+def _skip_mlp_class() -> type:
+    import torch.nn as nn
+
+    class SkipMLP(nn.Module):
+        """``body(x) + skip(x)``: an MLP with a linear map of its input added to its output (the ES policies'
+        ``skip``, ``agents.es.MLPShapes``); its ``state_dict`` keys are ``body.*`` and ``skip.weight``."""
+
+        def __init__(self, body: nn.Module, skip: nn.Module) -> None:
+            super().__init__()
+            self.body, self.skip = body, skip
+
+        def forward(self, x):
+            return self.body(x) + self.skip(x)
+
+    return SkipMLP
+
+
+def _linears(net: Any) -> list[Any]:
+    """The ``Linear`` layers of a built actor's MLP, in order (its skip excluded)."""
+    import torch.nn as nn
+
+    body = net.body if hasattr(net, "body") else net
+    return [m for m in body if isinstance(m, nn.Linear)]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -139,6 +169,8 @@ def _network_problem(meta: dict[str, Any]) -> str | None:
         problem = _choice_problem({"head": "clip", **meta}, key, allowed)
         if problem:
             return problem
+    if not isinstance(meta.get("skip", False), bool):
+        return f"'skip' must be true or false, got {meta['skip']!r}"
     log_std = meta.get("log_std")
     if log_std is not None and not (isinstance(log_std, list) and len(log_std) == meta["action_dim"]
                                     and all(_is_number(x) for x in log_std)):
@@ -367,7 +399,8 @@ def _write_atomic(path: Path, write: Any) -> None:
 
 
 def export_mlp_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarray]], *, activation: str, head: str,
-                      env: dict[str, Any], card: dict[str, Any], log_std: Sequence[float] | None = None) -> Path:
+                      env: dict[str, Any], card: dict[str, Any], log_std: Sequence[float] | None = None,
+                      skip: np.ndarray | None = None) -> Path:
     """Write an MLP policy to ``path`` (``.pt``) and its ``.json`` beside it; returns the ``.pt`` path.
 
     ``layers``: ``[(W (out, in), b (out,)), ...]``, the activation between them; the last layer gives the
@@ -375,7 +408,9 @@ def export_mlp_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarra
     (:data:`HEADS`). ``env``: the ``make_config`` keywords it was trained for. ``card``: the keys of
     :data:`CARD_KEYS` (``kind``, ``algo``, ``library``, ``library_version``, ``residual``, ``budget``, ``seeds``,
     ``selection_seeds``, ``curve`` required; ``name``, ``extras`` optional). ``log_std``: an optional
-    state-independent log standard deviation per action entry (for sampled actions).
+    state-independent log standard deviation per action entry (for sampled actions). ``skip``: an optional
+    ``(out, obs_dim)`` matrix whose product with the observation adds to the last layer's output (network key
+    ``skip``: true).
 
     Everything is checked as the loader checks it (the selection seeds against the leaderboard's included)
     before a file is written; ValueError names the key. The files are written atomically and removed again if
@@ -403,15 +438,29 @@ def export_mlp_policy(path: str | Path, layers: list[tuple[np.ndarray, np.ndarra
         "activation": activation, "output": _output_kind(int(arrays[-1][0].shape[0]), action_dim), "head": head}
     if log_std is not None:
         meta["log_std"] = [float(x) for x in log_std]
+    skip_w = None if skip is None else _skip_array(skip, int(arrays[-1][0].shape[0]), obs_dim)
+    if skip_w is not None:
+        meta["skip"] = True
     problem = meta_problem(meta, path.parent if isinstance(card.get("curve"), str) else None)
     if problem:
         raise ValueError(f"cannot export {str(path)!r}: {problem}")
-    net = build_actor(obs_dim, meta["hidden"], activation, int(arrays[-1][0].shape[0]))
+    net = build_actor(obs_dim, meta["hidden"], activation, int(arrays[-1][0].shape[0]), skip_w is not None)
     with torch.no_grad():
-        for target, (w, b) in zip([m for m in net if isinstance(m, torch.nn.Linear)], arrays, strict=True):
+        for target, (w, b) in zip(_linears(net), arrays, strict=True):
             target.weight.copy_(torch.from_numpy(w))
             target.bias.copy_(torch.from_numpy(b))
+        if skip_w is not None:
+            net.skip.weight.copy_(torch.from_numpy(skip_w))
     return write_export(path, net, meta)
+
+
+def _skip_array(skip: Any, out_dim: int, obs_dim: int) -> np.ndarray:
+    w = np.asarray(skip, dtype=np.float32)
+    if w.shape != (out_dim, obs_dim):
+        raise ValueError(f"skip has shape {w.shape}; it must be (out, obs_dim) = ({out_dim}, {obs_dim})")
+    if not np.isfinite(w).all():
+        raise ValueError("skip holds NaN or infinite weights")
+    return w
 
 
 def write_export(path: Path, net: Any, meta: dict[str, Any]) -> Path:
@@ -438,7 +487,7 @@ def _load_network(path: Path, meta: dict[str, Any]):
     import torch
 
     out_dim = meta["action_dim"] * (2 if meta["output"] == "mean_log_std" else 1)
-    net = build_actor(meta["obs_dim"], meta["hidden"], meta["activation"], out_dim)
+    net = build_actor(meta["obs_dim"], meta["hidden"], meta["activation"], out_dim, meta.get("skip", False))
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
         net.load_state_dict(state)

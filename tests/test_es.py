@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from agents.es import ESConfig, MLPShapes, _open_run, fitness_rms, mlp_act, train
+from agents.es import ESConfig, MLPShapes, Net, _open_run, fitness_rms, mlp_act, train
 
 SMALL = dict(pairs=4, episodes=1, horizon=40, select_seeds=2, eval_horizon=40, eval_every=2, checkpoint_every=2)
 
@@ -22,6 +22,7 @@ def test_unknown_scenario_names_the_allowed_ones_and_the_closest():
     ("sigma", -0.1, "sigma must be a finite number > 0"),
     ("window", 1.0, r"window must be a number in \[0, 1\)"),
     ("hidden", (), "hidden must be one or more positive integers"),
+    ("skip", 1, "skip must be True or False, got 1"),
     ("scenarios", ("generalist", "default"), "give it alone"),
 ])
 def test_bad_fields_are_named(field, value, match):
@@ -79,10 +80,27 @@ def test_mlp_act_is_the_per_copy_tanh_mlp():
     obs = rng.standard_normal((2, 3, 5)).astype(np.float32)
     out = mlp_act(shapes.unpack(theta), obs)
     for b in range(2):
-        (w1, b1), (w2, b2) = shapes.unpack(theta[b])
+        (w1, b1), (w2, b2) = shapes.unpack(theta[b]).layers
         ref = np.tanh(np.tanh(obs[b] @ w1.T + b1) @ w2.T + b2)
         np.testing.assert_allclose(out[b], ref, rtol=1e-5, atol=1e-6)
     assert np.all(np.abs(out) <= 1.0)
+
+
+def test_the_skip_adds_a_linear_map_of_the_observation_before_the_head():
+    shapes = MLPShapes(5, (4,), 3, skip=True)
+    assert shapes.size == MLPShapes(5, (4,), 3).size + 15
+    rng = np.random.default_rng(3)
+    theta = rng.standard_normal((2, shapes.size))
+    obs = rng.standard_normal((2, 3, 5)).astype(np.float32)
+    out = mlp_act(shapes.unpack(theta), obs)
+    for b in range(2):
+        net = shapes.unpack(theta[b])
+        (w1, b1), (w2, b2) = net.layers
+        ref = np.tanh(np.tanh(obs[b] @ w1.T + b1) @ w2.T + b2 + obs[b] @ net.skip.T)
+        np.testing.assert_allclose(out[b], ref, rtol=1e-5, atol=1e-6)
+    start = shapes.init(np.random.default_rng(1))
+    assert np.all(shapes.unpack(start).skip == 0.0)
+    assert np.all(mlp_act(shapes.unpack(start[None]), obs[:1]) == 0.0)
 
 
 def test_initial_policy_acts_zero():
@@ -113,13 +131,16 @@ def test_the_exported_network_folds_the_normaliser_in():
     mean, inv_std = stats.normaliser(floor=0.01)
     np.testing.assert_allclose(mean, 3.0, atol=0.1)
     np.testing.assert_allclose(1.0 / inv_std, 0.5, atol=0.05)
-    shapes = MLPShapes(5, (4,), 3)
-    theta = rng.standard_normal(shapes.size)
     obs = rng.normal(3.0, 0.5, (1, 3, 5)).astype(np.float32)
-    normalised = mlp_act(shapes.unpack(theta[None]), obs, (mean, inv_std))
-    folded = fold_normaliser(shapes.unpack(theta), (mean, inv_std))
-    plain = mlp_act([(w[None].astype(np.float32), b[None].astype(np.float32)) for w, b in folded], obs)
-    np.testing.assert_allclose(plain, normalised, atol=2e-5)
+    for skip in (False, True):
+        shapes = MLPShapes(5, (4,), 3, skip=skip)
+        theta = rng.standard_normal(shapes.size)
+        normalised = mlp_act(shapes.unpack(theta[None]), obs, (mean, inv_std))
+        folded = fold_normaliser(shapes.unpack(theta), (mean, inv_std))
+        assert (folded.skip is None) == (not skip)
+        plain = mlp_act(Net([(w[None].astype(np.float32), b[None].astype(np.float32)) for w, b in folded.layers],
+                            None if folded.skip is None else folded.skip[None].astype(np.float32)), obs)
+        np.testing.assert_allclose(plain, normalised, atol=5e-5)
 
 
 def test_a_constant_feature_is_divided_by_the_floor_not_zero():
@@ -162,3 +183,24 @@ def test_a_curriculum_stage_starts_at_the_parents_selected_centre_and_counts_its
     curve = stage_curve(c)  # the card's curve: both stages, the second counted from the start of the first
     assert [r["stage"] for r in curve] == [1.0] * len(p.curve) + [2.0] * len(c.curve)
     assert curve[len(p.curve)]["frames"] == p.frames + c.curve[0]["frames"]
+
+
+def test_an_exported_skip_run_acts_as_its_selected_centre(tmp_path):
+    pytest.importorskip("torch", reason="the exports need torch (the rl extra)")
+    from agents.es import _Trainer, export_run, fold_normaliser
+    from auv_formation_env import agents
+
+    cfg = ESConfig(iterations=2, skip=True, **SMALL)
+    train(cfg, tmp_path / "run")
+    trainer = _Trainer(cfg, tmp_path / "run")
+    trainer.load()
+    assert np.any(trainer.shapes.unpack(trainer.theta).skip != 0.0)  # the skip is trained
+    trainer.best = trainer.theta.copy()  # select the trained centre (two iterations need not beat the start)
+    trainer.save()
+    path = export_run(tmp_path / "run", tmp_path / "es_skip.pt")
+    policy = agents.load(path)
+    assert policy.card["train_config"]["skip"] is True and "held_out" in policy.card["extras"]
+    obs = np.random.default_rng(0).normal(0, 1, (1, 3, 42)).astype(np.float32)
+    net = fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)
+    want = mlp_act(Net([(w[None], b[None]) for w, b in net.layers], net.skip[None]), obs)[0]
+    np.testing.assert_allclose(policy.model.predict(obs[0])[0], want, atol=1e-5)

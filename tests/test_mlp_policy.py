@@ -90,6 +90,31 @@ def test_round_trip_acts_as_the_source_network(tmp_path, head, out, squash):
             policy.predict(stacked, deterministic=False)
 
 
+def test_a_linear_skip_round_trips_and_adds_to_the_last_layer(tmp_path):
+    layers = _layers()
+    skip = np.random.default_rng(4).normal(0, 0.3, (ACT, OBS)).astype(np.float32)
+    path = export_mlp_policy(tmp_path / "s.pt", layers, activation="tanh", head="tanh", env={}, card=CARD, skip=skip)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta["skip"] is True and meta["hidden"] == list(HIDDEN)
+    assert set(torch.load(path, weights_only=True)) >= {"skip.weight", "body.0.weight"}
+    policy = agents.load(path)
+    obs = np.random.default_rng(5).normal(0, 1, (4, OBS)).astype(np.float32)
+    want = np.tanh(_numpy_means(layers, obs) + obs.astype(np.float64) @ skip.T.astype(np.float64))
+    actions = policy.model.predict(obs)[0]  # the network itself (the fleet wrapper adapts observations)
+    np.testing.assert_allclose(actions, want, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(actions, np.tanh(_numpy_means(layers, obs)), atol=1e-3)
+    _rewrite(path, skip="yes")
+    with pytest.raises(CheckpointError, match=r"'skip' must be true or false, got 'yes'"):
+        agents.load(path)
+    _rewrite(path, skip=False)  # the file holds a skip the metadata does not describe
+    with pytest.raises(CheckpointError, match=r"does not hold the network its s.json describes"):
+        agents.load(path)
+    with pytest.raises(ValueError, match=r"skip has shape \(3, 41\); it must be \(out, obs_dim\) = \(3, 42\)"):
+        export_mlp_policy(tmp_path / "t.pt", layers, activation="tanh", head="tanh", env={}, card=CARD,
+                          skip=skip[:, :41])
+    assert not (tmp_path / "t.pt").exists()
+
+
 def test_export_is_deterministic_and_log_std_gives_a_noise_model(tmp_path):
     a = export_mlp_policy(tmp_path / "a.pt", _layers(), activation="relu", head="clip", env={}, card=CARD,
                           log_std=[-1.0, -2.0, -3.0])
