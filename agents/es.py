@@ -15,7 +15,11 @@ Fitness (what the population is ranked on): the RMS slot error ``|p - p_d|`` ove
 remaining sample counts ``error_cap``), averaged over the candidate's episodes; over several training
 configurations ``-mean_c log(rms_c)`` (so a 10 % gain counts the same on an easy and a hard configuration).
 It is the quantity the leaderboard ranks on (its ``rms_error`` starts at each AUV's convergence time instead of
-a fixed fraction), with the env's own reward terms left out: no shaping, no classical controller.
+a fixed fraction), with the env's own reward terms left out: no shaping, no classical controller. With
+``fitness="leaderboard"`` an episode scores the leaderboard's ``rms_error`` itself (from each AUV's convergence to
+1 m on, so the convergence tail counts; :func:`leaderboard_fitness_rms`, a terminated episode scoring
+``error_cap``): the steady state of the ``window`` fitness can be far below the metric (tuned PD on
+``payload_step``: 0.016 m over the second half, 0.127 m on the board).
 
 Training configurations (``scenarios``): ``"default"`` (the default RL scenario), any leaderboard scenario's
 configuration by name (its env keywords only, never its seeds), ``"currents_lossy"`` (the MARL ladder's mid
@@ -77,6 +81,7 @@ EXTRA_SCENARIOS: dict[str, dict[str, Any]] = {
                        **LEADERBOARD_SCENARIOS["lossy_acoustics"].env_kwargs},
 }
 GENERALIST = "generalist"
+FITNESS_KINDS = ("window", "leaderboard")
 
 
 @dataclass(frozen=True)
@@ -91,6 +96,7 @@ class ESConfig:
     draws: int = 4  # configurations per iteration with the "generalist" scenario
     horizon: int = 240  # control steps per training episode
     window: float = 1.0 / 3.0  # fitness counts the steps after this fraction of the episode
+    fitness: str = "window"  # what a training episode scores: FITNESS_KINDS (module docstring)
     error_cap: float = 20.0  # m, per-sample cap of the fitness error
     obs_norm: bool = True  # normalise observations by running training statistics (ARS V2, OpenAI-ES)
     obs_std_floor: float = 0.01  # smallest standard deviation a feature is divided by
@@ -150,6 +156,9 @@ def _check_config(cfg: ESConfig) -> None:
             raise ValueError(f"{key} must be a finite number > 0, got {value!r}")
     if not (isinstance(cfg.weight_decay, (int, float)) and 0 <= cfg.weight_decay < 1):
         raise ValueError(f"weight_decay must be a number in [0, 1), got {cfg.weight_decay!r}")
+    if cfg.fitness not in FITNESS_KINDS:
+        raise ValueError(f"fitness must be one of {', '.join(FITNESS_KINDS)}, got {cfg.fitness!r}"
+                         f"{did_you_mean(str(cfg.fitness), FITNESS_KINDS)}")
     if not (isinstance(cfg.window, (int, float)) and 0 <= cfg.window < 1):
         raise ValueError(f"window must be a number in [0, 1), got {cfg.window!r}")
 
@@ -355,6 +364,15 @@ def fitness_rms(err: np.ndarray, ended: np.ndarray, window: float, cap: float) -
     return np.sqrt(np.mean(e[:, counted] ** 2, axis=(1, 2)))
 
 
+def leaderboard_fitness_rms(t: np.ndarray, err: np.ndarray, ended: np.ndarray, horizon: int, cap: float
+                            ) -> np.ndarray:
+    """(B,) the ``leaderboard`` fitness's RMS error per copy: the leaderboard's ``rms_error`` of the episode
+    (:func:`selection_rms`), capped at ``cap`` m; an episode that ended before ``horizon`` (terminated) scores
+    ``cap``, so that ending one early never pays."""
+    rms = selection_rms(t, err, ended, ended < horizon)
+    return np.where((ended < horizon) | ~np.isfinite(rms), cap, np.minimum(rms, cap))
+
+
 def selection_rms(t: np.ndarray, err: np.ndarray, ended: np.ndarray, terminated: np.ndarray) -> np.ndarray:
     """(B,) the leaderboard's ``rms_error`` of each copy's episode (fleet mean; NaN if none is finite)."""
     out = np.empty(t.shape[0])
@@ -447,8 +465,12 @@ class _Trainer:
         for env_cfg in self.training_configs():
             seeds = self.rng.integers(*TRAIN_SEED_RANGE, size=cfg.episodes)
             venv = self._venv(env_cfg, pop * cfg.episodes)
-            _, err, ended, _ = rollout_errors(venv, net, np.tile(seeds, pop).tolist(), cfg.horizon, norm, seen)
-            rms = fitness_rms(err, ended, cfg.window, cfg.error_cap).reshape(pop, cfg.episodes).mean(1)
+            t, err, ended, _ = rollout_errors(venv, net, np.tile(seeds, pop).tolist(), cfg.horizon, norm, seen)
+            if cfg.fitness == "leaderboard":
+                rms = leaderboard_fitness_rms(t, err, ended, cfg.horizon, cfg.error_cap)
+            else:
+                rms = fitness_rms(err, ended, cfg.window, cfg.error_cap)
+            rms = rms.reshape(pop, cfg.episodes).mean(1)
             logs.append(np.log(np.maximum(rms, FITNESS_FLOOR)))
             self.frames += venv.num_envs * cfg.horizon
             self.agent_steps += venv.num_envs * cfg.horizon * env_cfg.n_agents

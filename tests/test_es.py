@@ -23,6 +23,7 @@ def test_unknown_scenario_names_the_allowed_ones_and_the_closest():
     ("window", 1.0, r"window must be a number in \[0, 1\)"),
     ("hidden", (), "hidden must be one or more positive integers"),
     ("skip", 1, "skip must be True or False, got 1"),
+    ("fitness", "leaderbord", r"fitness must be one of window, leaderboard, got .leaderbord.*leaderboard"),
     ("scenarios", ("generalist", "default"), "give it alone"),
 ])
 def test_bad_fields_are_named(field, value, match):
@@ -204,3 +205,32 @@ def test_an_exported_skip_run_acts_as_its_selected_centre(tmp_path):
     net = fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)
     want = mlp_act(Net([(w[None], b[None]) for w, b in net.layers], net.skip[None]), obs)[0]
     np.testing.assert_allclose(policy.model.predict(obs[0])[0], want, atol=1e-5)
+
+
+def test_the_leaderboard_fitness_is_the_boards_metric_and_never_pays_for_ending_early():
+    from agents.es import leaderboard_fitness_rms, selection_rms
+
+    t = np.arange(11.0)[None].repeat(2, 0)
+    err = np.zeros((2, 11, 3))
+    err[:, :4] = 5.0  # converged (<= 1 m) from t = 4 on
+    err[:, 4:] = 0.5
+    ended = np.array([10, 10])
+    rms = leaderboard_fitness_rms(t, err, ended, horizon=10, cap=20.0)
+    np.testing.assert_allclose(rms, selection_rms(t, err, ended, ended < 10))
+    assert rms[0] == pytest.approx(0.5)
+    ended_early = leaderboard_fitness_rms(t, err, np.array([6, 10]), horizon=10, cap=20.0)
+    assert ended_early[0] == 20.0 and ended_early[1] == pytest.approx(0.5)
+    far = leaderboard_fitness_rms(t, np.full((2, 11, 3), 50.0), ended, horizon=10, cap=20.0)
+    assert np.all(far == 20.0)
+
+
+def test_training_on_the_leaderboard_fitness_moves_the_centre(tmp_path):
+    from agents.es import _Trainer
+
+    cfg = ESConfig(iterations=1, fitness="leaderboard", **SMALL)
+    train(cfg, tmp_path)
+    trainer = _Trainer(cfg, tmp_path)
+    trainer.load()
+    start = _Trainer(cfg, tmp_path / "fresh").theta
+    assert trainer.iteration == 1 and not np.array_equal(trainer.theta, start)
+    assert np.isfinite(trainer.curve[-1]["fitness_mean"])
