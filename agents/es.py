@@ -91,6 +91,7 @@ class ESConfig:
     scenarios: tuple[str, ...] = ("default",)  # training configurations (module docstring)
     hidden: tuple[int, ...] = (32,)  # hidden layer sizes of the tanh MLP
     skip: bool = False  # a linear map from the observation beside the MLP, before the head (MLPShapes)
+    obs_slots: int = 3  # neighbour slots the policy reads: the observation's first 18 + 8 obs_slots entries
     pairs: int = 32  # antithetic pairs per iteration (population 2 * pairs)
     episodes: int = 2  # episodes per candidate per training configuration
     draws: int = 4  # configurations per iteration with the "generalist" scenario
@@ -137,12 +138,16 @@ def _check_config(cfg: ESConfig) -> None:
         raise ValueError(f"init_from: {cfg.init_from!r} holds no ES run (no state.npz)")
     if GENERALIST in cfg.scenarios and len(cfg.scenarios) > 1:
         raise ValueError(f"scenarios: {GENERALIST!r} draws its own configurations; give it alone")
-    ints = {"pairs": 1, "episodes": 1, "draws": 1, "horizon": 2, "iterations": 0, "eval_every": 1,
+    ints = {"obs_slots": 0, "pairs": 1, "episodes": 1, "draws": 1, "horizon": 2, "iterations": 0, "eval_every": 1,
             "checkpoint_every": 1, "select_seeds": 1, "eval_horizon": 2, "seed": 0}
     for key, floor in ints.items():
         value = getattr(cfg, key)
         if isinstance(value, bool) or not isinstance(value, int) or value < floor:
             raise ValueError(f"{key} must be an integer >= {floor}, got {value!r}")
+    slots = make_config().n_neighbors  # every training configuration's observation has the default's slots
+    if cfg.obs_slots > slots:
+        raise ValueError(f"obs_slots must be an integer in [0, {slots}] (the observation's neighbour slots), got "
+                         f"{cfg.obs_slots!r}")
     if not cfg.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in cfg.hidden):
         raise ValueError(f"hidden must be one or more positive integers, got {cfg.hidden!r}")
     if not (isinstance(cfg.sigma_decay, (int, float)) and 0 < cfg.sigma_decay <= 1):
@@ -335,12 +340,13 @@ def rollout_errors(venv: AUVFormationVectorEnv, net: Net,
     ended = np.full(b, steps)
     ret = np.zeros(b)
     alive = np.ones(b, dtype=bool)
-    obs = sim.out["obs"]
+    width = net.layers[0][0].shape[-1]  # the policy reads the first 18 + 8 k entries (ESConfig.obs_slots)
+    obs = sim.out["obs"][..., :width]
     for k in range(steps):
         if stats is not None:
             stats.add(obs[alive])
         out = sim.step(env_action(mlp_act(net, obs, norm), cfg))
-        obs = out["obs"]
+        obs = out["obs"][..., :width]
         t[:, k + 1] = out["info"][:, 0, C_T]
         err[:, k + 1] = out["info"][..., C_POS]
         ret += np.where(alive, out["reward"].mean(axis=1), 0.0)
@@ -393,8 +399,9 @@ class _Trainer:
 
     def __init__(self, cfg: ESConfig, run_dir: Path) -> None:
         self.cfg, self.dir = cfg, run_dir
-        # every training configuration has the default's observation layout and (X, Y, N) force actions
-        self.shapes = MLPShapes(observation_dim(scenario_config("default", cfg.horizon).n_neighbors),
+        # every training configuration has the default's observation layout (the policy reads its first
+        # 18 + 8 obs_slots entries) and (X, Y, N) force actions
+        self.shapes = MLPShapes(observation_dim(cfg.obs_slots),
                                 tuple(cfg.hidden), 3, cfg.skip)
         self.rng = np.random.default_rng(cfg.seed)
         self.theta = self.shapes.init(self.rng)

@@ -23,6 +23,8 @@ def test_unknown_scenario_names_the_allowed_ones_and_the_closest():
     ("window", 1.0, r"window must be a number in \[0, 1\)"),
     ("hidden", (), "hidden must be one or more positive integers"),
     ("skip", 1, "skip must be True or False, got 1"),
+    ("obs_slots", 4, r"obs_slots must be an integer in \[0, 3\]"),
+    ("obs_slots", -1, "obs_slots must be an integer >= 0"),
     ("fitness", "leaderbord", r"fitness must be one of window, leaderboard, got .leaderbord.*leaderboard"),
     ("scenarios", ("generalist", "default"), "give it alone"),
 ])
@@ -191,7 +193,7 @@ def test_an_exported_skip_run_acts_as_its_selected_centre(tmp_path):
     from agents.es import _Trainer, export_run, fold_normaliser
     from auv_formation_env import agents
 
-    cfg = ESConfig(iterations=2, skip=True, **SMALL)
+    cfg = ESConfig(iterations=2, skip=True, obs_slots=1, **SMALL)  # the policy reads 18 + 8 entries
     train(cfg, tmp_path / "run")
     trainer = _Trainer(cfg, tmp_path / "run")
     trainer.load()
@@ -201,7 +203,8 @@ def test_an_exported_skip_run_acts_as_its_selected_centre(tmp_path):
     path = export_run(tmp_path / "run", tmp_path / "es_skip.pt")
     policy = agents.load(path)
     assert policy.card["train_config"]["skip"] is True and "held_out" in policy.card["extras"]
-    obs = np.random.default_rng(0).normal(0, 1, (1, 3, 42)).astype(np.float32)
+    assert trainer.shapes.obs_dim == 26 and policy.meta["obs_slots"] == 1
+    obs = np.random.default_rng(0).normal(0, 1, (1, 3, 26)).astype(np.float32)
     net = fold_normaliser(trainer.shapes.unpack(trainer.best), trainer.best_norm)
     want = mlp_act(Net([(w[None], b[None]) for w, b in net.layers], net.skip[None]), obs)[0]
     np.testing.assert_allclose(policy.model.predict(obs[0])[0], want, atol=1e-5)
