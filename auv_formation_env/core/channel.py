@@ -153,14 +153,14 @@ def deliver(t: float, arrival, pending, table, heard) -> None:
     overtake it) never replaces a newer one already held.
     """
     n, depth = arrival.shape[0], arrival.shape[2]
+    due = t + _ARRIVAL_SLACK
     for i in range(n):
-        heard[i] = 0
+        got = 0
         for j in range(n):
-            best = -1
-            best_sent = table[i, j, T_SEND]
+            best, best_sent = -1, -np.inf  # best_sent is read only once best >= 0
             for s in range(depth):
-                if arrival[i, j, s] <= t + _ARRIVAL_SLACK:
-                    heard[i] += 1
+                if arrival[i, j, s] <= due:
+                    got += 1
                     arrival[i, j, s] = np.inf
                     sent = pending[j, s, T_SEND]
                     if sent > table[i, j, T_SEND] and (best < 0 or sent >= best_sent):
@@ -168,3 +168,4 @@ def deliver(t: float, arrival, pending, table, heard) -> None:
             if best >= 0:
                 for f in range(table.shape[2]):
                     table[i, j, f] = pending[j, best, f]
+        heard[i] = got

@@ -1,0 +1,103 @@
+"""Pairwise work that scales (issue 24): the O(N K) neighbour selection of ``core.task.nearest_neighbours``
+against the O(N^2) rank count it replaced (kept here as the reference) and NumPy's stable argsort, on random
+keys with ties, NaN, invalid slots, infinite distances and K > N - 1, and on a real simulator's tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from auv_formation_env.config import make_config
+from auv_formation_env.core.sim import FormationSim
+from auv_formation_env.core.task import _INVALID_KEY, nearest_neighbours, neighbour_keys
+
+
+def _before(a: float, b: float) -> bool:
+    """0.4.0's order of neighbour keys: ascending, NaN after everything."""
+    if a != a:
+        return False
+    return b != b or a < b
+
+
+def rank_count_reference(key: np.ndarray, i: int, k: int) -> list[int]:
+    """0.4.0's ``nearest_neighbours`` after its keys: each sender's slot is its rank (how many sort before it)."""
+    n = key.shape[0]
+    order = [-1] * k
+    for j in range(n):
+        rank = sum(1 for m in range(n) if _before(key[m], key[j]) or (m < j and not _before(key[j], key[m])))
+        if rank < k and j != i:
+            order[rank] = j
+    return order
+
+
+def argsort_reference(key: np.ndarray, i: int, k: int) -> list[int]:
+    """The same slots from NumPy's stable argsort (NaN last): rank r's sender, -1 for i itself or past N."""
+    ranked = [int(j) for j in np.argsort(key, kind="stable")[:k]]
+    return [-1 if j == i else j for j in ranked] + [-1] * (k - len(ranked))
+
+
+def _random_case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """x, table, valid and i with many equal squared distances (an integer grid), NaN and infinite positions."""
+    i = int(rng.integers(n))
+    x = np.zeros(6 * n)
+    x[6 * i:6 * i + 2] = rng.integers(-3, 4, 2)
+    table = np.zeros((n, n, 11))
+    pos = rng.integers(-3, 4, (n, 2)).astype(float)
+    pos[rng.random(n) < 0.1] = np.nan
+    pos[rng.random(n) < 0.1] = 1e200  # squared distance inf: ties with i's own key inf, broken by index
+    table[i, :, 2:4] = pos
+    valid = rng.random((n, n)) < rng.uniform(0.0, 1.0)
+    return x, table, valid, i
+
+
+@pytest.mark.parametrize("n_max", [4, 12, 40])
+def test_selection_equals_the_rank_count_and_the_stable_argsort(n_max):
+    rng = np.random.default_rng(n_max)
+    for _ in range(300):
+        n = int(rng.integers(1, n_max + 1))
+        k = int(rng.integers(1, n + 4))  # K > N - 1 too
+        x, table, valid, i = _random_case(rng, n)
+        key = np.empty(n)
+        order = np.full(k, 99, dtype=np.int64)
+        nearest_neighbours(x, table, valid, i, k, key, order)
+        keys = np.empty(n)
+        neighbour_keys(x, table, valid, i, keys)
+        got = order.tolist()
+        assert got == rank_count_reference(keys, i, k), (n, k, i, keys)
+        assert got == argsort_reference(keys, i, k), (n, k, i, keys)
+
+
+def test_keys_mark_invalid_senders_and_the_agent_itself():
+    rng = np.random.default_rng(1)
+    x, table, valid, i = _random_case(rng, 9)
+    valid[i, :] = False
+    valid[i, (i + 1) % 9] = True
+    key = np.empty(9)
+    neighbour_keys(x, table, valid, i, key)
+    assert key[i] == np.inf
+    others = [j for j in range(9) if j not in (i, (i + 1) % 9)]
+    assert np.all(key[others] == _INVALID_KEY)
+
+
+def test_selection_on_a_real_fleet_equals_the_rank_count():
+    """Every agent's slots on a 48-vehicle simulator's received tables (packet loss, delays, a short range)
+    after 12 steps: the selection the kernel ran equals the reference on the same keys."""
+    cfg = make_config(n_agents=48, n_neighbors=5, comm_range=60.0, packet_loss=0.3, max_cycles=10**6,
+                      terminate_on_collision=False)
+    sim = FormationSim(cfg, 2)
+    sim.reset(seeds=np.array([4, 5]))
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        sim.step(rng.uniform(-1, 1, (2, 48, cfg.action_dim)))
+    s, k = sim.state, sim.n_obs
+    key, order = np.empty(48), np.empty(k, dtype=np.int64)
+    for b in range(2):
+        for i in range(48):
+            nearest_neighbours(s.x[b], s.table[b], s.valid[b], i, k, key, order)
+            keys = np.empty(48)
+            neighbour_keys(s.x[b], s.table[b], s.valid[b], i, keys)
+            assert order.tolist() == rank_count_reference(keys, i, k)
+            # the kernel's observation used these slots: a slot's valid flag is set iff it holds a valid sender
+            flags = sim.out["default_obs"][b, i, 18 + 7::8]
+            held = np.array([j >= 0 and s.valid[b, i, j] for j in order], dtype=np.float32)
+            np.testing.assert_array_equal(flags, held)
