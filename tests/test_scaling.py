@@ -101,3 +101,47 @@ def test_selection_on_a_real_fleet_equals_the_rank_count():
             flags = sim.out["default_obs"][b, i, 18 + 7::8]
             held = np.array([j >= 0 and s.valid[b, i, j] for j in order], dtype=np.float32)
             np.testing.assert_array_equal(flags, held)
+
+
+def test_memoised_received_rate_has_the_bits_of_the_direct_one():
+    """``physics.received_rate`` (memo per sender) against ``neighbour_rate`` on repeated thetas, both zeros,
+    NaN and inf, in any order, on a path whose rate varies with theta and on a constant-speed one."""
+    from auv_formation_env.core.physics import neighbour_rate, received_rate
+
+    rng = np.random.default_rng(7)
+    for path in ("sinusoid", "lemniscate", "circle"):
+        prm = FormationSim(make_config(path=path), 1).params
+        const, kind, speed = prm.const_rate, prm.path_kind, prm.speed
+        assert np.isnan(const) == (path != "circle")
+        n = 6
+        memo = np.full((2, n), np.nan)
+        d8 = np.zeros(8)
+        pool = np.array([0.0, -0.0, np.nan, np.inf, 1e-300, -3.5, 2.0, 2.0 + 1e-15, 17.25])
+        for theta, j in zip(rng.choice(pool, 400), rng.integers(0, n, 400), strict=True):
+            got = received_rate(const, kind, prm.path_prm, speed, float(theta), d8, memo, int(j))
+            want = neighbour_rate(const, kind, prm.path_prm, speed, float(theta), d8)
+            assert np.array([got]).view(np.int64)[0] == np.array([want]).view(np.int64)[0] or (
+                np.isnan(got) and np.isnan(want)), (path, theta, got, want)
+
+
+def test_consensus_state_is_the_same_with_a_stale_memo():
+    """The consensus terms of one copy with the rate memo left by other copies equal those from an empty memo,
+    bit for bit (the memo is a cache of a pure function, shared by a chunk's copies)."""
+    from auv_formation_env.core.physics import consensus_state
+
+    cfg = make_config(n_agents=24, path="sinusoid", packet_loss=0.3, max_cycles=10**6, terminate_on_collision=False)
+    sim = FormationSim(cfg, 3)
+    sim.reset(seeds=np.array([1, 2, 3]))
+    rng = np.random.default_rng(2)
+    for _ in range(9):
+        sim.step(rng.uniform(-1, 1, (3, 24, cfg.action_dim)))
+    s, w = sim.state, sim.work
+    kept = (s.cons.copy(), s.xi.copy(), s.theta_dot.copy(), s.valid.copy(), s.age.copy())
+    for b in (2, 0, 1):
+        w.rate_memo[...] = np.nan
+        consensus_state(sim.params, s, w, b)
+        fresh = [a[b].copy() for a in (s.cons, s.xi, s.theta_dot, s.valid, s.age)]
+        consensus_state(sim.params, s, w, (b + 1) % 3)  # leaves the memo of another copy
+        consensus_state(sim.params, s, w, b)
+        for a, f, k in zip((s.cons, s.xi, s.theta_dot, s.valid, s.age), fresh, kept, strict=True):
+            assert a[b].tobytes() == f.tobytes() == k[b].tobytes()

@@ -308,6 +308,22 @@ def neighbour_rate(const_rate: float, kind: int, prm, speed: float, theta: float
 
 
 @njit
+def received_rate(const_rate: float, kind: int, prm, speed: float, theta: float, d8, memo, j: int) -> float:
+    """:func:`neighbour_rate` at a theta received from sender j, memoised: ``memo`` (2, N) holds the last theta
+    evaluated for each sender and its rate, returned again for a theta of the same bits (the rate is a function
+    of theta alone). Receivers mostly hold the same message of a sender, so off constant-speed paths the rate
+    is evaluated about once per message instead of once per (receiver, sender) pair."""
+    if const_rate == const_rate:
+        return const_rate
+    seen = memo[0, j]
+    if theta == seen and math.copysign(1.0, theta) == math.copysign(1.0, seen):  # same bits (NaN never equal)
+        return memo[1, j]
+    rate = nominal_rate(kind, prm, speed, theta, d8)
+    memo[0, j], memo[1, j] = theta, rate
+    return rate
+
+
+@njit
 def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, rule: tuple, gains: tuple,
                     valid, age, cons, xi, theta_dot, slope) -> None:
     """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16) of one copy.
@@ -317,10 +333,10 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
     feeds the rate back across vehicles and is unstable at acoustic update periods). Stores
     cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age, xi, theta_dot, and the
     law's slope d theta_dot / d xi for the feed-forward (one tanh per vehicle for both).
-    ``path`` = (const_rate, kind, prm, U_0, d8 scratch), ``rule`` = (theta_rule, consensus_range, timeout),
-    ``gains`` = (gamma, beta_c, eps).
+    ``path`` = (const_rate, kind, prm, U_0, d8 scratch, memo (2, N) of :func:`received_rate`), ``rule`` =
+    (theta_rule, consensus_range, timeout), ``gains`` = (gamma, beta_c, eps).
     """
-    const_rate, kind, prm, speed, d8 = path
+    const_rate, kind, prm, speed, d8, memo = path
     theta_rule, consensus_range, timeout = rule
     gamma, beta, eps = gains
     n = theta.shape[0]
@@ -334,7 +350,7 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
             age_ij = t - table[i, j, channel.T_SEND]
             age[i, j] = age_ij
             ok = age_ij <= timeout
-            rate_hat = neighbour_rate(const_rate, kind, prm, speed, table[i, j, 0], d8)
+            rate_hat = received_rate(const_rate, kind, prm, speed, table[i, j, 0], d8, memo, j)
             theta_hat = table[i, j, 0] + rate_hat * (age_ij if ok else 0.0)
             if theta_rule:
                 ok = ok and abs(th - theta_hat) < consensus_range
@@ -357,7 +373,7 @@ def consensus_state(P, S, W, b: int) -> None:
     """:func:`consensus_terms` of copy b (spec §3.3, Eq. 16) into S.cons, S.valid, S.age, S.xi, S.theta_dot."""
     c = chunk_of(P, b)
     consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
-                    (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c]),
+                    (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]),
                     (P.theta_rule, P.consensus_range, P.timeout), (P.gamma, P.beta, P.eps),
                     S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b], W.slope[c])
 

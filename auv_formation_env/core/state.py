@@ -163,6 +163,7 @@ class Work(NamedTuple):
     rkc: np.ndarray  # (C, 5, chunk 6 N) RK4 stages of a chunk's plant, and of its consensus
     plant: np.ndarray  # (C, chunk 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
     blown: np.ndarray  # (B,) bool: the plant's step left PLANT_BOUND and was undone (physics -> termination)
+    rate_memo: np.ndarray  # (C, 2, N) each sender's last received theta and its nominal rate (consensus_terms)
 
 
 def restore(target: State | Outputs, saved: State | Outputs) -> None:
@@ -284,5 +285,5 @@ def make_work(b: int, n: int, n_obs: int, chunk: int) -> Work:
         order=np.zeros((c, max(n_obs, 1)), dtype=np.int64),
         feat=np.zeros((c, observation_dim(n_obs))), ref9=np.zeros((c, 9)), slope=np.zeros((c, n)),
         he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)), rkc=np.zeros((c, 5, chunk * 6 * n)),
-        plant=np.zeros((c, chunk * 14 * n)), blown=np.zeros(b, dtype=bool),
+        plant=np.zeros((c, chunk * 14 * n)), blown=np.zeros(b, dtype=bool), rate_memo=np.full((c, 2, n), np.nan),
     )
