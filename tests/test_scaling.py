@@ -114,7 +114,7 @@ def test_memoised_received_rate_has_the_bits_of_the_direct_one():
         const, kind, speed = prm.const_rate, prm.path_kind, prm.speed
         assert np.isnan(const) == (path != "circle")
         n = 6
-        memo = np.full((2, n), np.nan)
+        memo = np.full((n, 2, 3), np.nan)
         d8 = np.zeros(8)
         pool = np.array([0.0, -0.0, np.nan, np.inf, 1e-300, -3.5, 2.0, 2.0 + 1e-15, 17.25])
         for theta, j in zip(rng.choice(pool, 400), rng.integers(0, n, 400), strict=True):

@@ -308,18 +308,29 @@ def neighbour_rate(const_rate: float, kind: int, prm, speed: float, theta: float
 
 
 @njit
+def _same_bits(a: float, b: float) -> bool:
+    """a and b are the same float64 (NaN never: a NaN theta is always evaluated anew)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@njit
 def received_rate(const_rate: float, kind: int, prm, speed: float, theta: float, d8, memo, j: int) -> float:
-    """:func:`neighbour_rate` at a theta received from sender j, memoised: ``memo`` (2, N) holds the last theta
-    evaluated for each sender and its rate, returned again for a theta of the same bits (the rate is a function
-    of theta alone). Receivers mostly hold the same message of a sender, so off constant-speed paths the rate
-    is evaluated about once per message instead of once per (receiver, sender) pair."""
+    """:func:`neighbour_rate` at a theta received from sender j, memoised: ``memo`` (N, 2, M) holds the last M
+    thetas evaluated for each sender (row 0, newest first) and their rates (row 1), returned again for a theta
+    of the same bits (the rate is a function of theta alone). The receivers of a sender hold one of its few
+    latest messages (a lost or delayed packet leaves an older one), so off constant-speed paths the rate is
+    evaluated about once per message instead of once per (receiver, sender) pair."""
     if const_rate == const_rate:
         return const_rate
-    seen = memo[0, j]
-    if theta == seen and math.copysign(1.0, theta) == math.copysign(1.0, seen):  # same bits (NaN never equal)
-        return memo[1, j]
+    seen = memo[j]
+    slots = seen.shape[1]
+    for m in range(slots):
+        if _same_bits(theta, seen[0, m]):
+            return seen[1, m]
     rate = nominal_rate(kind, prm, speed, theta, d8)
-    memo[0, j], memo[1, j] = theta, rate
+    for m in range(slots - 1, 0, -1):  # the oldest drops out
+        seen[0, m], seen[1, m] = seen[0, m - 1], seen[1, m - 1]
+    seen[0, 0], seen[1, 0] = theta, rate
     return rate
 
 
@@ -333,7 +344,7 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
     feeds the rate back across vehicles and is unstable at acoustic update periods). Stores
     cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age, xi, theta_dot, and the
     law's slope d theta_dot / d xi for the feed-forward (one tanh per vehicle for both).
-    ``path`` = (const_rate, kind, prm, U_0, d8 scratch, memo (2, N) of :func:`received_rate`), ``rule`` =
+    ``path`` = (const_rate, kind, prm, U_0, d8 scratch, memo (N, 2, M) of :func:`received_rate`), ``rule`` =
     (theta_rule, consensus_range, timeout), ``gains`` = (gamma, beta_c, eps).
     """
     const_rate, kind, prm, speed, d8, memo = path

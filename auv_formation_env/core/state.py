@@ -139,6 +139,9 @@ class Outputs(NamedTuple):
         return Outputs(*(a.copy() for a in self))
 
 
+RATE_MEMO_SLOTS = 4  # thetas per sender that physics.received_rate remembers
+
+
 class Work(NamedTuple):
     """Scratch. The (C, ...) arrays are one per chunk of copies (index ``chunks.chunk_of``), used by one copy at a time
     within one unit (a chunk runs on one thread): they stay in cache instead of a cold row per copy (1 KB per
@@ -163,7 +166,7 @@ class Work(NamedTuple):
     rkc: np.ndarray  # (C, 5, chunk 6 N) RK4 stages of a chunk's plant, and of its consensus
     plant: np.ndarray  # (C, chunk 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
     blown: np.ndarray  # (B,) bool: the plant's step left PLANT_BOUND and was undone (physics -> termination)
-    rate_memo: np.ndarray  # (C, 2, N) each sender's last received theta and its nominal rate (consensus_terms)
+    rate_memo: np.ndarray  # (C, N, 2, M) each sender's last M received thetas and nominal rates (consensus_terms)
 
 
 def restore(target: State | Outputs, saved: State | Outputs) -> None:
@@ -285,5 +288,6 @@ def make_work(b: int, n: int, n_obs: int, chunk: int) -> Work:
         order=np.zeros((c, max(n_obs, 1)), dtype=np.int64),
         feat=np.zeros((c, observation_dim(n_obs))), ref9=np.zeros((c, 9)), slope=np.zeros((c, n)),
         he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)), rkc=np.zeros((c, 5, chunk * 6 * n)),
-        plant=np.zeros((c, chunk * 14 * n)), blown=np.zeros(b, dtype=bool), rate_memo=np.full((c, 2, n), np.nan),
+        plant=np.zeros((c, chunk * 14 * n)), blown=np.zeros(b, dtype=bool),
+        rate_memo=np.full((c, n, 2, RATE_MEMO_SLOTS), np.nan),
     )
