@@ -226,7 +226,7 @@ def test_stale_cache_is_dropped_when_a_source_changes(tmp_path):
 
 # ---------------------------------------------------------------------------------------------- units
 def test_nearest_neighbours_is_a_stable_sort_with_invalid_and_nan_last():
-    """The branch-free ranking of ``task.nearest_neighbours`` against Python's stable sort: valid senders by
+    """The neighbour selection of ``task.nearest_neighbours`` against Python's stable sort: valid senders by
     squared distance (NaN positions after everything), then the ones without a valid message, ties by index,
     the agent itself never a neighbour, slots beyond the other vehicles -1."""
     from auv_formation_env.core.task import nearest_neighbours

@@ -166,7 +166,7 @@ class Work(NamedTuple):
     rkc: np.ndarray  # (C, 5, chunk 6 N) RK4 stages of a chunk's plant, and of its consensus
     plant: np.ndarray  # (C, chunk 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
     blown: np.ndarray  # (B,) bool: the plant's step left PLANT_BOUND and was undone (physics -> termination)
-    rate_memo: np.ndarray  # (C, N, 2, M) each sender's last M received thetas and nominal rates (consensus_terms)
+    rate_memo: np.ndarray  # (C, N, 2, M) a cache of consensus_terms: each sender's last M thetas and nominal rates
 
 
 def restore(target: State | Outputs, saved: State | Outputs) -> None:
