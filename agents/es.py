@@ -638,15 +638,27 @@ def train(cfg: ESConfig, run_dir: str | Path) -> dict[str, Any]:
 # export
 
 
+def _parent_trainer(trainer: _Trainer) -> _Trainer:
+    """The loaded run ``trainer`` started from (``init_from``)."""
+    parent_dir = Path(trainer.parent["run"])
+    parent = _Trainer(ESConfig(**_config_fields(json.loads((parent_dir / "config.json").read_text()))), parent_dir)
+    parent.load()
+    return parent
+
+
+def stage_configs(trainer: _Trainer) -> list[dict[str, Any]]:
+    """Every stage's configuration, first stage first, each with the iterations it ran: what reruns the lineage
+    (each stage's ``init_from`` is the directory of the stage before it)."""
+    before = stage_configs(_parent_trainer(trainer)) if trainer.parent else []
+    return [*before, {**trainer.cfg.as_json(), "iterations_run": trainer.iteration}]
+
+
 def stage_curve(trainer: _Trainer) -> list[dict[str, float]]:
     """The run's curve after the curves of the stages it started from (``init_from``), each row numbered
     (``stage``) and counted from the start of the first stage (frames, agent steps, iterations, wall time)."""
     if not trainer.parent:
         return [{**r, "stage": 1.0} for r in trainer.curve]
-    parent_dir = Path(trainer.parent["run"])
-    parent = _Trainer(ESConfig(**_config_fields(json.loads((parent_dir / "config.json").read_text()))), parent_dir)
-    parent.load()
-    before = stage_curve(parent)
+    before = stage_curve(_parent_trainer(trainer))
     stage = before[-1]["stage"] + 1.0 if before else 1.0
     offset = {k: trainer.parent.get(k, 0) for k in ("iterations", "frames", "agent_steps")}
     offset["iteration"], offset["wall_s"] = offset.pop("iterations"), trainer.parent.get("wall_s", 0.0)
@@ -676,7 +688,7 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
             "seeds": [cfg.seed], "selection_seeds": [SELECTION_SEED_BASE + k for k in range(cfg.select_seeds)],
             "selected": {"iteration": int(best_row["iteration"]), "frames": int(best_row["frames"]),
                          "select_rms": best_row["select_rms"]},
-            "train_config": cfg.as_json(), "curve": curve, "name": name or Path(path).stem}
+            "train_config": cfg.as_json(), "stages": stage_configs(trainer), "curve": curve, "name": name or Path(path).stem}
     env: dict[str, Any] = {}  # the default scenario's units and layout (every training configuration shares them)
     net = {"layers": layers, "activation": "tanh", "head": "tanh", "env": env, "skip": folded.skip}
     path = export_mlp_policy(path, card=card, **net)

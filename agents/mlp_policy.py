@@ -22,7 +22,8 @@ An export is two files side by side:
     ``seeds`` (the training seeds), ``selection_seeds`` (the seeds that chose this policy; disjoint from every
     leaderboard scenario's, checked at export and at load), ``curve`` (the training curve: a list of rows, or
     the name of a CSV file beside the export), ``selected`` (how the policy was picked: text or an object),
-    ``train_config`` (an object) and ``extras`` (free-form).
+    ``train_config`` (an object), ``stages`` (optional: a curriculum's configurations, first stage first, a
+    list of objects) and ``extras`` (free-form).
     RLlib exports written before the card (``kind`` ``rllib-ppo-actor``) may lack the card keys and carry
     their own (:data:`RLLIB_KEYS`).
 
@@ -73,7 +74,7 @@ NETWORK_KEYS = ("format", "obs_dim", "action_dim", "hidden", "activation", "outp
 ENV_KEYS = ("env", "obs_slots")
 #: the card: what the policy is, how it was trained and chosen (the keys ``export_mlp_policy(card=...)`` takes)
 CARD_KEYS = ("kind", "algo", "name", "library", "library_version", "residual", "budget", "seeds", "selection_seeds",
-             "curve", "selected", "train_config", "extras")
+             "curve", "selected", "train_config", "stages", "extras")
 #: the run keys of the RLlib exports written before the card
 RLLIB_KEYS = ("iterations", "env_steps", "ray_version", "checkpoint")
 META_KEYS = NETWORK_KEYS + ENV_KEYS + CARD_KEYS + RLLIB_KEYS
@@ -272,6 +273,9 @@ def _card_problem(meta: dict[str, Any], folder: Path | None) -> str | None:
               ("curve", lambda: _curve_problem(meta["curve"], folder)),
               ("selected", lambda: None if isinstance(meta["selected"], (str, dict)) else
                f"'selected' must be a string or an object, got {type(meta['selected']).__name__}"),
+              ("stages", lambda: None if isinstance(meta["stages"], list) and all(
+                  isinstance(stage, dict) for stage in meta["stages"]) else
+               f"'stages' must be a list of objects (one configuration per stage), got {meta['stages']!r:.80}"),
               *((key, functools.partial(_object_problem, meta, key)) for key in ("train_config", "extras")))
     return next((p for key, check in checks if key in meta and (p := check())), None)
 

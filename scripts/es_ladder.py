@@ -135,7 +135,9 @@ def _cells(out: Path, levels: dict[str, float]) -> dict[str, dict[str, str]]:
     for rung, algos in aggregates(out, levels).items():
         for algo, a in algos.items():
             (lo, hi), reach = a["ci"], a["reach"]
-            ci = f" [{lo:.3g}, {hi:.3g}]" if a["seeds"] > 1 else f" ({a['seeds']} seed)"
+            ci = f" [{lo:.3g}, {hi:.3g}]" if a["seeds"] > 1 else ""
+            if a["seeds"] != 3:  # the README's "3 unless noted"
+                ci += f" ({a['seeds']} seed{'s' if a['seeds'] > 1 else ''})"
             cells.setdefault(algo, {})[rung] = (
                 f"{a['iqm']:.3g}{ci}; {_short(a['frames'])} frames; PD's level: "
                 f"{'never' if reach is None else f'at {_short(reach)}'}")

@@ -186,6 +186,11 @@ def test_a_curriculum_stage_starts_at_the_parents_selected_centre_and_counts_its
     curve = stage_curve(c)  # the card's curve: both stages, the second counted from the start of the first
     assert [r["stage"] for r in curve] == [1.0] * len(p.curve) + [2.0] * len(c.curve)
     assert curve[len(p.curve)]["frames"] == p.frames + c.curve[0]["frames"]
+    from agents.es import stage_configs
+
+    stages = stage_configs(c)  # the card's lineage: each stage's flags and seed, enough to rerun it
+    assert [s["horizon"] for s in stages] == [SMALL["horizon"], 60] and stages[1]["init_from"] == str(parent)
+    assert [s["iterations_run"] for s in stages] == [2, 0]
 
 
 def test_an_exported_skip_run_acts_as_its_selected_centre(tmp_path):

@@ -174,6 +174,7 @@ def _rewrite(path: Path, **changes) -> None:
     ({"seeds": []}, r"'seeds' \(the training seeds\) must not be empty"),
     ({"library": None}, r"missing card key\(s\) 'library' \(a es export has library, residual, budget"),
     ({"train_config": [1]}, r"'train_config' must be an object, got list"),
+    ({"stages": [{"seed": 0}, 3]}, r"'stages' must be a list of objects \(one configuration per stage\)"),
     ({"iterations": 3}, r"key 'iterations' belongs to rllib-ppo-actor exports \(put it in 'extras'\)"),
     ({"action_dim": 2}, r"'action_dim' is 2 but 'env' has action_mode='force' \(3 entries\)"),
     ({"obs_slots": 2}, r"'obs_dim' 42 does not match 'obs_slots' 2"),
