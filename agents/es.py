@@ -688,7 +688,8 @@ def export_run(run_dir: str | Path, path: str | Path, name: str = "") -> Path:
             "seeds": [cfg.seed], "selection_seeds": [SELECTION_SEED_BASE + k for k in range(cfg.select_seeds)],
             "selected": {"iteration": int(best_row["iteration"]), "frames": int(best_row["frames"]),
                          "select_rms": best_row["select_rms"]},
-            "train_config": cfg.as_json(), "stages": stage_configs(trainer), "curve": curve, "name": name or Path(path).stem}
+            "train_config": cfg.as_json(), "stages": stage_configs(trainer), "curve": curve,
+            "name": name or Path(path).stem}
     env: dict[str, Any] = {}  # the default scenario's units and layout (every training configuration shares them)
     net = {"layers": layers, "activation": "tanh", "head": "tanh", "env": env, "skip": folded.skip}
     path = export_mlp_policy(path, card=card, **net)

@@ -131,6 +131,37 @@ def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
         assert extras["selection_rms"] == curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt")[-1]["rms_error"]
 
 
+ES_EXPORTS = [n for n in EXPORTS if _export_card(n)["kind"] == "es"]
+
+
+@pytest.mark.parametrize("scenario", ["payload_step", "fleet_wedge_10"])  # a 3-AUV and the 10-AUV configuration
+@pytest.mark.parametrize("name", ES_EXPORTS)
+def test_an_es_export_reproduces_its_selected_centres_selection_figures(name, scenario):
+    """``agents.es`` chose the exported centre by its selection score, computed by its own batched numpy
+    rollout of the float64 network; its curve row holds the per-configuration figures (``rms_<scenario>``: the
+    leaderboard's mean RMS metric over the selection seeds at ``eval_horizon`` steps). The float32 torch export,
+    through ``agents.load`` and the leaderboard's episode runner on the PettingZoo env, must give them."""
+    import numpy as np
+
+    from auv_formation_env.leaderboard.episode import run_episode
+    from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS
+
+    card = _export_card(name)
+    if scenario not in card["train_config"]["scenarios"]:
+        pytest.skip(f"{name} was not selected on {scenario}")
+    row = max(card["curve"], key=lambda r: r["select_score"])
+    assert row["select_rms"] == pytest.approx(card["selected"]["select_rms"])  # the card's pick is that row
+    selection = LEADERBOARD_SCENARIOS[scenario].with_(seeds=tuple(card["selection_seeds"]),
+                                                      horizon=card["train_config"]["eval_horizon"])
+    policy = agents.load(name, config=selection.config())
+    rms = []
+    for seed in selection.seeds:
+        rec, _ = run_episode(f"agent:{name}", selection, seed, policy=policy)
+        assert rec["status"] == "ok", rec["reason"]
+        rms.append(rec["metrics"]["rms_error"])
+    assert float(np.nanmean(rms)) == pytest.approx(row[f"rms_{scenario}"], rel=1e-4)
+
+
 @pytest.mark.parametrize("name", EXPORTS)
 def test_export_held_out_figures_reproduce_on_two_of_its_seeds(name):
     from auv_formation_env.agents.mlp_policy import evaluate_export
