@@ -39,6 +39,9 @@ CLI::
 
     python -m auv_formation_env.agents.es train --out runs/es_default --scenarios default --iterations 600
     python -m auv_formation_env.agents.es export --run runs/es_default --out agents/checkpoints/es_default.pt
+    # a later stage: from a run's selected centre, or from an export (a shipped policy: fine-tuning)
+    python -m auv_formation_env.agents.es train --out runs/es_ft --init-from agents/checkpoints/es_own_suite.pt \
+        --scenarios lossy_acoustics --skip true --obs-slots 0 --obs-norm false --sigma 0.01 --lr 0.005
 """
 
 from __future__ import annotations
@@ -112,13 +115,19 @@ class ESConfig:
     select_seeds: int = 8  # selection episodes per evaluation configuration
     eval_horizon: int = 600  # control steps of a selection episode (the leaderboard's horizon)
     seed: int = 0
-    init_from: str = ""  # a run directory whose selected centre (and statistics) this run starts from
+    init_from: str = ""  # a run directory whose selected centre (and statistics) this run starts from, or an
+    # ES export (.pt, e.g. a shipped agent) whose network it starts from
 
     def __post_init__(self) -> None:
         _check_config(self)
 
     def as_json(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+def is_export(path: str | Path) -> bool:
+    """Whether ``path`` names an export file (``.pt``) rather than a run directory."""
+    return Path(path).suffix == ".pt"
 
 
 def scenario_names() -> tuple[str, ...]:
@@ -134,8 +143,14 @@ def _check_config(cfg: ESConfig) -> None:
             raise ValueError(f"scenarios: unknown {name!r}; allowed: {', '.join(names)}{did_you_mean(name, names)}")
     if not isinstance(cfg.init_from, str):
         raise ValueError(f"init_from must be a run directory (a string), got {cfg.init_from!r}")
-    if cfg.init_from and not (Path(cfg.init_from) / "state.npz").is_file():
-        raise ValueError(f"init_from: {cfg.init_from!r} holds no ES run (no state.npz)")
+    if cfg.init_from and is_export(cfg.init_from):
+        if not Path(cfg.init_from).is_file():
+            raise ValueError(f"init_from: no export at {cfg.init_from!r} (a shipped one: agents/checkpoints/<name>.pt)")
+        if cfg.obs_norm:
+            raise ValueError("init_from: an export holds its normaliser folded into its weights; start from it "
+                             "with obs_norm false")
+    elif cfg.init_from and not (Path(cfg.init_from) / "state.npz").is_file():
+        raise ValueError(f"init_from: {cfg.init_from!r} holds no ES run (no state.npz) and is no ES export (.pt)")
     if GENERALIST in cfg.scenarios and len(cfg.scenarios) > 1:
         raise ValueError(f"scenarios: {GENERALIST!r} draws its own configurations; give it alone")
     ints = {"obs_slots": 0, "pairs": 1, "episodes": 1, "draws": 1, "horizon": 2, "iterations": 0, "eval_every": 1,
@@ -549,8 +564,31 @@ class _Trainer:
         write_atomically(self.dir / "state.npz", buf.getvalue())
         write_atomically(self.dir / "curve.csv", curve_csv(self.curve).encode())
 
+    def start_from_export(self, path: Path) -> None:
+        """A stage after an exported ES policy (``agents.mlp_policy``): its network is the start; its card's
+        budget, curve and stages come before this run's (:func:`stage_curve`, :func:`stage_configs`)."""
+        from .mlp_policy import export_arrays
+
+        meta, layers, skip = export_arrays(path)
+        theirs = MLPShapes(meta["obs_dim"], tuple(meta["hidden"]), meta["action_dim"], skip is not None)
+        if meta.get("kind") != "es" or (meta["activation"], meta["head"], meta["output"]) != ("tanh", "tanh", "mean"):
+            raise ValueError(f"init_from: {str(path)!r} is not an ES export (kind {meta.get('kind')!r}, "
+                             f"activation {meta['activation']!r}, head {meta['head']!r})")
+        if theirs != self.shapes:
+            raise ValueError(f"init_from: {str(path)!r} has the network {theirs}, this run {self.shapes}")
+        parts = [np.concatenate([w.ravel(), b]) for w, b in layers] + ([skip.ravel()] if skip is not None else [])
+        self.theta = np.concatenate(parts).astype(np.float64)
+        self.best = self.theta.copy()
+        budget = meta["budget"]
+        self.parent = {"export": str(path), "iterations": int(budget.get("iterations", 0)),
+                       "frames": int(budget.get("frames", 0)), "agent_steps": int(budget.get("agent_steps", 0)),
+                       "wall_s": float(budget["wall_s"])}
+
     def start_from(self, parent_dir: Path) -> None:
         """A curriculum stage: start at another run's selected centre and observation statistics."""
+        if is_export(parent_dir):
+            self.start_from_export(parent_dir)
+            return
         parent = _Trainer(ESConfig(**_config_fields(json.loads((parent_dir / "config.json").read_text()))),
                           parent_dir)
         parent.load()
@@ -649,8 +687,19 @@ def _parent_trainer(trainer: _Trainer) -> _Trainer:
 def stage_configs(trainer: _Trainer) -> list[dict[str, Any]]:
     """Every stage's configuration, first stage first, each with the iterations it ran: what reruns the lineage
     (each stage's ``init_from`` is the directory of the stage before it)."""
-    before = stage_configs(_parent_trainer(trainer)) if trainer.parent else []
+    if "export" in trainer.parent:
+        card = _export_card(trainer.parent["export"])
+        before = card.get("stages") or [{**card["train_config"], "iterations_run": card["train_config"]["iterations"],
+                                         "note": "the export's card lists no stages: its last stage's configuration"}]
+    else:
+        before = stage_configs(_parent_trainer(trainer)) if trainer.parent else []
     return [*before, {**trainer.cfg.as_json(), "iterations_run": trainer.iteration}]
+
+
+def _export_card(path: str | Path) -> dict[str, Any]:
+    from .mlp_policy import read_mlp_meta
+
+    return read_mlp_meta(path)
 
 
 def stage_curve(trainer: _Trainer) -> list[dict[str, float]]:
@@ -658,7 +707,12 @@ def stage_curve(trainer: _Trainer) -> list[dict[str, float]]:
     (``stage``) and counted from the start of the first stage (frames, agent steps, iterations, wall time)."""
     if not trainer.parent:
         return [{**r, "stage": 1.0} for r in trainer.curve]
-    before = stage_curve(_parent_trainer(trainer))
+    if "export" in trainer.parent:
+        from .mlp_policy import curve_rows
+
+        before = [{"stage": 1.0, **r} for r in curve_rows(trainer.parent["export"])]
+    else:
+        before = stage_curve(_parent_trainer(trainer))
     stage = before[-1]["stage"] + 1.0 if before else 1.0
     offset = {k: trainer.parent.get(k, 0) for k in ("iterations", "frames", "agent_steps")}
     offset["iteration"], offset["wall_s"] = offset.pop("iterations"), trainer.parent.get("wall_s", 0.0)

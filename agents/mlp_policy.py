@@ -57,7 +57,7 @@ from .sb3_policy import CheckpointError, CheckpointNotFoundError, SB3Policy, obj
 
 __all__ = ["ACTIVATIONS", "BUDGET_KEYS", "CARD_KEYS", "EXPORT_FORMAT", "HEADS", "KINDS", "MAX_BYTES", "META_KEYS",
            "MLPPolicy", "OUTPUTS", "TorchActor", "build_actor", "evaluate_export", "export_kind", "export_mlp_policy",
-           "load_mlp_policy", "meta_path", "meta_problem", "plot_curve", "read_mlp_meta"]
+           "export_arrays", "load_mlp_policy", "meta_path", "meta_problem", "plot_curve", "read_mlp_meta"]
 
 EXPORT_FORMAT = 1
 WEIGHTS_SUFFIX = ".pt"
@@ -503,6 +503,18 @@ def _load_network(path: Path, meta: dict[str, Any]):
         raise CheckpointError(f"{str(path)!r} holds NaN or infinite weights")
     net.eval()
     return net
+
+
+def export_arrays(path: str | Path) -> tuple[dict[str, Any], list[tuple[np.ndarray, np.ndarray]], np.ndarray | None]:
+    """An export's validated metadata, its MLP layers ``[(W (out, in), b (out,)), ...]`` and its skip
+    (``(out, obs_dim)``, or None) as float32 arrays: what :func:`export_mlp_policy` was given (``agents.es``
+    starts a run from them)."""
+    path = Path(path)
+    meta = read_mlp_meta(path)
+    net = _load_network(path, meta)
+    layers = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in _linears(net)]
+    skip = net.skip.weight.detach().numpy().copy() if meta.get("skip", False) else None
+    return meta, layers, skip
 
 
 def _head(x: np.ndarray, head: str) -> np.ndarray:

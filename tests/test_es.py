@@ -215,6 +215,38 @@ def test_an_exported_skip_run_acts_as_its_selected_centre(tmp_path):
     np.testing.assert_allclose(policy.model.predict(obs[0])[0], want, atol=1e-5)
 
 
+def test_a_stage_starts_from_an_export_with_its_network_curve_and_budget(tmp_path):
+    pytest.importorskip("torch", reason="the exports need torch (the rl extra)")
+    from agents.es import _Trainer, export_run, stage_configs, stage_curve
+    from agents.mlp_policy import read_mlp_meta
+
+    cfg = ESConfig(iterations=2, skip=True, obs_slots=0, obs_norm=False, **SMALL)
+    train(cfg, tmp_path / "run")
+    parent = _Trainer(cfg, tmp_path / "run")
+    parent.load()
+    path = export_run(tmp_path / "run", tmp_path / "es_small.pt")
+    with pytest.raises(ValueError, match="normaliser folded into its weights"):
+        ESConfig(init_from=str(path), obs_norm=True)
+    with pytest.raises(ValueError, match="no export at"):
+        ESConfig(init_from=str(tmp_path / "missing.pt"), obs_norm=False)
+    with pytest.raises(ValueError, match=r"has the network MLPShapes\(obs_dim=18, hidden=\(32,\)"):
+        train(ESConfig(iterations=0, init_from=str(path), **{**SMALL, "obs_norm": False, "obs_slots": 0}),
+              tmp_path / "noskip")
+    stage = ESConfig(iterations=1, skip=True, obs_slots=0, obs_norm=False, init_from=str(path), **SMALL)
+    train(stage, tmp_path / "child")
+    child = _Trainer(stage, tmp_path / "child")
+    child.load()
+    # the start is the exported float32 network, which acts as the parent's selected centre
+    start = child.curve[0]
+    assert start["select_rms"] == pytest.approx(max(parent.curve, key=lambda r: r["select_score"])["select_rms"])
+    card = read_mlp_meta(path)
+    assert child.parent["frames"] == card["budget"]["frames"] == parent.frames
+    curve = stage_curve(child)
+    assert [r["stage"] for r in curve] == [1.0] * len(card["curve"]) + [2.0] * len(child.curve)
+    assert curve[-1]["frames"] == parent.frames + child.frames
+    assert [s["iterations_run"] for s in stage_configs(child)] == [2, 1]
+
+
 def test_the_leaderboard_fitness_is_the_boards_metric_and_never_pays_for_ending_early():
     from agents.es import leaderboard_fitness_rms, selection_rms
 
