@@ -28,6 +28,7 @@ from auv_formation_env.agents.make_checkpoints import CARD_SEEDS, leaderboard_se
 from auv_formation_env.agents.sb3_policy import env_config_from_meta, load_model  # noqa: E402
 
 from auv_formation_env import agents  # noqa: E402
+from auv_formation_env.leaderboard.scenarios import Scenario  # noqa: E402
 
 CARDS = agents.available(".zip")
 EXPORTS = agents.available(".pt")
@@ -99,6 +100,22 @@ def test_export_loads_with_a_complete_card_under_the_size_limit(name):
     assert (agents.CHECKPOINT_DIR / f"{name}.png").stat().st_size > 1000
 
 
+def _mean_rms_on(name: str, scenario: Scenario) -> float:
+    """The shipped export ``name``'s mean leaderboard RMS metric over ``scenario``'s seeds, through
+    ``agents.load`` and the leaderboard's episode runner."""
+    import numpy as np
+
+    from auv_formation_env.leaderboard.episode import run_episode
+
+    policy = agents.load(name, config=scenario.config())
+    rms = []
+    for seed in scenario.seeds:
+        rec, _ = run_episode(f"agent:{name}", scenario, seed, policy=policy)
+        assert rec["status"] == "ok", rec["reason"]
+        rms.append(rec["metrics"]["rms_error"])
+    return float(np.nanmean(rms))
+
+
 @pytest.mark.parametrize("name", EXPORTS)
 def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
     """The curve's last row was computed by the trainer's own evaluation (BenchMARL's policy on the native
@@ -106,11 +123,7 @@ def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
     env must give the same figure. The convention of a card that states one: ``extras.selection_rms`` is the policy's
     mean leaderboard RMS metric on its selection seeds, in its ``env`` at ``extras.eval_horizon`` steps (default
     600); the BenchMARL exports must state it."""
-    import numpy as np
     from auv_formation_env.agents.mlp_policy import curve_rows
-
-    from auv_formation_env.leaderboard.episode import run_episode
-    from auv_formation_env.leaderboard.scenarios import Scenario
 
     card = _export_card(name)
     extras = card.get("extras", {})
@@ -120,13 +133,7 @@ def test_export_reproduces_its_final_rms_metric_on_its_selection_seeds(name):
     horizon = int(extras.get("eval_horizon", 600))
     scenario = Scenario("selection", "the export's selection seeds", tuple(card["env"].items()),
                         tuple(card["selection_seeds"]), horizon)
-    policy = agents.load(name, config=scenario.config())
-    rms = []
-    for seed in scenario.seeds:
-        rec, _ = run_episode(f"agent:{name}", scenario, seed, policy=policy)
-        assert rec["status"] == "ok", rec["reason"]
-        rms.append(rec["metrics"]["rms_error"])
-    assert float(np.nanmean(rms)) == pytest.approx(extras["selection_rms"], rel=1e-4)
+    assert _mean_rms_on(name, scenario) == pytest.approx(extras["selection_rms"], rel=1e-4)
     if card["kind"] == "benchmarl":  # the ladder exports a run's last checkpoint: its curve's last evaluation
         assert extras["selection_rms"] == curve_rows(agents.CHECKPOINT_DIR / f"{name}.pt")[-1]["rms_error"]
 
@@ -141,9 +148,6 @@ def test_an_es_export_reproduces_its_selected_centres_selection_figures(name, sc
     rollout of the float64 network; its curve row holds the per-configuration figures (``rms_<scenario>``: the
     leaderboard's mean RMS metric over the selection seeds at ``eval_horizon`` steps). The float32 torch export,
     through ``agents.load`` and the leaderboard's episode runner on the PettingZoo env, must give them."""
-    import numpy as np
-
-    from auv_formation_env.leaderboard.episode import run_episode
     from auv_formation_env.leaderboard.scenarios import LEADERBOARD_SCENARIOS
 
     card = _export_card(name)
@@ -153,13 +157,7 @@ def test_an_es_export_reproduces_its_selected_centres_selection_figures(name, sc
     assert row["select_rms"] == pytest.approx(card["selected"]["select_rms"])  # the card's pick is that row
     selection = LEADERBOARD_SCENARIOS[scenario].with_(seeds=tuple(card["selection_seeds"]),
                                                       horizon=card["train_config"]["eval_horizon"])
-    policy = agents.load(name, config=selection.config())
-    rms = []
-    for seed in selection.seeds:
-        rec, _ = run_episode(f"agent:{name}", selection, seed, policy=policy)
-        assert rec["status"] == "ok", rec["reason"]
-        rms.append(rec["metrics"]["rms_error"])
-    assert float(np.nanmean(rms)) == pytest.approx(row[f"rms_{scenario}"], rel=1e-4)
+    assert _mean_rms_on(name, selection) == pytest.approx(row[f"rms_{scenario}"], rel=1e-4)
 
 
 @pytest.mark.parametrize("name", EXPORTS)
