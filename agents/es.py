@@ -233,6 +233,16 @@ class MLPShapes:
         skip = flat[..., at:].reshape(*lead, self.act_dim, self.obs_dim) if self.skip else None
         return Net(out, skip)
 
+    def pack(self, net: Net) -> np.ndarray:
+        """The inverse of :meth:`unpack` for one copy: :class:`Net` -> (P,) float64 parameters."""
+        parts = [np.concatenate([np.ravel(w), np.ravel(b)]) for w, b in net.layers]
+        if self.skip:
+            parts.append(np.ravel(net.skip))
+        theta = np.concatenate(parts).astype(np.float64)
+        if theta.size != self.size:
+            raise ValueError(f"a network of {theta.size} parameters does not fit {self}")
+        return theta
+
     def init(self, rng: np.random.Generator) -> np.ndarray:
         """Hidden layers ~ N(0, 1/fan_in); biases, the output layer and the skip zero: the initial policy acts 0."""
         theta, at = np.zeros(self.size), 0
@@ -576,8 +586,7 @@ class _Trainer:
                              f"activation {meta['activation']!r}, head {meta['head']!r})")
         if theirs != self.shapes:
             raise ValueError(f"init_from: {str(path)!r} has the network {theirs}, this run {self.shapes}")
-        parts = [np.concatenate([w.ravel(), b]) for w, b in layers] + ([skip.ravel()] if skip is not None else [])
-        self.theta = np.concatenate(parts).astype(np.float64)
+        self.theta = self.shapes.pack(Net(layers, skip))
         self.best = self.theta.copy()
         budget = meta["budget"]
         self.parent = {"export": str(path), "iterations": int(budget.get("iterations", 0)),
@@ -688,18 +697,14 @@ def stage_configs(trainer: _Trainer) -> list[dict[str, Any]]:
     """Every stage's configuration, first stage first, each with the iterations it ran: what reruns the lineage
     (each stage's ``init_from`` is the directory of the stage before it)."""
     if "export" in trainer.parent:
-        card = _export_card(trainer.parent["export"])
+        from .mlp_policy import read_mlp_meta
+
+        card = read_mlp_meta(trainer.parent["export"])
         before = card.get("stages") or [{**card["train_config"], "iterations_run": card["train_config"]["iterations"],
                                          "note": "the export's card lists no stages: its last stage's configuration"}]
     else:
         before = stage_configs(_parent_trainer(trainer)) if trainer.parent else []
     return [*before, {**trainer.cfg.as_json(), "iterations_run": trainer.iteration}]
-
-
-def _export_card(path: str | Path) -> dict[str, Any]:
-    from .mlp_policy import read_mlp_meta
-
-    return read_mlp_meta(path)
 
 
 def stage_curve(trainer: _Trainer) -> list[dict[str, float]]:

@@ -101,6 +101,7 @@ def test_the_skip_adds_a_linear_map_of_the_observation_before_the_head():
         (w1, b1), (w2, b2) = net.layers
         ref = np.tanh(np.tanh(obs[b] @ w1.T + b1) @ w2.T + b2 + obs[b] @ net.skip.T)
         np.testing.assert_allclose(out[b], ref, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(shapes.pack(net), theta[b].astype(np.float32))  # pack inverts unpack
     start = shapes.init(np.random.default_rng(1))
     assert np.all(shapes.unpack(start).skip == 0.0)
     assert np.all(mlp_act(shapes.unpack(start[None]), obs[:1]) == 0.0)
