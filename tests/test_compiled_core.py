@@ -266,3 +266,29 @@ def test_chunk_size_gives_every_thread_two_chunks_and_prefers_long_chunks():
                 assert b // size >= MIN_CHUNKS_PER_THREAD * threads
             longer = [s for s in CHUNK_SIZES if s > size]
             assert all(b // s < MIN_CHUNKS_PER_THREAD * threads for s in longer)
+
+
+def test_chunk_rows_is_the_flat_view_of_a_chunks_rows_compiled_and_in_python():
+    """``chunks.chunk_rows`` (the kernels' flat views of a chunk's rows, without numba's reshape helper) reads and
+    writes exactly the rows lo..hi-1 of a C-contiguous (B, ...) array, like ``a[lo:hi].reshape(-1)``."""
+    import numba
+
+    from auv_formation_env.core.chunks import _chunk_rows_py, chunk_rows
+
+    @numba.njit
+    def mark(a, lo, hi, out):
+        v = chunk_rows(a, lo, hi)
+        for i in range(v.shape[0]):
+            out[i] = v[i]
+            v[i] = -v[i] - 1.0
+
+    for shape, lo, hi in (((7, 3), 2, 5), ((5, 3, 4), 0, 5), ((4, 18), 3, 4), ((6, 2), 4, 4)):
+        a = np.arange(np.prod(shape), dtype=float).reshape(shape)
+        expected, rows = a[lo:hi].reshape(-1).copy(), a.copy()
+        out = np.full(expected.size, np.nan)
+        mark(a, lo, hi, out)
+        np.testing.assert_array_equal(out, expected)
+        rows[lo:hi] = -rows[lo:hi] - 1.0  # the writes went through to those rows, and nowhere else
+        np.testing.assert_array_equal(a, rows)
+        view = _chunk_rows_py(a, lo, hi)  # the NUMBA_DISABLE_JIT form
+        assert view.base is not None and np.array_equal(view, a[lo:hi].reshape(-1))

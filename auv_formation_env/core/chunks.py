@@ -12,9 +12,16 @@ its single-env bits: ``tests/test_vector.py``).
 
 from __future__ import annotations
 
+import numba
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
+
 from .jit import njit_unit
 
-__all__ = ["CHUNK_SIZES", "MIN_CHUNKS_PER_THREAD", "chunk_bounds", "chunk_of", "chunk_size", "n_chunks"]
+__all__ = ["CHUNK_SIZES", "MIN_CHUNKS_PER_THREAD", "chunk_bounds", "chunk_of", "chunk_rows", "chunk_size",
+           "n_chunks"]
 
 CHUNK_SIZES = (64, 32, 16)  # copies per chunk, longest first; powers of 2 (chunk_of shifts)
 MIN_CHUNKS_PER_THREAD = 2
@@ -47,3 +54,38 @@ def chunk_bounds(P, c: int, n_batch: int) -> tuple[int, int]:
 def n_chunks(n_batch: int, size: int) -> int:
     """Chunks of at most ``size`` consecutive copies that a batched step of ``n_batch`` copies is cut into."""
     return -(-n_batch // size)
+
+
+@intrinsic
+def _chunk_rows(typingctx, a, lo, hi):
+    """Rows lo..hi-1 (first axis) of the C-contiguous array ``a`` as one flat view, without a call into numba's
+    C helper: ``a.reshape(a.size)[...]`` calls ``numba_attempt_nocopy_reshape`` (33 ns a reshape here), about
+    twenty times a step, which the single env pays per copy. The view has no meminfo (as ``jit.unmanaged``):
+    it lives inside the call that made it, while the caller holds ``a``."""
+    if not (isinstance(a, types.Array) and a.layout == "C" and a.ndim >= 1):
+        return None
+    flat = types.Array(a.dtype, 1, "C")
+
+    def codegen(context, builder, signature, args):
+        src = context.make_array(a)(context, builder, value=args[0])
+        start = context.cast(builder, args[1], signature.args[1], types.intp)
+        stop = context.cast(builder, args[2], signature.args[2], types.intp)
+        per_row = context.get_constant(types.intp, 1)
+        for extent in cgutils.unpack_tuple(builder, src.shape)[1:]:
+            per_row = builder.mul(per_row, extent)
+        count = builder.mul(builder.sub(stop, start), per_row)
+        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(a.dtype)))
+        out = context.make_array(flat)(context, builder)
+        populate_array(out, data=builder.gep(src.data, [builder.mul(start, per_row)]),
+                       shape=cgutils.pack_array(builder, [count]), strides=cgutils.pack_array(builder, [itemsize]),
+                       itemsize=itemsize, meminfo=None)
+        return out._getvalue()
+
+    return flat(a, lo, hi), codegen
+
+
+def _chunk_rows_py(a, lo: int, hi: int):
+    return a[lo:hi].reshape(-1)
+
+
+chunk_rows = _chunk_rows_py if numba.config.DISABLE_JIT else _chunk_rows

@@ -11,7 +11,8 @@ the pipeline where one copy's three vehicles left it waiting on dependent libm c
 * :func:`tanh`: ``expm1(2|x|)`` from a Cody-Waite reduction by ln 2 and a degree-14 Taylor polynomial on
   ``|r| <= ln 2 / 2``, then ``e / (e + 2)`` with the sign of x. At most 3 ulp from the correctly rounded
   value (measured on 8 million samples from 1e-8 to 30, ``tests/test_mathfn.py``); absolute error below
-  2.3e-16. NaN gives NaN, +-inf gives +-1, -0.0 gives -0.0.
+  2.3e-16. NaN gives NaN, +-inf gives +-1, -0.0 gives -0.0. The scale 2^k of the reduction is built from
+  the float's bits (:func:`_pow2_bits`).
 * :func:`sincos`: reduction by pi/2 in three 33-bit parts and a tail (fdlibm's ``__ieee754_rem_pio2``
   constants; the products are exact for ``|x| < 2^20 pi / 2``, and the reduced angle stays within an ulp
   also next to the multiples of pi/2), fdlibm's ``__kernel_sin`` / ``__kernel_cos`` polynomials on ``|r| <= pi / 4``
@@ -26,7 +27,11 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from .jit import njit
 
@@ -58,24 +63,37 @@ def _expm1_reduced(r: float) -> float:
     return r + (r * r) * p
 
 
-@njit
-def _bit(k: float) -> tuple[float, float]:
-    """(k mod 2, floor(k / 2)) of an integer-valued float k >= 0."""
-    half = np.floor(k * 0.5)
-    return k - 2.0 * half, half
+_TWO52 = 4503599627370496.0  # 2^52: k + 2^52 holds an integer 0 <= k < 2^52 in its low mantissa bits
+_TWO52_BITS = 0x4330000000000000  # the bits of 2^52
 
 
-@njit
-def _pow2(k: float) -> float:
-    """2^k for an integer-valued float 0 <= k < 64 as the product of 2^(2^j) over its six bits: exact, and
-    without an integer conversion or a table (neither vectorises; NaN gives NaN)."""
-    b0, k = _bit(k)
-    b1, k = _bit(k)
-    b2, k = _bit(k)
-    b3, k = _bit(k)
-    b4, b5 = _bit(k)
-    return ((1.0 + b0) * (1.0 + 3.0 * b1) * (1.0 + 15.0 * b2) * (1.0 + 255.0 * b3) * (1.0 + 65535.0 * b4)
-            * (1.0 + 4294967295.0 * b5))
+@intrinsic
+def _pow2_bits(typingctx, k):
+    """2^k, exactly, for an integer-valued float 0 <= k < 1024 (tanh's k is at most 58): the bits of k + 2^52
+    minus those of 2^52 are k; (k + 1023) << 52 are the bits of 2^k. Plain LLVM operations on the float's bits,
+    which vectorise (numba's own ``<<`` checks the shift count, and an integer conversion of a float does not
+    vectorise on AVX2). Until 0.5.1 the product of 2^(2^j) over k's six bits (the same value, 1.2-1.3x slower
+    a tanh)."""
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        biased = builder.bitcast(builder.fadd(args[0], ir.Constant(ir.DoubleType(), _TWO52)), i64)
+        exponent = builder.sub(biased, ir.Constant(i64, _TWO52_BITS - 1023))
+        return builder.bitcast(builder.shl(exponent, ir.Constant(i64, 52)), ir.DoubleType())
+
+    return types.float64(types.float64), codegen
+
+
+if numba.config.DISABLE_JIT:
+
+    def _pow2(k: float) -> float:
+        """:func:`_pow2_bits` in plain Python: the same exact power of two."""
+        return math.ldexp(1.0, int(k))
+else:
+
+    @njit
+    def _pow2(k: float) -> float:
+        """:func:`_pow2_bits` (callable from Python too, e.g. by ``tanh.py_func``)."""
+        return _pow2_bits(k)
 
 
 @njit

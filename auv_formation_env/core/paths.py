@@ -121,10 +121,36 @@ def path_derivs(kind: int, prm: np.ndarray, theta: float, d: np.ndarray) -> None
     sinusoid (prm A, k):     p = [theta, A cos k theta] or [theta, A sin k theta]  (paper Eqs. 83-84)
     line (prm cos h, sin h, x0, y0): p = origin + theta [cos h, sin h]
     lemniscate (prm A, k):   p = [A sin k theta, (A/2) sin 2 k theta]
+
+    The one sine and cosine it needs are those of :func:`path_angle`; :func:`path_trig` computes them for
+    many thetas in one loop that vectorises, and :func:`derivs_from_trig` the rest.
     """
+    s, c = sincos(path_angle(kind, prm, theta))
+    derivs_from_trig(kind, prm, theta, s, c, d)
+
+
+@njit
+def path_angle(kind: int, prm: np.ndarray, theta: float) -> float:
+    """k theta (rad), the angle whose sine and cosine the built-in path's derivatives at theta use (0 on a line)."""
+    k = 0.0 if kind == KIND_LINE else prm[1]
+    return k * theta
+
+
+@njit
+def path_trig(kind: int, prm: np.ndarray, theta: np.ndarray, sin_out: np.ndarray, cos_out: np.ndarray) -> None:
+    """sin_out, cos_out (V,) = the sine and cosine of :func:`path_angle` at each theta (V,) (one copy's
+    followers, or a chunk's): the loop vectorises (``core.mathfn``)."""
+    for v in range(theta.shape[0]):
+        s, c = sincos(path_angle(kind, prm, theta[v]))
+        sin_out[v] = s
+        cos_out[v] = c
+
+
+@njit
+def derivs_from_trig(kind: int, prm: np.ndarray, theta: float, s: float, c: float, d: np.ndarray) -> None:
+    """:func:`path_derivs` at theta into d (8,) from (s, c), the sine and cosine of :func:`path_angle`."""
     if kind == KIND_CIRCLE:
         a, k = prm[0], prm[1]
-        s, c = sincos(k * theta)
         ak, ak2, ak3 = a * k, a * k * k, a * k * k * k
         d[0], d[1] = a * s, a * c
         d[2], d[3] = ak * c, -(ak * s)
@@ -132,8 +158,6 @@ def path_derivs(kind: int, prm: np.ndarray, theta: float, d: np.ndarray) -> None
         d[6], d[7] = -(ak3 * c), ak3 * s
     elif kind == KIND_SINUSOID_COS or kind == KIND_SINUSOID_SIN:
         a, k = prm[0], prm[1]
-        kt = theta * k
-        s, c = sincos(kt)
         if kind == KIND_SINUSOID_COS:
             g0, g1, sign = c, s, -1.0
         else:
@@ -151,11 +175,10 @@ def path_derivs(kind: int, prm: np.ndarray, theta: float, d: np.ndarray) -> None
         d[5] = 0.0
         d[6] = 0.0
         d[7] = 0.0
-    else:  # KIND_LEMNISCATE
+    else:  # KIND_LEMNISCATE: (s, c) of k theta
         a, k = prm[0], prm[1]
-        s1, c1 = sincos(k * theta)
-        c2, s2 = c1 * c1 - s1 * s1, c1 * s1 + s1 * c1  # cos 2k theta, sin 2k theta
-        d[0], d[2], d[4], d[6] = a * s1, a * k * c1, -a * k * k * s1, -a * k * k * k * c1
+        c2, s2 = c * c - s * s, c * s + s * c  # cos 2k theta, sin 2k theta
+        d[0], d[2], d[4], d[6] = a * s, a * k * c, -a * k * k * s, -a * k * k * k * c
         d[1], d[3], d[5], d[7] = 0.5 * a * s2, a * k * c2, -2.0 * a * k * k * s2, -4.0 * a * k * k * k * c2
 
 

@@ -14,7 +14,8 @@ Per control step of length dt (spec §5.5, with the acoustic channel added), for
 The step runs in three parts so that the two integrations, the costliest work, run over many vehicles at
 once: :func:`physics_head` (steps 1-2 up to the followers' ODE) per copy, :func:`physics_chunk` (the
 followers' consensus and the plant, steps 2-3) once for a chunk of consecutive copies, as one loop over all
-their vehicles, and :func:`physics_tail` (steps 4-6) per copy. The vehicles of a chunk are independent
+their vehicles, and :func:`physics_tail` (steps 4-6) per copy but for the consensus law, which is again one
+loop over the chunk's vehicles (:func:`sense_chunk`). The vehicles of a chunk are independent
 within these integrations (each follower's ODE has its own deg, p, q; each vehicle its own tau, mass and
 current), so every copy gets exactly the numbers it would get alone, and a chunk of one copy is the single
 env. Over a chunk the loops vectorise and, more importantly, the independent vehicles fill the pipeline that
@@ -24,7 +25,7 @@ copy with per-copy integration and the C library's tanh/sin/cos (0.2.0), 1.65-1.
 ``core.mathfn`` (0.2.1); in another sitting 1.40-1.44 us for 0.2.1 against 1.29-1.30 us with the plant's
 loop vectorised over the chunk's vehicles (0.2.2: :func:`physics_chunk`).
 
-Steps 5-6 (:func:`sense_copy`) also run at reset. The task layer (``core.task``) then turns the result
+Steps 5-6 (:func:`sense_chunk`) also run at reset. The task layer (``core.task``) then turns the result
 into reference, observation, reward, termination and info. The per-copy functions (and the wrapper
 ``consensus_state``) take the namedtuples of ``core.state`` (``P`` parameters, ``S`` state, ``W`` scratch)
 and the copy index ``b`` (a chunk: its copies lo..hi-1); the units they call take arrays and scalars
@@ -38,7 +39,7 @@ import math
 import numpy as np
 
 from . import channel
-from .chunks import chunk_of
+from .chunks import chunk_of, chunk_rows
 from .consensus import consensus_rk4, law, law_of, law_slope, leader_rk4, tanh
 from .current import advance_fluctuation
 from .jit import njit, njit_unit
@@ -46,7 +47,7 @@ from .mathfn import sincos_array
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
 
-__all__ = ["PLANT_BOUND", "physics_chunk", "physics_head", "physics_tail", "plant_guard", "sense_copy"]
+__all__ = ["PLANT_BOUND", "physics_chunk", "physics_head", "physics_tail", "plant_guard", "sense_chunk"]
 
 _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
 PLANT_BOUND = 1e9  # |every component of eta, nu| (m, rad, m/s, rad/s) a plant step may reach (plant_guard)
@@ -189,25 +190,23 @@ def physics_chunk(P, S, W, lo: int, hi: int, rk, plant) -> None:
     The plant integrates the chunk's state component by component (``core.vehicle.plant_rhs``): ``plant``
     (>= 14 V,) is the chunk's scratch for that layout of the state, tau, 1 / diag(M~) and the current, V
     the chunk's vehicles."""
-    nb, n = S.theta.shape  # the (B, N, ...) arrays as flat views over all vehicles (all are C-contiguous)
-    v0, v1, nv = lo * n, hi * n, nb * n
-    advance_consensus(S.theta.reshape(nv)[v0:v1], S.sender_rate.reshape(nv)[v0:v1], W.deg.reshape(nv)[v0:v1],
-                      W.p.reshape(nv)[v0:v1], W.q.reshape(nv)[v0:v1], P.dt, P.n_sub_consensus,
+    n = S.theta.shape[1]  # the chunk's rows of the (B, N, ...) arrays as flat views (chunks.chunk_rows)
+    advance_consensus(chunk_rows(S.theta, lo, hi), chunk_rows(S.sender_rate, lo, hi), chunk_rows(W.deg, lo, hi),
+                      chunk_rows(W.p, lo, hi), chunk_rows(W.q, lo, hi), P.dt, P.n_sub_consensus,
                       (P.gamma, P.beta, P.eps), rk)
-    v = v1 - v0
+    v = (hi - lo) * n
     x, tau, minv, current = plant[:6 * v], plant[6 * v:9 * v], plant[9 * v:12 * v], plant[12 * v:14 * v]
-    rows = S.x.reshape(6 * nv)[6 * v0:6 * v1]
+    rows = chunk_rows(S.x, lo, hi)
     to_components(rows, 6, x)
-    to_components(S.tau.reshape(3 * nv)[3 * v0:3 * v1], 3, tau)
-    to_components(S.minv.reshape(3 * nv)[3 * v0:3 * v1], 3, minv)
+    to_components(chunk_rows(S.tau, lo, hi), 3, tau)
+    to_components(chunk_rows(S.minv, lo, hi), 3, minv)
     if P.has_current:  # else plant_rhs reads the scratch's zeros and ignores them
         current_components(S.cur_mean[lo:hi], S.cur_w[lo:hi], n, current)
-    advance_plant(x, tau, minv, S.dm.reshape(nv)[v0:v1], P.hc, current, P.has_current, P.h_plant, P.substeps,
-                  rk)
+    advance_plant(x, tau, minv, chunk_rows(S.dm, lo, hi), P.hc, current, P.has_current, P.h_plant, P.substeps, rk)
     if not plant_guard(x, n, W.blown[lo:hi]):
         undo_blown(rows, W.blown[lo:hi], n, x)
     from_components(x, 6, rows)
-    sincos_array(x[2 * v:3 * v], S.sin_psi.reshape(nv)[v0:v1], S.cos_psi.reshape(nv)[v0:v1])
+    sincos_array(x[2 * v:3 * v], chunk_rows(S.sin_psi, lo, hi), chunk_rows(S.cos_psi, lo, hi))
 
 
 @njit
@@ -245,14 +244,15 @@ def undo_blown(rows, blown, n: int, x) -> None:
 
 
 @njit_unit
-def physics_tail(P, S, W, b: int) -> None:
-    """Steps 4-6 of copy b (after :func:`physics_chunk`): the clock, the Gauss-Markov current, the channel
-    and the consensus state."""
-    S.t[b] += P.dt
-    S.step[b] += 1
-    if P.gauss_markov:
-        advance_fluctuation(S.keys[b], S.step[b], P.gm_a, P.gm_b, S.cur_w[b])
-    sense_copy(P, S, W, b)
+def physics_tail(P, S, W, lo: int, hi: int) -> None:
+    """Steps 4-6 of copies lo..hi-1 (after :func:`physics_chunk`): per copy the clock and the Gauss-Markov
+    current, then the sensing of the chunk (:func:`sense_chunk`)."""
+    for b in range(lo, hi):
+        S.t[b] += P.dt
+        S.step[b] += 1
+        if P.gauss_markov:
+            advance_fluctuation(S.keys[b], S.step[b], P.gm_a, P.gm_b, S.cur_w[b])
+    sense_chunk(P, S, W, lo, hi)
 
 
 # ---------------------------------------------------------------------------------------------- sensing
@@ -335,21 +335,20 @@ def received_rate(const_rate: float, kind: int, prm, speed: float, theta: float,
 
 
 @njit
-def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, rule: tuple, gains: tuple,
-                    valid, age, cons, xi, theta_dot, slope) -> None:
-    """Neighbour sums from received messages, xi_i and theta_dot_i (spec §3.3, Eq. 16) of one copy.
+def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, rule: tuple, valid, age, cons,
+                    xi) -> None:
+    """Neighbour sums from received messages and xi_i (spec §3.3, Eq. 16) of one copy (the law that turns xi_i
+    into theta_dot_i: :func:`consensus_law`).
 
     Neighbour estimate: the received theta_j advanced at the nominal path rate U_0/|p'(theta_j)|, which
     every vehicle can compute onboard (extrapolating with the sender's own fast consensus rate instead
     feeds the rate back across vehicles and is unstable at acoustic update periods). Stores
-    cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age, xi, theta_dot, and the
-    law's slope d theta_dot / d xi for the feed-forward (one tanh per vehicle for both).
+    cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age and xi.
     ``path`` = (const_rate, kind, prm, U_0, d8 scratch, memo (N, 2, M) of :func:`received_rate`), ``rule`` =
-    (theta_rule, consensus_range, timeout), ``gains`` = (gamma, beta_c, eps).
+    (theta_rule, consensus_range, timeout).
     """
     const_rate, kind, prm, speed, d8, memo = path
     theta_rule, consensus_range, timeout = rule
-    gamma, beta, eps = gains
     n = theta.shape[0]
     for i in range(n):
         th = theta[i]
@@ -372,21 +371,31 @@ def consensus_terms(t: float, theta0: float, table, theta, access, path: tuple, 
             w_sum += w
         deg = w_sum + a0
         cons[i, 0], cons[i, 1], cons[i, 2], cons[i, 3] = a0, s0, s1, deg
-        xi_i = deg * th - s0 - a0 * theta0
-        xi[i] = xi_i
-        g = tanh(xi_i * (1.0 / eps))
-        theta_dot[i] = law_of(xi_i, g, gamma, beta)
-        slope[i] = law_slope(g, gamma, beta, eps)
+        xi[i] = deg * th - s0 - a0 * theta0
+
+
+@njit
+def consensus_law(xi, gains: tuple, theta_dot, slope) -> None:
+    """theta_dot = the law of Eq. 16 at xi, and its slope d theta_dot / d xi for the feed-forward (one tanh per
+    vehicle for both), for any number of vehicles: one copy's, or a chunk of copies'. ``gains`` = (gamma,
+    beta_c, eps)."""
+    gamma, beta, eps = gains
+    for v in range(xi.shape[0]):
+        g = tanh(xi[v] * (1.0 / eps))
+        theta_dot[v] = law_of(xi[v], g, gamma, beta)
+        slope[v] = law_slope(g, gamma, beta, eps)
 
 
 @njit_unit
 def consensus_state(P, S, W, b: int) -> None:
-    """:func:`consensus_terms` of copy b (spec §3.3, Eq. 16) into S.cons, S.valid, S.age, S.xi, S.theta_dot."""
+    """The consensus state of copy b alone (spec §3.3, Eq. 16; at reset, before the first exchange):
+    :func:`consensus_terms` into S.cons, S.valid, S.age, S.xi, then :func:`consensus_law` into S.theta_dot and
+    W.slope (:func:`sense_chunk` runs the same two for a chunk)."""
     c = chunk_of(P, b)
     consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
                     (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]),
-                    (P.theta_rule, P.consensus_range, P.timeout), (P.gamma, P.beta, P.eps),
-                    S.valid[b], S.age[b], S.cons[b], S.xi[b], S.theta_dot[b], W.slope[c])
+                    (P.theta_rule, P.consensus_range, P.timeout), S.valid[b], S.age[b], S.cons[b], S.xi[b])
+    consensus_law(S.xi[b], (P.gamma, P.beta, P.eps), S.theta_dot[b], W.slope[b])
 
 
 @njit
@@ -397,7 +406,7 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
     rate after this same exchange, as in the spec's coupled law; a delayed one carries the rate the
     sender had when it sent it. (The nominal path rate instead misses the neighbours' lag dynamics:
     theta_ddot was 25 % off on the sinusoid with it.) ``slope`` (N,): the law's d theta_dot / d xi
-    (:func:`consensus_terms`).
+    (:func:`consensus_law`).
     """
     n = valid.shape[0]
     for i in range(n):
@@ -412,15 +421,29 @@ def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot
 
 
 @njit_unit
-def sense_copy(P, S, W, b: int) -> None:
-    """Steps 5-6: the acoustic exchange, then the consensus state and its feed-forward."""
+def sense_chunk(P, S, W, lo: int, hi: int) -> None:
+    """Steps 5-6 of copies lo..hi-1 (also at reset, for one copy): per copy the acoustic exchange and the
+    consensus sums, then the consensus law of all their vehicles in one loop (:func:`consensus_law`: its tanh
+    vectorises there, where one copy's few dependent scalar chains left the pipeline waiting), then per copy
+    the leader's rate and the feed-forward.
+
+    The per-copy work calls the array units directly: a unit taking the ``core.state`` namedtuples is passed
+    them by value, field by field, and three such calls per copy made the single env's step 5-10 % slower."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
-    c = chunk_of(P, b)
-    exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
-                      S.sender_rate[b], P.graph, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
-                      S.table[b], S.n_heard[b], W.fire[c], W.msg[c], W.dist[b])
-    consensus_state(P, S, W, b)
-    theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b], W.d8[c])
-    S.theta0_dot[b] = theta0_dot  # the leader's rate U_0 / |p'(theta_0)|
-    feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], W.slope[c],
-                      S.theta_ddot[b])
+    rule = (P.theta_rule, P.consensus_range, P.timeout)
+    for b in range(lo, hi):
+        c = chunk_of(P, b)
+        exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
+                          S.sender_rate[b], P.graph, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
+                          S.table[b], S.n_heard[b], W.fire[c], W.msg[c], W.dist[b])
+        consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access,
+                        (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]), rule,
+                        S.valid[b], S.age[b], S.cons[b], S.xi[b])
+    consensus_law(chunk_rows(S.xi, lo, hi), (P.gamma, P.beta, P.eps), chunk_rows(S.theta_dot, lo, hi),
+                  chunk_rows(W.slope, lo, hi))
+    for b in range(lo, hi):
+        theta0_dot = neighbour_rate(P.const_rate, P.path_kind, P.path_prm, P.speed, S.theta0[b],
+                                    W.d8[chunk_of(P, b)])
+        S.theta0_dot[b] = theta0_dot  # the leader's rate U_0 / |p'(theta_0)|
+        feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], W.slope[b],
+                          S.theta_ddot[b])

@@ -50,7 +50,7 @@ from .jit import (
 )
 from .mathfn import sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
-from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_copy
+from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_chunk
 from .state import (
     Outputs,
     Params,
@@ -107,8 +107,7 @@ def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant
     for b in range(lo, hi):
         physics_head(P, S, W, b, action[b])
     physics_chunk(P, S, W, lo, hi, rk, plant)
-    for b in range(lo, hi):
-        physics_tail(P, S, W, b)
+    physics_tail(P, S, W, lo, hi)
     if with_task:
         task_chunk(P, S, O, W, lo, hi)
         for b in range(lo, hi):
@@ -223,7 +222,7 @@ def _reset_copy(P, R, S, O, W, b: int, eta, nu) -> None:
     channel.reset(S.table[b], S.pending[b], S.arrival[b], S.next_send[b], S.count[b], 0.0, P.ch_offsets)
     sincos_array(S.x[b][2::6], S.sin_psi[b], S.cos_psi[b])
     sense_copy_rates(P, S, W, b)
-    sense_copy(P, S, W, b)
+    sense_chunk(P, S, W, b, b + 1)
 
 
 @njit_unit

@@ -160,9 +160,11 @@ class Work(NamedTuple):
     order: np.ndarray  # (C, K) int64
     feat: np.ndarray  # (C, D) float64
     ref9: np.ndarray  # (C, 9) one agent's reference (initial poses)
-    slope: np.ndarray  # (C, N) d theta_dot / d xi of the consensus law (consensus state -> feed-forward)
+    slope: np.ndarray  # (B, N) d theta_dot / d xi of the consensus law (consensus law -> feed-forward)
     he_sin: np.ndarray  # (B, N) sin, cos of each heading error (task.task_chunk -> observation, reward)
     he_cos: np.ndarray  # (B, N)
+    path_sin: np.ndarray  # (B, N) sin, cos of each theta's paths.path_angle (task.task_chunk -> reference)
+    path_cos: np.ndarray  # (B, N)
     rkc: np.ndarray  # (C, 5, chunk 6 N) RK4 stages of a chunk's plant, and of its consensus
     plant: np.ndarray  # (C, chunk 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component
     blown: np.ndarray  # (B,) bool: the plant's step left PLANT_BOUND and was undone (physics -> termination)
@@ -286,8 +288,9 @@ def make_work(b: int, n: int, n_obs: int, chunk: int) -> Work:
         deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((c, n), dtype=bool),
         msg=np.zeros((c, n, N_FIELDS - 1)), dist=np.zeros((b, n, n)), key=np.zeros((c, n)),
         order=np.zeros((c, max(n_obs, 1)), dtype=np.int64),
-        feat=np.zeros((c, observation_dim(n_obs))), ref9=np.zeros((c, 9)), slope=np.zeros((c, n)),
-        he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)), rkc=np.zeros((c, 5, chunk * 6 * n)),
+        feat=np.zeros((c, observation_dim(n_obs))), ref9=np.zeros((c, 9)), slope=np.zeros((b, n)),
+        he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)),
+        path_sin=np.zeros((b, n)), path_cos=np.zeros((b, n)), rkc=np.zeros((c, 5, chunk * 6 * n)),
         plant=np.zeros((c, chunk * 14 * n)), blown=np.zeros(b, dtype=bool),
         rate_memo=np.full((c, n, 2, RATE_MEMO_SLOTS), np.nan),
     )

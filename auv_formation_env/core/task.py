@@ -49,10 +49,10 @@ import math
 import numpy as np
 
 from .channel import MSG_FIELDS
-from .chunks import chunk_of
+from .chunks import chunk_of, chunk_rows
 from .jit import njit, njit_unit
 from .mathfn import sincos, sincos_array
-from .paths import path_derivs, reference_from_derivs, wrap
+from .paths import derivs_from_trig, path_trig, reference_from_derivs, wrap
 
 __all__ = [
     "OBS_CLIP",
@@ -85,10 +85,11 @@ def observation_dim(n_neighbors: int) -> int:
 
 
 @njit
-def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, d8, ref) -> None:
-    """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into ref (N, 9); d8 (8,) is scratch."""
+def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, path_sin, path_cos, d8, ref) -> None:
+    """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into ref (N, 9) from ``path_sin``, ``path_cos``
+    (N,), the sine and cosine of each theta's ``paths.path_angle`` (:func:`task_chunk`); d8 (8,) is scratch."""
     for i in range(theta.shape[0]):
-        path_derivs(kind, prm, theta[i], d8)
+        derivs_from_trig(kind, prm, theta[i], path_sin[i], path_cos[i], d8)
         reference_from_derivs(d8, theta_dot[i], theta_ddot[i], offsets[i, 0], offsets[i, 1], offsets[i, 2], ref[i])
 
 
@@ -352,10 +353,10 @@ def message_table(table, age, timeout: float, msg) -> None:
 
 @njit_unit
 def task_head(P, S, O, W, b: int) -> None:
-    """Reference and errors of copy b after its physics."""
+    """Reference and errors of copy b after its physics (and the sine and cosine of its path angles)."""
     ref = O.ref[b]
     reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm,
-                    W.d8[chunk_of(P, b)], ref)
+                    W.path_sin[b], W.path_cos[b], W.d8[chunk_of(P, b)], ref)
     errors(S.x[b], ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], O.pos_error[b], O.heading_error[b],
            O.formation_error[b], O.min_distance[b], O.collision[b])
 
@@ -378,14 +379,14 @@ def task_tail(P, S, O, W, b: int) -> None:
 
 @njit_unit
 def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
-    """The task layer of copies lo..hi-1 after their physics: reference and errors per copy, the sin and cos of
-    every heading error of the chunk in one loop (which vectorises), then observation, reward, termination and
-    the message table of the infos per copy."""
+    """The task layer of copies lo..hi-1 after their physics: the sin and cos of every path angle of the chunk
+    in one loop (which vectorises), reference and errors per copy, the sin and cos of every heading error of
+    the chunk in one loop, then observation, reward, termination and the message table of the infos per copy."""
+    path_trig(P.path_kind, P.path_prm, chunk_rows(S.theta, lo, hi), chunk_rows(W.path_sin, lo, hi),
+              chunk_rows(W.path_cos, lo, hi))  # the chunk's rows as flat views (chunks.chunk_rows)
     for b in range(lo, hi):
         task_head(P, S, O, W, b)
-    nb, n = O.heading_error.shape  # flat views over the chunk's vehicles (C-contiguous (B, N) arrays)
-    v0, v1, nv = lo * n, hi * n, nb * n
-    sincos_array(O.heading_error.reshape(nv)[v0:v1], W.he_sin.reshape(nv)[v0:v1], W.he_cos.reshape(nv)[v0:v1])
+    sincos_array(chunk_rows(O.heading_error, lo, hi), chunk_rows(W.he_sin, lo, hi), chunk_rows(W.he_cos, lo, hi))
     for b in range(lo, hi):
         task_tail(P, S, O, W, b)
 
