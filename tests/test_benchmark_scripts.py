@@ -551,3 +551,27 @@ def test_bad_flags_exit_2_with_one_line(argv: list[str], needle: str, capsys: py
     err = capsys.readouterr().err
     prog = "auv-formation benchmark --train" if "--train" in argv else "auv-formation benchmark"
     assert err.count("\n") == 1 and err.startswith(f"{prog}: error: ") and needle in err
+
+
+def test_profile_core_names_the_units_and_sums_their_shares():
+    """``scripts/profile_core.py``: a numba symbol becomes ``module.function``, and the report's table keeps the
+    core's units (and libm's atan2) as shares of the core's samples, leaving Python and unmapped code out."""
+    from auv_formation_env.scripts import profile_core
+
+    mangled = "_ZN17auv_formation_env4core7physics23physics_chunk_3cunit_3eB3v86B66c8tJTIeF"
+    assert profile_core.short_name(mangled) == "physics.physics_chunk"
+    assert profile_core.short_name("_ZN17auv_formation_env4core3rk48make_rk412_3clocals_3e18rk4_step_3cunit_3eB3v9") \
+        == "rk4.make_rk4.<locals>.rk4_step"
+    report = """# comment
+    30.00%  [.] task.task_chunk
+    10.00%  [.] consensus.consensus_rhs
+     5.00%  [.] __ieee754_atan2_fma
+    40.00%  [.] _PyEval_EvalFrameDefault
+     5.00%  [.] 0x00007f25abf8155c
+     5.00%  [.] task.task_chunk
+"""
+    shares = dict(profile_core.shares(report))
+    assert set(shares) == {"task.task_chunk", "consensus.consensus_rhs", "libm ieee754_atan2_fma"}
+    assert shares["task.task_chunk"] == pytest.approx(70.0) and shares["consensus.consensus_rhs"] == pytest.approx(20.0)
+    assert sum(shares.values()) == pytest.approx(100.0)
+    assert [name for name, _ in profile_core.shares(report)][0] == "task.task_chunk"  # largest first
