@@ -31,6 +31,8 @@ from collections import defaultdict
 from pathlib import Path
 
 _OUTSIDE = ("atan2",)  # C library functions the core calls: reported by name
+_CORE_MODULES = ("sim", "physics", "task", "info", "channel", "consensus", "vehicle", "paths", "mathfn", "rk4",
+                 "chunks", "current", "rng")  # the first part of a core unit's short name
 
 
 def short_name(symbol: str) -> str:
@@ -105,10 +107,6 @@ def shares(report: str) -> list[tuple[str, float]]:
             totals[f"libm {name.strip('_')}"] += float(m.group(1))
     core = sum(totals.values()) or 1.0
     return sorted(((k, 100.0 * v / core) for k, v in totals.items()), key=lambda kv: -kv[1])
-
-
-_CORE_MODULES = ("sim", "physics", "task", "info", "channel", "consensus", "vehicle", "paths", "mathfn", "rk4",
-                 "chunks", "current", "rng")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -427,8 +427,10 @@ def sense_chunk(P, S, W, lo: int, hi: int) -> None:
     vectorises there, where one copy's few dependent scalar chains left the pipeline waiting), then per copy
     the leader's rate and the feed-forward.
 
-    The per-copy work calls the array units directly: a unit taking the ``core.state`` namedtuples would be
-    passed them by value, field by field, once per copy."""
+    The per-copy work calls the array units directly, the call of ``consensus_terms`` as in
+    :func:`consensus_state`: a unit taking the ``core.state`` namedtuples is passed them by value, field by
+    field, and calling ``consensus_state``'s sums as such a unit here made the single env's core 1.2-1.4x as
+    slow (N = 3 and 10, one sitting)."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
     rule = (P.theta_rule, P.consensus_range, P.timeout)
     for b in range(lo, hi):
