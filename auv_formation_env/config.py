@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .core.channel import N_FIELDS, UNLIMITED_RANGE_FOR_BUFFER, buffer_depth
-from .core.consensus import consensus_substeps
+from .core.consensus import SUBSTEP_RULES, consensus_substeps, degree_bound
 from .core.formation import FORMATION_SHAPES, formation_offsets
 from .core.graph import comm_graph_matrix, leader_access_vector
 from .core.paths import PATH_NAMES, BuiltinPath, Path
@@ -118,6 +118,7 @@ class EnvConfig:
     leader_access: str | tuple = "all"  # "all", "first", or N booleans a_i0
     theta_init: str = "steady"  # "steady" (spec §3.4) or "zero"
     consensus_range: float = 50.0  # R of the paper's |theta_i - theta_j| < R rule (theta units)
+    consensus_substeps: str | int = "n_agents"  # "n_agents", "degree" or a count (consensus_substep_count)
     # acoustic channel ----------------------------------------------------------------------------
     comms: str = "acoustic"  # "acoustic" or "perfect"
     comm_period: float = 1.0  # s between broadcasts of one vehicle
@@ -677,9 +678,22 @@ def _round_sig(x: float, up: bool) -> float:
 
 
 def consensus_substep_count(cfg: EnvConfig) -> float:
-    """RK4 sub-steps of the consensus law per control step (``core.consensus.consensus_substeps``, with the
-    largest possible degree n_agents); inf when it overflows."""
-    return _substeps_at(cfg.n_agents, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps)
+    """RK4 sub-steps of the consensus law per control step; inf when it overflows. ``consensus_substeps``:
+
+    * ``"n_agents"`` (default, as up to 0.5.1): ``core.consensus.consensus_substeps`` with the largest possible
+      degree, n_agents, whatever the graph: a sparse fleet is integrated as finely as the complete graph;
+    * ``"degree"``: with the fleet's largest deg_i = sum_j a_ij + a_i0 (Eq. 16), the same stability margin for
+      the graph at hand: a ring of 256 vehicles (deg 3) takes 3 sub-steps at the defaults, not 205;
+    * an int: that many, at least the ``"degree"`` count (fewer would be unstable).
+    """
+    if not isinstance(cfg.consensus_substeps, str):
+        return float(cfg.consensus_substeps)
+    return _substeps_at(_degree_bound(cfg, cfg.consensus_substeps), cfg.dt, cfg.consensus_gamma,
+                        cfg.consensus_beta, cfg.consensus_eps)
+
+
+def _degree_bound(cfg: EnvConfig, rule: str) -> int:
+    return degree_bound(rule, comm_graph_matrix(cfg), leader_access_vector(cfg))
 
 
 def _substeps_at(n: int, dt: float, gamma: float, beta: float, eps: float) -> float:
@@ -699,12 +713,30 @@ def _boundary(ok: Callable[[float], bool], good: float, bad: float) -> float:
     return good
 
 
+def _check_consensus_substeps(cfg: EnvConfig) -> None:
+    """``consensus_substeps``: a rule's name or a count at least the stable one (after the graph's checks)."""
+    rule = cfg.consensus_substeps
+    if not _is_int(rule):
+        check_name("consensus_substeps", rule, SUBSTEP_RULES, f"or an int from 1 to {MAX_CONSENSUS_SUBSTEPS}")
+        return
+    check_int("consensus_substeps", rule, 1, MAX_CONSENSUS_SUBSTEPS)
+    stable = _substeps_at(_degree_bound(cfg, "degree"), cfg.dt, cfg.consensus_gamma, cfg.consensus_beta,
+                          cfg.consensus_eps)
+    if rule < stable:
+        raise ValueError(
+            f"consensus_substeps = {rule} is below the {stable:.0f} RK4 sub-steps that keep the consensus law stable "
+            f"for this fleet's largest degree {_degree_bound(cfg, 'degree')} (sum_j a_ij + a_i0) at dt = {cfg.dt:g} s; "
+            f"use at least {stable:.0f}, or \"degree\" for exactly that count")
+
+
 def _check_consensus_cost(cfg: EnvConfig) -> None:
     """Bound the consensus sub-steps per control step (a tiny consensus_eps asked for up to 10^299)."""
+    _check_consensus_substeps(cfg)
     n_sub = consensus_substep_count(cfg)
     if n_sub <= MAX_CONSENSUS_SUBSTEPS:
         return
-    n, dt, g, b, e = cfg.n_agents, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps
+    dt, g, b, e = cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps
+    n = _degree_bound(cfg, cfg.consensus_substeps)
 
     def fits(**kw: float) -> bool:
         args = {"n": n, "dt": dt, "gamma": g, "beta": b, "eps": e, **kw}
@@ -725,7 +757,7 @@ def _check_consensus_cost(cfg: EnvConfig) -> None:
     count = "an overflowing number of" if math.isinf(n_sub) else f"{n_sub:.3g}"
     raise ValueError(
         f"the consensus law would need {count} RK4 sub-steps per control step (limit {MAX_CONSENSUS_SUBSTEPS}): its "
-        f"stiffness (consensus_gamma + consensus_beta / consensus_eps) x n_agents = ({g:g} + {b:g} / {e:g}) x {n} "
+        f"stiffness (consensus_gamma + consensus_beta / consensus_eps) x degree = ({g:g} + {b:g} / {e:g}) x {n} "
         f"1/s times dt = {dt:g} s is too large; " + ("; or ".join(fixes) if fixes else "reduce n_agents")
     )
 

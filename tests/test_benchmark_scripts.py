@@ -575,3 +575,18 @@ def test_profile_core_names_the_units_and_sums_their_shares():
     assert shares["task.task_chunk"] == pytest.approx(70.0) and shares["consensus.consensus_rhs"] == pytest.approx(20.0)
     assert sum(shares.values()) == pytest.approx(100.0)
     assert [name for name, _ in profile_core.shares(report)][0] == "task.task_chunk"  # largest first
+
+
+def test_graph_scaling_prints_a_row_per_graph_and_copies():
+    """``scripts/graph_scaling.py`` at small fleets: a header, then the complete graph and the ring, single and
+    batched, each with a cost per N and the ratio."""
+    from auv_formation_env.scripts import graph_scaling
+
+    rows = graph_scaling.table([3, 6], repeats=1)
+    assert rows[0].startswith("| graph | copies | N = 3 (us) | N = 6 (us) | N = 6 / N = 3 |")
+    body = [r.split(" | ") for r in rows[2:]]
+    assert [(r[0], r[1]) for r in body] == [("| complete", "single (B = 1)"), ("| complete", "batched"),
+                                             ("| ring", "single (B = 1)"), ("| ring", "batched")]
+    for r in body:
+        assert r[-1].endswith("x |") and float(r[-1][:-3]) > 0
+    assert graph_scaling.batch_for(10) == 64 and graph_scaling.batch_for(256) == 8

@@ -46,6 +46,8 @@ CASES: dict[str, tuple] = {
     "leader_access": ((5, ["'all', 'first'", "3 bools"]), ((False, False, False), ValueError, ["at least one"])),
     "theta_init": ((0, ["'steady'", "'zero'"]), ("stedy", ValueError, ["did you mean 'steady'"])),
     "consensus_range": (("50", ["real number"]), (0.0, ValueError, ["(0.0, inf]"])),
+    "consensus_substeps": ((2.5, ["'n_agents', 'degree'", "an int"]),
+                           ("degre", ValueError, ["did you mean 'degree'"])),
     "comms": ((None, ["'acoustic'", "'perfect'"]), ("acustic", ValueError, ["did you mean 'acoustic'"])),
     "comm_period": (("1", ["real number"]), (0.0, ValueError, ["[0.001, 10000.0] s"])),
     "comm_range": (("1000", ["real number"]), (-1.0, ValueError, ["(0.0, inf] m"])),

@@ -59,9 +59,9 @@ def test_selection_equals_the_rank_count_and_the_stable_argsort(n_max):
         x, table, valid, i = _random_case(rng, n)
         key = np.empty(n)
         order = np.full(k, 99, dtype=np.int64)
-        nearest_neighbours(x, table, valid, i, k, key, order)
+        nearest_neighbours(x, table, valid, i, k, np.arange(n), key, order)
         keys = np.empty(n)
-        neighbour_keys(x, table, valid, i, keys)
+        neighbour_keys(x, table, valid, i, np.arange(n), keys)
         got = order.tolist()
         assert got == rank_count_reference(keys, i, k), (n, k, i, keys)
         assert got == argsort_reference(keys, i, k), (n, k, i, keys)
@@ -73,7 +73,7 @@ def test_keys_mark_invalid_senders_and_the_agent_itself():
     valid[i, :] = False
     valid[i, (i + 1) % 9] = True
     key = np.empty(9)
-    neighbour_keys(x, table, valid, i, key)
+    neighbour_keys(x, table, valid, i, np.arange(9), key)
     assert key[i] == np.inf
     others = [j for j in range(9) if j not in (i, (i + 1) % 9)]
     assert np.all(key[others] == _INVALID_KEY)
@@ -93,9 +93,9 @@ def test_selection_on_a_real_fleet_equals_the_rank_count():
     key, order = np.empty(48), np.empty(k, dtype=np.int64)
     for b in range(2):
         for i in range(48):
-            nearest_neighbours(s.x[b], s.table[b], s.valid[b], i, k, key, order)
+            nearest_neighbours(s.x[b], s.table[b], s.valid[b], i, k, np.arange(48), key, order)
             keys = np.empty(48)
-            neighbour_keys(s.x[b], s.table[b], s.valid[b], i, keys)
+            neighbour_keys(s.x[b], s.table[b], s.valid[b], i, np.arange(48), keys)
             assert order.tolist() == rank_count_reference(keys, i, k)
             # the kernel's observation used these slots: a slot's valid flag is set iff it holds a valid sender
             flags = sim.out["default_obs"][b, i, 18 + 7::8]
@@ -145,3 +145,61 @@ def test_consensus_state_is_the_same_with_a_stale_memo():
         consensus_state(sim.params, s, w, b)
         for a, f, k in zip((s.cons, s.xi, s.theta_dot, s.valid, s.age), fresh, kept, strict=True):
             assert a[b].tobytes() == f.tobytes() == k[b].tobytes()
+
+
+def test_degree_rule_sizes_the_consensus_substeps_for_the_graph():
+    """``consensus_substeps="degree"``: a ring's 256 vehicles (deg 2 + a_i0) take the sub-steps of three, the
+    default keeps the complete graph's count for any graph, a count below the stable one is refused by name."""
+    from auv_formation_env.config import consensus_substep_count
+    from auv_formation_env.core.consensus import consensus_substeps
+
+    ring = make_config(n_agents=256, comm_graph="ring", consensus_substeps="degree")
+    assert consensus_substep_count(ring) == consensus_substeps(3, 0.5, 1.0, 1.5, 0.5) == 3
+    assert consensus_substep_count(make_config(n_agents=256, comm_graph="ring")) == 205
+    assert FormationSim(ring, 1).params.n_sub_consensus == 3
+    chain = make_config(comm_graph="chain", leader_access="first", consensus_substeps="degree")
+    assert FormationSim(chain, 1).params.n_sub_consensus == consensus_substeps(2, 0.5, 1.0, 1.5, 0.5)
+    assert make_config(n_agents=10, consensus_substeps=8).consensus_substeps == 8
+    with pytest.raises(ValueError, match=r"consensus_substeps = 7 is below the 8 RK4 sub-steps.*at least 8"):
+        make_config(n_agents=10, consensus_substeps=7)
+
+
+def test_degree_rule_keeps_a_ring_converging_at_n_256():
+    """A 256-vehicle ring on the degree rule (3 sub-steps, not 205) stays stable and its consensus agrees with
+    the fine integration: every theta within 1e-3 of the 205-sub-step run's after 40 steps of zero action."""
+    runs = []
+    for rule in ("degree", "n_agents"):
+        cfg = make_config(n_agents=256, comm_graph="ring", comms="perfect", consensus_substeps=rule,
+                          theta_init="zero", max_cycles=10**6, terminate_on_collision=False)
+        sim = FormationSim(cfg, 1)
+        sim.reset(seeds=np.array([3]))
+        for _ in range(40):
+            sim.step(np.zeros((1, 256, cfg.action_dim)))
+        runs.append(sim.state.theta.copy())
+    assert np.all(np.isfinite(runs[0]))
+    np.testing.assert_allclose(runs[0], runs[1], atol=1e-3)
+
+
+def test_unheard_message_rows_stay_laid_out_in_renewed_outputs():
+    """The compiled task writes only the graph's pairs of ``infos["messages"]``: through the vector env (new
+    output arrays every step, resets of some copies) the rows of the other pairs are (0, inf, 0 ...) and the
+    graph's rows equal a simulator's that never renews its arrays."""
+    from auv_formation_env.core.task import MESSAGE_ROW_UNHEARD
+    from auv_formation_env.vector import AUVFormationVectorEnv
+
+    kw = {"n_agents": 6, "comm_graph": "ring", "max_cycles": 7, "terminate_on_collision": False}
+    venv = AUVFormationVectorEnv(num_envs=3, **kw)
+    sim = FormationSim(make_config(**kw), 3)
+    venv.reset(seed=[0, 1, 2])
+    sim.reset(seeds=np.array([0, 1, 2]))
+    graph = sim.params.graph
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        a = rng.uniform(-1, 1, (3, 6, 3))
+        venv.step(a)
+        out = sim.step(a)
+        if out["truncated"].any():
+            sim.reset(out["truncated"])
+        got = venv.sim.out["messages"]
+        assert np.array_equal(got[:, ~graph], np.broadcast_to(MESSAGE_ROW_UNHEARD, got[:, ~graph].shape))
+        assert np.array_equal(got[:, graph], out["messages"][:, graph])

@@ -145,6 +145,7 @@ auv_formation_v0.parallel_env(n_agents=3, dt=0.5, substeps=1, max_cycles=1000, s
 | `leader_speed` | 1.0 m/s | U_0 of the virtual leader (Eq. 79) |
 | `formation`, `formation_spacing` | "wedge", 15 m | "paper", "none", "line_abreast", "column", "wedge", "diamond", "circle", or an (N, 2/3) array |
 | `consensus_gamma`, `consensus_beta`, `consensus_eps` | 1, 1.5, 0.5 | Eq. 16 gains and boundary layer |
+| `consensus_substeps` | "n_agents" | consensus RK4 sub-steps per step: "n_agents" (stable for any graph on N vehicles), "degree" (for this graph's largest deg_i = sum_j a_ij + a_i0: a sparse fleet's cost per vehicle no longer grows with N) or a count at least "degree"'s |
 | `leader_access` | "all" | a_i0: "all", "first" or N booleans |
 | `theta_init` | "steady" | "steady" or "zero" |
 | `comms` | "acoustic" | "acoustic" or "perfect" (every vehicle hears everyone each step, no delay/loss) |

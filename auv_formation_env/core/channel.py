@@ -109,15 +109,17 @@ def due_senders(next_send, t: float, period: float, fire) -> bool:
 
 @njit
 def broadcast(
-    fire, msg, dist, t: float, key, step, graph, comm_range: float, distance_rule: bool, sound_speed: float,
-    latency: float, loss_prob: float, loss_grows: bool, count, pending, arrival,
+    fire, msg, dist, t: float, key, step, tell_ptr, tell_idx, comm_range: float, distance_rule: bool,
+    sound_speed: float, latency: float, loss_prob: float, loss_grows: bool, count, pending, arrival,
 ) -> None:
     """Send ``msg`` (N, F - 1) (the fields of ``MSG_FIELDS`` before t_send) from every vehicle in ``fire`` (N,)
     at time t to every receiver allowed.
 
-    ``dist`` (N, N) m: the vehicles' centre distances; ``graph`` (N, N) bool (receiver, sender); the
-    scalars as in :class:`ChannelParams`. The loss draw of pair (receiver i, sender j) at step k is
-    ``uniform_at(key, k, packet_loss + 64 (j + 1), i)``: it does not depend on the batch.
+    ``dist`` (N, N) m: the vehicles' centre distances; sender j's receivers in the graph are
+    ``tell_idx[tell_ptr[j]:tell_ptr[j + 1]]`` (``graph.adjacency_lists`` of the transposed graph: a pair
+    outside it never gets an arrival, so it is not visited); the scalars as in :class:`ChannelParams`. The
+    loss draw of pair (receiver i, sender j) at step k is ``uniform_at(key, k, packet_loss + 64 (j + 1), i)``:
+    it does not depend on the batch or on the other pairs.
     """
     n, depth = fire.shape[0], arrival.shape[2]
     draw_loss = loss_prob > 0.0 or loss_grows
@@ -129,12 +131,13 @@ def broadcast(
         for f in range(T_SEND):
             pending[j, slot, f] = msg[j, f]
         pending[j, slot, T_SEND] = t
-        for i in range(n):
+        for r in range(tell_ptr[j], tell_ptr[j + 1]):
+            i = tell_idx[r]
             arrival[i, j, slot] = np.inf  # a message of this slot still in flight (module docstring) is lost
             d = dist[i, j]
-            ok = graph[i, j]
+            ok = True
             if distance_rule and math.isfinite(comm_range):
-                ok = ok and d < comm_range
+                ok = d < comm_range
             if draw_loss:
                 loss = loss_prob
                 if loss_grows and math.isfinite(comm_range):
@@ -146,8 +149,10 @@ def broadcast(
 
 
 @njit
-def deliver(t: float, arrival, pending, table, heard) -> None:
+def deliver(t: float, arrival, pending, table, heard, hear_ptr, hear_idx) -> None:
     """Hand over every message that has arrived by t; ``heard`` (N,) counts the messages each receiver got.
+    Receiver i's senders in the graph are ``hear_idx[hear_ptr[i]:hear_ptr[i + 1]]`` (no other pair ever has
+    an arrival).
 
     For each (receiver, sender) the newest message wins; an older one arriving late (a shorter path can
     overtake it) never replaces a newer one already held.
@@ -156,7 +161,8 @@ def deliver(t: float, arrival, pending, table, heard) -> None:
     due = t + _ARRIVAL_SLACK
     for i in range(n):
         got = 0
-        for j in range(n):
+        for r in range(hear_ptr[i], hear_ptr[i + 1]):
+            j = hear_idx[r]
             best, best_sent = -1, -np.inf  # best_sent is read only once best >= 0
             for s in range(depth):
                 if arrival[i, j, s] <= due:

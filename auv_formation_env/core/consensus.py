@@ -38,6 +38,7 @@ import math
 
 import numpy as np
 
+from .graph import max_degree
 from .jit import njit
 from .mathfn import tanh
 from .paths import nominal_rate
@@ -48,6 +49,7 @@ __all__ = [
     "consensus_rhs",
     "consensus_rk4",
     "consensus_substeps",
+    "degree_bound",
     "law",
     "law_of",
     "law_slope",
@@ -106,6 +108,16 @@ def consensus_substeps(max_degree: int, dt: float, gamma: float, beta_c: float, 
     """Number of RK4 sub-steps per control step that keeps the consensus integrator stable."""
     stiffness = (gamma + beta_c / eps) * max(max_degree, 1)
     return max(1, math.ceil(stiffness * dt / (_STABILITY_MARGIN * RK4_STABILITY_LIMIT)))
+
+
+SUBSTEP_RULES = ("n_agents", "degree")  # EnvConfig.consensus_substeps by name (or an int count)
+
+
+def degree_bound(rule: str, graph: np.ndarray, access: np.ndarray) -> int:
+    """The degree the sub-step count is sized for: N (``"n_agents"``: any graph on N vehicles, the complete
+    graph's count, as up to 0.5.1) or the fleet's largest deg_i = sum_j a_ij + a_i0 (``"degree"``: the same
+    stability margin for the graph at hand, so a sparse fleet integrates deg_max / N as many sub-steps)."""
+    return int(graph.shape[0]) if rule == "n_agents" else max_degree(graph, access)
 
 
 def steady_lag(rate: np.ndarray | float, gamma: float, beta_c: float, eps: float) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..config import EnvConfig
 
-__all__ = ["comm_graph_matrix", "leader_access_vector"]
+__all__ = ["adjacency_lists", "comm_graph_matrix", "leader_access_vector", "max_degree"]
 
 
 def comm_graph_matrix(cfg: EnvConfig) -> np.ndarray:
@@ -40,3 +40,21 @@ def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
     if cfg.leader_access == "first":
         return np.arange(n) == 0
     return np.asarray(cfg.leader_access, dtype=bool)
+
+
+def adjacency_lists(graph: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the (N, N) bool ``graph`` as compressed lists: (ptr (N + 1,), idx (nnz,)) int64, row i's
+    True columns ascending in ``idx[ptr[i]:ptr[i + 1]]``. Of a_ij (receiver, sender): each receiver's senders;
+    of its transpose: each sender's receivers. The core's pairwise loops run over these, so a sparse graph
+    costs O(N deg) per copy where the complete graph costs O(N^2) (``docs/performance.md``, 0.6.0)."""
+    g = np.asarray(graph, dtype=bool)
+    ptr = np.zeros(g.shape[0] + 1, dtype=np.int64)
+    np.cumsum(g.sum(axis=1), out=ptr[1:])
+    return ptr, np.ascontiguousarray(np.nonzero(g)[1].astype(np.int64))
+
+
+def max_degree(graph: np.ndarray, access: np.ndarray) -> int:
+    """The largest deg_i = sum_j a_ij + a_i0 of a fleet (Eq. 16): the consensus law's stiffness is
+    (gamma + beta_c / eps) deg_i at most (``core.consensus``)."""
+    deg = np.asarray(graph, dtype=bool).sum(axis=1) + np.asarray(access, dtype=bool)
+    return int(deg.max()) if deg.size else 0

@@ -65,7 +65,7 @@ from .state import (
     make_work,
     restore,
 )
-from .task import REWARD_TERMS, observation_dim, task_chunk, task_copy
+from .task import MESSAGE_ROW_UNHEARD, REWARD_TERMS, observation_dim, task_chunk, task_copy
 from .vehicle import inverse_mass
 
 if TYPE_CHECKING:
@@ -604,12 +604,16 @@ class FormationSim:
         """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new
         arrays, so that the old ones can be handed out without a copy: the simulator never writes them again.
 
-        Every step of the compiled task writes every row of the three; ``keep`` (B,) bool copies those copies'
-        rows over (for a reset of the other copies, which writes only theirs). Without ``keep`` the new arrays
-        hold garbage until the next step.
+        Every step of the compiled task writes every row of the three (of ``messages`` the graph's pairs: the
+        others are laid out here, ``task.MESSAGE_ROW_UNHEARD``); ``keep`` (B,) bool copies those copies' rows
+        over (for a reset of the other copies, which writes only theirs). Without ``keep`` the new arrays hold
+        garbage until the next step.
         """
         o = self.outputs
         new = {k: _renewed(getattr(o, k), keep) for k in _RENEWED}
+        # the compiled task writes the message rows of the graph's pairs only (task.message_table): the others
+        # (the diagonal at least) are laid out once per array
+        np.copyto(new["messages"], MESSAGE_ROW_UNHEARD, where=~self.params.graph[..., None])
         if self.task_obs is not None:
             self.task_obs = _renewed(self.task_obs, keep)
         self._use_outputs(o._replace(**new))

@@ -17,12 +17,12 @@ import numpy as np
 
 from .channel import N_FIELDS, ChannelParams
 from .chunks import n_chunks
-from .consensus import consensus_substeps
+from .consensus import consensus_substeps, degree_bound
 from .formation import formation_offsets
-from .graph import comm_graph_matrix, leader_access_vector
+from .graph import adjacency_lists, comm_graph_matrix, leader_access_vector
 from .info import N_COLUMNS
 from .paths import BuiltinPath, leader_rate, make_path
-from .task import REWARD_TERMS, observation_dim
+from .task import REWARD_TERMS, message_template, observation_dim
 from .vehicle import hydro_coefficients, mass_diagonal
 
 if TYPE_CHECKING:
@@ -46,6 +46,10 @@ class Params(NamedTuple):
     const_rate: float  # U_0 / |p'| on constant-speed paths (1/s), NaN otherwise
     offsets: np.ndarray  # (N, 3) designation vectors (m, m, rad)
     graph: np.ndarray  # (N, N) bool a_ij (receiver, sender)
+    hear_ptr: np.ndarray  # (N + 1,) int64: receiver i's senders are hear_idx[hear_ptr[i]:hear_ptr[i + 1]]
+    hear_idx: np.ndarray  # (nnz,) int64, ascending per receiver (graph.adjacency_lists)
+    tell_ptr: np.ndarray  # (N + 1,) int64: sender j's receivers are tell_idx[tell_ptr[j]:tell_ptr[j + 1]]
+    tell_idx: np.ndarray  # (nnz,) int64, ascending per sender
     access: np.ndarray  # (N,) float a_i0
     tau_pos: np.ndarray  # (3,) force per unit action for a >= 0 (N, N, N m)
     tau_neg: np.ndarray  # (3,) for a < 0
@@ -216,6 +220,15 @@ def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
     )
 
 
+def consensus_substep_rule(cfg: EnvConfig, graph: np.ndarray) -> int:
+    """The consensus RK4 sub-steps per control step that ``cfg.consensus_substeps`` asks for: a given count, or
+    the stable count for its degree bound (``core.consensus.degree_bound``) over the graph a_ij ``graph``."""
+    if not isinstance(cfg.consensus_substeps, str):
+        return int(cfg.consensus_substeps)
+    degree = degree_bound(cfg.consensus_substeps, graph, leader_access_vector(cfg))
+    return consensus_substeps(degree, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps)
+
+
 def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs: int, chunk: int) -> Params:
     if chunk < 1 or chunk & (chunk - 1):
         raise ValueError(f"chunk must be a power of 2 (core.chunks.chunk_of shifts), got {chunk}")
@@ -224,14 +237,15 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
     tau_pos, tau_neg = cfg.tau_scale()
     gm_a = math.exp(-cfg.dt / cfg.current_tau)
     weights = cfg.weights
+    graph = np.ascontiguousarray(channel.graph & ~np.eye(cfg.n_agents, dtype=bool))
+    hear, tell = adjacency_lists(graph), adjacency_lists(graph.T)
     return Params(
         dt=float(cfg.dt), substeps=int(cfg.substeps), h_plant=cfg.dt / cfg.substeps,
         gamma=float(cfg.consensus_gamma), beta=float(cfg.consensus_beta), eps=float(cfg.consensus_eps),
-        n_sub_consensus=consensus_substeps(cfg.n_agents, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta,
-                                           cfg.consensus_eps),
+        n_sub_consensus=consensus_substep_rule(cfg, graph),
         speed=float(cfg.leader_speed), path_kind=int(kind), path_prm=prm, const_rate=const_rate,
         offsets=np.ascontiguousarray(formation_offsets(cfg.formation, cfg.n_agents, cfg.formation_spacing)),
-        graph=np.ascontiguousarray(channel.graph & ~np.eye(cfg.n_agents, dtype=bool)),
+        graph=graph, hear_ptr=hear[0], hear_idx=hear[1], tell_ptr=tell[0], tell_idx=tell[1],
         access=leader_access_vector(cfg).astype(float),
         tau_pos=np.asarray(tau_pos, float), tau_neg=np.asarray(tau_neg, float), action_dim=int(cfg.action_dim),
         m_diag=mass_diagonal(cfg.vehicle, 0.0), rp2=float(cfg.vehicle.payload_gyration_radius) ** 2,
@@ -264,7 +278,7 @@ def make_state(b: int, n: int, n_events: int, depth: int) -> State:
         prev_action=np.zeros((b, n, 3)), tau=np.zeros((b, n, 3)), table=np.zeros((b, n, n, f)),
         pending=np.zeros((b, n, depth, f)), arrival=np.full((b, n, n, depth), np.inf),
         next_send=np.zeros((b, n)), count=np.zeros((b, n), dtype=np.int64), cons=np.zeros((b, n, 4)),
-        valid=np.zeros((b, n, n), dtype=bool), age=np.zeros((b, n, n)), n_heard=np.zeros((b, n), dtype=np.int64),
+        valid=np.zeros((b, n, n), dtype=bool), age=np.full((b, n, n), np.inf), n_heard=np.zeros((b, n), dtype=np.int64),
         xi=np.zeros((b, n)), theta_dot=np.zeros((b, n)), theta_ddot=np.zeros((b, n)),
     )
 
@@ -277,7 +291,7 @@ def make_outputs(b: int, n: int, obs_dim: int) -> Outputs:
         ref=np.zeros((b, n, 9)), pos_error=np.zeros((b, n)), heading_error=np.zeros((b, n)),
         formation_error=np.zeros((b, n)), min_distance=np.zeros((b, n)), collision=np.zeros((b, n), dtype=bool),
         terminated=flag.copy(), truncated=flag.copy(), diverged=flag.copy(), nonfinite=flag.copy(),
-        messages=np.zeros((b, n, n, 10)), info=np.zeros((b, n, N_COLUMNS)),
+        messages=message_template((b, n, n, 10)), info=np.zeros((b, n, N_COLUMNS)),
     )
 
 
