@@ -41,7 +41,7 @@ from .task import Task, bind_task, task_obs_space_bounds
 __all__ = ["MAX_VECTOR_BYTES", "AUVFormationVectorEnv"]
 
 MAX_VECTOR_BYTES = 4 * 2**30  # simulator arrays of all copies together
-_BYTES_PER_PAIR = 8 * (9 + 10 + 1 + 1 + 1)  # table, messages, age, valid, scratch per (receiver, sender) pair
+_BYTES_PER_PAIR = 8 * (9 + 10 + 1 + 1)  # table, messages, age, valid per (receiver, sender) pair
 _FLAG_KEYS = ("terminated", "truncated", "diverged", "nonfinite")
 
 

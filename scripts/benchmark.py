@@ -103,6 +103,9 @@ VMAS_TARGET_BATCHES = (1024, 4096)  # issue 24: ours / vmas simple_spread >= 2x 
 BATCHED_VS_VMAS_TARGET = 2.0
 BATCHED_ABSOLUTE_TARGET = 5e6  # issue 24: agent-steps/s at N = 3, B = 1024 and 4096, on all the threads
 FLEET_TARGET = (10, 256, 2.0)  # issue 24: cost per agent-step at N = 256 at most 2x that at N = 10
+# the fleet target where the physics allows it: a sparse graph (ring) on consensus_substeps="degree" (0.6.0)
+SPARSE_FLEET_KW: dict[str, Any] = {"comm_graph": "ring", "consensus_substeps": "degree"}
+SPARSE_FLEET_BATCH = 64
 LAYER_FLOOR_TARGET = 1.5  # issue 24: the PettingZoo layer at most 1.5x its floor (bench_split, layer_floor_loop)
 DICTS_SHARE_LIMIT = 0.5  # the per-agent dicts must not dominate a step (issue 9): under half of env.step
 # seconds each timed loop lasts at least: the 2-core machine's speed changes within seconds (README, Speed), and
@@ -233,10 +236,10 @@ def _action_pool(env: Any) -> list[dict[str, np.ndarray]]:
     return [{a: rng.uniform(s.low, s.high).astype(s.dtype) for a, s in spaces.items()} for _ in range(ACTION_POOL)]
 
 
-def ours_parallel_loop(n_agents: int) -> Loop:
+def ours_parallel_loop(n_agents: int, **kw: Any) -> Loop:
     from auv_formation_env import auv_formation_v0
 
-    env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW)
+    env = auv_formation_v0.parallel_env(n_agents=n_agents, **THROUGHPUT_KW, **kw)
     pin_numba_threads(1)()  # a single env steps on the serial kernels: the row's read-back count says 1 as well
     return _parallel_loop(env)
 
@@ -251,10 +254,10 @@ def mpe2_loop(peer: Peer, n_agents: int) -> Loop:
 # ------------------------------------------------------------------------------------------ batched
 
 
-def ours_vector_env(batch: int, n_agents: int = BATCHED_AGENTS) -> Any:
+def ours_vector_env(batch: int, n_agents: int = BATCHED_AGENTS, **kw: Any) -> Any:
     from auv_formation_env.vector import AUVFormationVectorEnv
 
-    venv = AUVFormationVectorEnv(num_envs=batch, n_agents=n_agents, **THROUGHPUT_KW)
+    venv = AUVFormationVectorEnv(num_envs=batch, n_agents=n_agents, **THROUGHPUT_KW, **kw)
     venv.reset(seed=0)
     return venv
 
@@ -604,6 +607,36 @@ def scale_rows(plan: Plan, single: Sequence[dict[str, Any]]) -> list[dict[str, A
     return rows
 
 
+def sparse_fleet_agents(plan: Plan) -> tuple[int, int]:
+    """The two N of the sparse fleet rows: the fleet target's (10, 256) when the scale table has both, else its
+    smallest and largest."""
+    small, large, _ = FLEET_TARGET
+    agents = plan.scale_agents
+    return (small, large) if small in agents and large in agents else (min(agents), max(agents))
+
+
+def sparse_fleet_rows(plan: Plan) -> list[dict[str, Any]]:
+    """The fleet target where the physics allows it (issue 24): a ring on ``consensus_substeps="degree"``
+    (``SPARSE_FLEET_KW``) at both N of :func:`sparse_fleet_agents`: the single env (1 thread) at both N
+    interleaved, then the vector env at ``SPARSE_FLEET_BATCH`` copies (all of numba's threads) at both N
+    interleaved (a group's thread count is read back after its loops: one count per group)."""
+    threads, agents = max(plan.threads), sparse_fleet_agents(plan)
+    meta = {"group": "sparse_fleet", "side": "ours", **SPARSE_FLEET_KW}
+    single = [Case({"case": f"auv_formation_v0 parallel ring N={n}", **meta, "n_agents": n, "batch": 1,
+                    "threads_requested": 1, "impl": "auv_formation_v0"},
+                   n, lambda n=n: ours_parallel_loop(n, **SPARSE_FLEET_KW)) for n in agents]
+    batched = []
+    for n in agents:
+        shared = SharedEnv(lambda n=n: ours_vector_env(SPARSE_FLEET_BATCH, n, **SPARSE_FLEET_KW))
+        batched.append(Case({"case": f"auv_formation_v0 batched ring B={SPARSE_FLEET_BATCH} N={n}", **meta,
+                             "n_agents": n, "batch": SPARSE_FLEET_BATCH, "threads_requested": threads,
+                             "impl": "auv_formation_v0 AUVFormationVectorEnv"}, SPARSE_FLEET_BATCH * n,
+                            lambda s=shared: ours_batched_loop(s(), pin_numba_threads(threads))))
+    return (timed_group(single, plan.steps_for_cell(1, max(agents)), plan.scale_repeats, plan.scale_window_s)
+            + timed_group(batched, plan.steps_for_cell(SPARSE_FLEET_BATCH, max(agents)), plan.scale_repeats,
+                          plan.scale_window_s))
+
+
 # ------------------------------------------------------------------------------------------ start-up
 
 
@@ -776,6 +809,13 @@ def _fleet_ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         b = max(measured) if measured else batches[0]
         out.append(_cost_ratio(f"batched B={b} N={large} / N={small}, cost per agent-step", cells[b, large],
                                cells.get((b, small)), target))
+    sparse = {(r["batch"], r["n_agents"]): r for r in rows if r["group"] == "sparse_fleet"}
+    ns = sorted({n for _, n in sparse})
+    for b, what in ((1, "single env"), (SPARSE_FLEET_BATCH, f"batched B={SPARSE_FLEET_BATCH}")):
+        if len(ns) == 2 and (b, ns[0]) in sparse:
+            out.append(_cost_ratio(f"ring, consensus_substeps=degree: {what} N={ns[1]} / N={ns[0]}, cost per "
+                                   "agent-step", sparse.get((b, ns[1])), sparse[b, ns[0]],
+                                   target if ns == [small, large] else None))
     return out
 
 
@@ -797,6 +837,7 @@ def run_benchmark(plan: Plan) -> dict[str, Any]:
     rows.append(bench_split(plan))
     single = single_rows(plan)
     rows += single + scale_rows(plan, single)
+    rows += sparse_fleet_rows(plan)
     rows += bench_startup(plan)
     return {
         "machine": _bench.machine_info("numpy", "numba", "torch", "mpe2", "vmas", "pettingzoo"),
@@ -929,7 +970,8 @@ def _ratio_line(entry: dict[str, Any]) -> list[str]:
 
 def markdown_report(result: dict[str, Any]) -> str:
     plan, rows = result["plan"], result["rows"]
-    group = {g: [r for r in rows if r["group"] == g] for g in ("parallel", "batched", "split", "single", "startup")}
+    group = {g: [r for r in rows if r["group"] == g]
+             for g in ("parallel", "batched", "split", "single", "sparse_fleet", "startup")}
     m = result["machine"]
     steps = plan["parallel_steps"], plan["batched_steps"] or "40960 // B"
     if plan["window_s"] > 0:
@@ -969,6 +1011,10 @@ def markdown_report(result: dict[str, Any]) -> str:
         "",
         _bench.markdown_table(["single env", "µs / step", "µs / agent-step", "plant floor µs / agent-step",
                                "step / plant", "threads"], [_single_line(o, f) for o, f in single], "lrrrrl"),
+        "",
+        _bench.markdown_table(["sparse fleet: ring, consensus_substeps=degree (interleaved)", "agent-steps/s",
+                               "µs / agent-step", "threads", "implementation"],
+                              [_throughput_line(r) for r in group["sparse_fleet"]], "lrrll"),
         "",
         _bench.markdown_table(["start-up (fresh subprocess, median)", "total s", "import s", "first env + step s",
                                "note"], [_startup_line(r) for r in group["startup"]], "lrrrl"),

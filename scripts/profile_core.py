@@ -69,16 +69,16 @@ def write_perf_map(kernel, path: Path) -> int:
     return len(rows)
 
 
-def run_steps(batch: int, agents: int, seconds: float, graph: str = "complete") -> None:
-    """Compile, map and step a ``batch``-copy simulator of ``agents`` AUVs on the ``comm_graph`` ``graph`` for
-    ``seconds`` (the profiled part)."""
+def run_steps(batch: int, agents: int, seconds: float, graph: str = "complete", substeps: str = "n_agents") -> None:
+    """Compile, map and step a ``batch``-copy simulator of ``agents`` AUVs on the ``comm_graph`` ``graph`` (with
+    ``consensus_substeps`` ``substeps``) for ``seconds`` (the profiled part)."""
     import numpy as np
 
     from auv_formation_env.core import sim as simmod
     from auv_formation_env.vector import AUVFormationVectorEnv
 
     env = AUVFormationVectorEnv(num_envs=batch, n_agents=agents, max_cycles=10**9, terminate_on_collision=False,
-                                divergence_bound=1e9, comm_graph=graph)
+                                divergence_bound=1e9, comm_graph=graph, consensus_substeps=substeps)
     env.reset(seed=0)
     sim = env.sim
     action = np.ascontiguousarray(np.random.default_rng(0).uniform(-1.0, 1.0, (batch, agents, sim.A)))
@@ -117,12 +117,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=20.0, help="stepping time after compilation (s)")
     parser.add_argument("--graph", default="complete", choices=("complete", "ring", "chain"),
                         help="comm_graph (default complete)")
+    parser.add_argument("--substeps", default="n_agents", choices=("n_agents", "degree"),
+                        help="consensus_substeps (default n_agents)")
     parser.add_argument("--report", action="store_true", help="run under `perf record` and print the shares")
     args = parser.parse_args(argv)
     if args.batch < 1 or args.agents < 2 or args.seconds <= 0:
         parser.error("--batch must be >= 1, --agents >= 2 and --seconds > 0")
     if not args.report:
-        run_steps(args.batch, args.agents, args.seconds, args.graph)
+        run_steps(args.batch, args.agents, args.seconds, args.graph, args.substeps)
         return 0
     if shutil.which("perf") is None:
         parser.error("--report needs Linux perf on PATH (apt-get install linux-perf)")
@@ -130,11 +132,13 @@ def main(argv: list[str] | None = None) -> int:
         env = dict(os.environ, NUMBA_CACHE_DIR=tmp, NUMBA_NUM_THREADS="1")
         data = Path(tmp) / "perf.data"
         child = [sys.executable, "-m", "auv_formation_env.scripts.profile_core", "--batch", str(args.batch),
-                 "--agents", str(args.agents), "--seconds", str(args.seconds), "--graph", args.graph]
+                 "--agents", str(args.agents), "--seconds", str(args.seconds), "--graph", args.graph,
+                 "--substeps", args.substeps]
         subprocess.run(["perf", "record", "-q", "-o", str(data), "--", *child], env=env, check=True)
         report = subprocess.run(["perf", "report", "-i", str(data), "--sort", "sym", "--stdio"], env=env,
                                 check=True, capture_output=True, text=True).stdout
-    print(f"| unit (B = {args.batch}, N = {args.agents}, {args.graph} graph, 1 thread) | share of the core's samples |")
+    case = f"B = {args.batch}, N = {args.agents}, {args.graph} graph, {args.substeps} sub-steps, 1 thread"
+    print(f"| unit ({case}) | share of the core's samples |")
     print("| --- | ---: |")
     for name, share in shares(report):
         if share >= 0.1:

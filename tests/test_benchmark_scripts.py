@@ -100,19 +100,23 @@ def test_env_benchmark_has_every_row(env_run) -> None:
     startup = _rows(result, "startup")
     assert [r["case"].split(" (")[0] for r in startup][0] == "import auv_formation_env"
     assert sorted(r["start"] for r in startup[1:]) == ["cold", "warm"]
+    sparse = {(r["batch"], r["n_agents"]) for r in _rows(result, "sparse_fleet")}
+    assert sparse == {(b, n) for b in (1, benchmark.SPARSE_FLEET_BATCH) for n in QUICK_AGENTS}
     assert len(result["rows"]) == 4 + 4 * len(QUICK_BATCHES) * len(threads) + 1 + 2 * len(QUICK_AGENTS) \
-        + 2 * len(QUICK_BATCHES) * len(QUICK_AGENTS) + 3
+        + 2 * len(QUICK_BATCHES) * len(QUICK_AGENTS) + 2 * len(QUICK_AGENTS) + 3
 
 
 def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
     result, _, _, _ = env_run
-    for row in _rows(result, "parallel") + _rows(result, "batched") + _rows(result, "single") + _rows(result, "scale"):
+    for row in _rows(result, "parallel") + _rows(result, "batched") + _rows(result, "single") + _rows(result, "scale") \
+            + _rows(result, "sparse_fleet"):
         _check_row(row, THROUGHPUT_FIELDS)
         if "missing" not in row:
             agents = row["n_agents"] * row.get("batch", 1)
             assert row["agent_steps_per_s"] == pytest.approx(agents * row["steps_per_s"])
             assert row["us_per_agent_step"] == pytest.approx(1e6 / row["agent_steps_per_s"])
-            repeats = result["plan"]["scale_repeats" if row["group"] in ("single", "scale") else "repeats"]
+            repeats = result["plan"]["scale_repeats" if row["group"] in ("single", "scale", "sparse_fleet")
+                                     else "repeats"]
             assert len(row["repeats_us_per_agent_step"]) == repeats
             assert row["steps_per_loop"] == 3 and result["plan"]["window_s"] == 0  # --steps 3 alone: exact
     for row in _rows(result, "split"):
@@ -159,6 +163,9 @@ def test_every_row_ran_on_the_threads_it_says(env_run) -> None:
         assert row["threads"]["numba"] == row["threads_requested"] == 1, row
     for row in _rows(result, "scale"):
         assert row["threads"]["numba"] == row["threads_requested"] == max(result["plan"]["threads"]), row
+    for row in _rows(result, "sparse_fleet"):  # the single env on one thread, the vector env on all
+        assert row["threads"]["numba"] == row["threads_requested"] == (
+            1 if row["batch"] == 1 else max(result["plan"]["threads"])), row
     for row in _rows(result, "parallel"):
         if row["side"] == "ours":
             assert row["threads"]["numba"] == 1
@@ -182,8 +189,11 @@ def test_env_benchmark_ratios_and_markdown(env_run) -> None:
     result, stdout, _, out = env_run
     threads = result["plan"]["threads"]
     # parallel N=3, 10; per B and thread count: 2 VMAS scenarios and the plant floor (no 5M target at the quick
-    # sizes); no N=256 at the quick sizes; the layer over its floor
-    assert len(result["ratios"]) == 2 + 3 * len(QUICK_BATCHES) * len(threads) + 1
+    # sizes); no N=256 at the quick sizes, but the sparse fleet's N=10 / N=3 (single, batched; no target); the layer
+    # over its floor
+    assert len(result["ratios"]) == 2 + 3 * len(QUICK_BATCHES) * len(threads) + 2 + 1
+    sparse = [e for e in result["ratios"] if e["comparison"].startswith("ring, consensus_substeps=degree")]
+    assert [e["target"] for e in sparse] == [None, None] and all(e["at_most"] for e in sparse)
     for entry in result["ratios"][:-1]:  # the last, the layer over its floor, is a difference over 3 steps: any sign
         if "missing" not in entry:
             _positive_finite({"case": entry["comparison"], **entry}, ("ratio",))
@@ -207,8 +217,8 @@ def test_env_benchmark_ratios_and_markdown(env_run) -> None:
         load = result["load"][when]
         assert len(load["loadavg"]) == 3 and load["cpus"] == result["machine"]["cpus"]
         assert f"machine load at {when}: {_bench.format_load(load)}" in stdout
-    # throughput, split, scale, single env, start-up, ratio tables
-    assert len(re.findall(r"^\| --- \|", stdout, flags=re.M)) == 6
+    # throughput, split, scale, single env, sparse fleet, start-up, ratio tables
+    assert len(re.findall(r"^\| --- \|", stdout, flags=re.M)) == 7
     assert [p.name for p in out.parent.iterdir()] == ["benchmark.json"]  # no temporary file left behind
 
 
@@ -251,6 +261,8 @@ def _fake_rows(plan: benchmark.Plan, rate: float) -> list[dict[str, Any]]:
         rows += [{"case": f"c{b}/{n}", "group": "scale", "side": "ours", "batch": b, "n_agents": n,
                   **({"skipped": "too big"} if (b, n) == (256, 256) else {"us_per_agent_step": us / 2})}
                  for b in (64, 256)]
+        rows += [{"case": f"r{b}/{n}", "group": "sparse_fleet", "side": "ours", "batch": b, "n_agents": n,
+                  "us_per_agent_step": us / 3 if n == 10 else us / 4} for b in (1, benchmark.SPARSE_FLEET_BATCH)]
     rows.append({"case": "split", "group": "split", "n_agents": 3, "layer_over_floor": 3.0})
     return rows
 
@@ -274,6 +286,9 @@ def test_ratios_carry_issue_24s_targets_on_equal_threads() -> None:
     assert (single["ratio"], single["target"], single["at_most"], single["meets_target"]) == (3.0, 2.0, True, False)
     batched = entries["batched B=64 N=256 / N=10, cost per agent-step"]  # B=256 N=256 skipped: the largest B of both
     assert batched["ratio"] == pytest.approx(3.0) and batched["meets_target"] is False
+    for what in ("single env", "batched B=64"):  # the ring's N = 256 costs 3/4 / (1/3) = 2.25x its N = 10
+        ring = entries[f"ring, consensus_substeps=degree: {what} N=256 / N=10, cost per agent-step"]
+        assert (ring["ratio"], ring["target"], ring["meets_target"]) == (pytest.approx(2.25), 2.0, False)
     layer = entries["PettingZoo layer (`env.step` - core) / its floor (`layer_floor_loop`), N=3"]
     assert (layer["ratio"], layer["target"], layer["meets_target"]) == (3.0, 1.5, False)
     lines = {e["comparison"]: benchmark._ratio_line(e) for e in entries.values()}

@@ -211,8 +211,9 @@ class _Channel:
         """msg (F - 1, B, N) component-first, as the 0.1.0 channel took it."""
         for k in range(fire.shape[0]):
             m = np.ascontiguousarray(msg[:, k].T)
-            dist = np.hypot(m[:, 2][:, None] - m[:, 2][None], m[:, 3][:, None] - m[:, 3][None])
-            chk.broadcast(fire[k], m, dist, float(t[k]), np.uint64(keys[k]), np.int64(step[k]), *self.tell, *self.prm,
+            x = np.zeros(6 * m.shape[0])
+            x[0::6], x[1::6] = m[:, 2], m[:, 3]
+            chk.broadcast(fire[k], m, x, float(t[k]), np.uint64(keys[k]), np.int64(step[k]), *self.tell, *self.prm,
                           self.count[k], self.pending[k], self.arrival[k])
 
     def deliver(self, t: np.ndarray) -> np.ndarray:

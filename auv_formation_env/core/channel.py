@@ -37,7 +37,7 @@ from . import rng
 from .jit import njit
 
 __all__ = ["MSG_FIELDS", "N_FIELDS", "T_SEND", "UNLIMITED_RANGE_FOR_BUFFER", "ChannelParams", "broadcast",
-           "buffer_depth", "deliver", "due_senders", "reset"]
+           "buffer_depth", "centre_distance", "deliver", "due_senders", "reset"]
 
 MSG_FIELDS = ("theta", "theta_dot", "x", "y", "psi", "u", "v", "r", "cos_psi", "sin_psi", "t_send")  # t_send last
 T_SEND = MSG_FIELDS.index("t_send")
@@ -108,14 +108,23 @@ def due_senders(next_send, t: float, period: float, fire) -> bool:
 
 
 @njit
+def centre_distance(x, i: int, j: int) -> float:
+    """|p_i - p_j| (m) of vehicles i and j of the fleet state x (6 N,); the same float for (j, i)."""
+    dx = x[6 * i] - x[6 * j]
+    dy = x[6 * i + 1] - x[6 * j + 1]
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@njit
 def broadcast(
-    fire, msg, dist, t: float, key, step, tell_ptr, tell_idx, comm_range: float, distance_rule: bool,
+    fire, msg, x, t: float, key, step, tell_ptr, tell_idx, comm_range: float, distance_rule: bool,
     sound_speed: float, latency: float, loss_prob: float, loss_grows: bool, count, pending, arrival,
 ) -> None:
     """Send ``msg`` (N, F - 1) (the fields of ``MSG_FIELDS`` before t_send) from every vehicle in ``fire`` (N,)
     at time t to every receiver allowed.
 
-    ``dist`` (N, N) m: the vehicles' centre distances; sender j's receivers in the graph are
+    ``x`` (6 N,): the fleet state (a pair's centre distance d, m, from positions x[6 i], x[6 i + 1]: computed for
+    the pairs of the graph only, as 0.5.1's distance matrix held it); sender j's receivers in the graph are
     ``tell_idx[tell_ptr[j]:tell_ptr[j + 1]]`` (``graph.adjacency_lists`` of the transposed graph: a pair
     outside it never gets an arrival, so it is not visited); the scalars as in :class:`ChannelParams`. The
     loss draw of pair (receiver i, sender j) at step k is ``uniform_at(key, k, packet_loss + 64 (j + 1), i)``:
@@ -134,7 +143,7 @@ def broadcast(
         for r in range(tell_ptr[j], tell_ptr[j + 1]):
             i = tell_idx[r]
             arrival[i, j, slot] = np.inf  # a message of this slot still in flight (module docstring) is lost
-            d = dist[i, j]
+            d = centre_distance(x, i, j)
             ok = True
             if distance_rule and math.isfinite(comm_range):
                 ok = d < comm_range

@@ -257,32 +257,20 @@ def physics_tail(P, S, W, lo: int, hi: int) -> None:
 
 # ---------------------------------------------------------------------------------------------- sensing
 @njit
-def true_distances(x, dist) -> None:
-    """dist (N, N) = centre distances (m) of the fleet state x (6 N,)."""
-    n = dist.shape[0]
-    for i in range(n):
-        for j in range(n):
-            dx = x[6 * i] - x[6 * j]
-            dy = x[6 * i + 1] - x[6 * j + 1]
-            dist[i, j] = math.sqrt(dx * dx + dy * dy)
-
-
-@njit
 def exchange_messages(t: float, key, step, x, cos_psi, sin_psi, theta, sender_rate, lists: tuple, link: tuple,
-                      next_send, count, pending, arrival, table, n_heard, fire, msg, dist) -> None:
+                      next_send, count, pending, arrival, table, n_heard, fire, msg) -> None:
     """Broadcast from the vehicles that are due and deliver what has arrived (core.channel).
 
     ``cos_psi``, ``sin_psi`` (N,): of each heading (:func:`physics_chunk`); ``lists`` = (hear_ptr, hear_idx,
     tell_ptr, tell_idx), the graph's adjacency lists (``core.state.Params``); ``link`` = (period, comm_range,
     distance_rule, sound_speed, latency, loss_prob, loss_grows), the channel's scalars of ``ChannelParams``;
-    ``fire``, ``msg``, ``dist`` are scratch.
+    ``fire``, ``msg`` are scratch.
     """
     period, comm_range, distance_rule, sound_speed, latency, loss, loss_grows = link
     hear_ptr, hear_idx, tell_ptr, tell_idx = lists
-    true_distances(x, dist)
     if channel.due_senders(next_send, t, period, fire):
         load_messages(theta, sender_rate, x, cos_psi, sin_psi, msg)
-        channel.broadcast(fire, msg, dist, t, key, step, tell_ptr, tell_idx, comm_range, distance_rule, sound_speed,
+        channel.broadcast(fire, msg, x, t, key, step, tell_ptr, tell_idx, comm_range, distance_rule, sound_speed,
                           latency, loss, loss_grows, count, pending, arrival)
     channel.deliver(t, arrival, pending, table, n_heard, hear_ptr, hear_idx)
 
@@ -447,7 +435,7 @@ def sense_chunk(P, S, W, lo: int, hi: int) -> None:
         c = chunk_of(P, b)
         exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
                           S.sender_rate[b], lists, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
-                          S.table[b], S.n_heard[b], W.fire[c], W.msg[c], W.dist[b])
+                          S.table[b], S.n_heard[b], W.fire[c], W.msg[c])
         consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.hear_ptr, P.hear_idx),
                         (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]), rule,
                         S.valid[b], S.age[b], S.cons[b], S.xi[b])

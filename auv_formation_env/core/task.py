@@ -96,11 +96,13 @@ def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, path_
 
 
 @njit
-def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error, formation_error, min_distance,
+def errors(x, ref, safety_radius: float, ex, ey, pos, pos_error, heading_error, formation_error, min_distance,
            collision) -> None:
     """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of one copy.
 
-    ``dist`` (N, N) m: the centre distances of the exchange; ``ex``, ``ey`` (N,) are scratch.
+    ``ex``, ``ey`` (N,) and ``pos`` (2, N) are scratch. Both pairwise terms are all-pairs by their definitions
+    (module docstring), N per agent whatever the graph; :func:`formation_errors` and :func:`nearest_distances`
+    say how they keep 0.5.1's bits.
     """
     n = ref.shape[0]
     for i in range(n):
@@ -108,17 +110,63 @@ def errors(x, ref, dist, safety_radius: float, ex, ey, pos_error, heading_error,
         ey[i] = x[6 * i + 1] - ref[i, 1]
         pos_error[i] = math.sqrt(ex[i] * ex[i] + ey[i] * ey[i])
         heading_error[i] = wrap(x[6 * i + 2] - ref[i, 2])
+        pos[0, i], pos[1, i] = x[6 * i], x[6 * i + 1]
+    formation_errors(ex, ey, formation_error)
+    nearest_distances(pos[0], pos[1], safety_radius, min_distance, collision)
+
+
+@njit
+def formation_errors(ex, ey, formation_error) -> None:
+    """formation_error_i = mean_j |e_i - e_j| (m) over the N - 1 others (e = p - p_d, (N,) ``ex``, ``ey``).
+
+    Every agent's sum runs over j = 0 .. N - 1 in order (its own term 0.0 included), as until 0.5.1, so the
+    bits are the same; the loops are interchanged: for each j the inner loop adds |e_i - e_j| to every
+    agent's sum at once, an elementwise loop over i that vectorises (a correctly rounded square root is the
+    same float in a SIMD lane), where one agent's sum over j was a chain of dependent additions.
+    """
+    n = ex.shape[0]
     for i in range(n):
-        f = 0.0
-        nearest = np.inf
-        for j in range(n):
-            dx, dy = ex[i] - ex[j], ey[i] - ey[j]
-            f += math.sqrt(dx * dx + dy * dy)
-            if j != i and nearest == nearest and not dist[i, j] >= nearest:  # NaN sticks, as in NumPy's min
-                nearest = dist[i, j]
-        formation_error[i] = f / (n - 1) if n > 1 else 0.0
-        min_distance[i] = nearest
-        collision[i] = nearest < safety_radius
+        formation_error[i] = 0.0
+    for j in range(n):
+        exj, eyj = ex[j], ey[j]
+        for i in range(n):
+            dx, dy = ex[i] - exj, ey[i] - eyj
+            formation_error[i] += math.sqrt(dx * dx + dy * dy)
+    for i in range(n):
+        formation_error[i] = formation_error[i] / (n - 1) if n > 1 else 0.0
+
+
+@njit
+def _nearer_than(px, py, xj: float, yj: float, nearest) -> None:
+    """nearest[i] (a running minimum of squared distances) after the point (xj, yj), for every agent i: NaN
+    sticks, as in NumPy's min (either side NaN keeps or makes it NaN); a loop that vectorises."""
+    for i in range(px.shape[0]):
+        dx, dy = px[i] - xj, py[i] - yj
+        d2, m = dx * dx + dy * dy, nearest[i]
+        nearest[i] = m if d2 >= m or m != m else d2
+
+
+@njit
+def nearest_distances(px, py, safety_radius: float, min_distance, collision) -> None:
+    """min_distance_i = min over j != i of |p_i - p_j| (m; inf alone, NaN if any is NaN, as NumPy's min) and
+    collision_i = min_distance_i < safety_radius, from positions ``px``, ``py`` (N,).
+
+    The minimum is taken over squared distances: a correctly rounded square root is monotone, so the root of
+    the least square is the least root, the same float as 0.5.1's minimum over a matrix of roots, for one root
+    per agent instead of one per pair. As in :func:`formation_errors` the loops are interchanged (for each j,
+    every agent's running minimum at once: an elementwise loop of compare-and-select that vectorises), each
+    agent still meeting the j in ascending order.
+    """
+    n = px.shape[0]
+    for i in range(n):
+        min_distance[i] = np.inf
+    for j in range(n):
+        own = min_distance[j]
+        _nearer_than(px, py, px[j], py[j], min_distance)
+        min_distance[j] = own  # undo j's own pair (squared distance 0), the one update of this j to its entry
+    for i in range(n):
+        min_distance[i] = math.sqrt(min_distance[i])
+        collision[i] = min_distance[i] < safety_radius
 
 
 @njit
@@ -374,7 +422,7 @@ def task_head(P, S, O, W, b: int) -> None:
     ref = O.ref[b]
     reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm,
                     W.path_sin[b], W.path_cos[b], W.d8[chunk_of(P, b)], ref)
-    errors(S.x[b], ref, W.dist[b], P.safety_radius, W.p[b], W.q[b], O.pos_error[b], O.heading_error[b],
+    errors(S.x[b], ref, P.safety_radius, W.p[b], W.q[b], W.pos[chunk_of(P, b)], O.pos_error[b], O.heading_error[b],
            O.formation_error[b], O.min_distance[b], O.collision[b])
 
 
