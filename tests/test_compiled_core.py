@@ -243,7 +243,7 @@ def test_nearest_neighbours_is_a_stable_sort_with_invalid_and_nan_last():
         table[i, :, 2:4] = pos
         valid = rng.random((n, n)) < 0.6
         order = np.full(k, 99, dtype=np.int64)
-        nearest_neighbours(x, table, valid, i, k, np.arange(n), np.empty(n), order)
+        nearest_neighbours(x, table, valid, i, k, 0, n, np.empty(n), order)
 
         own = x[6 * i:6 * i + 2]
         dist = [np.inf if j == i else (np.sum((pos[j] - own) ** 2) if valid[i, j] else 1e200) for j in range(n)]

@@ -12,7 +12,7 @@ from auv_formation_env.config import make_config
 from auv_formation_env.core import channel as chk
 from auv_formation_env.core import rng as core_rng
 from auv_formation_env.core.channel import MSG_FIELDS, ChannelParams
-from auv_formation_env.core.graph import adjacency_lists
+from auv_formation_env.core.graph import adjacency_spans
 from auv_formation_env.core.sim import FormationSim
 
 CIRCLE_RATE = 1.0 / (100.0 * 2.0 * math.pi / 625.0)  # theta_0_dot = U_0 / |p'| = 0.994718 (U_0 = 1)
@@ -183,7 +183,8 @@ class _Channel:
     def __init__(self, params: ChannelParams, b: int, n: int) -> None:
         self.p = params
         graph = np.ascontiguousarray(params.graph & ~np.eye(n, dtype=bool))
-        self.hear, self.tell = adjacency_lists(graph), adjacency_lists(graph.T)
+        self.graph = graph
+        self.hear, self.tell = adjacency_spans(graph), adjacency_spans(graph.T)
         self.prm = (float(params.comm_range), bool(params.distance_rule), float(params.sound_speed),
                     float(params.latency), float(params.loss_prob), bool(params.loss_grows_with_distance))
         d, f = params.depth, len(MSG_FIELDS)
@@ -213,8 +214,8 @@ class _Channel:
             m = np.ascontiguousarray(msg[:, k].T)
             x = np.zeros(6 * m.shape[0])
             x[0::6], x[1::6] = m[:, 2], m[:, 3]
-            chk.broadcast(fire[k], m, x, float(t[k]), np.uint64(keys[k]), np.int64(step[k]), *self.tell, *self.prm,
-                          self.count[k], self.pending[k], self.arrival[k])
+            chk.broadcast(fire[k], m, x, float(t[k]), np.uint64(keys[k]), np.int64(step[k]), self.graph, *self.tell,
+                          *self.prm, self.count[k], self.pending[k], self.arrival[k])
 
     def deliver(self, t: np.ndarray) -> np.ndarray:
         heard = np.zeros(self.next_send.shape, dtype=np.int64)

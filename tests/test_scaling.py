@@ -59,9 +59,9 @@ def test_selection_equals_the_rank_count_and_the_stable_argsort(n_max):
         x, table, valid, i = _random_case(rng, n)
         key = np.empty(n)
         order = np.full(k, 99, dtype=np.int64)
-        nearest_neighbours(x, table, valid, i, k, np.arange(n), key, order)
+        nearest_neighbours(x, table, valid, i, k, 0, n, key, order)
         keys = np.empty(n)
-        neighbour_keys(x, table, valid, i, np.arange(n), keys)
+        neighbour_keys(x, table, valid, i, 0, n, keys)
         got = order.tolist()
         assert got == rank_count_reference(keys, i, k), (n, k, i, keys)
         assert got == argsort_reference(keys, i, k), (n, k, i, keys)
@@ -73,7 +73,7 @@ def test_keys_mark_invalid_senders_and_the_agent_itself():
     valid[i, :] = False
     valid[i, (i + 1) % 9] = True
     key = np.empty(9)
-    neighbour_keys(x, table, valid, i, np.arange(9), key)
+    neighbour_keys(x, table, valid, i, 0, 9, key)
     assert key[i] == np.inf
     others = [j for j in range(9) if j not in (i, (i + 1) % 9)]
     assert np.all(key[others] == _INVALID_KEY)
@@ -93,9 +93,9 @@ def test_selection_on_a_real_fleet_equals_the_rank_count():
     key, order = np.empty(48), np.empty(k, dtype=np.int64)
     for b in range(2):
         for i in range(48):
-            nearest_neighbours(s.x[b], s.table[b], s.valid[b], i, k, np.arange(48), key, order)
+            nearest_neighbours(s.x[b], s.table[b], s.valid[b], i, k, 0, 48, key, order)
             keys = np.empty(48)
-            neighbour_keys(s.x[b], s.table[b], s.valid[b], i, np.arange(48), keys)
+            neighbour_keys(s.x[b], s.table[b], s.valid[b], i, 0, 48, keys)
             assert order.tolist() == rank_count_reference(keys, i, k)
             # the kernel's observation used these slots: a slot's valid flag is set iff it holds a valid sender
             flags = sim.out["default_obs"][b, i, 18 + 7::8]

@@ -117,16 +117,16 @@ def centre_distance(x, i: int, j: int) -> float:
 
 @njit
 def broadcast(
-    fire, msg, x, t: float, key, step, tell_ptr, tell_idx, comm_range: float, distance_rule: bool,
+    fire, msg, x, t: float, key, step, graph, tell_lo, tell_hi, comm_range: float, distance_rule: bool,
     sound_speed: float, latency: float, loss_prob: float, loss_grows: bool, count, pending, arrival,
 ) -> None:
     """Send ``msg`` (N, F - 1) (the fields of ``MSG_FIELDS`` before t_send) from every vehicle in ``fire`` (N,)
     at time t to every receiver allowed.
 
-    ``x`` (6 N,): the fleet state (a pair's centre distance d, m, from positions x[6 i], x[6 i + 1]: computed for
-    the pairs of the graph only, as 0.5.1's distance matrix held it); sender j's receivers in the graph are
-    ``tell_idx[tell_ptr[j]:tell_ptr[j + 1]]`` (``graph.adjacency_lists`` of the transposed graph: a pair
-    outside it never gets an arrival, so it is not visited); the scalars as in :class:`ChannelParams`. The
+    ``x`` (6 N,): the fleet state (a pair's centre distance d, m, from positions x[6 i], x[6 i + 1], as 0.5.1's
+    distance matrix held it); ``graph`` (N, N) bool (receiver, sender): who may hear whom, sender j's receivers
+    all within ``range(tell_lo[j], tell_hi[j])`` (``graph.adjacency_spans`` of the transposed graph: only that
+    span is visited); the scalars as in :class:`ChannelParams`. The
     loss draw of pair (receiver i, sender j) at step k is ``uniform_at(key, k, packet_loss + 64 (j + 1), i)``:
     it does not depend on the batch or on the other pairs.
     """
@@ -140,13 +140,12 @@ def broadcast(
         for f in range(T_SEND):
             pending[j, slot, f] = msg[j, f]
         pending[j, slot, T_SEND] = t
-        for r in range(tell_ptr[j], tell_ptr[j + 1]):
-            i = tell_idx[r]
+        for i in range(tell_lo[j], tell_hi[j]):
             arrival[i, j, slot] = np.inf  # a message of this slot still in flight (module docstring) is lost
             d = centre_distance(x, i, j)
-            ok = True
+            ok = graph[i, j]
             if distance_rule and math.isfinite(comm_range):
-                ok = d < comm_range
+                ok = ok and d < comm_range
             if draw_loss:
                 loss = loss_prob
                 if loss_grows and math.isfinite(comm_range):
@@ -158,10 +157,10 @@ def broadcast(
 
 
 @njit
-def deliver(t: float, arrival, pending, table, heard, hear_ptr, hear_idx) -> None:
+def deliver(t: float, arrival, pending, table, heard, hear_lo, hear_hi) -> None:
     """Hand over every message that has arrived by t; ``heard`` (N,) counts the messages each receiver got.
-    Receiver i's senders in the graph are ``hear_idx[hear_ptr[i]:hear_ptr[i + 1]]`` (no other pair ever has
-    an arrival).
+    Receiver i's senders in the graph lie within ``range(hear_lo[i], hear_hi[i])`` (``graph.adjacency_spans``:
+    no pair outside it ever has an arrival).
 
     For each (receiver, sender) the newest message wins; an older one arriving late (a shorter path can
     overtake it) never replaces a newer one already held.
@@ -170,8 +169,7 @@ def deliver(t: float, arrival, pending, table, heard, hear_ptr, hear_idx) -> Non
     due = t + _ARRIVAL_SLACK
     for i in range(n):
         got = 0
-        for r in range(hear_ptr[i], hear_ptr[i + 1]):
-            j = hear_idx[r]
+        for j in range(hear_lo[i], hear_hi[i]):
             best, best_sent = -1, -np.inf  # best_sent is read only once best >= 0
             for s in range(depth):
                 if arrival[i, j, s] <= due:

@@ -13,7 +13,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..config import EnvConfig
 
-__all__ = ["adjacency_lists", "comm_graph_matrix", "leader_access_vector", "max_degree"]
+__all__ = ["adjacency_spans", "comm_graph_matrix", "leader_access_vector", "max_degree"]
 
 
 def comm_graph_matrix(cfg: EnvConfig) -> np.ndarray:
@@ -42,15 +42,21 @@ def leader_access_vector(cfg: EnvConfig) -> np.ndarray:
     return np.asarray(cfg.leader_access, dtype=bool)
 
 
-def adjacency_lists(graph: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The rows of the (N, N) bool ``graph`` as compressed lists: (ptr (N + 1,), idx (nnz,)) int64, row i's
-    True columns ascending in ``idx[ptr[i]:ptr[i + 1]]``. Of a_ij (receiver, sender): each receiver's senders;
-    of its transpose: each sender's receivers. The core's pairwise loops run over these, so a sparse graph
-    costs O(N deg) per copy where the complete graph costs O(N^2) (``docs/performance.md``, 0.6.0)."""
+def adjacency_spans(graph: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (N,) int64: row i of the (N, N) bool ``graph`` has its True columns within ``range(lo[i], hi[i])``,
+    the narrowest such range (0, 0 for an empty row). Of a_ij (receiver, sender): where each receiver's senders
+    lie; of its transpose: each sender's receivers.
+
+    The core's pairwise loops run over these spans: a pair outside the graph never receives, so a span leaves
+    out only pairs that add nothing, and the loops inside are 0.5.1's full-row loops with narrower bounds (the
+    same bits, and a plain range, which an index list was not: a list of senders made the complete graph's
+    consensus sums 1.6x as slow a pair). A ring's span is 3 vehicles but for its two rows that wrap around, a
+    chain's 3, the complete graph's all N (``docs/performance.md``, 0.6.0)."""
     g = np.asarray(graph, dtype=bool)
-    ptr = np.zeros(g.shape[0] + 1, dtype=np.int64)
-    np.cumsum(g.sum(axis=1), out=ptr[1:])
-    return ptr, np.ascontiguousarray(np.nonzero(g)[1].astype(np.int64))
+    has = g.any(axis=1)
+    lo = np.where(has, np.argmax(g, axis=1), 0)
+    hi = np.where(has, g.shape[1] - np.argmax(g[:, ::-1], axis=1), 0)
+    return lo.astype(np.int64), hi.astype(np.int64)
 
 
 def max_degree(graph: np.ndarray, access: np.ndarray) -> int:

@@ -261,18 +261,18 @@ def exchange_messages(t: float, key, step, x, cos_psi, sin_psi, theta, sender_ra
                       next_send, count, pending, arrival, table, n_heard, fire, msg) -> None:
     """Broadcast from the vehicles that are due and deliver what has arrived (core.channel).
 
-    ``cos_psi``, ``sin_psi`` (N,): of each heading (:func:`physics_chunk`); ``lists`` = (hear_ptr, hear_idx,
-    tell_ptr, tell_idx), the graph's adjacency lists (``core.state.Params``); ``link`` = (period, comm_range,
+    ``cos_psi``, ``sin_psi`` (N,): of each heading (:func:`physics_chunk`); ``lists`` = (graph, hear_lo,
+    hear_hi, tell_lo, tell_hi), the graph and its spans (``core.state.Params``); ``link`` = (period, comm_range,
     distance_rule, sound_speed, latency, loss_prob, loss_grows), the channel's scalars of ``ChannelParams``;
     ``fire``, ``msg`` are scratch.
     """
     period, comm_range, distance_rule, sound_speed, latency, loss, loss_grows = link
-    hear_ptr, hear_idx, tell_ptr, tell_idx = lists
+    graph, hear_lo, hear_hi, tell_lo, tell_hi = lists
     if channel.due_senders(next_send, t, period, fire):
         load_messages(theta, sender_rate, x, cos_psi, sin_psi, msg)
-        channel.broadcast(fire, msg, x, t, key, step, tell_ptr, tell_idx, comm_range, distance_rule, sound_speed,
+        channel.broadcast(fire, msg, x, t, key, step, graph, tell_lo, tell_hi, comm_range, distance_rule, sound_speed,
                           latency, loss, loss_grows, count, pending, arrival)
-    channel.deliver(t, arrival, pending, table, n_heard, hear_ptr, hear_idx)
+    channel.deliver(t, arrival, pending, table, n_heard, hear_lo, hear_hi)
 
 
 @njit
@@ -334,14 +334,15 @@ def consensus_terms(t: float, theta0: float, table, theta, access, hear: tuple, 
     every vehicle can compute onboard (extrapolating with the sender's own fast consensus rate instead
     feeds the rate back across vehicles and is unstable at acoustic update periods). Stores
     cons (N, 4) = [a0, s0, s1, deg] for the next step's integrator and valid, age and xi. ``hear`` =
-    (hear_ptr, hear_idx), each receiver's senders in the graph (``core.state.Params``): only those pairs are
-    visited (a pair outside the graph never receives, so it would add 0 to the sums; its valid stays False
-    and its age inf, as ``core.state.make_state`` sets them). ``path`` = (const_rate, kind, prm, U_0, d8
+    (hear_lo, hear_hi), the span of each receiver's senders in the graph (``core.state.Params``): only those
+    pairs are visited (a pair outside the graph never receives: it adds 0 to the sums, and its valid stays
+    False and its age inf, as ``core.state.make_state`` sets them and a span's pairs outside the graph are
+    written again). ``path`` = (const_rate, kind, prm, U_0, d8
     scratch, memo (N, 2, M) of :func:`received_rate`), ``rule`` = (theta_rule, consensus_range, timeout).
     """
     const_rate, kind, prm, speed, d8, memo = path
     theta_rule, consensus_range, timeout = rule
-    hear_ptr, hear_idx = hear
+    hear_lo, hear_hi = hear
     n = theta.shape[0]
     for i in range(n):
         th = theta[i]
@@ -349,8 +350,7 @@ def consensus_terms(t: float, theta0: float, table, theta, access, hear: tuple, 
         if theta_rule and not abs(th - theta0) < consensus_range:
             a0 = 0.0
         s0 = s1 = w_sum = 0.0
-        for r in range(hear_ptr[i], hear_ptr[i + 1]):
-            j = hear_idx[r]
+        for j in range(hear_lo[i], hear_hi[i]):
             age_ij = t - table[i, j, channel.T_SEND]
             age[i, j] = age_ij
             ok = age_ij <= timeout
@@ -386,29 +386,28 @@ def consensus_state(P, S, W, b: int) -> None:
     :func:`consensus_terms` into S.cons, S.valid, S.age, S.xi, then :func:`consensus_law` into S.theta_dot and
     W.slope (:func:`sense_chunk` runs the same two for a chunk)."""
     c = chunk_of(P, b)
-    consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.hear_ptr, P.hear_idx),
+    consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.hear_lo, P.hear_hi),
                     (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]),
                     (P.theta_rule, P.consensus_range, P.timeout), S.valid[b], S.age[b], S.cons[b], S.xi[b])
     consensus_law(S.xi[b], (P.gamma, P.beta, P.eps), S.theta_dot[b], W.slope[b])
 
 
 @njit
-def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot, slope, theta_ddot, hear_ptr,
-                      hear_idx) -> None:
+def feedforward_terms(t: float, theta0_dot: float, table, valid, cons, theta_dot, slope, theta_ddot, hear_lo,
+                      hear_hi) -> None:
     """theta_ddot_i = -(gamma + beta_c g'(xi)) xi_dot with the neighbours' rates from their messages.
 
     A message delivered in the step it was sent (zero delay, e.g. perfect comms) carries the sender's
     rate after this same exchange, as in the spec's coupled law; a delayed one carries the rate the
     sender had when it sent it. (The nominal path rate instead misses the neighbours' lag dynamics:
     theta_ddot was 25 % off on the sinusoid with it.) ``slope`` (N,): the law's d theta_dot / d xi
-    (:func:`consensus_law`); ``hear_ptr``, ``hear_idx``: each receiver's senders in the graph (only they can be
-    valid).
+    (:func:`consensus_law`); ``hear_lo``, ``hear_hi``: the span of each receiver's senders in the graph (only they
+    can be valid).
     """
     n = valid.shape[0]
     for i in range(n):
         rates_heard = 0.0
-        for r in range(hear_ptr[i], hear_ptr[i + 1]):
-            j = hear_idx[r]
+        for j in range(hear_lo[i], hear_hi[i]):
             if valid[i, j] and table[i, j, channel.T_SEND] == t:
                 table[i, j, 1] = theta_dot[j]
             w = 1.0 if valid[i, j] else 0.0
@@ -430,13 +429,13 @@ def sense_chunk(P, S, W, lo: int, hi: int) -> None:
     slow (N = 3 and 10, one sitting)."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
     rule = (P.theta_rule, P.consensus_range, P.timeout)
-    lists = (P.hear_ptr, P.hear_idx, P.tell_ptr, P.tell_idx)
+    lists = (P.graph, P.hear_lo, P.hear_hi, P.tell_lo, P.tell_hi)
     for b in range(lo, hi):
         c = chunk_of(P, b)
         exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
                           S.sender_rate[b], lists, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
                           S.table[b], S.n_heard[b], W.fire[c], W.msg[c])
-        consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.hear_ptr, P.hear_idx),
+        consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.hear_lo, P.hear_hi),
                         (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]), rule,
                         S.valid[b], S.age[b], S.cons[b], S.xi[b])
     consensus_law(chunk_rows(S.xi, lo, hi), (P.gamma, P.beta, P.eps), chunk_rows(S.theta_dot, lo, hi),
@@ -446,4 +445,4 @@ def sense_chunk(P, S, W, lo: int, hi: int) -> None:
                                     W.d8[chunk_of(P, b)])
         S.theta0_dot[b] = theta0_dot  # the leader's rate U_0 / |p'(theta_0)|
         feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], W.slope[b],
-                          S.theta_ddot[b], P.hear_ptr, P.hear_idx)
+                          S.theta_ddot[b], P.hear_lo, P.hear_hi)

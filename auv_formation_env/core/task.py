@@ -205,49 +205,49 @@ def _before(a: float, b: float) -> bool:
 
 
 @njit
-def neighbour_keys(x, table, valid, i: int, senders, key) -> None:
-    """key[m] = agent i's sort key of sender ``senders[m]``: the squared distance to its last known position if
-    its message is valid, ``_INVALID_KEY`` if not, inf for i itself (so it sorts after every other finite key)."""
-    for m in range(senders.shape[0]):
-        j = senders[m]
+def neighbour_keys(x, table, valid, i: int, lo: int, hi: int, key) -> None:
+    """key[j] = agent i's sort key of each sender j in ``range(lo, hi)``: the squared distance to its last known
+    position if its message is valid, ``_INVALID_KEY`` if not, inf for i itself (so it sorts after every other
+    finite key); the other entries of key (N,) are left as they are."""
+    for j in range(lo, hi):
         if j == i:
-            key[m] = np.inf
+            key[j] = np.inf
         elif valid[i, j]:
             dx, dy = table[i, j, 2] - x[6 * i], table[i, j, 3] - x[6 * i + 1]
-            key[m] = dx * dx + dy * dy
+            key[j] = dx * dx + dy * dy
         else:
-            key[m] = _INVALID_KEY
+            key[j] = _INVALID_KEY
 
 
 @njit
-def nearest_neighbours(x, table, valid, i: int, k: int, senders, key, order) -> None:
-    """The k of ``senders`` (ascending indices) nearest to agent i by last known position, valid ones first
-    (ties: lower index), into order (K,); ``key`` (>= len(senders),) is scratch.
+def nearest_neighbours(x, table, valid, i: int, k: int, lo: int, hi: int, key, order) -> None:
+    """The k senders of ``range(lo, hi)`` nearest to agent i by last known position, valid ones first (ties:
+    lower index), into order (K,); ``key`` (N,) is scratch.
 
     Slot r holds the sender of rank r in the stable ascending order of :func:`neighbour_keys` (NaN after
     everything, as NumPy's ``argsort(kind="stable")``), -1 where that rank is agent i itself or beyond the
-    senders. The env passes agent i's senders in the communication graph (``core.state.Params.hear_idx``),
-    since no other vehicle can ever be heard, so a sparse graph selects in O(deg k); over all N vehicles
-    (``np.arange(N)``) it is 0.5.1's selection. The k lowest are selected in one pass, each sender inserted into
+    senders. The env passes the span of agent i's senders in the graph (``core.state.Params.hear_lo``,
+    ``hear_hi``), since no other vehicle is ever heard, so a sparse graph selects in O(span k); over all N
+    vehicles (0, N) it is 0.5.1's selection. The k lowest are selected in one pass, each sender inserted into
     the sorted slots held so far if it sorts before the last of them: O(N k) per agent, where the rank count
     of 0.4.0 (``tests/test_scaling.py`` keeps it as the reference) was O(N^2), O(N^3) per copy; 23x faster at
     N = 256, 1.2x at N = 3 (one thread, random keys).
     """
-    neighbour_keys(x, table, valid, i, senders, key)
+    neighbour_keys(x, table, valid, i, lo, hi, key)
     held = 0
-    for m in range(senders.shape[0]):
-        km = key[m]
-        if held == k and not _before(km, key[order[k - 1]]):
+    for j in range(lo, hi):
+        kj = key[j]
+        if held == k and not _before(kj, key[order[k - 1]]):
             continue  # sorts after all k held (an equal key after them too: its index is higher)
         slot = held if held < k else k - 1  # the last held is dropped when all k are held
-        while slot > 0 and _before(km, key[order[slot - 1]]):
+        while slot > 0 and _before(kj, key[order[slot - 1]]):
             order[slot] = order[slot - 1]
             slot -= 1
-        order[slot] = m
+        order[slot] = j
         held = min(held + 1, k)
     for slot in range(k):
-        j = senders[order[slot]] if slot < held else -1
-        order[slot] = -1 if j == i else j  # no neighbour for this slot (itself, or K > the senders)
+        if slot >= held or order[slot] == i:
+            order[slot] = -1  # no neighbour for this slot (itself, or K > the senders)
 
 
 @njit
@@ -277,11 +277,11 @@ def neighbour_features(x, table, valid, age, i: int, c: float, s: float, order, 
 
 @njit
 def observation(x, cos_psi, sin_psi, ref, he_sin, he_cos, xi, theta_dot, act, table, valid, age, n_obs: int,
-                hear_ptr, hear_idx, key, order, feat, obs) -> None:
+                hear_lo, hear_hi, key, order, feat, obs) -> None:
     """Every agent's observation (module docstring) of one copy into obs (N, D) float32; ``cos_psi``, ``sin_psi``
     (N,) of the headings (``physics.physics_chunk``), ``he_sin``, ``he_cos`` (N,) of the heading errors; agent i's
-    neighbours are chosen from its senders in the graph, ``hear_idx[hear_ptr[i]:hear_ptr[i + 1]]`` (the slots of
-    vehicles it cannot hear are all zero either way); ``key`` (N,), ``order`` (K,) and ``feat`` (D,) float64 are
+    neighbours are chosen from the span of its senders in the graph, ``range(hear_lo[i], hear_hi[i])`` (the slots
+    of vehicles it cannot hear are all zero either way); ``key`` (N,), ``order`` (K,) and ``feat`` (D,) float64 are
     scratch.
     """
     n = obs.shape[0]
@@ -289,7 +289,7 @@ def observation(x, cos_psi, sin_psi, ref, he_sin, he_cos, xi, theta_dot, act, ta
         c, s = cos_psi[i], sin_psi[i]
         own_features(x, i, ref[i], he_sin[i], he_cos[i], xi[i], theta_dot[i], act[i], c, s, feat)
         if n_obs > 0:  # order has n_obs slots then
-            nearest_neighbours(x, table, valid, i, n_obs, hear_idx[hear_ptr[i]:hear_ptr[i + 1]], key, order)
+            nearest_neighbours(x, table, valid, i, n_obs, hear_lo[i], hear_hi[i], key, order)
             neighbour_features(x, table, valid, age, i, c, s, order, feat)
         for f in range(obs.shape[1]):
             v = feat[f]
@@ -393,15 +393,14 @@ def termination(x, pos_error, min_distance, step: int, divergence_bound: float, 
 
 
 @njit
-def message_table(table, age, timeout: float, hear_ptr, hear_idx, msg) -> None:
+def message_table(table, age, timeout: float, hear_lo, hear_hi, msg) -> None:
     """``infos["messages"]`` (N receiver, N sender, 10) of one copy: valid, age (s; inf if not valid),
-    theta ... r. Only the pairs of the graph (receiver i's senders ``hear_idx[hear_ptr[i]:hear_ptr[i + 1]]``) are
+    theta ... r. Only the span of receiver i's senders in the graph, ``range(hear_lo[i], hear_hi[i])``, is
     written: every other row is constant, ``MESSAGE_ROW_UNHEARD`` (never valid, a table row never received), as
     ``core.state.make_outputs`` and ``message_template`` lay it out."""
     n = age.shape[0]
     for i in range(n):
-        for r in range(hear_ptr[i], hear_ptr[i + 1]):
-            j = hear_idx[r]
+        for j in range(hear_lo[i], hear_hi[i]):
             ok = age[i, j] <= timeout
             msg[i, j, 0] = 1.0 if ok else 0.0
             msg[i, j, 1] = age[i, j] if ok else np.inf
@@ -433,13 +432,13 @@ def task_tail(P, S, O, W, b: int) -> None:
     x, pos_error, min_distance, collision = S.x[b], O.pos_error[b], O.min_distance[b], O.collision[b]
     table, age, act, c = S.table[b], S.age[b], S.action[b], chunk_of(P, b)
     observation(x, S.cos_psi[b], S.sin_psi[b], O.ref[b], W.he_sin[b], W.he_cos[b], S.xi[b], S.theta_dot[b], act,
-                table, S.valid[b], age, P.n_obs, P.hear_ptr, P.hear_idx, W.key[c], W.order[c], W.feat[c], O.obs[b])
+                table, S.valid[b], age, P.n_obs, P.hear_lo, P.hear_hi, W.key[c], W.order[c], W.feat[c], O.obs[b])
     rewards(pos_error, W.he_cos[b], O.formation_error[b], act, S.prev_action[b], collision, P.weights,
             P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
                         P.terminate_on_collision, P.max_cycles, W.blown[b])
     O.nonfinite[b], O.diverged[b], O.terminated[b], O.truncated[b] = flags
-    message_table(table, age, P.timeout, P.hear_ptr, P.hear_idx, O.messages[b])
+    message_table(table, age, P.timeout, P.hear_lo, P.hear_hi, O.messages[b])
 
 
 @njit_unit
