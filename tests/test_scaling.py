@@ -203,3 +203,24 @@ def test_unheard_message_rows_stay_laid_out_in_renewed_outputs():
         got = venv.sim.out["messages"]
         assert np.array_equal(got[:, ~graph], np.broadcast_to(MESSAGE_ROW_UNHEARD, got[:, ~graph].shape))
         assert np.array_equal(got[:, graph], out["messages"][:, graph])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_adjacency_spans_are_the_narrowest_ranges_holding_each_rows_pairs(seed):
+    """``graph.adjacency_spans``: row i's True columns all lie in ``range(lo[i], hi[i])``, whose ends are True
+    (random matrices, the empty graph, the complete graph without its diagonal, a ring)."""
+    from auv_formation_env.core.graph import adjacency_spans, comm_graph_matrix
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 30))
+    ring = comm_graph_matrix(make_config(n_agents=max(n, 3), comm_graph="ring"))
+    for g in (rng.random((n, n)) < rng.uniform(0, 1), np.zeros((n, n), bool), ~np.eye(n, dtype=bool), ring):
+        lo, hi = adjacency_spans(g)
+        for i in range(g.shape[0]):
+            cols = np.nonzero(g[i])[0]
+            if cols.size == 0:
+                assert lo[i] == hi[i] == 0
+            else:
+                assert (lo[i], hi[i]) == (cols[0], cols[-1] + 1)
+    lo, hi = adjacency_spans(ring)
+    assert np.all(hi[1:-1] - lo[1:-1] == 3) and hi[0] - lo[0] == hi[-1] - lo[-1] == max(n, 3) - 1  # 2 rows wrap

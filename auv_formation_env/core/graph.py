@@ -49,9 +49,9 @@ def adjacency_spans(graph: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     The core's pairwise loops run over these spans: a pair outside the graph never receives, so a span leaves
     out only pairs that add nothing, and the loops inside are 0.5.1's full-row loops with narrower bounds (the
-    same bits, and a plain range, which an index list was not: a list of senders made the complete graph's
-    consensus sums 1.6x as slow a pair). A ring's span is 3 vehicles but for its two rows that wrap around, a
-    chain's 3, the complete graph's all N (``docs/performance.md``, 0.6.0)."""
+    same bits, and a plain range: with a list of each receiver's senders instead, the consensus sums of the
+    complete graph timed alone at N = 64 took 1.6x as long a pair). A ring's span is 3 vehicles but for its two
+    rows that wrap around, a chain's 3, the complete graph's all N (``docs/performance.md``, 0.6.0)."""
     g = np.asarray(graph, dtype=bool)
     has = g.any(axis=1)
     lo = np.where(has, np.argmax(g, axis=1), 0)
