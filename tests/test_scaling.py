@@ -180,14 +180,16 @@ def test_degree_rule_keeps_a_ring_converging_at_n_256():
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-3)
 
 
-def test_unheard_message_rows_stay_laid_out_in_renewed_outputs():
-    """The compiled task writes only the graph's pairs of ``infos["messages"]``: through the vector env (new
-    output arrays every step, resets of some copies) the rows of the other pairs are (0, inf, 0 ...) and the
-    graph's rows equal a simulator's that never renews its arrays."""
+@pytest.mark.parametrize(("n", "graph"), [(6, "ring"), (12, "chain"), (5, "complete")])
+def test_unheard_message_rows_stay_laid_out_in_renewed_outputs(n, graph):
+    """The compiled task writes only each receiver's span of ``infos["messages"]``: through the vector env (new
+    output arrays every step, resets of some copies) the rows of pairs outside the graph are (0, inf, 0 ...)
+    and the graph's rows equal a simulator's that never renews its arrays (the ring's few unwritten pairs laid
+    out one by one, the chain's many by a fill, the complete graph's two diagonal ends)."""
     from auv_formation_env.core.task import MESSAGE_ROW_UNHEARD
     from auv_formation_env.vector import AUVFormationVectorEnv
 
-    kw = {"n_agents": 6, "comm_graph": "ring", "max_cycles": 7, "terminate_on_collision": False}
+    kw = {"n_agents": n, "comm_graph": graph, "max_cycles": 7, "terminate_on_collision": False}
     venv = AUVFormationVectorEnv(num_envs=3, **kw)
     sim = FormationSim(make_config(**kw), 3)
     venv.reset(seed=[0, 1, 2])
@@ -195,7 +197,7 @@ def test_unheard_message_rows_stay_laid_out_in_renewed_outputs():
     graph = sim.params.graph
     rng = np.random.default_rng(0)
     for _ in range(10):
-        a = rng.uniform(-1, 1, (3, 6, 3))
+        a = rng.uniform(-1, 1, (3, n, 3))
         venv.step(a)
         out = sim.step(a)
         if out["truncated"].any():

@@ -413,6 +413,9 @@ class FormationSim:
         chunk = chunk_size(self.B, numba.config.NUMBA_NUM_THREADS)
         self.params: Params = make_params(cfg, self.path, self.channel_params, self.n_obs, chunk)
         self.offsets = self.params.offsets
+        cols = np.arange(self.N)
+        self._unheard = np.nonzero((cols[None, :] < self.params.hear_lo[:, None])
+                                   | (cols[None, :] >= self.params.hear_hi[:, None]))  # _lay_out_unheard
         self.reset_params = self._reset_params()
         n_events = len(cfg.payload_events) + (self.N if cfg.payload_random_mass > 0 else 0)
         self.state: State = make_state(self.B, self.N, n_events, self.channel_params.depth)
@@ -604,19 +607,30 @@ class FormationSim:
         """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new
         arrays, so that the old ones can be handed out without a copy: the simulator never writes them again.
 
-        Every step of the compiled task writes every row of the three (of ``messages`` the graph's pairs: the
-        others are laid out here, ``task.MESSAGE_ROW_UNHEARD``); ``keep`` (B,) bool copies those copies' rows
-        over (for a reset of the other copies, which writes only theirs). Without ``keep`` the new arrays hold
-        garbage until the next step.
+        Every step of the compiled task writes every row of the three (of ``messages`` each receiver's span of
+        senders: the other pairs are laid out here, :meth:`_lay_out_unheard`); ``keep`` (B,) bool copies those
+        copies' rows over (for a reset of the other copies, which writes only theirs). Without ``keep`` the new
+        arrays hold garbage until the next step.
         """
         o = self.outputs
         new = {k: _renewed(getattr(o, k), keep) for k in _RENEWED}
-        # the compiled task writes the message rows of the graph's pairs only (task.message_table): the others
-        # (the diagonal at least) are laid out once per array
-        np.copyto(new["messages"], MESSAGE_ROW_UNHEARD, where=~self.params.graph[..., None])
+        self._lay_out_unheard(new["messages"], keep)
         if self.task_obs is not None:
             self.task_obs = _renewed(self.task_obs, keep)
         self._use_outputs(o._replace(**new))
+
+    def _lay_out_unheard(self, messages: np.ndarray, keep: np.ndarray | None) -> None:
+        """The message rows that no step writes (``task.message_table`` writes each receiver's span of senders,
+        ``Params.hear_lo``, ``hear_hi``) set to ``task.MESSAGE_ROW_UNHEARD`` in a new (B, N, N, 10) array: one
+        pair a copy at each end of the complete graph's diagonal, most of a sparse graph's (then one plain fill,
+        1.5x as fast as a masked copy, and the kept rows copied again)."""
+        rows, senders = self._unheard
+        if 2 * rows.size > self.N * self.N:
+            messages[...] = MESSAGE_ROW_UNHEARD
+            if keep is not None:
+                messages[keep] = self.outputs.messages[keep]
+        elif rows.size:
+            messages[:, rows, senders] = MESSAGE_ROW_UNHEARD
 
     def _use_outputs(self, outputs: Outputs) -> None:
         self.outputs = outputs
