@@ -618,7 +618,9 @@ def sparse_fleet_agents(plan: Plan) -> tuple[int, int]:
 def sparse_fleet_rows(plan: Plan) -> list[dict[str, Any]]:
     """The fleet target where the physics allows it (issue 24): a ring on ``consensus_substeps="degree"``
     (``SPARSE_FLEET_KW``) at both N of :func:`sparse_fleet_agents`: the single env (1 thread) at both N
-    interleaved, then the vector env at ``SPARSE_FLEET_BATCH`` copies (all of numba's threads) at both N
+    interleaved, then the vector env at ``SPARSE_FLEET_BATCH`` copies (all of numba's threads) at both N, with
+    ``copy=True`` (the default: every step's obs and infos in new arrays, the (B, N, N, 10) message table
+    among them, 80 N bytes an agent-step) and ``copy=False`` (views of the simulator's arrays), the four
     interleaved (a group's thread count is read back after its loops: one count per group)."""
     threads, agents = max(plan.threads), sparse_fleet_agents(plan)
     meta = {"group": "sparse_fleet", "side": "ours", **SPARSE_FLEET_KW}
@@ -626,12 +628,15 @@ def sparse_fleet_rows(plan: Plan) -> list[dict[str, Any]]:
                     "threads_requested": 1, "impl": "auv_formation_v0"},
                    n, lambda n=n: ours_parallel_loop(n, **SPARSE_FLEET_KW)) for n in agents]
     batched = []
-    for n in agents:
-        shared = SharedEnv(lambda n=n: ours_vector_env(SPARSE_FLEET_BATCH, n, **SPARSE_FLEET_KW))
-        batched.append(Case({"case": f"auv_formation_v0 batched ring B={SPARSE_FLEET_BATCH} N={n}", **meta,
-                             "n_agents": n, "batch": SPARSE_FLEET_BATCH, "threads_requested": threads,
-                             "impl": "auv_formation_v0 AUVFormationVectorEnv"}, SPARSE_FLEET_BATCH * n,
-                            lambda s=shared: ours_batched_loop(s(), pin_numba_threads(threads))))
+    for copy in (True, False):
+        for n in agents:
+            shared = SharedEnv(lambda n=n, copy=copy: ours_vector_env(SPARSE_FLEET_BATCH, n, copy=copy,
+                                                                      **SPARSE_FLEET_KW))
+            batched.append(Case({"case": f"auv_formation_v0 batched ring B={SPARSE_FLEET_BATCH} N={n}, copy={copy}",
+                                 **meta, "n_agents": n, "batch": SPARSE_FLEET_BATCH, "copy": copy,
+                                 "threads_requested": threads, "impl": "auv_formation_v0 AUVFormationVectorEnv"},
+                                SPARSE_FLEET_BATCH * n,
+                                lambda s=shared: ours_batched_loop(s(), pin_numba_threads(threads))))
     return (timed_group(single, plan.steps_for_cell(1, max(agents)), plan.scale_repeats, plan.scale_window_s)
             + timed_group(batched, plan.steps_for_cell(SPARSE_FLEET_BATCH, max(agents)), plan.scale_repeats,
                           plan.scale_window_s))
@@ -809,12 +814,14 @@ def _fleet_ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         b = max(measured) if measured else batches[0]
         out.append(_cost_ratio(f"batched B={b} N={large} / N={small}, cost per agent-step", cells[b, large],
                                cells.get((b, small)), target))
-    sparse = {(r["batch"], r["n_agents"]): r for r in rows if r["group"] == "sparse_fleet"}
-    ns = sorted({n for _, n in sparse})
-    for b, what in ((1, "single env"), (SPARSE_FLEET_BATCH, f"batched B={SPARSE_FLEET_BATCH}")):
-        if len(ns) == 2 and (b, ns[0]) in sparse:
+    sparse = {(r["batch"], r.get("copy"), r["n_agents"]): r for r in rows if r["group"] == "sparse_fleet"}
+    ns = sorted({n for _, _, n in sparse})
+    kinds = ((1, None, "single env"), (SPARSE_FLEET_BATCH, True, f"batched B={SPARSE_FLEET_BATCH}, copy=True"),
+             (SPARSE_FLEET_BATCH, False, f"batched B={SPARSE_FLEET_BATCH}, copy=False"))
+    for b, copy, what in kinds:
+        if len(ns) == 2 and (b, copy, ns[0]) in sparse:
             out.append(_cost_ratio(f"ring, consensus_substeps=degree: {what} N={ns[1]} / N={ns[0]}, cost per "
-                                   "agent-step", sparse.get((b, ns[1])), sparse[b, ns[0]],
+                                   "agent-step", sparse.get((b, copy, ns[1])), sparse[b, copy, ns[0]],
                                    target if ns == [small, large] else None))
     return out
 

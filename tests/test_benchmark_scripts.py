@@ -100,10 +100,11 @@ def test_env_benchmark_has_every_row(env_run) -> None:
     startup = _rows(result, "startup")
     assert [r["case"].split(" (")[0] for r in startup][0] == "import auv_formation_env"
     assert sorted(r["start"] for r in startup[1:]) == ["cold", "warm"]
-    sparse = {(r["batch"], r["n_agents"]) for r in _rows(result, "sparse_fleet")}
-    assert sparse == {(b, n) for b in (1, benchmark.SPARSE_FLEET_BATCH) for n in QUICK_AGENTS}
+    sparse = {(r["batch"], r.get("copy"), r["n_agents"]) for r in _rows(result, "sparse_fleet")}
+    assert sparse == {(b, c, n) for b, c in ((1, None), (benchmark.SPARSE_FLEET_BATCH, True),
+                                             (benchmark.SPARSE_FLEET_BATCH, False)) for n in QUICK_AGENTS}
     assert len(result["rows"]) == 4 + 4 * len(QUICK_BATCHES) * len(threads) + 1 + 2 * len(QUICK_AGENTS) \
-        + 2 * len(QUICK_BATCHES) * len(QUICK_AGENTS) + 2 * len(QUICK_AGENTS) + 3
+        + 2 * len(QUICK_BATCHES) * len(QUICK_AGENTS) + 3 * len(QUICK_AGENTS) + 3
 
 
 def test_env_benchmark_rows_are_finite_positive_or_missing(env_run) -> None:
@@ -189,11 +190,11 @@ def test_env_benchmark_ratios_and_markdown(env_run) -> None:
     result, stdout, _, out = env_run
     threads = result["plan"]["threads"]
     # parallel N=3, 10; per B and thread count: 2 VMAS scenarios and the plant floor (no 5M target at the quick
-    # sizes); no N=256 at the quick sizes, but the sparse fleet's N=10 / N=3 (single, batched; no target); the layer
-    # over its floor
-    assert len(result["ratios"]) == 2 + 3 * len(QUICK_BATCHES) * len(threads) + 2 + 1
+    # sizes); no N=256 at the quick sizes, but the sparse fleet's N=10 / N=3 (single, batched with and without
+    # copy; no target); the layer over its floor
+    assert len(result["ratios"]) == 2 + 3 * len(QUICK_BATCHES) * len(threads) + 3 + 1
     sparse = [e for e in result["ratios"] if e["comparison"].startswith("ring, consensus_substeps=degree")]
-    assert [e["target"] for e in sparse] == [None, None] and all(e["at_most"] for e in sparse)
+    assert [e["target"] for e in sparse] == [None] * 3 and all(e["at_most"] for e in sparse)
     for entry in result["ratios"][:-1]:  # the last, the layer over its floor, is a difference over 3 steps: any sign
         if "missing" not in entry:
             _positive_finite({"case": entry["comparison"], **entry}, ("ratio",))
@@ -261,8 +262,9 @@ def _fake_rows(plan: benchmark.Plan, rate: float) -> list[dict[str, Any]]:
         rows += [{"case": f"c{b}/{n}", "group": "scale", "side": "ours", "batch": b, "n_agents": n,
                   **({"skipped": "too big"} if (b, n) == (256, 256) else {"us_per_agent_step": us / 2})}
                  for b in (64, 256)]
-        rows += [{"case": f"r{b}/{n}", "group": "sparse_fleet", "side": "ours", "batch": b, "n_agents": n,
-                  "us_per_agent_step": us / 3 if n == 10 else us / 4} for b in (1, benchmark.SPARSE_FLEET_BATCH)]
+        rows += [{"case": f"r{b}/{n}/{c}", "group": "sparse_fleet", "side": "ours", "batch": b, "n_agents": n,
+                  **({} if c is None else {"copy": c}), "us_per_agent_step": us / 3 if n == 10 else us / 4}
+                 for b, c in ((1, None), (benchmark.SPARSE_FLEET_BATCH, True), (benchmark.SPARSE_FLEET_BATCH, False))]
     rows.append({"case": "split", "group": "split", "n_agents": 3, "layer_over_floor": 3.0})
     return rows
 
@@ -286,7 +288,7 @@ def test_ratios_carry_issue_24s_targets_on_equal_threads() -> None:
     assert (single["ratio"], single["target"], single["at_most"], single["meets_target"]) == (3.0, 2.0, True, False)
     batched = entries["batched B=64 N=256 / N=10, cost per agent-step"]  # B=256 N=256 skipped: the largest B of both
     assert batched["ratio"] == pytest.approx(3.0) and batched["meets_target"] is False
-    for what in ("single env", "batched B=64"):  # the ring's N = 256 costs 3/4 / (1/3) = 2.25x its N = 10
+    for what in ("single env", "batched B=64, copy=True", "batched B=64, copy=False"):  # 3/4 / (1/3) = 2.25x
         ring = entries[f"ring, consensus_substeps=degree: {what} N=256 / N=10, cost per agent-step"]
         assert (ring["ratio"], ring["target"], ring["meets_target"]) == (pytest.approx(2.25), 2.0, False)
     layer = entries["PettingZoo layer (`env.step` - core) / its floor (`layer_floor_loop`), N=3"]
