@@ -386,7 +386,7 @@ def consensus_state(P, S, W, b: int) -> None:
     :func:`consensus_terms` into S.cons, S.valid, S.age, S.xi, then :func:`consensus_law` into S.theta_dot and
     W.slope (:func:`sense_chunk` runs the same two for a chunk)."""
     c = chunk_of(P, b)
-    consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.hear_lo, P.hear_hi),
+    consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.spans[0, 0], P.spans[0, 1]),
                     (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]),
                     (P.theta_rule, P.consensus_range, P.timeout), S.valid[b], S.age[b], S.cons[b], S.xi[b])
     consensus_law(S.xi[b], (P.gamma, P.beta, P.eps), S.theta_dot[b], W.slope[b])
@@ -429,13 +429,14 @@ def sense_chunk(P, S, W, lo: int, hi: int) -> None:
     slow (N = 3 and 10, one sitting)."""
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
     rule = (P.theta_rule, P.consensus_range, P.timeout)
-    lists = (P.graph, P.hear_lo, P.hear_hi, P.tell_lo, P.tell_hi)
+    hear_lo, hear_hi = P.spans[0, 0], P.spans[0, 1]
+    lists = (P.graph, hear_lo, hear_hi, P.spans[1, 0], P.spans[1, 1])
     for b in range(lo, hi):
         c = chunk_of(P, b)
         exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
                           S.sender_rate[b], lists, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
                           S.table[b], S.n_heard[b], W.fire[c], W.msg[c])
-        consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (P.hear_lo, P.hear_hi),
+        consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (hear_lo, hear_hi),
                         (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]), rule,
                         S.valid[b], S.age[b], S.cons[b], S.xi[b])
     consensus_law(chunk_rows(S.xi, lo, hi), (P.gamma, P.beta, P.eps), chunk_rows(S.theta_dot, lo, hi),
@@ -445,4 +446,4 @@ def sense_chunk(P, S, W, lo: int, hi: int) -> None:
                                     W.d8[chunk_of(P, b)])
         S.theta0_dot[b] = theta0_dot  # the leader's rate U_0 / |p'(theta_0)|
         feedforward_terms(S.t[b], theta0_dot, S.table[b], S.valid[b], S.cons[b], S.theta_dot[b], W.slope[b],
-                          S.theta_ddot[b], P.hear_lo, P.hear_hi)
+                          S.theta_ddot[b], hear_lo, hear_hi)

@@ -414,8 +414,8 @@ class FormationSim:
         self.params: Params = make_params(cfg, self.path, self.channel_params, self.n_obs, chunk)
         self.offsets = self.params.offsets
         cols = np.arange(self.N)
-        self._unheard = np.nonzero((cols[None, :] < self.params.hear_lo[:, None])
-                                   | (cols[None, :] >= self.params.hear_hi[:, None]))  # _lay_out_unheard
+        hear_lo, hear_hi = self.params.spans[0]
+        self._unheard = np.nonzero((cols[None, :] < hear_lo[:, None]) | (cols[None, :] >= hear_hi[:, None]))
         self.reset_params = self._reset_params()
         n_events = len(cfg.payload_events) + (self.N if cfg.payload_random_mass > 0 else 0)
         self.state: State = make_state(self.B, self.N, n_events, self.channel_params.depth)
@@ -621,7 +621,7 @@ class FormationSim:
 
     def _lay_out_unheard(self, messages: np.ndarray, keep: np.ndarray | None) -> None:
         """The message rows that no step writes (``task.message_table`` writes each receiver's span of senders,
-        ``Params.hear_lo``, ``hear_hi``) set to ``task.MESSAGE_ROW_UNHEARD`` in a new (B, N, N, 10) array: one
+        ``Params.spans``) set to ``task.MESSAGE_ROW_UNHEARD`` in a new (B, N, N, 10) array: one
         pair a copy at each end of the complete graph's diagonal, most of a sparse graph's (then one plain fill,
         1.5x as fast as a masked copy, and the kept rows copied again)."""
         rows, senders = self._unheard

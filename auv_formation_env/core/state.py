@@ -46,10 +46,10 @@ class Params(NamedTuple):
     const_rate: float  # U_0 / |p'| on constant-speed paths (1/s), NaN otherwise
     offsets: np.ndarray  # (N, 3) designation vectors (m, m, rad)
     graph: np.ndarray  # (N, N) bool a_ij (receiver, sender)
-    hear_lo: np.ndarray  # (N,) int64: receiver i's senders lie in range(hear_lo[i], hear_hi[i]) (adjacency_spans)
-    hear_hi: np.ndarray  # (N,) int64
-    tell_lo: np.ndarray  # (N,) int64: sender j's receivers lie in range(tell_lo[j], tell_hi[j])
-    tell_hi: np.ndarray  # (N,) int64
+    # (2, 2, N) int64, graph.adjacency_spans: receiver i's senders lie in range(spans[0, 0, i], spans[0, 1, i]),
+    # sender j's receivers in range(spans[1, 0, j], spans[1, 1, j]). One array, not four: every per-copy unit that
+    # takes P is passed its fields by value, and four more arrays made the batched N = 3 step about 9 % slower
+    spans: np.ndarray
     access: np.ndarray  # (N,) float a_i0
     tau_pos: np.ndarray  # (3,) force per unit action for a >= 0 (N, N, N m)
     tau_neg: np.ndarray  # (3,) for a < 0
@@ -238,14 +238,13 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
     gm_a = math.exp(-cfg.dt / cfg.current_tau)
     weights = cfg.weights
     graph = np.ascontiguousarray(channel.graph & ~np.eye(cfg.n_agents, dtype=bool))
-    hear, tell = adjacency_spans(graph), adjacency_spans(graph.T)
     return Params(
         dt=float(cfg.dt), substeps=int(cfg.substeps), h_plant=cfg.dt / cfg.substeps,
         gamma=float(cfg.consensus_gamma), beta=float(cfg.consensus_beta), eps=float(cfg.consensus_eps),
         n_sub_consensus=consensus_substep_rule(cfg, graph),
         speed=float(cfg.leader_speed), path_kind=int(kind), path_prm=prm, const_rate=const_rate,
         offsets=np.ascontiguousarray(formation_offsets(cfg.formation, cfg.n_agents, cfg.formation_spacing)),
-        graph=graph, hear_lo=hear[0], hear_hi=hear[1], tell_lo=tell[0], tell_hi=tell[1],
+        graph=graph, spans=np.ascontiguousarray(np.array([adjacency_spans(graph), adjacency_spans(graph.T)])),
         access=leader_access_vector(cfg).astype(float),
         tau_pos=np.asarray(tau_pos, float), tau_neg=np.asarray(tau_neg, float), action_dim=int(cfg.action_dim),
         m_diag=mass_diagonal(cfg.vehicle, 0.0), rp2=float(cfg.vehicle.payload_gyration_radius) ** 2,

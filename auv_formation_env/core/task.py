@@ -226,14 +226,21 @@ def nearest_neighbours(x, table, valid, i: int, k: int, lo: int, hi: int, key, o
 
     Slot r holds the sender of rank r in the stable ascending order of :func:`neighbour_keys` (NaN after
     everything, as NumPy's ``argsort(kind="stable")``), -1 where that rank is agent i itself or beyond the
-    senders. The env passes the span of agent i's senders in the graph (``core.state.Params.hear_lo``,
-    ``hear_hi``), since no other vehicle is ever heard, so a sparse graph selects in O(span k); over all N
-    vehicles (0, N) it is 0.5.1's selection. The k lowest are selected in one pass, each sender inserted into
+    senders. The env passes the span of agent i's senders in the graph (``core.state.Params.spans``), since
+    no other vehicle is ever heard, so a sparse graph selects in O(span k); over all N vehicles (0, N) it is
+    0.5.1's selection. The k lowest are selected in one pass, each sender inserted into
     the sorted slots held so far if it sorts before the last of them: O(N k) per agent, where the rank count
     of 0.4.0 (``tests/test_scaling.py`` keeps it as the reference) was O(N^2), O(N^3) per copy; 23x faster at
     N = 256, 1.2x at N = 3 (one thread, random keys).
     """
     neighbour_keys(x, table, valid, i, lo, hi, key)
+    select_nearest(key, i, k, lo, hi, order)
+
+
+@njit
+def select_nearest(key, i: int, k: int, lo: int, hi: int, order) -> None:
+    """The k senders of ``range(lo, hi)`` lowest in ``key`` into order (K,) (:func:`nearest_neighbours`, after
+    :func:`neighbour_keys`)."""
     held = 0
     for j in range(lo, hi):
         kj = key[j]
@@ -289,7 +296,8 @@ def observation(x, cos_psi, sin_psi, ref, he_sin, he_cos, xi, theta_dot, act, ta
         c, s = cos_psi[i], sin_psi[i]
         own_features(x, i, ref[i], he_sin[i], he_cos[i], xi[i], theta_dot[i], act[i], c, s, feat)
         if n_obs > 0:  # order has n_obs slots then
-            nearest_neighbours(x, table, valid, i, n_obs, hear_lo[i], hear_hi[i], key, order)
+            neighbour_keys(x, table, valid, i, hear_lo[i], hear_hi[i], key)  # nearest_neighbours, in two calls
+            select_nearest(key, i, n_obs, hear_lo[i], hear_hi[i], order)
             neighbour_features(x, table, valid, age, i, c, s, order, feat)
         for f in range(obs.shape[1]):
             v = feat[f]
@@ -431,14 +439,15 @@ def task_tail(P, S, O, W, b: int) -> None:
     heading errors' sin and cos in ``W.he_sin``, ``W.he_cos``)."""
     x, pos_error, min_distance, collision = S.x[b], O.pos_error[b], O.min_distance[b], O.collision[b]
     table, age, act, c = S.table[b], S.age[b], S.action[b], chunk_of(P, b)
+    hear_lo, hear_hi = P.spans[0, 0], P.spans[0, 1]  # receiver i's senders lie in range(hear_lo[i], hear_hi[i])
     observation(x, S.cos_psi[b], S.sin_psi[b], O.ref[b], W.he_sin[b], W.he_cos[b], S.xi[b], S.theta_dot[b], act,
-                table, S.valid[b], age, P.n_obs, P.hear_lo, P.hear_hi, W.key[c], W.order[c], W.feat[c], O.obs[b])
+                table, S.valid[b], age, P.n_obs, hear_lo, hear_hi, W.key[c], W.order[c], W.feat[c], O.obs[b])
     rewards(pos_error, W.he_cos[b], O.formation_error[b], act, S.prev_action[b], collision, P.weights,
             P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
                         P.terminate_on_collision, P.max_cycles, W.blown[b])
     O.nonfinite[b], O.diverged[b], O.terminated[b], O.truncated[b] = flags
-    message_table(table, age, P.timeout, P.hear_lo, P.hear_hi, O.messages[b])
+    message_table(table, age, P.timeout, hear_lo, hear_hi, O.messages[b])
 
 
 @njit_unit
