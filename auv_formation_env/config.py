@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .core.channel import N_FIELDS, UNLIMITED_RANGE_FOR_BUFFER, buffer_depth
-from .core.consensus import SUBSTEP_RULES, consensus_substeps, degree_bound
+from .core.consensus import SUBSTEP_RULES, consensus_substeps, degree_bound, substep_count
 from .core.formation import FORMATION_SHAPES, formation_offsets
 from .core.graph import comm_graph_matrix, leader_access_vector
 from .core.paths import PATH_NAMES, BuiltinPath, Path
@@ -686,10 +686,12 @@ def consensus_substep_count(cfg: EnvConfig) -> float:
       the graph at hand: a ring of 256 vehicles (deg 3) takes 3 sub-steps at the defaults, not 205;
     * an int: that many, at least the ``"degree"`` count (fewer would be unstable).
     """
-    if not isinstance(cfg.consensus_substeps, str):
-        return float(cfg.consensus_substeps)
-    return _substeps_at(_degree_bound(cfg, cfg.consensus_substeps), cfg.dt, cfg.consensus_gamma,
-                        cfg.consensus_beta, cfg.consensus_eps)
+    try:
+        return float(substep_count(cfg.consensus_substeps, comm_graph_matrix(cfg), leader_access_vector(cfg),
+                                   float(cfg.dt), float(cfg.consensus_gamma), float(cfg.consensus_beta),
+                                   float(cfg.consensus_eps)))
+    except (OverflowError, ValueError, ZeroDivisionError):
+        return math.inf
 
 
 def _degree_bound(cfg: EnvConfig, rule: str) -> int:
@@ -720,12 +722,12 @@ def _check_consensus_substeps(cfg: EnvConfig) -> None:
         check_name("consensus_substeps", rule, SUBSTEP_RULES, f"or an int from 1 to {MAX_CONSENSUS_SUBSTEPS}")
         return
     check_int("consensus_substeps", rule, 1, MAX_CONSENSUS_SUBSTEPS)
-    stable = _substeps_at(_degree_bound(cfg, "degree"), cfg.dt, cfg.consensus_gamma, cfg.consensus_beta,
-                          cfg.consensus_eps)
+    degree = _degree_bound(cfg, "degree")
+    stable = _substeps_at(degree, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps)
     if rule < stable:
         raise ValueError(
             f"consensus_substeps = {rule} is below the {stable:.0f} RK4 sub-steps that keep the consensus law stable "
-            f"for this fleet's largest degree {_degree_bound(cfg, 'degree')} (sum_j a_ij + a_i0) at dt = {cfg.dt:g} s; "
+            f"for this fleet's largest degree {degree} (sum_j a_ij + a_i0) at dt = {cfg.dt:g} s; "
             f"use at least {stable:.0f}, or \"degree\" for exactly that count")
 
 

@@ -50,6 +50,7 @@ __all__ = [
     "consensus_rk4",
     "consensus_substeps",
     "degree_bound",
+    "substep_count",
     "law",
     "law_of",
     "law_slope",
@@ -118,6 +119,16 @@ def degree_bound(rule: str, graph: np.ndarray, access: np.ndarray) -> int:
     graph's count, as up to 0.5.1) or the fleet's largest deg_i = sum_j a_ij + a_i0 (``"degree"``: the same
     stability margin for the graph at hand, so a sparse fleet integrates deg_max / N as many sub-steps)."""
     return int(graph.shape[0]) if rule == "n_agents" else max_degree(graph, access)
+
+
+def substep_count(rule: str | int, graph: np.ndarray, access: np.ndarray, dt: float, gamma: float, beta_c: float,
+                  eps: float) -> int:
+    """The RK4 sub-steps per control step that ``EnvConfig.consensus_substeps`` = ``rule`` asks for: a count as
+    given, or :func:`consensus_substeps` at the rule's :func:`degree_bound` over the graph a_ij ``graph`` and
+    the leader access a_i0 ``access``."""
+    if not isinstance(rule, str):
+        return int(rule)
+    return consensus_substeps(degree_bound(rule, graph, access), dt, gamma, beta_c, eps)
 
 
 def steady_lag(rate: np.ndarray | float, gamma: float, beta_c: float, eps: float) -> np.ndarray:

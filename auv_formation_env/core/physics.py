@@ -257,17 +257,17 @@ def physics_tail(P, S, W, lo: int, hi: int) -> None:
 
 # ---------------------------------------------------------------------------------------------- sensing
 @njit
-def exchange_messages(t: float, key, step, x, cos_psi, sin_psi, theta, sender_rate, lists: tuple, link: tuple,
+def exchange_messages(t: float, key, step, x, cos_psi, sin_psi, theta, sender_rate, spans: tuple, link: tuple,
                       next_send, count, pending, arrival, table, n_heard, fire, msg) -> None:
     """Broadcast from the vehicles that are due and deliver what has arrived (core.channel).
 
-    ``cos_psi``, ``sin_psi`` (N,): of each heading (:func:`physics_chunk`); ``lists`` = (graph, hear_lo,
+    ``cos_psi``, ``sin_psi`` (N,): of each heading (:func:`physics_chunk`); ``spans`` = (graph, hear_lo,
     hear_hi, tell_lo, tell_hi), the graph and its spans (``core.state.Params``); ``link`` = (period, comm_range,
     distance_rule, sound_speed, latency, loss_prob, loss_grows), the channel's scalars of ``ChannelParams``;
     ``fire``, ``msg`` are scratch.
     """
     period, comm_range, distance_rule, sound_speed, latency, loss, loss_grows = link
-    graph, hear_lo, hear_hi, tell_lo, tell_hi = lists
+    graph, hear_lo, hear_hi, tell_lo, tell_hi = spans
     if channel.due_senders(next_send, t, period, fire):
         load_messages(theta, sender_rate, x, cos_psi, sin_psi, msg)
         channel.broadcast(fire, msg, x, t, key, step, graph, tell_lo, tell_hi, comm_range, distance_rule, sound_speed,
@@ -337,8 +337,8 @@ def consensus_terms(t: float, theta0: float, table, theta, access, hear: tuple, 
     (hear_lo, hear_hi), the span of each receiver's senders in the graph (``core.state.Params``): only those
     pairs are visited (a pair outside the graph never receives: it adds 0 to the sums, and its valid stays
     False and its age inf, as ``core.state.make_state`` sets them and a span's pairs outside the graph are
-    written again). ``path`` = (const_rate, kind, prm, U_0, d8
-    scratch, memo (N, 2, M) of :func:`received_rate`), ``rule`` = (theta_rule, consensus_range, timeout).
+    written again). ``path`` = (const_rate, kind, prm, U_0, d8 scratch, memo (N, 2, M) of
+    :func:`received_rate`), ``rule`` = (theta_rule, consensus_range, timeout).
     """
     const_rate, kind, prm, speed, d8, memo = path
     theta_rule, consensus_range, timeout = rule
@@ -430,11 +430,11 @@ def sense_chunk(P, S, W, lo: int, hi: int) -> None:
     link = (P.ch_period, P.ch_range, P.ch_distance_rule, P.ch_sound_speed, P.ch_latency, P.ch_loss, P.ch_loss_grows)
     rule = (P.theta_rule, P.consensus_range, P.timeout)
     hear_lo, hear_hi = P.spans[0, 0], P.spans[0, 1]
-    lists = (P.graph, hear_lo, hear_hi, P.spans[1, 0], P.spans[1, 1])
+    spans = (P.graph, hear_lo, hear_hi, P.spans[1, 0], P.spans[1, 1])
     for b in range(lo, hi):
         c = chunk_of(P, b)
         exchange_messages(S.t[b], S.keys[b], S.step[b], S.x[b], S.cos_psi[b], S.sin_psi[b], S.theta[b],
-                          S.sender_rate[b], lists, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
+                          S.sender_rate[b], spans, link, S.next_send[b], S.count[b], S.pending[b], S.arrival[b],
                           S.table[b], S.n_heard[b], W.fire[c], W.msg[c])
         consensus_terms(S.t[b], S.theta0[b], S.table[b], S.theta[b], P.access, (hear_lo, hear_hi),
                         (P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.rate_memo[c]), rule,

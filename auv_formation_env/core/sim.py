@@ -75,7 +75,7 @@ __all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "Task", "build_path", "comm_gra
            "leader_access_vector"]
 
 PARALLEL_MIN_BATCH = 64  # copies from which a step spreads over numba's thread pool
-_RENEWED = ("obs", "info", "messages")  # the outputs FormationSim.renew_outputs gives new arrays
+_RENEWED = ("obs", "info")  # the outputs FormationSim.renew_outputs gives new arrays (and messages, laid out)
 MAX_INIT_TRIES = 64  # rejection-sampling rounds for initial poses at least 2 safety radii apart
 _INIT_STREAM = rng.STREAMS["init"]
 _PAYLOAD_STREAM = rng.STREAMS["payload"]
@@ -608,29 +608,33 @@ class FormationSim:
         arrays, so that the old ones can be handed out without a copy: the simulator never writes them again.
 
         Every step of the compiled task writes every row of the three (of ``messages`` each receiver's span of
-        senders: the other pairs are laid out here, :meth:`_lay_out_unheard`); ``keep`` (B,) bool copies those
+        senders: the other pairs are laid out here, :meth:`_renewed_messages`); ``keep`` (B,) bool copies those
         copies' rows over (for a reset of the other copies, which writes only theirs). Without ``keep`` the new
         arrays hold garbage until the next step.
         """
         o = self.outputs
         new = {k: _renewed(getattr(o, k), keep) for k in _RENEWED}
-        self._lay_out_unheard(new["messages"], keep)
+        new["messages"] = self._renewed_messages(keep)
         if self.task_obs is not None:
             self.task_obs = _renewed(self.task_obs, keep)
         self._use_outputs(o._replace(**new))
 
-    def _lay_out_unheard(self, messages: np.ndarray, keep: np.ndarray | None) -> None:
-        """The message rows that no step writes (``task.message_table`` writes each receiver's span of senders,
-        ``Params.spans``) set to ``task.MESSAGE_ROW_UNHEARD`` in a new (B, N, N, 10) array: one
-        pair a copy at each end of the complete graph's diagonal, most of a sparse graph's (then one plain fill,
-        1.5x as fast as a masked copy, and the kept rows copied again)."""
+    def _renewed_messages(self, keep: np.ndarray | None) -> np.ndarray:
+        """A new (B, N, N, 10) message table: the rows of ``keep`` copied over (:func:`_renewed`), and the pairs
+        that no step writes (``task.message_table`` writes each receiver's span of senders, ``Params.spans``)
+        set to ``task.MESSAGE_ROW_UNHEARD``: one pair a copy at each end of the complete graph's diagonal, most
+        of a sparse graph's (then one plain fill before the kept rows, 1.5x as fast as a masked copy)."""
         rows, senders = self._unheard
-        if 2 * rows.size > self.N * self.N:
-            messages[...] = MESSAGE_ROW_UNHEARD
-            if keep is not None:
-                messages[keep] = self.outputs.messages[keep]
-        elif rows.size:
-            messages[:, rows, senders] = MESSAGE_ROW_UNHEARD
+        if 2 * rows.size <= self.N * self.N:
+            messages = _renewed(self.outputs.messages, keep)
+            if rows.size:
+                messages[:, rows, senders] = MESSAGE_ROW_UNHEARD
+            return messages
+        messages = np.empty_like(self.outputs.messages)
+        messages[...] = MESSAGE_ROW_UNHEARD
+        if keep is not None:
+            messages[keep] = self.outputs.messages[keep]
+        return messages
 
     def _use_outputs(self, outputs: Outputs) -> None:
         self.outputs = outputs

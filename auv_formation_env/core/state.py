@@ -17,7 +17,7 @@ import numpy as np
 
 from .channel import N_FIELDS, ChannelParams
 from .chunks import n_chunks
-from .consensus import consensus_substeps, degree_bound
+from .consensus import substep_count
 from .formation import formation_offsets
 from .graph import adjacency_spans, comm_graph_matrix, leader_access_vector
 from .info import N_COLUMNS
@@ -220,15 +220,6 @@ def channel_params(cfg: EnvConfig, graph: np.ndarray) -> ChannelParams:
     )
 
 
-def consensus_substep_rule(cfg: EnvConfig, graph: np.ndarray) -> int:
-    """The consensus RK4 sub-steps per control step that ``cfg.consensus_substeps`` asks for: a given count, or
-    the stable count for its degree bound (``core.consensus.degree_bound``) over the graph a_ij ``graph``."""
-    if not isinstance(cfg.consensus_substeps, str):
-        return int(cfg.consensus_substeps)
-    degree = degree_bound(cfg.consensus_substeps, graph, leader_access_vector(cfg))
-    return consensus_substeps(degree, cfg.dt, cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps)
-
-
 def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs: int, chunk: int) -> Params:
     if chunk < 1 or chunk & (chunk - 1):
         raise ValueError(f"chunk must be a power of 2 (core.chunks.chunk_of shifts), got {chunk}")
@@ -241,7 +232,8 @@ def make_params(cfg: EnvConfig, path: BuiltinPath, channel: ChannelParams, n_obs
     return Params(
         dt=float(cfg.dt), substeps=int(cfg.substeps), h_plant=cfg.dt / cfg.substeps,
         gamma=float(cfg.consensus_gamma), beta=float(cfg.consensus_beta), eps=float(cfg.consensus_eps),
-        n_sub_consensus=consensus_substep_rule(cfg, graph),
+        n_sub_consensus=substep_count(cfg.consensus_substeps, graph, leader_access_vector(cfg), cfg.dt,
+                                      cfg.consensus_gamma, cfg.consensus_beta, cfg.consensus_eps),
         speed=float(cfg.leader_speed), path_kind=int(kind), path_prm=prm, const_rate=const_rate,
         offsets=np.ascontiguousarray(formation_offsets(cfg.formation, cfg.n_agents, cfg.formation_spacing)),
         graph=graph, spans=np.ascontiguousarray(np.array([adjacency_spans(graph), adjacency_spans(graph.T)])),

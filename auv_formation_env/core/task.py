@@ -58,6 +58,7 @@ __all__ = [
     "OBS_CLIP",
     "OWN_DIM",
     "PER_NEIGHBOR",
+    "MESSAGE_ROW_UNHEARD",
     "REWARD_TERMS",
     "message_template",
     "observation_dim",
