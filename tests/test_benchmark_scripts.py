@@ -607,3 +607,28 @@ def test_graph_scaling_prints_a_row_per_graph_and_copies():
     for r in body:
         assert r[-1].endswith("x |") and float(r[-1][:-3]) > 0
     assert graph_scaling.batch_for(10) == 64 and graph_scaling.batch_for(256) == 8
+
+
+def test_ablate_core_finds_each_call_site_once_and_removes_only_it(tmp_path):
+    """``scripts/ablate_core.py``: every unit's call site starts one line of its module (an edit of the core that
+    moves one fails here, not after an hour of compiling), its removal leaves valid Python with only that
+    statement turned into ``pass``, and a renamed copy of the package holds no reference to the original name."""
+    from auv_formation_env.scripts import ablate_core
+
+    core = Path(ablate_core.__file__).resolve().parents[1] / "auv_formation_env" / "core"
+    for module, call in ablate_core.UNITS.values():
+        source = (core / f"{module}.py").read_text()
+        out = ablate_core.without_call(source, call)
+        compile(out, f"{module}.py", "exec")
+        assert out.count("pass  # ablated") == 1 and call not in out
+        kept = [line for line in source.split("\n") if not line.startswith(call)]
+        assert all(line in out for line in kept[:20])  # the lines before and around it are untouched
+    with pytest.raises(ValueError, match="starts 0 lines, not one: update ablate_core.UNITS"):
+        ablate_core.without_call("x = 1\n", "    nowhere(")
+    ablate_core.copy_package(core.parent, tmp_path, "auv_copy", "errors (task.errors)")
+    copied = (tmp_path / "auv_copy" / "core" / "task.py").read_text()
+    assert "auv_formation_env" not in copied and "pass  # ablated" in copied
+    assert ablate_core.shares([1.02, 0.98], [1.02 / 0.8, 0.98]) == pytest.approx([0.2, 0.0])
+    assert ablate_core.parse_case("3x4096") == (3, 4096)
+    with pytest.raises(Exception, match="a case is NxB"):
+        ablate_core.parse_case("3-4096")

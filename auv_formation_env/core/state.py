@@ -159,7 +159,6 @@ class Work(NamedTuple):
     q: np.ndarray
     fire: np.ndarray  # (C, N) bool
     msg: np.ndarray  # (C, N, F - 1)
-    pos: np.ndarray  # (C, 2, N) x and y of a copy's vehicles (task.errors)
     key: np.ndarray  # (C, N)
     order: np.ndarray  # (C, K) int64
     feat: np.ndarray  # (C, D) float64
@@ -291,7 +290,7 @@ def make_work(b: int, n: int, n_obs: int, chunk: int) -> Work:
     return Work(
         rk=np.zeros((c, 5, 1)), d8=np.zeros((c, 8)), leader=np.zeros((c, 1)),
         deg=np.zeros((b, n)), p=np.zeros((b, n)), q=np.zeros((b, n)), fire=np.zeros((c, n), dtype=bool),
-        msg=np.zeros((c, n, N_FIELDS - 1)), pos=np.zeros((c, 2, n)), key=np.zeros((c, n)),
+        msg=np.zeros((c, n, N_FIELDS - 1)), key=np.zeros((c, n)),
         order=np.zeros((c, max(n_obs, 1)), dtype=np.int64),
         feat=np.zeros((c, observation_dim(n_obs))), ref9=np.zeros((c, 9)), slope=np.zeros((b, n)),
         he_sin=np.zeros((b, n)), he_cos=np.zeros((b, n)),

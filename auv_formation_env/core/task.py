@@ -97,77 +97,118 @@ def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, path_
 
 
 @njit
-def errors(x, ref, safety_radius: float, ex, ey, pos, pos_error, heading_error, formation_error, min_distance,
+def errors(x, ref, n: int, safety_radius: float, scratch, pos_error, heading_error, formation_error, min_distance,
            collision) -> None:
-    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of one copy.
+    """Tracking, heading and formation errors, nearest-vehicle distance and collision flags of C copies of n
+    agents at once.
 
-    ``ex``, ``ey`` (N,) and ``pos`` (2, N) are scratch. Both pairwise terms are all-pairs by their definitions
-    (module docstring), N per agent whatever the graph; :func:`formation_errors` and :func:`nearest_distances`
-    say how they keep 0.5.1's bits.
+    ``x`` (C 6 n,), ``ref`` (C n 9,) and the outputs (C n,) are the copies' rows as flat views (a single env:
+    C = 1); ``scratch`` (>= 6 C n,). Both pairwise terms are all-pairs by their definitions (module docstring),
+    n per agent whatever the graph. They run component first, agent i of copy c at ``i C + c`` of the scratch,
+    so that their loops over the C copies vectorise (a copy's own loops over its 3 agents at N = 3 ran as
+    scalar remainders); :func:`formation_errors` and :func:`nearest_distances` say how they keep 0.5.1's bits.
     """
-    n = ref.shape[0]
-    for i in range(n):
-        ex[i] = x[6 * i] - ref[i, 0]
-        ey[i] = x[6 * i + 1] - ref[i, 1]
-        pos_error[i] = math.sqrt(ex[i] * ex[i] + ey[i] * ey[i])
-        heading_error[i] = wrap(x[6 * i + 2] - ref[i, 2])
-        pos[0, i], pos[1, i] = x[6 * i], x[6 * i + 1]
-    formation_errors(ex, ey, formation_error)
-    nearest_distances(pos[0], pos[1], safety_radius, min_distance, collision)
-
-
-@njit
-def formation_errors(ex, ey, formation_error) -> None:
-    """formation_error_i = mean_j |e_i - e_j| (m) over the N - 1 others (e = p - p_d, (N,) ``ex``, ``ey``).
-
-    Every agent's sum runs over j = 0 .. N - 1 in order (its own term 0.0 included), as until 0.5.1, so the
-    bits are the same; the loops are interchanged: for each j the inner loop adds |e_i - e_j| to every
-    agent's sum at once, an elementwise loop over i that vectorises (a correctly rounded square root is the
-    same float in a SIMD lane), where one agent's sum over j was a chain of dependent additions.
-    """
-    n = ex.shape[0]
-    for i in range(n):
-        formation_error[i] = 0.0
-    for j in range(n):
-        exj, eyj = ex[j], ey[j]
+    v = pos_error.shape[0]
+    copies = v // n
+    ex, ey, px, py = scratch[0:v], scratch[v:2 * v], scratch[2 * v:3 * v], scratch[3 * v:4 * v]
+    mean, nearest = scratch[4 * v:5 * v], scratch[5 * v:6 * v]
+    for c in range(copies):
         for i in range(n):
-            dx, dy = ex[i] - exj, ey[i] - eyj
-            formation_error[i] += math.sqrt(dx * dx + dy * dy)
-    for i in range(n):
-        formation_error[i] = formation_error[i] / (n - 1) if n > 1 else 0.0
+            r, t = c * n + i, i * copies + c
+            dx, dy = x[6 * r] - ref[9 * r], x[6 * r + 1] - ref[9 * r + 1]
+            ex[t], ey[t] = dx, dy
+            pos_error[r] = math.sqrt(dx * dx + dy * dy)
+            heading_error[r] = wrap(x[6 * r + 2] - ref[9 * r + 2])
+            px[t], py[t] = x[6 * r], x[6 * r + 1]
+    formation_errors(ex, ey, n, mean)
+    nearest_distances(px, py, n, nearest)
+    for c in range(copies):
+        for i in range(n):
+            r, t = c * n + i, i * copies + c
+            formation_error[r] = mean[t]
+            min_distance[r] = nearest[t]
+            collision[r] = nearest[t] < safety_radius
 
 
 @njit
-def _nearer_than(px, py, xj: float, yj: float, nearest) -> None:
-    """nearest[i] (a running minimum of squared distances) after the point (xj, yj), for every agent i: NaN
-    sticks, as in NumPy's min (either side NaN keeps or makes it NaN); a loop that vectorises."""
-    for i in range(px.shape[0]):
-        dx, dy = px[i] - xj, py[i] - yj
-        d2, m = dx * dx + dy * dy, nearest[i]
-        nearest[i] = m if d2 >= m or m != m else d2
+def formation_errors(ex, ey, n: int, formation_error) -> None:
+    """formation_error_i = mean_j |e_i - e_j| (m) over the n - 1 others (e = p - p_d) of every agent of C copies,
+    component first: ``ex``, ``ey`` and the result (n C,), agent i of copy c at ``i C + c``.
+
+    Every agent's sum runs over j = 0 .. n - 1 in order (its own term 0.0 included), as until 0.5.1, so the
+    bits are the same; the loops are interchanged: for each j the innermost loop adds |e_i - e_j| to many sums
+    at once, an elementwise loop that vectorises (a correctly rounded square root is the same float in a SIMD
+    lane), where one agent's sum over j was a chain of dependent additions. The innermost loop runs over the
+    copies where there are at least n of them (a chunk of small fleets), else over a copy's agents (a copy
+    alone: contiguous, as in 0.6.0).
+    """
+    copies = ex.shape[0] // n
+    for t in range(ex.shape[0]):
+        formation_error[t] = 0.0
+    for j in range(n):
+        if copies >= n:
+            for i in range(n):
+                _add_distances(ex, ey, i * copies, 1, j * copies, 1, copies, formation_error)
+        elif copies == 1:  # the literal strides let the loop vectorise
+            _add_distances(ex, ey, 0, 1, j, 0, n, formation_error)
+        else:
+            for c in range(copies):
+                _add_distances(ex, ey, c, copies, j * copies + c, 0, n, formation_error)
+    for t in range(ex.shape[0]):
+        formation_error[t] = formation_error[t] / (n - 1) if n > 1 else 0.0
 
 
 @njit
-def nearest_distances(px, py, safety_radius: float, min_distance, collision) -> None:
-    """min_distance_i = min over j != i of |p_i - p_j| (m; inf alone, NaN if any is NaN, as NumPy's min) and
-    collision_i = min_distance_i < safety_radius, from positions ``px``, ``py`` (N,).
+def _add_distances(ex, ey, first: int, step: int, at_j: int, step_j: int, count: int, sums) -> None:
+    """sums[t] += |e[t] - e[u]| for t = first + k step, u = at_j + k step_j, k < count
+    (:func:`formation_errors`)."""
+    for k in range(count):
+        t, u = first + k * step, at_j + k * step_j
+        dx, dy = ex[t] - ex[u], ey[t] - ey[u]
+        sums[t] += math.sqrt(dx * dx + dy * dy)
+
+
+@njit
+def _nearer(px, py, first: int, step: int, at_j: int, step_j: int, count: int, nearest) -> None:
+    """nearest[t] (a running minimum of squared distances) after the point u, for t = first + k step,
+    u = at_j + k step_j, k < count (:func:`nearest_distances`): NaN sticks, as in NumPy's min (either side NaN
+    keeps or makes it NaN); an elementwise loop of compare-and-select that vectorises."""
+    for k in range(count):
+        t, u = first + k * step, at_j + k * step_j
+        dx, dy = px[t] - px[u], py[t] - py[u]
+        d2, m = dx * dx + dy * dy, nearest[t]
+        nearest[t] = m if d2 >= m or m != m else d2
+
+
+@njit
+def nearest_distances(px, py, n: int, nearest) -> None:
+    """nearest_i = min over j != i of |p_i - p_j| (m; inf alone, NaN if any is NaN, as NumPy's min) of every
+    agent of C copies from positions ``px``, ``py``, component first as in :func:`formation_errors` (and with
+    its choice of innermost loop).
 
     The minimum is taken over squared distances: a correctly rounded square root is monotone, so the root of
     the least square is the least root, the same float as 0.5.1's minimum over a matrix of roots, for one root
-    per agent instead of one per pair. As in :func:`formation_errors` the loops are interchanged (for each j,
-    every agent's running minimum at once: an elementwise loop of compare-and-select that vectorises), each
-    agent still meeting the j in ascending order.
+    per agent instead of one per pair. Each agent meets the j != i in ascending order (0.6.0 updated with its
+    own pair too and undid that update).
     """
-    n = px.shape[0]
-    for i in range(n):
-        min_distance[i] = np.inf
+    copies = px.shape[0] // n
+    for t in range(px.shape[0]):
+        nearest[t] = np.inf
     for j in range(n):
-        own = min_distance[j]
-        _nearer_than(px, py, px[j], py[j], min_distance)
-        min_distance[j] = own  # undo j's own pair (squared distance 0), the one update of this j to its entry
-    for i in range(n):
-        min_distance[i] = math.sqrt(min_distance[i])
-        collision[i] = min_distance[i] < safety_radius
+        if copies >= n:
+            for i in range(n):
+                if i != j:
+                    _nearer(px, py, i * copies, 1, j * copies, 1, copies, nearest)
+        elif copies == 1:  # as in formation_errors
+            _nearer(px, py, 0, 1, j, 0, j, nearest)
+            _nearer(px, py, j + 1, 1, j, 0, n - j - 1, nearest)
+        else:
+            for c in range(copies):
+                at_j = j * copies + c
+                _nearer(px, py, c, copies, at_j, 0, j, nearest)  # the agents before j, then those after it
+                _nearer(px, py, at_j + copies, copies, at_j, 0, n - j - 1, nearest)
+    for t in range(px.shape[0]):
+        nearest[t] = math.sqrt(nearest[t])
 
 
 @njit
@@ -426,12 +467,25 @@ def message_template(shape: tuple[int, ...]) -> np.ndarray:
 
 @njit_unit
 def task_head(P, S, O, W, b: int) -> None:
-    """Reference and errors of copy b after its physics (and the sine and cosine of its path angles)."""
-    ref = O.ref[b]
+    """The reference of copy b after its physics (and the sine and cosine of its path angles)."""
     reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm,
-                    W.path_sin[b], W.path_cos[b], W.d8[chunk_of(P, b)], ref)
-    errors(S.x[b], ref, P.safety_radius, W.p[b], W.q[b], W.pos[chunk_of(P, b)], O.pos_error[b], O.heading_error[b],
-           O.formation_error[b], O.min_distance[b], O.collision[b])
+                    W.path_sin[b], W.path_cos[b], W.d8[chunk_of(P, b)], O.ref[b])
+
+
+@njit_unit
+def chunk_errors(P, S, O, W, lo: int, hi: int) -> None:
+    """The errors (:func:`errors`) of copies lo..hi-1 after their references, in the chunk's plant scratch
+    (``W.plant``: free after the physics): a chunk of copies at a time where a chunk holds at least n copies (its
+    loops then run over the copies), else copy by copy (over each copy's agents)."""
+    n, size = S.theta.shape[1], 1 << P.chunk_shift
+    if n > size:
+        size = 1
+    for start in range(lo, hi, size):
+        stop = min(start + size, hi)
+        errors(chunk_rows(S.x, start, stop), chunk_rows(O.ref, start, stop), n, P.safety_radius,
+               W.plant[chunk_of(P, start)], chunk_rows(O.pos_error, start, stop),
+               chunk_rows(O.heading_error, start, stop), chunk_rows(O.formation_error, start, stop),
+               chunk_rows(O.min_distance, start, stop), chunk_rows(O.collision, start, stop))
 
 
 @njit_unit
@@ -454,12 +508,14 @@ def task_tail(P, S, O, W, b: int) -> None:
 @njit_unit
 def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
     """The task layer of copies lo..hi-1 after their physics: the sin and cos of every path angle of the chunk
-    in one loop (which vectorises), reference and errors per copy, the sin and cos of every heading error of
-    the chunk in one loop, then observation, reward, termination and the message table of the infos per copy."""
+    in one loop (which vectorises), the reference per copy, the errors of the chunk's copies at once (component
+    first: :func:`errors`), the sin and cos of every heading error of the chunk in one loop, then observation,
+    reward, termination and the message table of the infos per copy."""
     path_trig(P.path_kind, P.path_prm, chunk_rows(S.theta, lo, hi), chunk_rows(W.path_sin, lo, hi),
               chunk_rows(W.path_cos, lo, hi))  # the chunk's rows as flat views (chunks.chunk_rows)
     for b in range(lo, hi):
         task_head(P, S, O, W, b)
+    chunk_errors(P, S, O, W, lo, hi)
     sincos_array(chunk_rows(O.heading_error, lo, hi), chunk_rows(W.he_sin, lo, hi), chunk_rows(W.he_cos, lo, hi))
     for b in range(lo, hi):
         task_tail(P, S, O, W, b)
