@@ -252,6 +252,44 @@ def test_nearest_neighbours_is_a_stable_sort_with_invalid_and_nan_last():
         assert order.tolist() == expect, (n, k, i)
 
 
+@pytest.mark.parametrize(("n", "copies"), [(3, 8), (3, 1), (10, 4), (10, 16), (1, 5)])
+def test_errors_of_many_copies_match_each_copy_alone_bit_for_bit(n, copies):
+    """``task.errors`` over C copies at once (component first: the copies innermost where C >= n, else each copy's
+    agents, contiguous for a copy alone) against a plain-Python reference of its definition, per copy: the same
+    floats, NaN and inf positions included (a formation sum runs over j in order, its own term 0.0 included)."""
+    import math
+
+    from auv_formation_env.core.paths import wrap
+    from auv_formation_env.core.task import errors
+
+    rng = np.random.default_rng(n * 100 + copies)
+    x = rng.normal(0.0, 20.0, (copies, 6 * n))
+    ref = rng.normal(0.0, 20.0, (copies, n, 9))
+    x[rng.random((copies, 6 * n)) < 0.03] = np.nan
+    x[rng.random((copies, 6 * n)) < 0.02] = np.inf
+    out = [np.full(copies * n, -7.0) for _ in range(4)]
+    collision = np.zeros(copies * n, dtype=bool)
+    errors(x.reshape(-1), ref.reshape(-1), n, 4.0, np.empty(6 * copies * n), *out, collision)
+    with np.errstate(invalid="ignore", over="ignore"):  # inf - inf in the reference, as in the core
+        for c in range(copies):
+            px, py = x[c, 0::6], x[c, 1::6]
+            ex, ey = px - ref[c, :, 0], py - ref[c, :, 1]
+            for i in range(n):
+                r = c * n + i
+                total = 0.0
+                for j in range(n):
+                    total += math.sqrt((ex[i] - ex[j]) ** 2 + (ey[i] - ey[j]) ** 2)
+                nearest = np.inf
+                for j in range(n):
+                    d2 = (px[i] - px[j]) ** 2 + (py[i] - py[j]) ** 2
+                    nearest = nearest if j == i or d2 >= nearest or nearest != nearest else d2
+                want = (math.sqrt(ex[i] ** 2 + ey[i] ** 2), wrap(x[c, 6 * i + 2] - ref[c, i, 2]),
+                        total / (n - 1) if n > 1 else 0.0, math.sqrt(nearest))
+                for got, value in zip(out, want, strict=True):
+                    assert np.array_equal(got[r], value, equal_nan=True), (c, i, got[r], value)
+                assert collision[r] == (math.sqrt(nearest) < 4.0)
+
+
 def test_chunk_size_gives_every_thread_two_chunks_and_prefers_long_chunks():
     from auv_formation_env.core.chunks import CHUNK_SIZES, MIN_CHUNKS_PER_THREAD, chunk_size
 
