@@ -686,12 +686,9 @@ def consensus_substep_count(cfg: EnvConfig) -> float:
       the graph at hand: a ring of 256 vehicles (deg 3) takes 3 sub-steps at the defaults, not 205;
     * an int: that many, at least the ``"degree"`` count (fewer would be unstable).
     """
-    try:
-        return float(substep_count(cfg.consensus_substeps, comm_graph_matrix(cfg), leader_access_vector(cfg),
-                                   float(cfg.dt), float(cfg.consensus_gamma), float(cfg.consensus_beta),
-                                   float(cfg.consensus_eps)))
-    except (OverflowError, ValueError, ZeroDivisionError):
-        return math.inf
+    return _count_or_inf(lambda: substep_count(cfg.consensus_substeps, comm_graph_matrix(cfg),
+                                               leader_access_vector(cfg), float(cfg.dt), float(cfg.consensus_gamma),
+                                               float(cfg.consensus_beta), float(cfg.consensus_eps)))
 
 
 def _degree_bound(cfg: EnvConfig, rule: str) -> int:
@@ -699,8 +696,13 @@ def _degree_bound(cfg: EnvConfig, rule: str) -> int:
 
 
 def _substeps_at(n: int, dt: float, gamma: float, beta: float, eps: float) -> float:
+    return _count_or_inf(lambda: consensus_substeps(n, float(dt), float(gamma), float(beta), float(eps)))
+
+
+def _count_or_inf(count: Callable[[], int]) -> float:
+    """``count()`` (a sub-step count) as a float; inf when its arithmetic overflows or leaves the reals."""
     try:
-        return float(consensus_substeps(n, float(dt), float(gamma), float(beta), float(eps)))
+        return float(count())
     except (OverflowError, ValueError, ZeroDivisionError):
         return math.inf
 

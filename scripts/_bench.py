@@ -32,6 +32,9 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 MPE2_SPREAD_VERSIONS = ("simple_spread_v4", "simple_spread_v3")  # newest first: mpe2 1.2 ships only v4
+# The default scenario, but random actions must not end episodes inside a timed window (the peers never do):
+# the keywords of every timed env and simulator of the benchmark scripts.
+THROUGHPUT_KW: dict[str, Any] = {"max_cycles": 10**9, "terminate_on_collision": False, "divergence_bound": 1e9}
 
 
 class PeerMissing(Exception):

@@ -34,9 +34,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from auv_formation_env.scripts._bench import THROUGHPUT_KW
 
 PACKAGE = "auv_formation_env"
-THROUGHPUT_KW = {"max_cycles": 10**9, "terminate_on_collision": False, "divergence_bound": 1e9}
 # unit -> (module of the call site in core/, the first characters of the call statement: unique in the module)
 UNITS: dict[str, tuple[str, str]] = {
     "reference (task.reference_terms)": ("task", "    reference_terms(S.theta[b]"),
@@ -127,10 +127,10 @@ def time_pair(base: str, other: str, cases: list[tuple[int, int]]) -> list[float
 
 def run_child(root: Path, other: str, cases: list[tuple[int, int]]) -> list[float]:
     """:func:`time_pair` of the intact copy against ``other`` in a fresh process of one numba thread."""
-    spec = " ".join(f"{n}x{b}" for n, b in cases)
     env = dict(os.environ, NUMBA_NUM_THREADS="1", PYTHONPATH=f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     out = subprocess.run([sys.executable, "-m", f"{PACKAGE}.scripts.ablate_core", "--child", other, "--cases",
-                          *spec.split()], env=env, check=True, capture_output=True, text=True).stdout
+                          *(f"{n}x{b}" for n, b in cases)], env=env, check=True, capture_output=True,
+                         text=True).stdout
     return [float(v) for v in out.split()[-len(cases):]]
 
 

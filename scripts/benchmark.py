@@ -80,13 +80,11 @@ set_openmp_wait_default()  # module docstring (also run by that import)
 
 import numpy as np  # noqa: E402
 from auv_formation_env.scripts import _bench  # noqa: E402
-from auv_formation_env.scripts._bench import Peer, PeerMissing  # noqa: E402
+from auv_formation_env.scripts._bench import THROUGHPUT_KW, Peer, PeerMissing  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 Loop = Callable[[int], None]  # run(n): n steps of one case
 DEFAULT_OUT = Path("outputs/benchmark/benchmark.json")
-# Default scenario, but random actions must not end episodes inside the timed window (the peers never do).
-THROUGHPUT_KW: dict[str, Any] = {"max_cycles": 10**9, "terminate_on_collision": False, "divergence_bound": 1e9}
 VMAS_SCENARIOS = ("simple_spread", "navigation")
 BATCHED_AGENTS = 3
 SPLIT_AGENTS = 3

@@ -20,8 +20,8 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
+from auv_formation_env.scripts._bench import THROUGHPUT_KW
 
-THROUGHPUT_KW = {"max_cycles": 10**9, "terminate_on_collision": False, "divergence_bound": 1e9}
 GRAPHS = {"complete": "n_agents", "ring": "degree"}  # comm_graph -> consensus_substeps
 AGENT_STEPS = 20_000  # agent-steps per timing window
 
