@@ -48,7 +48,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .auv_formation.auv_formation import TRAIL_LENGTH, validate_actions
+from .auv_formation.auv_formation import TRAIL_LENGTH, step_core
 from .config import _suggest, make_config
 from .core.info import INFO_FIELDS
 from .core.task import OWN_DIM
@@ -227,8 +227,7 @@ class AUVFormationTorchRLEnv(EnvBase):
         if a.shape != self._venv.action_shape:
             raise ValueError(f"('auv', 'action') must have shape {self._venv.action_shape} (copies, agents, action), "
                              f"got {tuple(a.shape)}")
-        validate_actions(a, self.agents, self._venv.single_action_space.shape[0])
-        out = self._venv.sim.step(a, renew_outputs=True)
+        out = step_core(self._venv.sim, a, self.agents, renew_outputs=True)  # a NaN or inf: refused, named
         if self._view is not None:
             self._view.record()
         return self._output(out, out["terminated"].copy(), out["truncated"].copy(), with_reward=True)

@@ -32,7 +32,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .auv_formation.auv_formation import MAX_SEED, REAL_KINDS, check_real, validate_actions
+from .auv_formation.auv_formation import MAX_SEED, REAL_KINDS, check_real, step_core
 from .config import EnvConfig, channel_buffer_bytes, make_config
 from .core.info import batched_infos
 from .core.sim import FormationSim
@@ -114,12 +114,12 @@ class AUVFormationVectorEnv:
             raise ValueError(f"actions must be a numeric array of shape {self.action_shape}, got {actions!r}") from exc
         if a.shape != self.action_shape:
             raise ValueError(f"actions must have shape {self.action_shape} (copies, agents, action), got {a.shape}")
-        validate_actions(a, self.agents, self.config.action_dim)
-        # copy=True: the step writes its obs and infos into new arrays, handed out as they are (no copy)
-        out = self.sim.step(a, renew_outputs=self.copy)
+        # copy=True: the step writes its obs and infos into new arrays, handed out as they are (no copy); a NaN
+        # or inf action: refused by the core before any change, each copy and agent named
+        out = step_core(self.sim, a, self.agents, renew_outputs=self.copy)
         rewards = out["reward"].copy()
-        term = np.repeat(out["terminated"][:, None], self.n_agents, axis=1)
-        trunc = np.repeat(out["truncated"][:, None], self.n_agents, axis=1)
+        term = _per_agent(out["terminated"], self.n_agents)
+        trunc = _per_agent(out["truncated"], self.n_agents)
         infos = self._infos(out)
         done = out["terminated"] | out["truncated"]  # a fresh array: the reset below changes out in place
         infos["_final"] = done
@@ -151,6 +151,12 @@ class AUVFormationVectorEnv:
 
     def close(self) -> None:
         """Nothing to release; present for API symmetry."""
+
+
+def _per_agent(flags: np.ndarray, n_agents: int) -> np.ndarray:
+    """(B, N) copies of the per-copy ``flags`` (B,): a flat repeat, reshaped (at B = 4096 half the time of a
+    repeat along axis 1, 10 against 23 us)."""
+    return np.repeat(flags, n_agents).reshape(flags.shape[0], n_agents)
 
 
 def _merge(fresh: dict, old: dict, done: np.ndarray) -> dict:

@@ -330,3 +330,41 @@ def test_chunk_rows_is_the_flat_view_of_a_chunks_rows_compiled_and_in_python():
         np.testing.assert_array_equal(a, rows)
         view = _chunk_rows_py(a, lo, hi)  # the NUMBA_DISABLE_JIT form
         assert view.base is not None and np.array_equal(view, a[lo:hi].reshape(-1))
+
+
+@pytest.mark.parametrize("values", [[np.nan], [np.inf], [-np.inf], [1e308, -1e308, 5e-324, -0.0],
+                                    [np.finfo(float).max]])
+def test_finite_actions_flags_exactly_the_nan_and_infinite_entries(values):
+    from auv_formation_env.core.physics import finite_actions
+
+    a = np.zeros((5, 3, 3))
+    for k, v in enumerate(values):
+        a.reshape(-1)[7 * k + 3] = v
+    assert bool(finite_actions(a)) == bool(np.isfinite(a).all())
+
+
+@pytest.mark.parametrize("renew", [False, True])
+@pytest.mark.parametrize("batch", [1, 3, 70])  # 70: the thread pool's kernel
+def test_the_core_refuses_a_non_finite_action_before_any_change(batch, renew):
+    """``FormationSim.step`` refuses a NaN or inf anywhere in the batch (``NonFiniteActions``, naming each
+    (copy, agent)): every state and output array as before, the same arrays in use, and the next good step the
+    one a twin that never saw the bad actions takes."""
+    from auv_formation_env.core.sim import NonFiniteActions
+
+    cfg = auv_formation_v0.parallel_env().config
+    sim, twin = FormationSim(cfg, batch), FormationSim(cfg, batch)
+    sim.reset(seeds=np.arange(batch, dtype=np.uint64))
+    twin.reset(seeds=np.arange(batch, dtype=np.uint64))
+    state, outputs, obs = sim.state.snapshot(), sim.outputs.snapshot(), sim.out["obs"]
+    bad = np.zeros((batch, 3, cfg.action_dim))
+    bad[batch - 1, 2, 0], bad[0, 1, cfg.action_dim - 1] = np.nan, -np.inf
+    with pytest.raises(NonFiniteActions, match="non-finite") as info:
+        sim.step(bad, renew_outputs=renew)
+    assert info.value.where.tolist() == [[0, 1], [batch - 1, 2]]
+    for before, now in ((state, sim.state), (outputs, sim.outputs)):
+        for name, value in before._asdict().items():
+            assert np.array_equal(getattr(now, name), value, equal_nan=True), name
+    assert sim.out["obs"] is obs
+    good = np.random.default_rng(0).uniform(-1, 1, bad.shape)
+    a, b = sim.step(good, renew_outputs=renew), twin.step(good, renew_outputs=renew)
+    assert all(np.array_equal(a[k], b[k], equal_nan=True) for k in ("obs", "reward", "info", "messages"))

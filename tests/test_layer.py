@@ -72,26 +72,42 @@ def _cases() -> list[tuple[str, object]]:
     ]
 
 
-def _outcome(call: object, actions: object) -> tuple[str, object]:
+def _outcome(env: object, actions: object) -> tuple[str, object]:
+    """What ``env.step(actions)`` gives (the error, or the observations), and whether a refusal left the
+    simulator's state as it was."""
+    before = env._sim.state.x.copy()
     try:
-        out = call(actions)
+        obs = env.step(actions)[0]
     except Exception as exc:  # noqa: BLE001 - the outcome compared is the exception itself
+        assert np.array_equal(env._sim.state.x, before), "a refused step changed the state"
         return "raised", (type(exc), str(exc))
-    return "returned", (out.dtype, out.shape, out.copy())
+    return "returned", np.stack([obs[a] for a in env.possible_agents])
 
 
 @pytest.mark.parametrize(("name", "actions"), _cases(), ids=[c[0] for c in _cases()])
 def test_one_pass_gives_what_every_check_in_turn_gives(name: str, actions: object) -> None:
+    """The step with the one pass (its finiteness checked by the core) against the same step with every check in
+    turn (``_checked_actions``, finiteness included): the same error, or the same observations."""
+    fast, checked = (auv_formation_v0.parallel_env(n_agents=3) for _ in range(2))
+    checked._stack_actions = checked._checked_actions
+    for env in (fast, checked):
+        env.reset(seed=0)
+    (kind, value), (kind_c, value_c) = _outcome(fast, actions), _outcome(checked, actions)
+    assert kind == kind_c, (value, value_c)
+    if kind == "raised":
+        assert value == value_c
+    else:
+        assert np.array_equal(value, value_c)
+    if name in ("nan", "inf"):
+        assert kind == "raised" and "non-finite (NaN or inf) action for auv_" in value[1]
+
+
+def test_the_one_pass_leaves_finiteness_to_the_core() -> None:
+    """The one pass returns a NaN action as it is: the step kernel refuses it (``core.sim.NonFiniteActions``)."""
     env = auv_formation_v0.parallel_env(n_agents=3)
     env.reset(seed=0)
-    fast, checked = _outcome(env._stack_actions, actions), _outcome(env._checked_actions, actions)
-    assert fast[0] == checked[0], (fast, checked)
-    if fast[0] == "raised":
-        assert fast[1] == checked[1]
-    else:
-        (dtype, shape, value), (dtype_c, shape_c, value_c) = fast[1], checked[1]
-        assert (dtype, shape) == (dtype_c, shape_c) == (np.float64, (1, 3, 3))
-        assert np.array_equal(value, value_c)
+    out = env._stack_actions(_with(_rows(3), "auv_1", np.array([0.0, np.nan, 0.0])))
+    assert out.shape == (1, 3, 3) and np.isnan(out[0, 1, 1])
 
 
 def test_a_defaultdict_missing_an_agent_is_refused_and_left_as_it_was() -> None:

@@ -189,13 +189,13 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from ..config import EnvConfig, make_config
 from ..core.info import agent_infos
-from ..core.sim import FormationSim
+from ..core.sim import FormationSim, NonFiniteActions, non_finite_message
 from ..core.task import OWN_DIM
 from ..errors import close_matches, did_you_mean
 from ..task import Task, bind_task, task_obs_space_bounds
 
 __all__ = ["REAL_DTYPES", "REAL_KINDS", "RESET_OPTIONS", "AUVFormationParallelEnv", "agent_values", "check_real",
-           "check_reset_option_keys", "env", "finite_sum", "non_real_reason", "parallel_env", "raw_env",
+           "check_reset_option_keys", "env", "finite_sum", "non_real_reason", "parallel_env", "raw_env", "step_core",
            "validate_actions", "validate_seed"]
 
 TRAIL_LENGTH = 400
@@ -220,13 +220,17 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         return
     finite = np.isfinite(actions).all(axis=-1)
     if not finite.all():
-        where = np.argwhere(~finite)
-        if actions.ndim == 3:
-            bad = [f"copy {b} {agent_names[i]}" for b, i in where[:8]]
-        else:
-            bad = [agent_names[i] for (i,) in where[:8]]
-        more = f" and {len(where) - 8} more" if len(where) > 8 else ""
-        raise ValueError(f"non-finite (NaN or inf) action for {', '.join(bad)}{more}; actions must be finite")
+        raise ValueError(non_finite_message(np.argwhere(~finite), agent_names))
+
+
+def step_core(sim: FormationSim, actions: np.ndarray, agent_names: list[str], renew_outputs: bool = False) -> dict:
+    """``sim.step(actions, renew_outputs)`` for actions (B, N, A) of the right shape and type, whose finiteness the
+    core checks: its refusal of a NaN or inf, before any change (``core.sim.NonFiniteActions``), raised as
+    :func:`validate_actions`' error, each copy and agent named. The batched envs step through it."""
+    try:
+        return sim.step(actions, renew_outputs)
+    except NonFiniteActions as exc:
+        raise ValueError(non_finite_message(exc.where, agent_names)) from None
 
 
 REAL_KINDS = frozenset("iuf")  # NumPy dtype kinds of real numbers: signed and unsigned integers, floats
@@ -389,7 +393,11 @@ class AUVFormationParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
             raise RuntimeError("step() called before reset() or on a finished episode: call reset() first")
-        self._out = out = self._sim.step(self._stack_actions(actions))
+        actions = self._stack_actions(actions)
+        try:  # the core refuses a NaN or inf before any change (core.sim.NonFiniteActions)
+            self._out = out = self._sim.step(actions)
+        except NonFiniteActions as exc:
+            raise ValueError(non_finite_message(exc.where[:, 1:], self.possible_agents)) from None
         if self.render_mode is not None:
             self._record_trail()
         dicts = self._agent_dicts()
@@ -429,9 +437,12 @@ class AUVFormationParallelEnv(ParallelEnv):
 
         The common case takes one pass: an exact ``dict`` of the N agents (a missing key raises there, and
         inserts nothing), each action of one of :data:`REAL_DTYPES` (arrays, and array-likes that carry a NumPy
-        dtype: what :func:`check_real` accepts without a closer look), together of shape (N, A), all finite.
-        Anything else, and every error, goes through :meth:`_checked_actions`, each check in turn: the same
-        errors, in the same order, as if the one pass did not exist.
+        dtype: what :func:`check_real` accepts without a closer look), together of shape (N, A). Its
+        finiteness, the last check, is the core's: the step kernel refuses a NaN or inf before any change
+        (``core.sim.NonFiniteActions``, which :meth:`step` raises as :func:`validate_actions` would; until 0.6.2
+        a finite sum here, 0.5 us of a 20 us step). Anything else, and every other error, goes through
+        :meth:`_checked_actions`, each check in turn: the same errors, in the same order, as if the one pass
+        did not exist.
         """
         if type(actions) is dict and len(actions) == self._n_agents:
             try:
@@ -440,8 +451,8 @@ class AUVFormationParallelEnv(ParallelEnv):
                 out = np.array(values, dtype=np.float64)[None] if real else None
             except Exception:  # noqa: BLE001 - a missing agent, no (or an unreadable) dtype, mixed shapes: not this case
                 out = None
-            if out is not None and out.shape == self._action_shape and finite_sum(out):
-                return out
+            if out is not None and out.shape == self._action_shape:
+                return out  # finiteness: the core's (step)
         return self._checked_actions(actions)
 
     def _checked_actions(self, actions: object) -> np.ndarray:

@@ -47,11 +47,25 @@ from .mathfn import sincos_array
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
 
-__all__ = ["PLANT_BOUND", "physics_chunk", "physics_head", "physics_tail", "plant_guard", "sense_chunk"]
+__all__ = ["PLANT_BOUND", "finite_actions", "physics_chunk", "physics_head", "physics_tail", "plant_guard",
+           "sense_chunk"]
 
 _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
 PLANT_BOUND = 1e9  # |every component of eta, nu| (m, rad, m/s, rad/s) a plant step may reach (plant_guard)
 _MSG_COS, _MSG_SIN = channel.MSG_FIELDS.index("cos_psi"), channel.MSG_FIELDS.index("sin_psi")  # msg columns
+
+
+@njit
+def finite_actions(action) -> bool:
+    """True if every entry of the actions ``action`` (B, N, A), C-contiguous, is finite: the step's refusal of a
+    NaN or inf before it changes anything. ``v - v`` is 0 for a finite v and NaN for a NaN or an infinity; the
+    count of non-zero ones is an integer sum, which vectorises (no fastmath: ``v - v`` is not folded)."""
+    flat = action.reshape(-1)
+    bad = 0
+    for k in range(flat.shape[0]):
+        v = flat[k]
+        bad += (v - v) != 0.0
+    return bad == 0
 
 
 @njit

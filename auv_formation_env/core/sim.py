@@ -50,7 +50,7 @@ from .jit import (
 )
 from .mathfn import sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
-from .physics import consensus_state, physics_chunk, physics_head, physics_tail, sense_chunk
+from .physics import consensus_state, finite_actions, physics_chunk, physics_head, physics_tail, sense_chunk
 from .state import (
     Outputs,
     Params,
@@ -71,8 +71,8 @@ from .vehicle import inverse_mass
 if TYPE_CHECKING:
     from ..config import EnvConfig
 
-__all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "Task", "build_path", "comm_graph_matrix",
-           "leader_access_vector"]
+__all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "NonFiniteActions", "Task", "build_path", "comm_graph_matrix",
+           "leader_access_vector", "non_finite_message"]
 
 PARALLEL_MIN_BATCH = 64  # copies from which a step spreads over numba's thread pool
 _RENEWED = ("obs", "info")  # the outputs FormationSim.renew_outputs gives new arrays (and messages, laid out)
@@ -80,6 +80,24 @@ MAX_INIT_TRIES = 64  # rejection-sampling rounds for initial poses at least 2 sa
 _INIT_STREAM = rng.STREAMS["init"]
 _PAYLOAD_STREAM = rng.STREAMS["payload"]
 _NU_DRAW_STEP = 10_000  # counter of the initial-speed draw (the pose draws use 0 .. MAX_INIT_TRIES - 1)
+
+
+class NonFiniteActions(ValueError):
+    """:meth:`FormationSim.step` refused actions holding a NaN or an inf, before any change. ``where``: the
+    (copy, agent) pairs with a non-finite entry, a (K, 2) int array; the message names the first eight
+    (:func:`non_finite_message`, with the agents as ``agent i``: the envs name them their own way)."""
+
+    def __init__(self, action: np.ndarray) -> None:
+        self.where = np.argwhere(~np.isfinite(action).all(axis=-1))
+        super().__init__(non_finite_message(self.where, [f"agent {i}" for i in range(action.shape[-2])]))
+
+
+def non_finite_message(where: np.ndarray, agent_names: list[str]) -> str:
+    """The error for the non-finite actions at ``where``: rows (copy, agent), or (agent,) for one copy's
+    actions, as ``np.argwhere`` gives them; the first eight named, the others counted."""
+    bad = [f"copy {w[0]} {agent_names[w[1]]}" if len(w) == 2 else agent_names[w[0]] for w in where[:8]]
+    more = f" and {len(where) - 8} more" if len(where) > 8 else ""
+    return f"non-finite (NaN or inf) action for {', '.join(bad)}{more}; actions must be finite"
 
 
 class ResetParams(NamedTuple):
@@ -114,13 +132,16 @@ def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant
             info_copy(P, S, O, b)
 
 
-def _step_loop(P, S, O, W, action, with_task: bool) -> None:
+def _step_loop(P, S, O, W, action, with_task: bool) -> bool:
     """One control step of every copy, chunk by chunk: the physics, then (unless a user task replaces it) the
-    task layer."""
+    task layer. False, before any change, if an action is NaN or inf (:func:`physics.finite_actions`)."""
+    if not finite_actions(action):
+        return False
     n_copies = S.t.shape[0]
     for c in prange(W.rkc.shape[0]):
         lo, hi = chunk_bounds(P, c, n_copies)
         _step_chunk(P, S, O, W, lo, hi, action, with_task, W.rkc[c], W.plant[c])
+    return True
 
 
 _step_copies = njit_parallel(_step_loop)
@@ -128,9 +149,9 @@ step_kernel_serial = njit_serial(_step_loop)  # below PARALLEL_MIN_BATCH copies:
 
 
 @njit_kernel
-def step_kernel(P, S, O, W, action, with_task: bool) -> None:
+def step_kernel(P, S, O, W, action, with_task: bool) -> bool:
     """:func:`_step_loop` over numba's thread pool."""
-    _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
+    return _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
 
 
 @njit_unit
@@ -553,8 +574,9 @@ class FormationSim:
     def step(self, action: np.ndarray, renew_outputs: bool = False) -> dict[str, Any]:
         """Advance every copy by one control period under ``action`` (B, N, A), normalised to [-1, 1].
 
-        Non-finite actions must be rejected by the caller; out-of-range actions are clipped here. If the
-        task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_outputs``:
+        An action with a NaN or inf is refused by the kernel before it changes anything
+        (:class:`NonFiniteActions`, naming the copies and agents); out-of-range actions are clipped here. If
+        the task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_outputs``:
         write the observations (``task_obs`` too), the packed infos and the message tables into new arrays
         (:meth:`renew_outputs`).
         """
@@ -567,11 +589,13 @@ class FormationSim:
             kernel = step_kernel_serial if self._serial_now() else _pooled(step_kernel)
             args = (self.params, self.state, self.outputs, self.work, a, self.compiled)
             if not _plain_array(a, 3):
-                kernel(*args)
+                stepped = kernel(*args)
             else:
                 if self._step_entry is None or self._step_entry[0] is not kernel:
                     self._step_entry = (kernel, entry_point(kernel, args))
-                self._step_entry[1](*args)
+                stepped = self._step_entry[1](*args)
+            if not stepped:
+                raise NonFiniteActions(a)
             if not self.compiled:
                 self.task.evaluate(self)
                 info_kernel(self.params, self.state, self.outputs)
