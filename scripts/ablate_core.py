@@ -98,6 +98,7 @@ def time_pair(base: str, other: str, cases: list[tuple[int, int]]) -> list[float
 
     jits = [importlib.import_module(f"{p}.core.jit") for p in (PACKAGE, base, other)]
     jits[0]._UNITS.update(jits[1]._UNITS, jits[2]._UNITS)  # the codegen patches are the first package's (core.jit)
+    jits[0]._INLINED.update(jits[1]._INLINED, jits[2]._INLINED)
     numba.set_num_threads(1)
     medians = []
     for n, b in cases:

@@ -150,3 +150,50 @@ def test_a_numba_function_named_like_a_unit_keeps_its_machine_code():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["2.0", "6.0", "0.0"]
+
+
+_ORCHESTRATED = '''
+from typing import NamedTuple
+
+import numpy as np
+
+from auv_formation_env.core.jit import njit_kernel, njit_unit
+
+
+class Pair(NamedTuple):
+    a: np.ndarray
+    b: np.ndarray
+
+
+@njit_unit
+def orchestrate(p, k):
+    for i in range(p.a.shape[0]):
+        p.b[i] = p.a[i] * k
+
+
+@njit_kernel
+def kernel(p, k):
+    orchestrate(p, k)
+    orchestrate(p, k + 1.0)
+    return p.b[0]
+'''
+
+
+@pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")
+def test_the_orchestrators_are_inlined_into_their_kernel(tmp_path, monkeypatch):
+    """An ``njit_unit`` carries LLVM's ``alwaysinline`` (``core.jit._mark_always_inline``, found by its mangled
+    module and name): the kernel's optimised code has no call left to it, and computes what the calls did."""
+    import importlib
+
+    (tmp_path / "orchestrated_mod.py").write_text(_ORCHESTRATED)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = importlib.import_module("orchestrated_mod")
+    p = mod.Pair(np.arange(4.0), np.zeros(4))
+    assert mod.kernel(p, 2.0) == 0.0 and p.b.tolist() == [0.0, 3.0, 6.0, 9.0]
+    name = jit._mangled(mod.orchestrate.py_func)
+    assert name in jit._INLINED and name.endswith("orchestrate_3cunit_3e")
+    unit_lib = next(iter(mod.orchestrate.overloads.values())).library
+    own = [f for f in unit_lib._final_module.functions if name in f.name and not f.is_declaration]
+    assert own and all("alwaysinline" in " ".join(map(str, f.attributes)) for f in own)
+    ir = next(iter(mod.kernel.inspect_llvm().values()))
+    assert not [line for line in ir.splitlines() if "call " in line and name in line]

@@ -27,6 +27,14 @@ uncompiled (slowly) under a debugger or a coverage tool.
   B = 256, 1.2x at B = 1024; with two busy processes beside it 0.7x at B = 64, 1.6x at B = 256, 0.85x at
   B = 1024. The variables must be set before OpenMP is loaded (numba loads it with its thread pool, at the
   first parallel kernel); a process that loaded it earlier keeps its own settings.
+* the orchestrators (:func:`njit_unit`: the per-copy and per-chunk units that take the ``core.state``
+  namedtuples) carry LLVM's ``alwaysinline`` attribute (:func:`_mark_always_inline`), so the kernel's one
+  optimisation inlines each into its caller. numba's calling convention passes a namedtuple field by field
+  (an array as its pointer, shape, strides and sizes), and the four namedtuples are 114 fields, about a
+  thousand words per call: the single env's step made seven such calls, and inlined it runs 1.37x as fast
+  at N = 3 (1.18x at N = 10; batched, where a call serves a whole chunk of copies, 1.01-1.02x). LLVM's
+  inlining changes no operation and no order, so the same bits. (numba's own ``inline="always"`` works on
+  its IR instead, and inside a parallel loop numba 0.68 lost the array writes of units inlined that way.)
 * LLVM's loop vectoriser may emit more run-time checks that a loop's arrays do not overlap (numba cannot
   tell LLVM that they never do): :data:`LLVM_OPTIONS`, set on import, before anything is compiled. By
   default it gives up on a loop that needs more than 8 such checks, which left the plant's loop over a
@@ -109,6 +117,24 @@ _set_llvm_options()
 
 # ------------------------------------------------------------------------------ one optimisation per kernel
 _UNITS: set[str] = set()  # numba library names (qualified names, ending in UNIT_MARK) of the kernels' units
+_INLINED: set[str] = set()  # the mangled module-qualified names of the units LLVM inlines into every caller
+
+
+def _mark_always_inline(library: Any) -> None:
+    """Give the functions of ``library`` that are :func:`njit_unit` units (:data:`_INLINED`) LLVM's
+    ``alwaysinline`` attribute. Matched by module as well as name: two copies of the package in one process
+    (``scripts/ablate_core.py``) have units of the same names."""
+    for fn in library._final_module.functions:
+        if not fn.is_declaration and any(name in fn.name for name in _INLINED):
+            fn.add_function_attribute("alwaysinline")
+
+
+def _mangled(fn: Callable) -> str:
+    """The part of numba's mangled symbol of ``fn`` that names it: its module and qualified name (as numba's
+    ``itanium_mangler`` writes them, without the nesting marks around them)."""
+    from numba.core.itanium_mangler import mangle_identifier
+
+    return mangle_identifier(f"{fn.__module__}.{fn.__qualname__}")[1:-1]
 
 
 def _optimise_once(optimise_final_module: Callable) -> Callable:
@@ -126,6 +152,7 @@ def _optimise_once(optimise_final_module: Callable) -> Callable:
         if library.name not in _UNITS:
             optimise_final_module(library)
             return
+        _mark_always_inline(library)
         mpm_cheap, mpb_cheap = library._codegen._module_pass_manager(
             loop_vectorize=library._codegen._loopvect, slp_vectorize=False, opt=library._codegen._opt_level,
             cost="cheap")
@@ -142,9 +169,13 @@ def njit_kernel(fn: Callable) -> Callable:
 
 
 def njit_unit(fn: Callable) -> Callable:
-    """:func:`njit` for a unit taking the ``core.state`` namedtuples ``P``, ``S``, ...: compiled like any other
-    unit; the name marks the per-copy and per-chunk orchestrators of the kernels' call tree."""
-    return njit(fn)
+    """:func:`njit` for a unit taking the ``core.state`` namedtuples ``P``, ``S``, ...: the per-copy and per-chunk
+    orchestrators of the kernels' call tree, compiled like any other unit and inlined by LLVM into every
+    caller (module docstring; until 0.6.2 a call, which passed the namedtuples field by field)."""
+    unit = njit(fn)
+    if not numba.config.DISABLE_JIT:
+        _INLINED.add(_mangled(unit.py_func))
+    return unit
 
 
 def njit(fn: Callable) -> Callable:
@@ -157,7 +188,8 @@ def njit(fn: Callable) -> Callable:
 
     Not ``inline="always"`` for the per-copy units: inside a parallel loop numba 0.68 loses the array writes
     of inlined units (seen here). A real call passes the ``core.state`` namedtuples by value, so the units
-    below the per-copy orchestrators take the copy's arrays and scalars instead.
+    below the per-copy orchestrators take the copy's arrays and scalars instead, and the orchestrators
+    themselves are inlined by LLVM (:func:`njit_unit`).
     """
     return _unit(fn, _nrt=False)
 
