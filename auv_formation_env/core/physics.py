@@ -58,13 +58,13 @@ _MSG_COS, _MSG_SIN = channel.MSG_FIELDS.index("cos_psi"), channel.MSG_FIELDS.ind
 @njit
 def finite_actions(action) -> bool:
     """True if every entry of the actions ``action`` (B, N, A), C-contiguous, is finite: the step's refusal of a
-    NaN or inf before it changes anything. ``v - v`` is 0 for a finite v and NaN for a NaN or an infinity; the
-    count of non-zero ones is an integer sum, which vectorises (no fastmath: ``v - v`` is not folded)."""
+    NaN or inf before it changes anything. ``|v| < inf`` is False for a NaN and for an infinity alone; the
+    count of the others is an integer sum, which vectorises (and raises no floating-point warning when the
+    code runs as plain Python)."""
     flat = action.reshape(-1)
     bad = 0
     for k in range(flat.shape[0]):
-        v = flat[k]
-        bad += (v - v) != 0.0
+        bad += not abs(flat[k]) < math.inf
     return bad == 0
 
 
