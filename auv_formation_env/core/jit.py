@@ -31,7 +31,7 @@ uncompiled (slowly) under a debugger or a coverage tool.
   namedtuples) carry LLVM's ``alwaysinline`` attribute (:func:`_mark_always_inline`), so the kernel's one
   optimisation inlines each into its caller. numba's calling convention passes a namedtuple field by field
   (an array as its pointer, shape, strides and sizes), and the four namedtuples are 114 fields, about a
-  thousand words per call: the single env's step made seven such calls, and inlined it runs 1.37x as fast
+  thousand words per call: the single env's step made ten such calls, and inlined it runs 1.37x as fast
   at N = 3 (1.18x at N = 10; batched, where a call serves a whole chunk of copies, 1.01-1.02x). LLVM's
   inlining changes no operation and no order, so the same bits. (numba's own ``inline="always"`` works on
   its IR instead, and inside a parallel loop numba 0.68 lost the array writes of units inlined that way.)
