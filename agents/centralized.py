@@ -22,7 +22,7 @@ import numpy as np
 from auv_formation_env.auv_formation.auv_formation import (
     check_real,
     check_reset_option_keys,
-    validate_actions,
+    step_core,
     validate_seed,
 )
 from auv_formation_env.config import EnvConfig, make_config
@@ -86,8 +86,7 @@ class CentralizedAUVFormationEnv(gymnasium.Env):
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
         a = a.reshape(1, c.n_agents, c.action_dim)
-        validate_actions(a, self.agents, c.action_dim)
-        out = self._sim.step(a)
+        out = step_core(self._sim, a, self.agents)  # a NaN or inf: refused by the core before any change, named
         terminated = bool(out["terminated"][0])
         truncated = bool(out["truncated"][0])
         self._done = terminated or truncated
