@@ -39,10 +39,10 @@ from auv_formation_env.scripts._bench import THROUGHPUT_KW
 PACKAGE = "auv_formation_env"
 # unit -> (module of the call site in core/, the first characters of the call statement: unique in the module)
 UNITS: dict[str, tuple[str, str]] = {
-    "reference (task.reference_terms)": ("task", "    reference_terms(S.theta[b]"),
+    "reference (task.chunk_reference)": ("task", "    chunk_reference(P, S, O, W, lo, hi)"),
     "errors (task.errors)": ("task", "        errors(chunk_rows(S.x, start, stop)"),
     "observation (task.observation)": ("task", "    observation(x, S.cos_psi[b]"),
-    "rewards (task.rewards)": ("task", "    rewards(pos_error"),
+    "rewards (task.rewards)": ("task", "    rewards(chunk_rows(O.pos_error"),
     "infos' message table (task.message_table)": ("task", "    message_table(table"),
     "packed infos (info.info_copy)": ("sim", "            info_copy(P, S, O, b)"),
     "broadcast (channel.broadcast)": ("physics", "        channel.broadcast(fire"),

@@ -1,4 +1,4 @@
-"""The core's own tanh and sin/cos (core.mathfn): accurate to a few ulp, right at the edges, and the same
+"""The core's own tanh, sin/cos and atan2 (core.mathfn): accurate to a few ulp, right at the edges, and the same
 bits from the vectorised loop, the scalar compiled call and plain Python."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 
 from auv_formation_env.core import mathfn
 
-TANH_ULP, SINCOS_ULP = 3.0, 2.0  # the bounds in core.mathfn's docstring
+TANH_ULP, SINCOS_ULP, ATAN2_ULP = 3.0, 2.0, 1.5  # the bounds in core.mathfn's docstring
 
 
 def _ulps(got: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -26,6 +26,18 @@ def _tanh_loop(x, out):
 def _sincos_loop(x, s, c):
     for i in range(x.shape[0]):
         s[i], c[i] = mathfn.sincos(x[i])
+
+
+@numba.njit
+def _atan2_loop(y, x, out):
+    for i in range(x.shape[0]):
+        out[i] = mathfn.atan2(y[i], x[i])
+
+
+def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    out = np.empty_like(x)
+    _atan2_loop(y, x, out)
+    return out
 
 
 def _tanh(x: np.ndarray) -> np.ndarray:
@@ -54,6 +66,44 @@ def _angle_samples() -> np.ndarray:
     return np.concatenate([rng.uniform(-10.0, 10.0, 200_000), rng.uniform(-1e4, 1e4, 200_000),
                            rng.uniform(-mathfn.MAX_ANGLE, mathfn.MAX_ANGLE, 100_000), quarter,
                            quarter + 1e-9, quarter - 3e-7, 10.0 ** rng.uniform(-12, 0, 20_000)])
+
+
+def _atan2_samples() -> tuple[np.ndarray, np.ndarray]:
+    """(y, x): every quadrant at radii 1e-5 .. 1e5, normal pairs, magnitudes 1e-300 .. 1e300 of either sign, and
+    ratios |y / x| on each side of the reduction's breakpoints 7/16, 11/16, 19/16, 39/16 and of 2^60."""
+    rng = np.random.default_rng(4)
+    n = 400_000
+    angle, radius = rng.uniform(-np.pi, np.pi, n), 10.0 ** rng.uniform(-5, 5, n)
+    wild = 10.0 ** rng.uniform(-300, 300, (2, n)) * rng.choice([-1.0, 1.0], (2, n))
+    breaks = np.array([7 / 16, 11 / 16, 19 / 16, 39 / 16, 2.0**60])
+    ratio = (breaks[:, None] * (1.0 + np.linspace(-1e-6, 1e-6, 2001))).ravel()
+    x_b = rng.choice([-1.0, 1.0], ratio.size) * 10.0 ** rng.uniform(-3, 3, ratio.size)
+    y = np.concatenate([radius * np.sin(angle), rng.standard_normal(n), wild[0], ratio * x_b, -ratio * x_b])
+    x = np.concatenate([radius * np.cos(angle), rng.standard_normal(n), wild[1], x_b, x_b])
+    return y, x
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).nmant < 63, reason="needs x87 80-bit long double as the reference")
+def test_atan2_within_its_ulp_bound():
+    y, x = _atan2_samples()
+    got = _atan2(y, x)
+    ref = np.arctan2(y.astype(np.longdouble), x.astype(np.longdouble))
+    nonzero = ref != 0.0
+    ulps = np.abs(got[nonzero].astype(np.longdouble) - ref[nonzero]) / np.spacing(np.abs(ref[nonzero].astype(float)))
+    assert ulps.max() <= ATAN2_ULP
+    np.testing.assert_array_equal(got[~nonzero], np.arctan2(y[~nonzero], x[~nonzero]))
+    assert np.all(np.abs(got) <= np.pi)
+
+
+def test_atan2_edge_values_are_the_c_librarys():
+    """Signed zeros, infinities, NaN, the axes and the diagonals: the same floats (and signs) as C99's atan2."""
+    edge, finite = [0.0, -0.0, np.inf, -np.inf, np.nan], [1.0, -1.0, 2.5, -1e-310, 5e-324, 1e300, -1e300]
+    pairs = [(a, b) for a in edge for b in edge + finite] + [(b, a) for a in edge for b in finite]
+    pairs += [(a, b) for a in finite for b in finite if abs(a) == abs(b)]  # the diagonals
+    y, x = (np.array(v) for v in zip(*pairs, strict=True))
+    got, want = _atan2(y, x), np.arctan2(y, x)
+    np.testing.assert_array_equal(got, want)
+    assert np.array_equal(np.signbit(got), np.signbit(want))
 
 
 def test_tanh_within_its_ulp_bound():
@@ -90,13 +140,23 @@ def test_edge_values():
     np.testing.assert_array_equal(c[5:8], 1.0)
 
 
-@pytest.mark.parametrize("name", ["tanh", "sincos"])
+@pytest.mark.parametrize("name", ["tanh", "sincos", "atan2"])
 def test_vector_scalar_and_plain_python_give_the_same_bits(name):
     """The chunked step relies on it: a vehicle's numbers must not depend on its place in a SIMD loop, and
     NUMBA_DISABLE_JIT=1 must run the same arithmetic."""
     rng = np.random.default_rng(3)
     x = np.concatenate([rng.standard_normal(2_001) * 3.0, [0.0, -0.0, 19.9, 1e-9]])
     fn = getattr(mathfn, name)
+    if name == "atan2":  # y against a shuffled x, zeros and infinities among them
+        y = np.concatenate([x[::-1], [np.inf, -0.0, 0.0, -np.inf]])
+        x = np.concatenate([x, [0.0, -1.0, -0.0, np.inf]])
+        looped = _atan2(y, x)
+        scalar = np.array([fn(a, b) for a, b in zip(y, x, strict=True)])
+        plain = np.array([fn.py_func(float(a), float(b)) for a, b in zip(y, x, strict=True)])
+        np.testing.assert_array_equal(scalar, looped)
+        np.testing.assert_array_equal(plain, looped)
+        assert np.array_equal(np.signbit(plain), np.signbit(looped))
+        return
     looped = _tanh(x) if name == "tanh" else np.stack(_sincos(x), axis=-1)
     scalar = np.array([fn(v) for v in x])
     plain = np.array([fn.py_func(float(v)) for v in x])

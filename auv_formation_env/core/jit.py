@@ -171,7 +171,15 @@ def njit_kernel(fn: Callable) -> Callable:
 def njit_unit(fn: Callable) -> Callable:
     """:func:`njit` for a unit taking the ``core.state`` namedtuples ``P``, ``S``, ...: the per-copy and per-chunk
     orchestrators of the kernels' call tree, compiled like any other unit and inlined by LLVM into every
-    caller (module docstring; until 0.6.2 a call, which passed the namedtuples field by field)."""
+    caller (:func:`njit_inline`; module docstring; until 0.6.2 a call, which passed the namedtuples field by
+    field)."""
+    return njit_inline(fn)
+
+
+def njit_inline(fn: Callable) -> Callable:
+    """:func:`njit` for a unit that LLVM inlines into every caller (its ``alwaysinline`` attribute,
+    :func:`_mark_always_inline`): the orchestrators (:func:`njit_unit`) and the elementwise functions of
+    ``core.mathfn`` too large for LLVM's own threshold, whose callers' loops vectorise only with them inlined."""
     unit = njit(fn)
     if not numba.config.DISABLE_JIT:
         _INLINED.add(_mangled(unit.py_func))

@@ -1,7 +1,7 @@
-"""The core's own tanh and sin/cos: plain float arithmetic that the compiler can vectorise, and that gives the
-same bits on every machine.
+"""The core's own tanh, sin/cos and atan2: plain float arithmetic that the compiler can vectorise, and that gives
+the same bits on every machine.
 
-glibc's ``tanh``, ``sin`` and ``cos`` are calls the compiler cannot vectorise, and their results depend on
+glibc's ``tanh``, ``sin``, ``cos`` and ``atan2`` are calls the compiler cannot vectorise, and their results depend on
 the glibc version and on the CPU (glibc dispatches to FMA builds where the CPU has FMA). The kernels of the
 batched step integrate the consensus and the plant of a whole chunk of copies at once (``core.sim``); there
 the elementwise loops over vehicles vectorise with these functions inlined (a 4-wide AVX2 loop measured
@@ -18,6 +18,13 @@ the pipeline where one copy's three vehicles left it waiting on dependent libm c
   also next to the multiples of pi/2), fdlibm's ``__kernel_sin`` / ``__kernel_cos`` polynomials on ``|r| <= pi / 4``
   and the quadrant chosen without branches. At most 2 ulp (same test) for ``|x| <= MAX_ANGLE``; beyond it
   (a heading of more than 10^5 turns) the reduction loses accuracy gradually. NaN and +-inf give NaN.
+* :func:`atan2`: fdlibm's ``atan2`` (``e_atan2.c`` over ``s_atan.c``: t = |y / x| reduced to |r| < 7/16
+  around 0, 1/2, 1, 3/2 or inf, a degree-11 polynomial in r^2, then the quadrant) with its branches turned
+  into selects. At most 1.5 ulp from the correctly rounded value (the same test, 1.2 million pairs over every
+  quadrant and ratios from 1e-300 to 1e300); glibc's atan2 is correctly rounded, and the two differ in the
+  last bit for about one pair in ten. Signed zeros, infinities and NaN as in C99 (and glibc). Since 0.6.3 the
+  path heading of the reference (``paths.path_heading``), whose loop over a chunk's agents it vectorises:
+  glibc's call was 4-5 % of the batched step.
 
 No fused multiply-adds (numba contracts nothing without ``fastmath``), so the scalar and the vector code of
 the same loop, and every CPU, give the same bits.
@@ -33,9 +40,9 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from .jit import njit
+from .jit import njit, njit_inline
 
-__all__ = ["MAX_ANGLE", "sincos", "sincos_array", "tanh"]
+__all__ = ["MAX_ANGLE", "atan2", "sincos", "sincos_array", "tanh"]
 
 # tanh -------------------------------------------------------------------------------------------------
 _LN2_HI = 6.93147180369123816490e-01  # ln 2, its upper 32 bits (fdlibm)
@@ -150,3 +157,83 @@ def sincos_array(x, sin_out, cos_out) -> None:
         s, c = sincos(x[v])
         sin_out[v] = s
         cos_out[v] = c
+
+
+# atan2 -------------------------------------------------------------------------------------------------
+# fdlibm's s_atan.c: atan(0.5), atan(1), atan(1.5), atan(inf), each as a double and its remainder, and the
+# coefficients aT[0..10] of its polynomial on |r| < 7/16
+_ATAN_HI = (4.63647609000806093515e-01, 7.85398163397448278999e-01, 9.82793723247329054082e-01,
+            1.57079632679489655800e00)
+_ATAN_LO = (2.26987774529616870924e-17, 3.06161699786838301793e-17, 1.39033110312309984516e-17,
+            6.12323399573676603587e-17)
+_AT0, _AT1, _AT2 = 3.33333333333329318027e-01, -1.99999999998764832476e-01, 1.42857142725034663711e-01
+_AT3, _AT4, _AT5 = -1.11111104054623557880e-01, 9.09088713343650656196e-02, -7.69187620504482999495e-02
+_AT6, _AT7, _AT8 = 6.66107313738753120669e-02, -5.83357013379057348645e-02, 4.97687799461593236017e-02
+_AT9, _AT10 = -3.65315727442169155270e-02, 1.62858201153657823623e-02
+_ATAN_BIG = 2.0**66  # fdlibm: atan(t) rounds to its atan(inf) from here on
+_ATAN_HUGE = 2.0**60  # |y / x| from which atan2 is +-pi / 2 to the last bit
+_PI = 3.1415926535897931160e00
+_PI_LO = 1.2246467991473531772e-16  # pi - _PI
+_PI_O_2 = 1.5707963267948965580e00
+_PI_O_4 = 7.8539816339744827900e-01
+
+
+if numba.config.DISABLE_JIT:
+
+    def _ratio(a: float, b: float) -> float:
+        """a / b for a, b >= 0 (or NaN) as compiled code divides (``error_model="numpy"``): inf or NaN for b = 0
+        where plain Python raises."""
+        if b == 0.0:
+            return math.inf if a > 0.0 else math.nan
+        return a / b
+else:
+
+    @njit
+    def _ratio(a: float, b: float) -> float:
+        """a / b (b = 0 gives inf or NaN: the core compiles with ``error_model="numpy"``)."""
+        return a / b
+
+
+@njit
+def _atan_nonneg(t: float) -> float:
+    """atan(t) for t >= 0 (or NaN): fdlibm's ``atan``, its reduction to |r| < 7/16 around 0, 1/2, 1, 3/2 or
+    inf written as one formula r = (p t - q) / (u + v t) whose constants are chosen (each choice gives fdlibm's
+    own operations: r = t, (2 t - 1) / (2 + t), (t - 1) / (t + 1), (t - 1.5) / (1 + 1.5 t), -1 / t), then
+    atan(c) - ((r s - atan_lo(c)) - r), which for c = 0 (both parts 0.0) is fdlibm's r - r s."""
+    t = _ATAN_BIG if t >= _ATAN_BIG else t  # NaN stays NaN
+    p, q, u, v, hi, lo = 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
+    if t >= 0.4375:
+        p, q, u, v, hi, lo = 2.0, 1.0, 2.0, 1.0, _ATAN_HI[0], _ATAN_LO[0]
+    if t >= 0.6875:
+        p, q, u, v, hi, lo = 1.0, 1.0, 1.0, 1.0, _ATAN_HI[1], _ATAN_LO[1]
+    if t >= 1.1875:
+        p, q, u, v, hi, lo = 1.0, 1.5, 1.0, 1.5, _ATAN_HI[2], _ATAN_LO[2]
+    if t >= 2.4375:
+        p, q, u, v, hi, lo = 0.0, 1.0, 0.0, 1.0, _ATAN_HI[3], _ATAN_LO[3]
+    r = (p * t - q) / (u + v * t)
+    z = r * r
+    w = z * z
+    s1 = z * (_AT0 + w * (_AT2 + w * (_AT4 + w * (_AT6 + w * (_AT8 + w * _AT10)))))
+    s2 = w * (_AT1 + w * (_AT3 + w * (_AT5 + w * (_AT7 + w * _AT9))))
+    return hi - ((r * (s1 + s2) - lo) - r)
+
+
+@njit_inline
+def atan2(y: float, x: float) -> float:
+    """atan2(y, x) in [-pi, pi] (module docstring: at most 1.5 ulp), branch-free: fdlibm's ``atan2``, its
+    special cases (signed zeros, infinities, NaN) included. Each condition is tested once and combined with
+    ``&`` and ``|``: with ``and``, ``or``, conditional expressions or a condition tested twice LLVM's
+    if-conversion gave up, and the loops calling it stayed scalar."""
+    ax, ay = abs(x), abs(y)
+    t, pi_lo = _ratio(ay, ax), _PI_LO
+    if ay == 0.0:  # atan2(+-0, anything) from t = 0 (also for x = +-0 or NaN: settled below)
+        t = 0.0
+    if (ax == math.inf) & (ay == math.inf):  # from t = 1: pi / 4, or pi - pi / 4 (fdlibm's 3 pi / 4)
+        t, pi_lo = 1.0, 0.0
+    z = _atan_nonneg(t)
+    if (math.copysign(1.0, x) < 0.0) & (t <= _ATAN_HUGE):  # else (x = 0, y infinite or |y / x| > 2^60) pi / 2
+        z = _PI - (z - pi_lo)
+    z = math.copysign(z, y)
+    if (x != x) | (y != y):
+        z = x + y
+    return z

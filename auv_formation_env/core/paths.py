@@ -28,8 +28,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from .jit import njit
-from .mathfn import sincos
+from .jit import njit, njit_inline
+from .mathfn import atan2, sincos
 
 __all__ = [
     "PATH_NAMES",
@@ -184,33 +184,59 @@ def derivs_from_trig(kind: int, prm: np.ndarray, theta: float, s: float, c: floa
 
 @njit
 def heading_from_derivs(d: np.ndarray) -> tuple[float, float, float, float]:
-    """(psi_d, kappa, kappa', 1/|p'|^2) from d = [x, y, x', y', x'', y'', x''', y'''] (spec §4.3).
+    """(psi_d, kappa, kappa', 1/|p'|^2) from d = [x, y, x', y', x'', y'', x''', y'''] (spec §4.3): the path
+    heading (:func:`path_heading`) and :func:`curvature_from_derivs`."""
+    kappa, kappa_prime, inv_n2 = curvature_from_derivs(d)
+    return path_heading(d[2], d[3]), kappa, kappa_prime, inv_n2
+
+
+@njit_inline
+def path_heading(x1: float, y1: float) -> float:
+    """psi_d = atan2(y', x') mapped from [-pi, pi] to (-pi, pi] (paper Eq. 23/80 corrected to atan2), from the
+    path tangent (x', y'). The core's own ``mathfn.atan2`` (fdlibm's, within 1.5 ulp; until 0.6.3 the C
+    library's, correctly rounded): a loop of it over a chunk's agents vectorises (``task.path_headings``), inlined
+    (``core.jit.njit_inline``)."""
+    psi = atan2(y1, x1)
+    if psi == -PI:  # x' < 0 with y' = -0 or tiny rounds to -pi
+        psi = PI
+    return psi
+
+
+@njit
+def curvature_from_derivs(d: np.ndarray) -> tuple[float, float, float]:
+    """(kappa, kappa', 1/|p'|^2) from d = [x, y, x', y', x'', y'', x''', y'''] (spec §4.3).
 
     With q_j = conj(p') p^(j) = (p'.p^(j)) + i (p' x p^(j)) and w_j = q_j / |p'|^2:
     kappa = Im w_2 = (x' y'' - y' x'') / |p'|^2 and kappa' = Im(w_3 - w_2^2)
     = (x' y''' - y' x''') / |p'|^2 - 2 (x' y'' - y' x'') (x' x'' + y' y'') / |p'|^4.
-    psi_d = atan2(y', x') mapped from [-pi, pi] to (-pi, pi] (paper Eq. 23/80 corrected to atan2).
     """
     x1, y1 = d[2], d[3]
     inv_n2 = 1.0 / (x1 * x1 + y1 * y1)
     w2r = (x1 * d[4] + y1 * d[5]) * inv_n2
     w2i = (x1 * d[5] - y1 * d[4]) * inv_n2
     w3i = (x1 * d[7] - y1 * d[6]) * inv_n2
-    psi = math.atan2(y1, x1)
-    if psi == -PI:  # x' < 0 with y' = -0 or tiny rounds to -pi
-        psi = PI
-    return psi, w2i, w3i - 2.0 * w2r * w2i, inv_n2
+    return w2i, w3i - 2.0 * w2r * w2i, inv_n2
 
 
 @njit
 def reference_from_derivs(
     d: np.ndarray, td: float, tdd: float, lx: float, ly: float, lpsi: float, out: np.ndarray
 ) -> None:
+    """Desired pose and its time derivatives of one agent (spec §4.4-4.5, paper Eqs. 20-22) into out (9,), from
+    the path derivatives d at theta_i (as ``path_derivs``): :func:`reference_from_heading` with their heading."""
+    reference_from_heading(d, path_heading(d[2], d[3]), td, tdd, lx, ly, lpsi, out)
+
+
+@njit
+def reference_from_heading(
+    d: np.ndarray, psi_d: float, td: float, tdd: float, lx: float, ly: float, lpsi: float, out: np.ndarray
+) -> None:
     """Desired pose and its time derivatives of one agent (spec §4.4-4.5, paper Eqs. 20-22).
 
-    d: path derivatives at theta_i (as ``path_derivs``); td = theta_dot (1/s), tdd = theta_ddot (1/s^2);
-    (lx, ly, lpsi): designation vector (m, m, rad) in the path frame. With f = R(psi_d) l, S the 90 deg
-    rotation and S S l = -[l_x, l_y], writes out (9,) = eta_d, eta_d_dot, eta_d_ddot (x, y, psi each)::
+    d: path derivatives at theta_i (as ``path_derivs``); psi_d: their :func:`path_heading` (rad); td =
+    theta_dot (1/s), tdd = theta_ddot (1/s^2); (lx, ly, lpsi): designation vector (m, m, rad) in the path
+    frame. With f = R(psi_d) l, S the 90 deg rotation and S S l = -[l_x, l_y], writes out (9,) = eta_d,
+    eta_d_dot, eta_d_ddot (x, y, psi each)::
 
         eta_d      = [p + f,                                                 wrap(psi_d + l_psi)]
         eta_d_dot  = [p' th_dot + psi_d_dot R S l,                           psi_d_dot]
@@ -219,7 +245,8 @@ def reference_from_derivs(
     with psi_d_dot = kappa th_dot and psi_d_ddot = kappa' th_dot^2 + kappa th_ddot. The rotation uses the
     path tangent angle psi_d(theta_i), not the vehicle heading.
     """
-    psi, kappa, kappa_prime, inv_n2 = heading_from_derivs(d)
+    kappa, kappa_prime, inv_n2 = curvature_from_derivs(d)
+    psi = psi_d
     if lpsi != 0.0:
         psi = wrap(psi + lpsi)
     psi_dot = kappa * td

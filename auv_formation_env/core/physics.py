@@ -12,7 +12,8 @@ Per control step of length dt (spec §5.5, with the acoustic channel added), for
     6. the consensus state of what each vehicle has heard: xi_i, theta_dot_i, theta_ddot_i
 
 The step runs in three parts so that the two integrations, the costliest work, run over many vehicles at
-once: :func:`physics_head` (steps 1-2 up to the followers' ODE) per copy, :func:`physics_chunk` (the
+once: :func:`physics_actions` (step 1) over the chunk's agents at once, :func:`physics_head` (step 2 up to
+the followers' ODE) per copy, :func:`physics_chunk` (the
 followers' consensus and the plant, steps 2-3) once for a chunk of consecutive copies, as one loop over all
 their vehicles, and :func:`physics_tail` (steps 4-6) per copy but for the consensus law, which is again one
 loop over the chunk's vehicles (:func:`sense_chunk`). The vehicles of a chunk are independent
@@ -47,8 +48,8 @@ from .mathfn import sincos_array
 from .paths import nominal_rate
 from .vehicle import inverse_mass, plant_rk4
 
-__all__ = ["PLANT_BOUND", "finite_actions", "physics_chunk", "physics_head", "physics_tail", "plant_guard",
-           "sense_chunk"]
+__all__ = ["PLANT_BOUND", "finite_actions", "physics_actions", "physics_chunk", "physics_head", "physics_tail",
+           "plant_guard", "sense_chunk"]
 
 _EVENT_SLACK = 1e-9  # s: a payload event due within this of t is applied
 PLANT_BOUND = 1e9  # |every component of eta, nu| (m, rad, m/s, rad/s) a plant step may reach (plant_guard)
@@ -70,25 +71,28 @@ def finite_actions(action) -> bool:
 
 @njit
 def apply_action(action, act, prev, tau, tau_pos, tau_neg, action_dim: int) -> None:
-    """Clip the normalised action (N, A) to [-1, 1], lay it out as (X, Y, N) and scale it to tau (N, N m).
+    """Clip the normalised actions of V agents to [-1, 1], lay them out as (X, Y, N) and scale them to tau
+    (N, N m): ``action`` (A V,), ``act``, ``prev``, ``tau`` (3 V,) the applied action, the previous one and the
+    force, as flat rows (one copy's, or a chunk's: ``chunks.chunk_rows``; :func:`physics_actions`).
 
     ``a_j >= 0`` is scaled by ``tau_pos[j]``, ``a_j < 0`` by ``tau_neg[j]`` (actuator envelope, spec §1.6);
-    in ``thrust_yaw`` mode (A = 2) the sway force is zero. ``act``/``prev``/``tau`` (N, 3): the applied action,
-    the previous one and the force of one copy.
+    in ``thrust_yaw`` mode (A = 2) the sway force is zero. The copy and the clip run over the 3 V entries at
+    once where A = 3, loops that vectorise.
     """
-    for i in range(act.shape[0]):
+    for e in range(act.shape[0]):
+        prev[e] = act[e]
+    if action_dim == 3:
+        for e in range(act.shape[0]):
+            act[e] = min(max(action[e], -1.0), 1.0)
+    else:
+        for v in range(act.shape[0] // 3):
+            act[3 * v] = min(max(action[2 * v], -1.0), 1.0)
+            act[3 * v + 1] = 0.0
+            act[3 * v + 2] = min(max(action[2 * v + 1], -1.0), 1.0)
+    for v in range(act.shape[0] // 3):
         for k in range(3):
-            prev[i, k] = act[i, k]
-        if action_dim == 3:
-            for k in range(3):
-                act[i, k] = min(max(action[i, k], -1.0), 1.0)
-        else:
-            act[i, 0] = min(max(action[i, 0], -1.0), 1.0)
-            act[i, 1] = 0.0
-            act[i, 2] = min(max(action[i, 1], -1.0), 1.0)
-        for k in range(3):
-            a = act[i, k]
-            tau[i, k] = a * (tau_pos[k] if a >= 0.0 else tau_neg[k])
+            a = act[3 * v + k]
+            tau[3 * v + k] = a * (tau_pos[k] if a >= 0.0 else tau_neg[k])
 
 
 @njit
@@ -152,10 +156,17 @@ def advance_plant(x, tau, minv, dm, hc, current, has_current: bool, h: float, su
 
 
 @njit_unit
-def physics_head(P, S, W, b: int, action) -> None:
-    """Steps 1-2 of copy b up to the followers' integration: tau, payload events, the leader's new
-    theta_0, and the deg, p, q of the followers' ODE (into W)."""
-    apply_action(action, S.action[b], S.prev_action[b], S.tau[b], P.tau_pos, P.tau_neg, P.action_dim)
+def physics_actions(P, S, lo: int, hi: int, action) -> None:
+    """Step 1 of copies lo..hi-1: their actions (B, N, A) applied and turned into tau (:func:`apply_action`),
+    all the chunk's agents at once (until 0.6.3 per copy, in :func:`physics_head`)."""
+    apply_action(chunk_rows(action, lo, hi), chunk_rows(S.action, lo, hi), chunk_rows(S.prev_action, lo, hi),
+                 chunk_rows(S.tau, lo, hi), P.tau_pos, P.tau_neg, P.action_dim)
+
+
+@njit_unit
+def physics_head(P, S, W, b: int) -> None:
+    """Step 2 of copy b up to the followers' integration (after :func:`physics_actions`): payload events, the
+    leader's new theta_0, and the deg, p, q of the followers' ODE (into W)."""
     apply_payload_events(S.t[b], S.ev_time[b], S.ev_agent[b], S.ev_mass[b], S.dm[b], S.minv[b], P.m_diag, P.rp2)
     theta0, c = S.theta0[b], chunk_of(P, b)
     theta0_new = advance_leader(theta0, P.dt, P.const_rate, P.path_kind, P.path_prm, P.speed, W.d8[c], W.leader[c],

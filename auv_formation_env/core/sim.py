@@ -50,7 +50,15 @@ from .jit import (
 )
 from .mathfn import sincos_array
 from .paths import path_derivs, reference_from_derivs, wrap
-from .physics import consensus_state, finite_actions, physics_chunk, physics_head, physics_tail, sense_chunk
+from .physics import (
+    consensus_state,
+    finite_actions,
+    physics_actions,
+    physics_chunk,
+    physics_head,
+    physics_tail,
+    sense_chunk,
+)
 from .state import (
     Outputs,
     Params,
@@ -122,8 +130,9 @@ class ResetParams(NamedTuple):
 def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant) -> None:
     """Copies lo..hi-1's step: the physics (per copy, then the chunk's integrations at once, core.physics),
     then (unless a user task replaces it) the task layer and the infos."""
+    physics_actions(P, S, lo, hi, action)
     for b in range(lo, hi):
-        physics_head(P, S, W, b, action[b])
+        physics_head(P, S, W, b)
     physics_chunk(P, S, W, lo, hi, rk, plant)
     physics_tail(P, S, W, lo, hi)
     if with_task:

@@ -52,7 +52,7 @@ from .channel import MSG_FIELDS
 from .chunks import chunk_of, chunk_rows
 from .jit import njit, njit_unit
 from .mathfn import sincos, sincos_array
-from .paths import derivs_from_trig, path_trig, reference_from_derivs, wrap
+from .paths import derivs_from_trig, path_heading, path_trig, reference_from_heading, wrap
 
 __all__ = [
     "OBS_CLIP",
@@ -88,12 +88,29 @@ def observation_dim(n_neighbors: int) -> int:
 
 
 @njit
-def reference_terms(theta, theta_dot, theta_ddot, offsets, kind: int, prm, path_sin, path_cos, d8, ref) -> None:
-    """eta_d, eta_d_dot, eta_d_ddot of every agent (Eqs. 20-22) into ref (N, 9) from ``path_sin``, ``path_cos``
-    (N,), the sine and cosine of each theta's ``paths.path_angle`` (:func:`task_chunk`); d8 (8,) is scratch."""
-    for i in range(theta.shape[0]):
-        derivs_from_trig(kind, prm, theta[i], path_sin[i], path_cos[i], d8)
-        reference_from_derivs(d8, theta_dot[i], theta_ddot[i], offsets[i, 0], offsets[i, 1], offsets[i, 2], ref[i])
+def path_derivs_of(kind: int, prm, theta, path_sin, path_cos, d) -> None:
+    """The path derivatives (``paths.derivs_from_trig``) at every theta (V,) of a chunk's agents into d (8 V,),
+    agent v's at 8 v .. 8 v + 7, from ``path_sin``, ``path_cos`` (V,), the sine and cosine of each theta's
+    ``paths.path_angle``."""
+    for v in range(theta.shape[0]):
+        derivs_from_trig(kind, prm, theta[v], path_sin[v], path_cos[v], d[8 * v:8 * v + 8])
+
+
+@njit
+def path_headings(d, psi) -> None:
+    """psi (V,) = the path heading (``paths.path_heading``, an atan2) of every agent's derivatives in d (8 V,)
+    (:func:`path_derivs_of`): one loop, which vectorises (glibc's scalar atan2 was 4-5 % of the batched step)."""
+    for v in range(psi.shape[0]):
+        psi[v] = path_heading(d[8 * v + 2], d[8 * v + 3])
+
+
+@njit
+def reference_terms(theta_dot, theta_ddot, offsets, d, psi, ref) -> None:
+    """eta_d, eta_d_dot, eta_d_ddot of every agent of one copy (Eqs. 20-22) into ref (N, 9) from its agents' path
+    derivatives d (8 N,) and headings psi (N,) (:func:`chunk_reference`)."""
+    for i in range(theta_dot.shape[0]):
+        reference_from_heading(d[8 * i:8 * i + 8], psi[i], theta_dot[i], theta_ddot[i], offsets[i, 0],
+                               offsets[i, 1], offsets[i, 2], ref[i])
 
 
 @njit
@@ -375,17 +392,20 @@ def unit_cost(c: float) -> float:
 @njit
 def rewards(pos_error, he_cos, formation_error, act, prev, collision, weights, tracking_scale: float,
             formation_scale: float, costs, terms, reward) -> None:
-    """The named costs (N, 6) of one copy, their weighted terms (N, 6) = -w c, and the reward (N,);
-    ``he_cos`` (N,) the cosines of the heading errors."""
-    for i in range(act.shape[0]):
-        c = costs[i]
-        costs_of(pos_error[i], he_cos[i], formation_error[i], act[i], prev[i], collision[i], tracking_scale,
-                 formation_scale, c)
+    """The named costs of V agents (one copy's or a chunk's, as flat rows: ``chunks.chunk_rows``), their
+    weighted terms -w c and the reward (V,): ``costs``, ``terms`` (6 V,), agent v's at 6 v .. 6 v + 5;
+    ``act``, ``prev`` (3 V,); ``he_cos`` (V,) the cosines of the heading errors. A chunk's agents in one loop,
+    whose iterations (two divisions each) overlap, where a copy's three were a short dependent run (0.6.3)."""
+    for v in range(reward.shape[0]):
+        c = costs[6 * v:6 * v + 6]
+        costs_of(pos_error[v], he_cos[v], formation_error[v], act[3 * v:3 * v + 3], prev[3 * v:3 * v + 3],
+                 collision[v], tracking_scale, formation_scale, c)
         total = 0.0
         for k in range(6):
-            terms[i, k] = -weights[k] * c[k]
-            total += terms[i, k]
-        reward[i] = total
+            term = -weights[k] * c[k]
+            terms[6 * v + k] = term
+            total += term
+        reward[v] = total
 
 
 @njit
@@ -466,10 +486,23 @@ def message_template(shape: tuple[int, ...]) -> np.ndarray:
 
 
 @njit_unit
-def task_head(P, S, O, W, b: int) -> None:
-    """The reference of copy b after its physics (and the sine and cosine of its path angles)."""
-    reference_terms(S.theta[b], S.theta_dot[b], S.theta_ddot[b], P.offsets, P.path_kind, P.path_prm,
-                    W.path_sin[b], W.path_cos[b], W.d8[chunk_of(P, b)], O.ref[b])
+def chunk_reference(P, S, O, W, lo: int, hi: int) -> None:
+    """The reference of copies lo..hi-1 after their physics (and the sine and cosine of their path angles), a
+    chunk at a time in the chunk's plant scratch (``W.plant``: free after the physics, 14 floats an agent): the
+    path derivatives of all its agents, their headings in one loop (:func:`path_headings`), then each copy's
+    reference (:func:`reference_terms`)."""
+    n, size = S.theta.shape[1], 1 << P.chunk_shift
+    for start in range(lo, hi, size):
+        stop = min(start + size, hi)
+        v, scratch = (stop - start) * n, W.plant[chunk_of(P, start)]
+        d, psi = scratch[0:8 * v], scratch[8 * v:9 * v]
+        path_derivs_of(P.path_kind, P.path_prm, chunk_rows(S.theta, start, stop), chunk_rows(W.path_sin, start, stop),
+                       chunk_rows(W.path_cos, start, stop), d)
+        path_headings(d, psi)
+        for b in range(start, stop):
+            at = (b - start) * n
+            reference_terms(S.theta_dot[b], S.theta_ddot[b], P.offsets, d[8 * at:8 * (at + n)], psi[at:at + n],
+                            O.ref[b])
 
 
 @njit_unit
@@ -490,15 +523,13 @@ def chunk_errors(P, S, O, W, lo: int, hi: int) -> None:
 
 @njit_unit
 def task_tail(P, S, O, W, b: int) -> None:
-    """Observation, reward, termination and the infos' message table of copy b (after :func:`task_head` and the
-    heading errors' sin and cos in ``W.he_sin``, ``W.he_cos``)."""
-    x, pos_error, min_distance, collision = S.x[b], O.pos_error[b], O.min_distance[b], O.collision[b]
+    """Observation, termination and the infos' message table of copy b (after :func:`chunk_reference`, the
+    heading errors' sin and cos in ``W.he_sin``, ``W.he_cos`` and the rewards of its chunk)."""
+    x, pos_error, min_distance = S.x[b], O.pos_error[b], O.min_distance[b]
     table, age, act, c = S.table[b], S.age[b], S.action[b], chunk_of(P, b)
     hear_lo, hear_hi = P.spans[0, 0], P.spans[0, 1]  # receiver i's senders lie in range(hear_lo[i], hear_hi[i])
     observation(x, S.cos_psi[b], S.sin_psi[b], O.ref[b], W.he_sin[b], W.he_cos[b], S.xi[b], S.theta_dot[b], act,
                 table, S.valid[b], age, P.n_obs, hear_lo, hear_hi, W.key[c], W.order[c], W.feat[c], O.obs[b])
-    rewards(pos_error, W.he_cos[b], O.formation_error[b], act, S.prev_action[b], collision, P.weights,
-            P.tracking_scale, P.formation_scale, O.costs[b], O.terms[b], O.reward[b])
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
                         P.terminate_on_collision, P.max_cycles, W.blown[b])
     O.nonfinite[b], O.diverged[b], O.terminated[b], O.truncated[b] = flags
@@ -508,15 +539,19 @@ def task_tail(P, S, O, W, b: int) -> None:
 @njit_unit
 def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
     """The task layer of copies lo..hi-1 after their physics: the sin and cos of every path angle of the chunk
-    in one loop (which vectorises), the reference per copy, the errors of the chunk's copies at once (component
-    first: :func:`errors`), the sin and cos of every heading error of the chunk in one loop, then observation,
-    reward, termination and the message table of the infos per copy."""
+    in one loop (which vectorises), the references of the chunk's agents with their path headings in one loop
+    (:func:`chunk_reference`), the errors of the chunk's copies at once (component first: :func:`errors`), the
+    sin and cos of every heading error of the chunk in one loop, the rewards of all its agents in one loop, then
+    observation, termination and the message table of the infos per copy."""
     path_trig(P.path_kind, P.path_prm, chunk_rows(S.theta, lo, hi), chunk_rows(W.path_sin, lo, hi),
               chunk_rows(W.path_cos, lo, hi))  # the chunk's rows as flat views (chunks.chunk_rows)
-    for b in range(lo, hi):
-        task_head(P, S, O, W, b)
+    chunk_reference(P, S, O, W, lo, hi)
     chunk_errors(P, S, O, W, lo, hi)
     sincos_array(chunk_rows(O.heading_error, lo, hi), chunk_rows(W.he_sin, lo, hi), chunk_rows(W.he_cos, lo, hi))
+    rewards(chunk_rows(O.pos_error, lo, hi), chunk_rows(W.he_cos, lo, hi), chunk_rows(O.formation_error, lo, hi),
+            chunk_rows(S.action, lo, hi), chunk_rows(S.prev_action, lo, hi), chunk_rows(O.collision, lo, hi),
+            P.weights, P.tracking_scale, P.formation_scale, chunk_rows(O.costs, lo, hi), chunk_rows(O.terms, lo, hi),
+            chunk_rows(O.reward, lo, hi))
     for b in range(lo, hi):
         task_tail(P, S, O, W, b)
 
