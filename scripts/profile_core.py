@@ -10,9 +10,15 @@ time goes")::
 
     python -m auv_formation_env.scripts.profile_core --report --batch 4096 --agents 3 --seconds 20
     python -m auv_formation_env.scripts.profile_core --report --batch 1 --agents 256
+    python -m auv_formation_env.scripts.profile_core --report --units-apart
 
-Samples outside the core (Python, libm's ``atan2``) are listed under their own names when they are in the
-core's call tree (``libm``) and left out otherwise. A unit that LLVM inlined counts towards its caller. The
+Samples outside the core are listed under their own names when they are C library functions the core calls
+(``_OUTSIDE``: glibc's ``atan2``, which the step called until 0.6.3) and left out otherwise (Python). A unit
+that LLVM inlined counts towards its caller: since 0.6.2 the orchestrators (``core.jit.njit_unit``: ``_step_chunk``,
+``task_chunk``, ``info_copy``, ...) are inlined into the kernel, and their work shows as the kernel's.
+``--units-apart`` compiles them without their ``alwaysinline`` attribute (nor that of ``core.jit.njit_inline``'s
+other units, ``mathfn.atan2`` among them), so that each is a row of its own; that build is a little slower than
+the shipped one. The
 compilation takes one to three minutes; the shares are of one thread (``NUMBA_NUM_THREADS=1``, set here).
 This is a development tool: nothing imports it.
 """
@@ -69,11 +75,17 @@ def write_perf_map(kernel, path: Path) -> int:
     return len(rows)
 
 
-def run_steps(batch: int, agents: int, seconds: float, graph: str = "complete", substeps: str = "n_agents") -> None:
+def run_steps(batch: int, agents: int, seconds: float, graph: str = "complete", substeps: str = "n_agents",
+              units_apart: bool = False) -> None:
     """Compile, map and step a ``batch``-copy simulator of ``agents`` AUVs on the ``comm_graph`` ``graph`` (with
-    ``consensus_substeps`` ``substeps``) for ``seconds`` (the profiled part)."""
+    ``consensus_substeps`` ``substeps``) for ``seconds`` (the profiled part); ``units_apart``: without the
+    inlined units' ``alwaysinline`` attribute (module docstring)."""
     import numpy as np
 
+    if units_apart:  # before anything is compiled: the attribute is set as each unit's library is optimised
+        from auv_formation_env.core import jit
+
+        jit._mark_always_inline = lambda library: None
     from auv_formation_env.core import sim as simmod
     from auv_formation_env.vector import AUVFormationVectorEnv
 
@@ -120,11 +132,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--substeps", default="n_agents", choices=("n_agents", "degree"),
                         help="consensus_substeps (default n_agents)")
     parser.add_argument("--report", action="store_true", help="run under `perf record` and print the shares")
+    parser.add_argument("--units-apart", action="store_true",
+                        help="compile the inlined units (the orchestrators, mathfn.atan2) as functions of their own")
     args = parser.parse_args(argv)
     if args.batch < 1 or args.agents < 2 or args.seconds <= 0:
         parser.error("--batch must be >= 1, --agents >= 2 and --seconds > 0")
     if not args.report:
-        run_steps(args.batch, args.agents, args.seconds, args.graph, args.substeps)
+        run_steps(args.batch, args.agents, args.seconds, args.graph, args.substeps, args.units_apart)
         return 0
     if shutil.which("perf") is None:
         parser.error("--report needs Linux perf on PATH (apt-get install linux-perf)")
@@ -133,11 +147,12 @@ def main(argv: list[str] | None = None) -> int:
         data = Path(tmp) / "perf.data"
         child = [sys.executable, "-m", "auv_formation_env.scripts.profile_core", "--batch", str(args.batch),
                  "--agents", str(args.agents), "--seconds", str(args.seconds), "--graph", args.graph,
-                 "--substeps", args.substeps]
+                 "--substeps", args.substeps] + (["--units-apart"] if args.units_apart else [])
         subprocess.run(["perf", "record", "-q", "-o", str(data), "--", *child], env=env, check=True)
         report = subprocess.run(["perf", "report", "-i", str(data), "--sort", "sym", "--stdio"], env=env,
                                 check=True, capture_output=True, text=True).stdout
-    case = f"B = {args.batch}, N = {args.agents}, {args.graph} graph, {args.substeps} sub-steps, 1 thread"
+    apart = ", units apart" if args.units_apart else ""
+    case = f"B = {args.batch}, N = {args.agents}, {args.graph} graph, {args.substeps} sub-steps, 1 thread{apart}"
     print(f"| unit ({case}) | share of the core's samples |")
     print("| --- | ---: |")
     for name, share in shares(report):

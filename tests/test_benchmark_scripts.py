@@ -12,6 +12,7 @@ import io
 import json
 import math
 import re
+import subprocess
 import sys
 import time
 from dataclasses import fields
@@ -592,6 +593,28 @@ def test_profile_core_names_the_units_and_sums_their_shares():
     assert shares["task.task_chunk"] == pytest.approx(70.0) and shares["consensus.consensus_rhs"] == pytest.approx(20.0)
     assert sum(shares.values()) == pytest.approx(100.0)
     assert [name for name, _ in profile_core.shares(report)][0] == "task.task_chunk"  # largest first
+
+
+def test_profile_core_units_apart_reaches_the_profiled_child(monkeypatch, capsys):
+    """``--units-apart`` is passed to the child that ``perf`` records (it compiles the inlined units as functions
+    of their own), and the table's title says so; without it the child gets the shipped build."""
+    from auv_formation_env.scripts import profile_core
+
+    calls: list[list[str]] = []
+
+    def fake_run(cmd, **kw):
+        calls.append(list(cmd))
+        return subprocess.CompletedProcess(cmd, 0, stdout="    60.00%  [.] task.task_chunk\n", stderr="")
+
+    monkeypatch.setattr(profile_core.shutil, "which", lambda name: "/usr/bin/perf")
+    monkeypatch.setattr(profile_core.subprocess, "run", fake_run)
+    for flag, want in (([], False), (["--units-apart"], True)):
+        calls.clear()
+        assert profile_core.main(["--report", "--seconds", "1", *flag]) == 0
+        child = calls[0][calls[0].index("--"):]
+        assert ("--units-apart" in child) is want
+        title = capsys.readouterr().out.splitlines()[0]
+        assert ("units apart" in title) is want and "task.task_chunk" not in title
 
 
 def test_graph_scaling_prints_a_row_per_graph_and_copies():
