@@ -147,7 +147,7 @@ def test_vector_scalar_and_plain_python_give_the_same_bits(name):
     rng = np.random.default_rng(3)
     x = np.concatenate([rng.standard_normal(2_001) * 3.0, [0.0, -0.0, 19.9, 1e-9]])
     fn = getattr(mathfn, name)
-    if name == "atan2":  # y against a shuffled x, zeros and infinities among them
+    if name == "atan2":  # y against x reversed, zeros and infinities among them
         y = np.concatenate([x[::-1], [np.inf, -0.0, 0.0, -np.inf]])
         x = np.concatenate([x, [0.0, -1.0, -0.0, np.inf]])
         looped = _atan2(y, x)

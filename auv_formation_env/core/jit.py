@@ -35,6 +35,9 @@ uncompiled (slowly) under a debugger or a coverage tool.
   at N = 3 (1.18x at N = 10; batched, where a call serves a whole chunk of copies, 1.01-1.02x). LLVM's
   inlining changes no operation and no order, so the same bits. (numba's own ``inline="always"`` works on
   its IR instead, and inside a parallel loop numba 0.68 lost the array writes of units inlined that way.)
+  Since 0.6.3 the elementwise units that a vectorised loop calls and that exceed LLVM's inlining threshold
+  carry it too (:func:`njit_inline`: ``mathfn.atan2``, ``paths.path_heading``): a loop that calls a function
+  stays scalar.
 * LLVM's loop vectoriser may emit more run-time checks that a loop's arrays do not overlap (numba cannot
   tell LLVM that they never do): :data:`LLVM_OPTIONS`, set on import, before anything is compiled. By
   default it gives up on a loop that needs more than 8 such checks, which left the plant's loop over a
@@ -121,7 +124,7 @@ _INLINED: set[str] = set()  # the mangled module-qualified names of the units LL
 
 
 def _mark_always_inline(library: Any) -> None:
-    """Give the functions of ``library`` that are :func:`njit_unit` units (:data:`_INLINED`) LLVM's
+    """Give the functions of ``library`` that are :func:`njit_inline` units (:data:`_INLINED`) LLVM's
     ``alwaysinline`` attribute. Matched by module as well as name: two copies of the package in one process
     (``scripts/ablate_core.py``) have units of the same names."""
     for fn in library._final_module.functions:
