@@ -12,14 +12,15 @@ time goes")::
     python -m auv_formation_env.scripts.profile_core --report --batch 1 --agents 256
     python -m auv_formation_env.scripts.profile_core --report --units-apart
 
-Samples outside the core are listed under their own names when they are C library functions the core calls
-(``_OUTSIDE``: glibc's ``atan2``, which the step called until 0.6.3) and left out otherwise (Python). A unit
-that LLVM inlined counts towards its caller: since 0.6.2 the orchestrators (``core.jit.njit_unit``: ``_step_chunk``,
-``task_chunk``, ``info_copy``, ...) are inlined into the kernel, and their work shows as the kernel's.
-``--units-apart`` compiles them without their ``alwaysinline`` attribute (nor that of ``core.jit.njit_inline``'s
-other units, ``mathfn.atan2`` among them), so that each is a row of its own; that build is a little slower than
-the shipped one. The
-compilation takes one to three minutes; the shares are of one thread (``NUMBA_NUM_THREADS=1``, set here).
+Samples outside the core are listed under their own names when they are the C library functions of
+``_OUTSIDE`` (glibc's ``atan2``, which the step called until 0.6.3; the Gauss-Markov current's ``log`` and
+``cos`` are not listed) and left out otherwise (Python). A unit that LLVM inlined counts towards its caller:
+since 0.6.2 the orchestrators (``core.jit.njit_unit``: ``_step_chunk``, ``task_chunk``, ``info_copy``, ...)
+are inlined into the kernel, and their work shows as the kernel's. ``--units-apart`` compiles them without
+their ``alwaysinline`` attribute (nor that of ``core.jit.njit_inline``'s other units, ``mathfn.atan2`` among
+them), so that each is a row of its own; that is not the shipped build (its loop of ``atan2`` calls, for one,
+stays scalar). The compilation takes one to three minutes; the shares are of one thread
+(``NUMBA_NUM_THREADS=1``, set here).
 This is a development tool: nothing imports it.
 """
 
@@ -36,7 +37,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-_OUTSIDE = ("atan2",)  # C library functions the core calls: reported by name
+_OUTSIDE = ("atan2",)  # C library functions reported by name (module docstring)
 _CORE_MODULES = ("sim", "physics", "task", "info", "channel", "consensus", "vehicle", "paths", "mathfn", "rk4",
                  "chunks", "current", "rng")  # the first part of a core unit's short name
 
