@@ -25,7 +25,9 @@ together, so the group flags repeat the root's). D comes from the underlying env
   env's ``state()`` per copy.
 * **Infos**: off by default (they cost time). ``info_keys=("pos_error", ...)`` adds the named fields of
   ``core.info.INFO_FIELDS`` under ``("auv", "info", key)`` (B, N, ...); per-copy fields (``t``,
-  ``truth_current``) are repeated per agent. Privileged fields need ``privileged_info=True``.
+  ``truth_current``) are repeated per agent. Privileged fields need ``privileged_info=True``. Without
+  ``info_keys``, ``state``, ``render_mode`` and ``task``, the core does not compute them at all (since 0.6.4:
+  ``FormationSim.step(..., infos=False)``; the same observations, rewards and flags, bit for bit).
 * **Rendering**: ``render_mode="rgb_array"`` makes ``env.render()`` return copy 0 as an (H, W, 3) uint8 array
   (the PettingZoo env's renderer, with its trails).
 * **Config**: every other keyword is an ``auv_formation_v0`` keyword, validated by ``config.make_config``;
@@ -137,6 +139,9 @@ class AUVFormationTorchRLEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([self.num_envs]))
         self._pending_seed: int | None = None
         self._view = None if self.render_mode is None else _RenderView(self._venv, config)
+        # a step that hands out no infos (and no state, frame or user task that could read them) skips them in
+        # the core (FormationSim.step's infos=False: the same observations, rewards and flags, bit for bit)
+        self._infos = bool(self.info_keys) or self.return_state or self._view is not None or task is not None
         self._renderer: Any = None
         self._make_specs()
         if seed is not None:
@@ -227,7 +232,7 @@ class AUVFormationTorchRLEnv(EnvBase):
         if a.shape != self._venv.action_shape:
             raise ValueError(f"('auv', 'action') must have shape {self._venv.action_shape} (copies, agents, action), "
                              f"got {tuple(a.shape)}")
-        out = step_core(self._venv.sim, a, self.agents, renew_outputs=True)  # a NaN or inf: refused, named
+        out = step_core(self._venv.sim, a, self.agents, renew_outputs=True, infos=self._infos)  # NaN, inf: refused
         if self._view is not None:
             self._view.record()
         return self._output(out, out["terminated"].copy(), out["truncated"].copy(), with_reward=True)

@@ -20,8 +20,11 @@ each alike (until 0.2.2 each case ran its R loops in turn):
   ``simple_spread`` and ``navigation`` (CPU, N = 3) at B = 1024 and 4096, on 1 and on 2 threads each side
   (ours: numba's ``set_num_threads``; VMAS: ``torch.set_num_threads``), beside the compiled plant floor of
   the same copies on the same threads (``scripts/_plant_floor.py``: the plant's RK4 alone, the functions the
-  step calls), so that every run prints the distance to the hardware (whole step / plant). Each row
-  records the thread counts read back after its timed loops;
+  step calls), so that every run prints the distance to the hardware (whole step / plant). Beside them, the
+  same copies' core without the infos (``FormationSim.step(..., infos=False)``, 0.6.4): what VMAS's ``step``
+  computes for these scenarios (observations, rewards, flags; their ``info`` is empty, and neither auto-resets
+  here), where the vector env adds 49 info fields an agent, the message tables and fresh output arrays. Each
+  row records the thread counts read back after its timed loops;
 * the step split at N = 3: ``env._sim.step`` (the simulator core) alone vs the whole ``env.step``; the
   difference is the PettingZoo layer. Of that layer, stacking and checking the actions
   (``env._stack_actions``) and building one step's per-agent dicts of observations, rewards, flags and
@@ -260,15 +263,33 @@ def ours_vector_env(batch: int, n_agents: int = BATCHED_AGENTS, **kw: Any) -> An
     return venv
 
 
+def _batched_action_pool(venv: Any) -> np.ndarray:
+    """Four pre-drawn random actions (4, B, N, A) of the vector env ``venv``."""
+    space, shape = venv.single_action_space, venv.action_shape
+    return np.random.default_rng(0).uniform(space.low, space.high, (4, *shape))
+
+
 def ours_batched_loop(venv: Any, pin: Callable[[], None]) -> Loop:
     """``run(n)``: n steps of our vector env under pre-drawn random actions, on the threads ``pin()`` sets."""
-    space, shape = venv.single_action_space, venv.action_shape
-    pool = np.random.default_rng(0).uniform(space.low, space.high, (4, *shape))
+    pool = _batched_action_pool(venv)
 
     def run(n: int) -> None:
         pin()
         for k in range(n):
             venv.step(pool[k % 4])
+
+    return run
+
+
+def ours_core_loop(venv: Any, pin: Callable[[], None]) -> Loop:
+    """``run(n)``: n steps of ``venv``'s simulator core without the infos (``FormationSim.step(..., infos=False)``,
+    the native TorchRL env's step without ``info_keys``) under pre-drawn random actions."""
+    sim, pool = venv.sim, _batched_action_pool(venv)
+
+    def run(n: int) -> None:
+        pin()
+        for k in range(n):
+            sim.step(pool[k % 4], infos=False)
 
     return run
 
@@ -717,6 +738,8 @@ def _batched_cases(batch: int, threads: int, vmas: Peer | PeerMissing) -> list[C
     cases = [
         Case({"case": f"auv_formation_v0 batched {label}", **meta, "side": "ours",
               "impl": "auv_formation_v0 AUVFormationVectorEnv"}, agents, lambda: ours_batched_loop(shared(), pin)),
+        Case({"case": f"auv_formation_v0 core without infos {label}", **meta, "side": "core",
+              "impl": "FormationSim.step(infos=False)"}, agents, lambda: ours_core_loop(shared(), pin)),
         Case({"case": f"plant floor {label}", **meta, "side": "floor", "impl": "scripts._plant_floor"}, agents,
              lambda: plant_floor_case_loop(shared(), pin)),
     ]
@@ -780,16 +803,19 @@ def ratios(rows: Sequence[dict[str, Any]], plan: Plan) -> list[dict[str, Any]]:
 def _batched_ratios(rows: Sequence[dict[str, Any]], batch: int, threads: int, all_threads: bool) -> list[dict]:
     label = f"batched B={batch} N={BATCHED_AGENTS}, {_threads_label(threads)}"
     meta = {"group": "batched", "batch": batch, "threads_requested": threads}
-    ours = _find(rows, side="ours", **meta)
+    ours, core = _find(rows, side="ours", **meta), _find(rows, side="core", **meta)
     out = []
     for scenario in VMAS_SCENARIOS:
         peer = _find(rows, side="vmas", scenario=scenario, **meta)
         target = BATCHED_VS_VMAS_TARGET if scenario == "simple_spread" and batch in VMAS_TARGET_BATCHES else None
         out.append(_ratio(f"{label} each side: ours / vmas {scenario}", ours, peer, target))
+        if scenario == "simple_spread":  # the same outputs on both sides: observations, rewards, flags
+            out.append(_ratio(f"{label} each side: ours without infos / vmas {scenario}", core, peer, target))
     if all_threads and batch in VMAS_TARGET_BATCHES:
         goal = {"case": f"{BATCHED_ABSOLUTE_TARGET / 1e6:g}M agent-steps/s",
                 "agent_steps_per_s": BATCHED_ABSOLUTE_TARGET}
         out.append(_ratio(f"{label}: ours / {goal['case']}", ours, goal, 1.0))
+        out.append(_ratio(f"{label}: ours without infos / {goal['case']}", core, goal, 1.0))
     out.append(_cost_ratio(f"{label}: whole step / plant floor (distance to the hardware)", ours,
                            _find(rows, side="floor", **meta), None))
     return out

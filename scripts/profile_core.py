@@ -97,7 +97,7 @@ def run_steps(batch: int, agents: int, seconds: float, graph: str = "complete", 
     action = np.ascontiguousarray(np.random.default_rng(0).uniform(-1.0, 1.0, (batch, agents, sim.A)))
     kernel = simmod.step_kernel_serial
     simmod.use_threads(True)
-    args = (sim.params, sim.state, sim.outputs, sim.work, action, True)
+    args = (sim.params, sim.state, sim.outputs, sim.work, action, True, True)  # the task layer, the infos
     step = simmod.entry_point(kernel, args)
     step(*args)
     n = write_perf_map(kernel, Path(f"/tmp/perf-{os.getpid()}.map"))

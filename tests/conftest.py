@@ -7,8 +7,16 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")  # the renderer must never open a window in the tests
 
 import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 from auv_formation_env import auv_formation_v0  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_the_session_tmp(tmp_path_factory):
+    """Stable-Baselines3 makes a log folder at every ``learn`` (``SB3-<date>`` in /tmp unless ``SB3_LOGDIR``
+    says where): the suite's go under its own temporary directory, which pytest prunes, not into /tmp."""
+    os.environ.setdefault("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3")))
 
 
 def random_actions(env, rng: np.random.Generator, agents=None) -> dict[str, np.ndarray]:

@@ -90,7 +90,7 @@ def test_env_benchmark_has_every_row(env_run) -> None:
     assert parallel == {("ours", 3), ("mpe2", 3), ("ours", 10), ("mpe2", 10)}
     batched = {(r["side"], r.get("scenario"), r["batch"], r["threads_requested"]) for r in _rows(result, "batched")}
     expected = {(side, scenario, b, t) for b in QUICK_BATCHES for t in threads
-                for side, scenario in (("ours", None), ("floor", None), ("vmas", "simple_spread"),
+                for side, scenario in (("ours", None), ("core", None), ("floor", None), ("vmas", "simple_spread"),
                                        ("vmas", "navigation"))}
     assert batched == expected
     assert [r["n_agents"] for r in _rows(result, "split")] == [3]
@@ -104,7 +104,7 @@ def test_env_benchmark_has_every_row(env_run) -> None:
     sparse = {(r["batch"], r.get("copy"), r["n_agents"]) for r in _rows(result, "sparse_fleet")}
     assert sparse == {(b, c, n) for b, c in ((1, None), (benchmark.SPARSE_FLEET_BATCH, True),
                                              (benchmark.SPARSE_FLEET_BATCH, False)) for n in QUICK_AGENTS}
-    assert len(result["rows"]) == 4 + 4 * len(QUICK_BATCHES) * len(threads) + 1 + 2 * len(QUICK_AGENTS) \
+    assert len(result["rows"]) == 4 + 5 * len(QUICK_BATCHES) * len(threads) + 1 + 2 * len(QUICK_AGENTS) \
         + 2 * len(QUICK_BATCHES) * len(QUICK_AGENTS) + 3 * len(QUICK_AGENTS) + 3
 
 
@@ -190,10 +190,10 @@ def test_env_benchmark_records_which_peer_versions_ran(env_run) -> None:
 def test_env_benchmark_ratios_and_markdown(env_run) -> None:
     result, stdout, _, out = env_run
     threads = result["plan"]["threads"]
-    # parallel N=3, 10; per B and thread count: 2 VMAS scenarios and the plant floor (no 5M target at the quick
-    # sizes); no N=256 at the quick sizes, but the sparse fleet's N=10 / N=3 (single, batched with and without
-    # copy; no target); the layer over its floor
-    assert len(result["ratios"]) == 2 + 3 * len(QUICK_BATCHES) * len(threads) + 3 + 1
+    # parallel N=3, 10; per B and thread count: 2 VMAS scenarios, the core without infos against simple_spread
+    # and the plant floor (no 5M target at the quick sizes); no N=256 at the quick sizes, but the sparse fleet's
+    # N=10 / N=3 (single, batched with and without copy; no target); the layer over its floor
+    assert len(result["ratios"]) == 2 + 4 * len(QUICK_BATCHES) * len(threads) + 3 + 1
     sparse = [e for e in result["ratios"] if e["comparison"].startswith("ring, consensus_substeps=degree")]
     assert [e["target"] for e in sparse] == [None] * 3 and all(e["at_most"] for e in sparse)
     for entry in result["ratios"][:-1]:  # the last, the layer over its floor, is a difference over 3 steps: any sign
@@ -255,6 +255,7 @@ def _fake_rows(plan: benchmark.Plan, rate: float) -> list[dict[str, Any]]:
             meta = {"group": "batched", "batch": b, "threads_requested": t}
             rows += [{"case": f"o{b}/{t}", **meta, "side": "ours", "agent_steps_per_s": rate,
                       "us_per_agent_step": 1e6 / rate},
+                     {"case": f"k{b}/{t}", **meta, "side": "core", "agent_steps_per_s": 4 * rate},
                      {"case": f"f{b}/{t}", **meta, "side": "floor", "us_per_agent_step": 0.5e6 / rate}]
             rows += [{"case": f"v{s}{b}/{t}", **meta, "side": "vmas", "scenario": s, "agent_steps_per_s": 1.0}
                      for s in benchmark.VMAS_SCENARIOS]
@@ -283,7 +284,11 @@ def test_ratios_carry_issue_24s_targets_on_equal_threads() -> None:
             assert entries[f"batched B={b} N=3, {label} each side: ours / vmas navigation"]["target"] is None
             floor = entries[f"batched B={b} N=3, {label}: whole step / plant floor (distance to the hardware)"]
             assert floor["ratio"] == pytest.approx(2.0) and floor["target"] is None
+            core = entries[f"batched B={b} N=3, {label} each side: ours without infos / vmas simple_spread"]
+            assert (core["target"], core["ratio"]) == (2.0, 4e7)  # its own row, not the vector env's
+            assert f"batched B={b} N=3, {label} each side: ours without infos / vmas navigation" not in entries
         assert entries[f"batched B={b} N=3, 2 threads: ours / 5M agent-steps/s"]["meets_target"] is True
+        assert entries[f"batched B={b} N=3, 2 threads: ours without infos / 5M agent-steps/s"]["ratio"] == 8.0
         assert f"batched B={b} N=3, 1 thread: ours / 5M agent-steps/s" not in entries  # all the threads only
     single = entries["single env N=256 / N=10, cost per agent-step"]
     assert (single["ratio"], single["target"], single["at_most"], single["meets_target"]) == (3.0, 2.0, True, False)
@@ -300,6 +305,7 @@ def test_ratios_carry_issue_24s_targets_on_equal_threads() -> None:
     slow = {e["comparison"]: e for e in benchmark.ratios(_fake_rows(plan, 1.5), plan)}
     assert slow["batched B=1024 N=3, 1 thread each side: ours / vmas simple_spread"]["meets_target"] is False
     assert slow["batched B=4096 N=3, 2 threads: ours / 5M agent-steps/s"]["meets_target"] is False
+    assert slow["batched B=1024 N=3, 1 thread each side: ours without infos / vmas simple_spread"]["meets_target"]
 
 
 def test_a_skipped_cell_says_why_in_its_ratio() -> None:
@@ -392,11 +398,12 @@ def test_missing_peers_are_loud_rows(monkeypatch: pytest.MonkeyPatch, tmp_path: 
     assert stderr.count("MISSING") == len(peers)
     assert result["peers"]["mpe2"].startswith("missing: ") and result["peers"]["vmas"].startswith("missing: ")
     against_peers = [e for e in result["ratios"] if " / mpe2 " in e["comparison"] or " / vmas " in e["comparison"]]
-    assert len(against_peers) == len(peers)
+    spread = [r for r in peers if r["side"] == "vmas" and r.get("scenario") == "simple_spread"]  # and vs the core
+    assert len(against_peers) == len(peers) + len(spread)
     assert all("missing" in e and "ratio" not in e for e in against_peers)
     assert all("ratio" in e for e in result["ratios"] if e not in against_peers)  # the plant floor, the layer
     for row in result["rows"]:
-        if row["side"] == "ours" and row["group"] in ("parallel", "batched"):
+        if row["side"] in ("ours", "core") and row["group"] in ("parallel", "batched"):
             _positive_finite(row, THROUGHPUT_FIELDS)  # our rows still run
 
 

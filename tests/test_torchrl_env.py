@@ -169,3 +169,18 @@ def test_render_rgb_array_copy_zero():
     with pytest.raises(RuntimeError, match="render_mode='rgb_array'"):
         _env().render()
     env.close()
+
+
+def test_without_infos_the_core_skips_them_and_the_numbers_stay():
+    """Without info_keys, state, rendering or a task the env steps the core without its infos
+    (``FormationSim.step(..., infos=False)``); observations, rewards and flags are the bits of an env that asks
+    for infos."""
+    lean, full = _env(seed=3), _env(seed=3, info_keys=("pos_error",))
+    assert not lean._infos and full._infos and _env(state=True)._infos
+    lean_td, full_td = lean.reset(), full.reset()
+    infos_after_reset = lean._venv.sim.outputs.info.copy()
+    for action in _actions(1, STEPS):
+        lean_td, full_td = _step(lean, lean_td, action), _step(full, full_td, action)
+        for key in (("auv", "observation"), ("auv", "reward"), "done", "terminated", "truncated"):
+            assert torch.equal(lean_td[key], full_td[key]), key
+    assert np.array_equal(lean._venv.sim.outputs.info, infos_after_reset)  # never written by a step

@@ -322,3 +322,42 @@ def test_final_info_holds_the_finished_episodes_values(copy):
                 checked += 1
                 env.reset()
     assert checked >= 2 * B
+
+
+_NOT_INFOS = ("obs", "reward", "costs", "terms", "terminated", "truncated", "nonfinite", "diverged", "ref",
+              "pos_error", "heading_error", "formation_error", "min_distance", "collision")
+
+
+@pytest.mark.parametrize("b", [1, 70], ids=["single", "pooled"])
+def test_a_step_without_infos_changes_no_other_bit_and_writes_no_infos(b):
+    """``FormationSim.step(..., infos=False)`` (what the native TorchRL env runs without info_keys): the state
+    and every output but the packed infos and message tables are the same bits as a full step's, over steps
+    with packet loss, a random current and payloads and a reset of some copies between them; the info rows and
+    message tables are not written (they hold what the last reset left), and ``renew_outputs`` renews only the
+    observations."""
+    from auv_formation_env.config import make_config
+    from auv_formation_env.core.sim import FormationSim
+
+    cfg = make_config(**STOCHASTIC, max_cycles=10**6, divergence_bound=1e9, terminate_on_collision=False)
+    full, lean = FormationSim(cfg, b), FormationSim(cfg, b)
+    seeds = np.arange(b, dtype=np.uint64) + SEED
+    for sim in (full, lean):
+        sim.reset(seeds=seeds)
+    rng = np.random.default_rng(3)
+    mask = np.arange(b) % 2 == 0
+    for k in range(24):
+        if k == 12:
+            for sim in (full, lean):
+                sim.reset(mask=mask, seeds=seeds + 100)
+        left = (lean.outputs.info.copy(), lean.outputs.messages.copy())
+        info_array = lean.outputs.info
+        action = rng.uniform(-1.0, 1.0, (b, cfg.n_agents, cfg.action_dim))
+        full.step(action, renew_outputs=k % 2 == 1)
+        lean.step(action, renew_outputs=k % 2 == 1, infos=False)
+        for name in _NOT_INFOS:
+            assert np.array_equal(getattr(full.outputs, name), getattr(lean.outputs, name)), (k, name)
+        for name in ("x", "theta", "theta_dot", "table", "age", "valid", "tau", "n_heard", "t"):
+            assert np.array_equal(getattr(full.state, name), getattr(lean.state, name)), (k, name)
+        assert np.array_equal(lean.outputs.info, left[0]) and np.array_equal(lean.outputs.messages, left[1]), k
+        assert lean.outputs.info is info_array  # not renewed either
+        assert not np.array_equal(full.outputs.info, left[0])  # a full step does write them

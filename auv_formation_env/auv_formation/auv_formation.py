@@ -223,12 +223,13 @@ def validate_actions(actions: np.ndarray, agent_names: list[str], action_dim: in
         raise ValueError(non_finite_message(np.argwhere(~finite), agent_names))
 
 
-def step_core(sim: FormationSim, actions: np.ndarray, agent_names: list[str], renew_outputs: bool = False) -> dict:
-    """``sim.step(actions, renew_outputs)`` for actions (B, N, A) of the right shape and type, whose finiteness the
-    core checks: its refusal of a NaN or inf, before any change (``core.sim.NonFiniteActions``), raised as
-    :func:`validate_actions`' error, each copy and agent named. The batched envs step through it."""
+def step_core(sim: FormationSim, actions: np.ndarray, agent_names: list[str], renew_outputs: bool = False,
+              infos: bool = True) -> dict:
+    """``sim.step(actions, renew_outputs, infos)`` for actions (B, N, A) of the right shape and type, whose
+    finiteness the core checks: its refusal of a NaN or inf, before any change (``core.sim.NonFiniteActions``),
+    raised as :func:`validate_actions`' error, each copy and agent named. The batched envs step through it."""
     try:
-        return sim.step(actions, renew_outputs)
+        return sim.step(actions, renew_outputs, infos)
     except NonFiniteActions as exc:
         raise ValueError(non_finite_message(exc.where, agent_names)) from None
 

@@ -127,29 +127,31 @@ class ResetParams(NamedTuple):
 
 # ---------------------------------------------------------------------------------------------- kernels
 @njit_unit
-def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, rk, plant) -> None:
+def _step_chunk(P, S, O, W, lo: int, hi: int, action, with_task: bool, with_infos: bool, rk, plant) -> None:
     """Copies lo..hi-1's step: the physics (per copy, then the chunk's integrations at once, core.physics),
-    then (unless a user task replaces it) the task layer and the infos."""
+    then (unless a user task replaces it) the task layer and (``with_infos``) the infos."""
     physics_actions(P, S, lo, hi, action)
     for b in range(lo, hi):
         physics_head(P, S, W, b)
     physics_chunk(P, S, W, lo, hi, rk, plant)
     physics_tail(P, S, W, lo, hi)
     if with_task:
-        task_chunk(P, S, O, W, lo, hi)
-        for b in range(lo, hi):
-            info_copy(P, S, O, b)
+        task_chunk(P, S, O, W, lo, hi, with_infos)
+        if with_infos:
+            for b in range(lo, hi):
+                info_copy(P, S, O, b)
 
 
-def _step_loop(P, S, O, W, action, with_task: bool) -> bool:
+def _step_loop(P, S, O, W, action, with_task: bool, with_infos: bool) -> bool:
     """One control step of every copy, chunk by chunk: the physics, then (unless a user task replaces it) the
-    task layer. False, before any change, if an action is NaN or inf (:func:`physics.finite_actions`)."""
+    task layer, and the infos unless ``with_infos`` is False (:meth:`FormationSim.step`'s ``infos``). False,
+    before any change, if an action is NaN or inf (:func:`physics.finite_actions`)."""
     if not finite_actions(action):
         return False
     n_copies = S.t.shape[0]
     for c in prange(W.rkc.shape[0]):
         lo, hi = chunk_bounds(P, c, n_copies)
-        _step_chunk(P, S, O, W, lo, hi, action, with_task, W.rkc[c], W.plant[c])
+        _step_chunk(P, S, O, W, lo, hi, action, with_task, with_infos, W.rkc[c], W.plant[c])
     return True
 
 
@@ -158,9 +160,10 @@ step_kernel_serial = njit_serial(_step_loop)  # below PARALLEL_MIN_BATCH copies:
 
 
 @njit_kernel
-def step_kernel(P, S, O, W, action, with_task: bool) -> bool:
+def step_kernel(P, S, O, W, action, with_task: bool, with_infos: bool) -> bool:
     """:func:`_step_loop` over numba's thread pool."""
-    return _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task)
+    return _step_copies(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), unmanaged(action), with_task,
+                        with_infos)
 
 
 @njit_unit
@@ -367,7 +370,7 @@ def use_threads(serial: bool) -> None:
 
 @njit_kernel
 def task_kernel(P, S, O, W) -> None:
-    task_chunk(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), 0, S.t.shape[0])
+    task_chunk(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), 0, S.t.shape[0], True)
 
 
 @njit_kernel
@@ -580,7 +583,7 @@ class FormationSim:
         return self._no_pose if value is None else np.ascontiguousarray(np.asarray(value, dtype=float))
 
     # ------------------------------------------------------------------ step
-    def step(self, action: np.ndarray, renew_outputs: bool = False) -> dict[str, Any]:
+    def step(self, action: np.ndarray, renew_outputs: bool = False, infos: bool = True) -> dict[str, Any]:
         """Advance every copy by one control period under ``action`` (B, N, A), normalised to [-1, 1].
 
         An action with a NaN or inf is refused by the kernel before it changes anything
@@ -588,15 +591,23 @@ class FormationSim:
         the task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_outputs``:
         write the observations (``task_obs`` too), the packed infos and the message tables into new arrays
         (:meth:`renew_outputs`).
+
+        ``infos=False`` (0.6.4) skips the infos: the step writes neither the packed info rows nor the message
+        tables (``outputs.info``, ``outputs.messages``; in ``out``: ``info``, ``messages``, ``truth_current``),
+        which keep what the last step or reset that wrote them left, and ``renew_outputs`` renews the
+        observations alone. Everything else (the state, observations, rewards, costs, flags) is the same bits as
+        with the infos (``tests/test_vector.py``): a consumer that reads no infos (the native TorchRL env without
+        ``info_keys``) saves their cost. A user task's ``after_step`` then sees those stale infos.
         """
         a = np.ascontiguousarray(action, dtype=np.float64)
         before = self._snapshot() if self.guarded else None
         previous = (self.outputs, self.task_obs, self.task_info)
+        infos = bool(infos)
         if renew_outputs:  # evaluate need not write every row: it then starts from the old values
-            self.renew_outputs(keep=None if self.compiled else np.ones(self.B, dtype=bool))
+            self.renew_outputs(keep=None if self.compiled else np.ones(self.B, dtype=bool), infos=infos)
         try:
             kernel = step_kernel_serial if self._serial_now() else _pooled(step_kernel)
-            args = (self.params, self.state, self.outputs, self.work, a, self.compiled)
+            args = (self.params, self.state, self.outputs, self.work, a, self.compiled, infos)
             if not _plain_array(a, 3):
                 stepped = kernel(*args)
             else:
@@ -607,7 +618,8 @@ class FormationSim:
                 raise NonFiniteActions(a)
             if not self.compiled:
                 self.task.evaluate(self)
-                info_kernel(self.params, self.state, self.outputs)
+                if infos:
+                    info_kernel(self.params, self.state, self.outputs)
             self._finish()
             if self.hooked:
                 self.task.after_step(self)
@@ -636,16 +648,22 @@ class FormationSim:
         parent had started GNU OpenMP (``core.jit.pool_usable``)."""
         return self.serial or not pool_usable()
 
-    def renew_outputs(self, keep: np.ndarray | None = None) -> None:
+    def renew_outputs(self, keep: np.ndarray | None = None, infos: bool = True) -> None:
         """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new
         arrays, so that the old ones can be handed out without a copy: the simulator never writes them again.
 
         Every step of the compiled task writes every row of the three (of ``messages`` each receiver's span of
         senders: the other pairs are laid out here, :meth:`_renewed_messages`); ``keep`` (B,) bool copies those
         copies' rows over (for a reset of the other copies, which writes only theirs). Without ``keep`` the new
-        arrays hold garbage until the next step.
+        arrays hold garbage until the next step. ``infos=False``: the observations alone (for a step without
+        the infos, :meth:`step`).
         """
         o = self.outputs
+        if not infos:
+            if self.task_obs is not None:
+                self.task_obs = _renewed(self.task_obs, keep)
+            self._use_outputs(o._replace(obs=_renewed(o.obs, keep)))
+            return
         new = {k: _renewed(getattr(o, k), keep) for k in _RENEWED}
         new["messages"] = self._renewed_messages(keep)
         if self.task_obs is not None:

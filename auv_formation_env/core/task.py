@@ -522,9 +522,10 @@ def chunk_errors(P, S, O, W, lo: int, hi: int) -> None:
 
 
 @njit_unit
-def task_tail(P, S, O, W, b: int) -> None:
-    """Observation, termination and the infos' message table of copy b (after :func:`chunk_reference`, the
-    heading errors' sin and cos in ``W.he_sin``, ``W.he_cos`` and the rewards of its chunk)."""
+def task_tail(P, S, O, W, b: int, with_infos: bool) -> None:
+    """Observation, termination and (``with_infos``) the infos' message table of copy b (after
+    :func:`chunk_reference`, the heading errors' sin and cos in ``W.he_sin``, ``W.he_cos`` and the rewards of its
+    chunk)."""
     x, pos_error, min_distance = S.x[b], O.pos_error[b], O.min_distance[b]
     table, age, act, c = S.table[b], S.age[b], S.action[b], chunk_of(P, b)
     hear_lo, hear_hi = P.spans[0, 0], P.spans[0, 1]  # receiver i's senders lie in range(hear_lo[i], hear_hi[i])
@@ -533,16 +534,17 @@ def task_tail(P, S, O, W, b: int) -> None:
     flags = termination(x, pos_error, min_distance, S.step[b], P.divergence_bound, P.safety_radius,
                         P.terminate_on_collision, P.max_cycles, W.blown[b])
     O.nonfinite[b], O.diverged[b], O.terminated[b], O.truncated[b] = flags
-    message_table(table, age, P.timeout, hear_lo, hear_hi, O.messages[b])
+    if with_infos:
+        message_table(table, age, P.timeout, hear_lo, hear_hi, O.messages[b])
 
 
 @njit_unit
-def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
+def task_chunk(P, S, O, W, lo: int, hi: int, with_infos: bool) -> None:
     """The task layer of copies lo..hi-1 after their physics: the sin and cos of every path angle of the chunk
     in one loop (which vectorises), the references of the chunk's agents with their path headings in one loop
     (:func:`chunk_reference`), the errors of the chunk's copies at once (component first: :func:`errors`), the
     sin and cos of every heading error of the chunk in one loop, the rewards of all its agents in one loop, then
-    observation, termination and the message table of the infos per copy."""
+    observation, termination and (``with_infos``) the message table of the infos per copy."""
     path_trig(P.path_kind, P.path_prm, chunk_rows(S.theta, lo, hi), chunk_rows(W.path_sin, lo, hi),
               chunk_rows(W.path_cos, lo, hi))  # the chunk's rows as flat views (chunks.chunk_rows)
     chunk_reference(P, S, O, W, lo, hi)
@@ -553,10 +555,10 @@ def task_chunk(P, S, O, W, lo: int, hi: int) -> None:
             P.weights, P.tracking_scale, P.formation_scale, chunk_rows(O.costs, lo, hi), chunk_rows(O.terms, lo, hi),
             chunk_rows(O.reward, lo, hi))
     for b in range(lo, hi):
-        task_tail(P, S, O, W, b)
+        task_tail(P, S, O, W, b, with_infos)
 
 
 @njit_unit
 def task_copy(P, S, O, W, b: int) -> None:
     """The task layer of copy b alone (:func:`task_chunk`)."""
-    task_chunk(P, S, O, W, b, b + 1)
+    task_chunk(P, S, O, W, b, b + 1, True)
