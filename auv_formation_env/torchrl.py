@@ -26,8 +26,8 @@ together, so the group flags repeat the root's). D comes from the underlying env
 * **Infos**: off by default (they cost time). ``info_keys=("pos_error", ...)`` adds the named fields of
   ``core.info.INFO_FIELDS`` under ``("auv", "info", key)`` (B, N, ...); per-copy fields (``t``,
   ``truth_current``) are repeated per agent. Privileged fields need ``privileged_info=True``. Without
-  ``info_keys``, ``state``, ``render_mode`` and ``task``, the core does not compute them at all (since 0.6.4:
-  ``FormationSim.step(..., infos=False)``; the same observations, rewards and flags, bit for bit).
+  ``info_keys``, ``render_mode`` and ``task``, the core does not compute them at all (since 0.6.4:
+  ``FormationSim.step(..., infos=False)``; the same observations, rewards, flags and state, bit for bit).
 * **Rendering**: ``render_mode="rgb_array"`` makes ``env.render()`` return copy 0 as an (H, W, 3) uint8 array
   (the PettingZoo env's renderer, with its trails).
 * **Config**: every other keyword is an ``auv_formation_v0`` keyword, validated by ``config.make_config``;
@@ -73,6 +73,15 @@ def fleet_state(out: dict[str, Any], step_count: np.ndarray, max_cycles: int) ->
     per_agent = np.concatenate([own, rel, payload], axis=2).reshape(own.shape[0], -1)
     extra = np.concatenate([out["truth_current"], (step_count / max_cycles)[:, None]], axis=1)
     return np.concatenate([per_agent, extra], axis=1).astype(np.float32)
+
+
+def _true_current(sim: Any) -> np.ndarray:
+    """(B, 2) the true earth-frame current of every copy (m/s) from the simulator's state: the value
+    ``core.info.info_copy`` writes into ``truth_current`` (the same sum, zero without a current), read without
+    the infos (a step with ``infos=False`` leaves those rows as they were)."""
+    if not sim.params.has_current:
+        return np.zeros((sim.B, 2))
+    return sim.state.cur_mean + sim.state.cur_w
 
 
 def _info_fields(privileged: bool) -> dict[str, Any]:
@@ -139,9 +148,10 @@ class AUVFormationTorchRLEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([self.num_envs]))
         self._pending_seed: int | None = None
         self._view = None if self.render_mode is None else _RenderView(self._venv, config)
-        # a step that hands out no infos (and no state, frame or user task that could read them) skips them in
-        # the core (FormationSim.step's infos=False: the same observations, rewards and flags, bit for bit)
-        self._infos = bool(self.info_keys) or self.return_state or self._view is not None or task is not None
+        # a step that hands out no infos (and no frame or user task that could read them) skips them in the core
+        # (FormationSim.step's infos=False: the same observations, rewards and flags, bit for bit); the state
+        # takes the true current from the simulator's state (_true_current), not from the info rows
+        self._infos = bool(self.info_keys) or self._view is not None or task is not None
         self._renderer: Any = None
         self._make_specs()
         if seed is not None:
@@ -254,7 +264,8 @@ class AUVFormationTorchRLEnv(EnvBase):
                                   "truncated": trunc}
         if self.return_state:
             sim = self._venv.sim
-            source["state"] = torch.from_numpy(fleet_state(out, sim.step_count, self.config.max_cycles))
+            state = fleet_state({**out, "truth_current": _true_current(sim)}, sim.step_count, self.config.max_cycles)
+            source["state"] = torch.from_numpy(state)
         td = TensorDict(source, batch_size=(B,))
         return td if self.device == torch.device("cpu") else td.to(self.device)
 

@@ -12,7 +12,7 @@ pytest.importorskip("torchrl", reason="torchrl is not installed (pip install -e 
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from auv_formation_env import auv_formation_v0  # noqa: E402
-from auv_formation_env.torchrl import AUVFormationTorchRLEnv  # noqa: E402
+from auv_formation_env.torchrl import AUVFormationTorchRLEnv, _true_current  # noqa: E402
 from auv_formation_env.vector import AUVFormationVectorEnv  # noqa: E402
 
 B, N, STEPS = 3, 3, 6
@@ -171,16 +171,21 @@ def test_render_rgb_array_copy_zero():
     env.close()
 
 
-def test_without_infos_the_core_skips_them_and_the_numbers_stay():
-    """Without info_keys, state, rendering or a task the env steps the core without its infos
-    (``FormationSim.step(..., infos=False)``); observations, rewards and flags are the bits of an env that asks
-    for infos."""
-    lean, full = _env(seed=3), _env(seed=3, info_keys=("pos_error",))
-    assert not lean._infos and full._infos and _env(state=True)._infos
+@pytest.mark.parametrize("kw", [{}, {"state": True, "current": "gauss_markov"}], ids=["plain", "state"])
+def test_without_infos_the_core_skips_them_and_the_numbers_stay(kw):
+    """Without info_keys, rendering or a task the env steps the core without its infos
+    (``FormationSim.step(..., infos=False)``); observations, rewards, flags and the state (whose true current
+    comes from the simulator's state, not from the info rows) are the bits of an env that asks for infos."""
+    lean, full = _env(seed=3, **kw), _env(seed=3, info_keys=("pos_error",), **kw)
+    assert not lean._infos and full._infos
     lean_td, full_td = lean.reset(), full.reset()
     infos_after_reset = lean._venv.sim.outputs.info.copy()
+    keys = [("auv", "observation"), ("auv", "reward"), "done", "terminated", "truncated"] + ["state"] * bool(kw)
     for action in _actions(1, STEPS):
         lean_td, full_td = _step(lean, lean_td, action), _step(full, full_td, action)
-        for key in (("auv", "observation"), ("auv", "reward"), "done", "terminated", "truncated"):
+        for key in keys:
             assert torch.equal(lean_td[key], full_td[key]), key
+        sim = full._venv.sim  # the state's current is the info rows' truth_current, bit for bit
+        assert np.array_equal(_true_current(sim), sim.out["truth_current"])
     assert np.array_equal(lean._venv.sim.outputs.info, infos_after_reset)  # never written by a step
+    assert not kw or np.abs(_true_current(full._venv.sim)).min() > 0  # a current that moves was compared
