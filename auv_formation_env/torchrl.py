@@ -68,11 +68,18 @@ def fleet_state(out: dict[str, Any], step_count: np.ndarray, max_cycles: int) ->
     """(B, N (OWN_DIM + 3) + 3) float32: the PettingZoo env's ``state()`` for every copy (own observation,
     position error / 20 m and payload / 100 kg per agent, then the current (2,) and the elapsed fraction)."""
     own = out["obs"][:, :, :OWN_DIM]
-    rel = (out["eta"][..., :2] - out["eta_d"][..., :2]) / 20.0
-    payload = out["truth_payload"][..., None] / 100.0
-    per_agent = np.concatenate([own, rel, payload], axis=2).reshape(own.shape[0], -1)
-    extra = np.concatenate([out["truth_current"], (step_count / max_cycles)[:, None]], axis=1)
-    return np.concatenate([per_agent, extra], axis=1).astype(np.float32)
+    b, n = own.shape[:2]
+    state = np.empty((b, n * (OWN_DIM + 3) + 3), dtype=np.float32)
+    per_agent = state[:, :-3].reshape(b, n, OWN_DIM + 3)  # a view: each part is cast once as it is stored, the
+    per_agent[..., :OWN_DIM] = own  # same floats as concatenating in float64 and casting (0.6.4: half the time)
+    eta, eta_d, rel = out["eta"], out["eta_d"], np.empty((b, n))
+    for k in range(2):  # a component at a time: NumPy's loops over (B, N, 2) views ran 3x slower
+        np.subtract(eta[..., k], eta_d[..., k], out=rel)
+        np.divide(rel, 20.0, out=per_agent[..., OWN_DIM + k], casting="same_kind")
+    np.divide(out["truth_payload"], 100.0, out=per_agent[..., OWN_DIM + 2], casting="same_kind")
+    state[:, -3:-1] = out["truth_current"]
+    state[:, -1] = step_count / max_cycles
+    return state
 
 
 def _true_current(sim: Any) -> np.ndarray:

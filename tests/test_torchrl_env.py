@@ -67,11 +67,21 @@ def test_same_numbers_as_the_vector_env():
 
 
 def test_state_matches_the_pettingzoo_state():
-    env = _env(num_envs=1, state=True, seed=5)
-    pz = auv_formation_v0.parallel_env(max_cycles=STEPS)
+    """Bit for bit, at the reset and after every step, with a Gauss-Markov current and payload changes: the
+    TorchRL env builds the state part by part in float32 without the infos (``fleet_state``, ``_true_current``),
+    the PettingZoo env by concatenating in float64 from its infos."""
+    kw = {"current": "gauss_markov", "payload_random_mass": 30.0}
+    env = _env(num_envs=1, state=True, seed=5, **kw)
+    pz = auv_formation_v0.parallel_env(max_cycles=STEPS, **kw)
     pz.reset(seed=5)
     td = env.reset()
-    np.testing.assert_allclose(td["state"][0].numpy(), pz.state(), rtol=1e-6, atol=1e-6)
+    assert not env._infos
+    assert np.array_equal(td["state"][0].numpy(), pz.state())
+    for action in _actions(4, STEPS - 1, b=1):
+        td = _step(env, td, action)
+        pz.step({a: action[0, i] for i, a in enumerate(pz.possible_agents)})
+        assert np.array_equal(td["state"][0].numpy(), pz.state())
+    assert np.abs(td["state"][0].numpy()[-3:-1]).min() > 0  # the current moved the compared entries
 
 
 def test_partial_reset_keeps_the_other_copies():
