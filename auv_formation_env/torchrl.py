@@ -82,15 +82,6 @@ def fleet_state(out: dict[str, Any], step_count: np.ndarray, max_cycles: int) ->
     return state
 
 
-def _true_current(sim: Any) -> np.ndarray:
-    """(B, 2) the true earth-frame current of every copy (m/s) from the simulator's state: the value
-    ``core.info.info_copy`` writes into ``truth_current`` (the same sum, zero without a current), read without
-    the infos (a step with ``infos=False`` leaves those rows as they were)."""
-    if not sim.params.has_current:
-        return np.zeros((sim.B, 2))
-    return sim.state.cur_mean + sim.state.cur_w
-
-
 def _info_fields(privileged: bool) -> dict[str, Any]:
     return {f.name: f for f in INFO_FIELDS if privileged or not f.privileged}
 
@@ -157,7 +148,7 @@ class AUVFormationTorchRLEnv(EnvBase):
         self._view = None if self.render_mode is None else _RenderView(self._venv, config)
         # a step that hands out no infos (and no frame or user task that could read them) skips them in the core
         # (FormationSim.step's infos=False: the same observations, rewards and flags, bit for bit); the state
-        # takes the true current from the simulator's state (_true_current), not from the info rows
+        # takes the true current from the simulator's state (FormationSim.true_current), not from the info rows
         self._infos = bool(self.info_keys) or self._view is not None or task is not None
         self._renderer: Any = None
         self._make_specs()
@@ -271,7 +262,7 @@ class AUVFormationTorchRLEnv(EnvBase):
                                   "truncated": trunc}
         if self.return_state:
             sim = self._venv.sim
-            state = fleet_state({**out, "truth_current": _true_current(sim)}, sim.step_count, self.config.max_cycles)
+            state = fleet_state({**out, "truth_current": sim.true_current()}, sim.step_count, self.config.max_cycles)
             source["state"] = torch.from_numpy(state)
         td = TensorDict(source, batch_size=(B,))
         return td if self.device == torch.device("cpu") else td.to(self.device)

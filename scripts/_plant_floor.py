@@ -84,7 +84,7 @@ def plant_chunks(sim: Any) -> PlantChunks:
     arrays = {name: np.zeros((count, k * width)) for name, k in (("x", 6), ("tau", 3), ("minv", 3), ("dm", 1),
                                                                    ("current", 2))}
     vehicles = np.zeros(count, dtype=np.int64)
-    current = (s.cur_mean + s.cur_w) if p.has_current else np.zeros((n_b, 2))
+    current = sim.true_current()
     for c in range(count):
         lo, hi = c * size, min((c + 1) * size, n_b)
         v = (hi - lo) * n

@@ -12,7 +12,7 @@ pytest.importorskip("torchrl", reason="torchrl is not installed (pip install -e 
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from auv_formation_env import auv_formation_v0  # noqa: E402
-from auv_formation_env.torchrl import AUVFormationTorchRLEnv, _true_current  # noqa: E402
+from auv_formation_env.torchrl import AUVFormationTorchRLEnv  # noqa: E402
 from auv_formation_env.vector import AUVFormationVectorEnv  # noqa: E402
 
 B, N, STEPS = 3, 3, 6
@@ -68,8 +68,8 @@ def test_same_numbers_as_the_vector_env():
 
 def test_state_matches_the_pettingzoo_state():
     """Bit for bit, at the reset and after every step, with a Gauss-Markov current and payload changes: the
-    TorchRL env builds the state part by part in float32 without the infos (``fleet_state``, ``_true_current``),
-    the PettingZoo env by concatenating in float64 from its infos."""
+    TorchRL env builds the state part by part in float32 without the infos (``fleet_state``,
+    ``FormationSim.true_current``), the PettingZoo env by concatenating in float64 from its infos."""
     kw = {"current": "gauss_markov", "payload_random_mass": 30.0}
     env = _env(num_envs=1, state=True, seed=5, **kw)
     pz = auv_formation_v0.parallel_env(max_cycles=STEPS, **kw)
@@ -185,7 +185,8 @@ def test_render_rgb_array_copy_zero():
 def test_without_infos_the_core_skips_them_and_the_numbers_stay(kw):
     """Without info_keys, rendering or a task the env steps the core without its infos
     (``FormationSim.step(..., infos=False)``); observations, rewards, flags and the state (whose true current
-    comes from the simulator's state, not from the info rows) are the bits of an env that asks for infos."""
+    comes from the simulator's state, ``FormationSim.true_current``, not from the info rows) are the bits of an
+    env that asks for infos."""
     lean, full = _env(seed=3, **kw), _env(seed=3, info_keys=("pos_error",), **kw)
     assert not lean._infos and full._infos
     lean_td, full_td = lean.reset(), full.reset()
@@ -196,6 +197,6 @@ def test_without_infos_the_core_skips_them_and_the_numbers_stay(kw):
         for key in keys:
             assert torch.equal(lean_td[key], full_td[key]), key
         sim = full._venv.sim  # the state's current is the info rows' truth_current, bit for bit
-        assert np.array_equal(_true_current(sim), sim.out["truth_current"])
+        assert np.array_equal(sim.true_current(), sim.out["truth_current"])
     assert np.array_equal(lean._venv.sim.outputs.info, infos_after_reset)  # never written by a step
-    assert not kw or np.abs(_true_current(full._venv.sim)).min() > 0  # a current that moves was compared
+    assert not kw or np.abs(full._venv.sim.true_current()).min() > 0  # a current that moves was compared

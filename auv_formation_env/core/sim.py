@@ -493,6 +493,14 @@ class FormationSim:
     def step_count(self) -> np.ndarray:
         return self.state.step
 
+    def true_current(self) -> np.ndarray:
+        """(B, 2) every copy's true earth-frame current over the last step (m/s; zero without a current) from the
+        state: the sum ``info.info_copy`` writes into ``truth_current`` and the plant feels, also after a step
+        with ``infos=False``."""
+        if not self.params.has_current:
+            return np.zeros((self.B, 2))
+        return self.state.cur_mean + self.state.cur_w
+
     @property
     def keys(self) -> np.ndarray:
         return self.state.keys
@@ -659,13 +667,9 @@ class FormationSim:
         the infos, :meth:`step`).
         """
         o = self.outputs
-        if not infos:
-            if self.task_obs is not None:
-                self.task_obs = _renewed(self.task_obs, keep)
-            self._use_outputs(o._replace(obs=_renewed(o.obs, keep)))
-            return
-        new = {k: _renewed(getattr(o, k), keep) for k in _RENEWED}
-        new["messages"] = self._renewed_messages(keep)
+        new = {k: _renewed(getattr(o, k), keep) for k in (_RENEWED if infos else ("obs",))}
+        if infos:
+            new["messages"] = self._renewed_messages(keep)
         if self.task_obs is not None:
             self.task_obs = _renewed(self.task_obs, keep)
         self._use_outputs(o._replace(**new))
