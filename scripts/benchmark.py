@@ -191,15 +191,11 @@ def make_plan(repeats: int | None, steps: int | None, quick: bool, window_s: flo
 
 def pin_numba_threads(threads: int) -> Callable[[], None]:
     """``pin()``: the next steps of our batched env (B >= ``core.sim.PARALLEL_MIN_BATCH``) run on ``threads`` of
-    numba's threads. ``core.sim.use_threads`` sets the whole pool for such a step only when the count it set
-    last differs, so the pool is first set as the simulator sets it, then cut to ``threads`` (a row records the
-    count read back after its timed loops: ``threads``)."""
+    numba's threads (the calling thread's ``numba.set_num_threads``, which the simulator's kernels use as it
+    is; a row records the count read back after its timed loops: ``threads``)."""
     import numba
 
-    from auv_formation_env.core.sim import use_threads
-
     def pin() -> None:
-        use_threads(False)
         numba.set_num_threads(threads)
 
     return pin

@@ -96,7 +96,6 @@ def run_steps(batch: int, agents: int, seconds: float, graph: str = "complete", 
     sim = env.sim
     action = np.ascontiguousarray(np.random.default_rng(0).uniform(-1.0, 1.0, (batch, agents, sim.A)))
     kernel = simmod.step_kernel_serial
-    simmod.use_threads(True)
     args = (sim.params, sim.state, sim.outputs, sim.work, action, True, True)  # the task layer, the infos
     step = simmod.entry_point(kernel, args)
     step(*args)

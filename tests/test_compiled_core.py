@@ -252,7 +252,7 @@ def test_nearest_neighbours_is_a_stable_sort_with_invalid_and_nan_last():
         assert order.tolist() == expect, (n, k, i)
 
 
-@pytest.mark.parametrize(("n", "copies"), [(3, 8), (3, 1), (10, 4), (10, 16), (1, 5)])
+@pytest.mark.parametrize(("n", "copies"), [(3, 8), (3, 1), (10, 4), (10, 16), (1, 5), (40, 1)])
 def test_errors_of_many_copies_match_each_copy_alone_bit_for_bit(n, copies):
     """``task.errors`` over C copies at once (component first: the copies innermost where C >= n, else each copy's
     agents, contiguous for a copy alone) against a plain-Python reference of its definition, per copy: the same
@@ -269,7 +269,7 @@ def test_errors_of_many_copies_match_each_copy_alone_bit_for_bit(n, copies):
     x[rng.random((copies, 6 * n)) < 0.02] = np.inf
     out = [np.full(copies * n, -7.0) for _ in range(4)]
     collision = np.zeros(copies * n, dtype=bool)
-    errors(x.reshape(-1), ref.reshape(-1), n, 4.0, np.empty(6 * copies * n), *out, collision)
+    errors(x.reshape(-1), ref.reshape(-1), n, 4.0, np.empty(6 * copies * n + 4 * n + 1), *out, collision)
     with np.errstate(invalid="ignore", over="ignore"):  # inf - inf in the reference, as in the core
         for c in range(copies):
             px, py = x[c, 0::6], x[c, 1::6]

@@ -216,3 +216,31 @@ def test_serial_and_pooled_kernels_give_the_same_bits():
         outs = [{k: np.array(v) for k, v in sim.step(a).items() if k != "terms"} for sim in sims]
         for k in outs[0]:
             assert np.array_equal(outs[0][k], outs[1][k], equal_nan=True), k
+
+
+def test_a_batched_env_steps_on_the_callers_numba_thread_count():
+    """``numba.set_num_threads(k)`` before a batched env's first reset and step holds through them (until 0.6.5
+    the first batched kernel of each calling thread reset the count to the whole pool), and the numbers do not
+    depend on it: the chunks are fixed when the simulator is built (``core.chunks``)."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs a numba pool of at least 2 threads")
+    results: dict[int, tuple[int, np.ndarray]] = {}
+
+    def run(threads: int) -> None:  # on a thread of its own: numba's count is per calling thread
+        numba.set_num_threads(threads)
+        venv = AUVFormationVectorEnv(num_envs=PARALLEL_MIN_BATCH, max_cycles=50)
+        venv.reset(seed=3)
+        rng = np.random.default_rng(3)
+        for _ in range(5):
+            obs, *_ = venv.step(rng.uniform(-1.0, 1.0, venv.action_shape))
+        results[threads] = (numba.get_num_threads(), obs)
+
+    for threads in (1, 2):
+        worker = threading.Thread(target=run, args=(threads,))
+        worker.start()
+        worker.join(TIMEOUT_S)
+        assert threads in results, f"the env on {threads} thread(s) did not finish"
+    assert [results[k][0] for k in (1, 2)] == [1, 2]
+    np.testing.assert_array_equal(results[1][1], results[2][1])

@@ -1,6 +1,7 @@
 """Pairwise work that scales (issue 24): the O(N K) neighbour selection of ``core.task.nearest_neighbours``
 against the O(N^2) rank count it replaced (kept here as the reference) and NumPy's stable argsort, on random
-keys with ties, NaN, invalid slots, infinite distances and K > N - 1, and on a real simulator's tables."""
+keys with ties, NaN, invalid slots, infinite distances and K > N - 1, and on a real simulator's tables; the
+nearest distance of a large fleet from a grid (``core.task.nearest_by_grid``) against all pairs, bit for bit."""
 
 from __future__ import annotations
 
@@ -9,7 +10,14 @@ import pytest
 
 from auv_formation_env.config import make_config
 from auv_formation_env.core.sim import FormationSim
-from auv_formation_env.core.task import _INVALID_KEY, nearest_neighbours, neighbour_keys
+from auv_formation_env.core.task import (
+    _INVALID_KEY,
+    GRID_MIN_AGENTS,
+    nearest_by_grid,
+    nearest_distances,
+    nearest_neighbours,
+    neighbour_keys,
+)
 
 
 def _before(a: float, b: float) -> bool:
@@ -226,3 +234,91 @@ def test_adjacency_spans_are_the_narrowest_ranges_holding_each_rows_pairs(seed):
                 assert (lo[i], hi[i]) == (cols[0], cols[-1] + 1)
     lo, hi = adjacency_spans(ring)
     assert np.all(hi[1:-1] - lo[1:-1] == 3) and hi[0] - lo[0] == hi[-1] - lo[-1] == max(n, 3) - 1  # 2 rows wrap
+
+
+def all_pairs_nearest(px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """min over j != i of |p_i - p_j| by its definition: NumPy's squares (x ** 2 is x * x) of the differences
+    p_i - p_j, summed x first, the least square's root; NaN sticks."""
+    d2 = (px[:, None] - px[None, :]) ** 2 + (py[:, None] - py[None, :]) ** 2
+    np.fill_diagonal(d2, np.inf)
+    return np.sqrt(d2.min(axis=1))
+
+
+def _fleets(rng: np.random.Generator) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Positions (m) that stress a grid: spread, clustered, on a line, on a lattice (ties, points on cell
+    edges), coincident pairs, a far outlier, huge coordinates with close vehicles, a wedge formation."""
+    fleets = []
+    for n in (GRID_MIN_AGENTS, GRID_MIN_AGENTS + 1, 64, 100, 256, 257):
+        fleets.append((f"uniform {n}", rng.uniform(-500.0, 500.0, n), rng.uniform(-500.0, 500.0, n)))
+    centres = rng.uniform(-5e4, 5e4, (4, 2))
+    pick = rng.integers(0, 4, 200)
+    fleets.append(("clusters", centres[pick, 0] + rng.normal(0, 2, 200), centres[pick, 1] + rng.normal(0, 2, 200)))
+    fleets.append(("line", np.sort(rng.uniform(0.0, 3000.0, 128)), np.full(128, 7.5)))
+    lattice = np.arange(144, dtype=float)
+    fleets.append(("lattice", 15.0 * (lattice % 12), 15.0 * (lattice // 12)))
+    px, py = rng.uniform(-100.0, 100.0, 64), rng.uniform(-100.0, 100.0, 64)
+    px[10], py[10] = px[20], py[20]  # two vehicles at one point: distance 0
+    fleets.append(("coincident pair", px, py))
+    px, py = rng.uniform(-100.0, 100.0, 64), rng.uniform(-100.0, 100.0, 64)
+    px[0], py[0] = 9e8, -9e8
+    fleets.append(("far outlier", px, py))
+    fleets.append(("huge coordinates", 9.9e8 + rng.uniform(0.0, 50.0, 80), -9.9e8 + rng.uniform(0.0, 50.0, 80)))
+    side = np.arange(1, 129)
+    fleets.append(("wedge", np.concatenate([-15.0 * side, [0.0], -15.0 * side[:127]]),
+                   np.concatenate([15.0 * side, [0.0], -15.0 * side[:127]])))
+    return fleets
+
+
+def test_nearest_distance_from_a_grid_has_the_bits_of_all_pairs():
+    rng = np.random.default_rng(24)
+    for name, px, py in _fleets(rng):
+        n = px.shape[0]
+        positions = np.ascontiguousarray(px), np.ascontiguousarray(py)
+        cells = np.full(4 * n + 1, -1, dtype=np.int64)
+        squares = np.full(n, -1.0)
+        assert nearest_by_grid(*positions, n, cells, squares), name  # the grid ran (it applies to each fleet)
+        nearest = np.full(n, -1.0)
+        nearest_distances(*positions, n, cells, nearest)
+        want = all_pairs_nearest(*positions)
+        np.testing.assert_array_equal(nearest, want, err_msg=name)
+        np.testing.assert_array_equal(np.sqrt(squares), want, err_msg=name)
+
+
+@pytest.mark.parametrize("case", ["nan", "inf", "beyond the plant bound", "one point"])
+def test_nearest_distance_falls_back_to_all_pairs_where_a_grid_does_not_apply(case):
+    rng = np.random.default_rng(7)
+    n = 64
+    px, py = rng.uniform(-100.0, 100.0, n), rng.uniform(-100.0, 100.0, n)
+    if case == "nan":
+        px[5] = np.nan
+    elif case == "inf":
+        py[9] = -np.inf
+    elif case == "beyond the plant bound":
+        px[3] = 2e9
+    else:
+        px[:], py[:] = 12.5, -3.0
+    cells, squares = np.zeros(4 * n + 1, dtype=np.int64), np.full(n, -1.0)
+    assert not nearest_by_grid(px, py, n, cells, squares)
+    np.testing.assert_array_equal(squares, np.full(n, -1.0))  # untouched
+    nearest = np.full(n, -1.0)
+    nearest_distances(px, py, n, cells, nearest)
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(nearest, all_pairs_nearest(px, py))  # NaN for all with a NaN, as NumPy
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_a_large_fleets_min_distance_is_the_all_pairs_minimum(batch):
+    """Through the step kernel (single and batched, each copy's grid in its chunk's scratch): ``min_distance``
+    and ``collision`` of a fleet of 64 on a ring are the all-pairs minimum of its positions, step after step."""
+    cfg = make_config(n_agents=64, comm_graph="ring", consensus_substeps="degree", formation_spacing=4.0,
+                      init_pos_noise=3.0, terminate_on_collision=False)
+    sim = FormationSim(cfg, batch)
+    out = sim.reset(seeds=np.arange(batch, dtype=np.uint64))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        for b in range(batch):
+            x = sim.state.x[b]
+            want = all_pairs_nearest(x[0::6].copy(), x[1::6].copy())
+            np.testing.assert_array_equal(out["min_distance"][b], want)
+            np.testing.assert_array_equal(out["collision"][b], want < cfg.safety_radius)
+        out = sim.step(rng.uniform(-1.0, 1.0, (batch, 64, cfg.action_dim)))

@@ -4,7 +4,10 @@
 are cut into chunks of consecutive copies (``core.chunks``); per chunk it runs the physics
 (``core.physics``: per copy, then the plant and consensus integrations of the whole chunk in one loop), then
 per copy :func:`task.task_copy` and :func:`info.info_copy` (see those modules for the order of a step).
-Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BATCH`` copies on. Below, and
+Chunks run in parallel over numba's threads (``prange``) from ``PARALLEL_MIN_BATCH`` copies on, as many as the
+calling thread's ``numba.get_num_threads()``: the whole pool (``NUMBA_NUM_THREADS``) unless the caller set
+fewer with ``numba.set_num_threads`` (until 0.6.5 the first batched step of each calling thread reset the count
+to the whole pool, a leftover of 0.2.0's single env, which stepped on the pool cut to one thread). Below, and
 in a process forked from one that had started GNU OpenMP, the same loop runs compiled without the thread
 pool (``core.jit.njit_serial``: same chunks, same bits), so that a single env never starts a threading layer:
 it works in forked children, in several threads at once and under spawn/forkserver
@@ -27,7 +30,6 @@ from __future__ import annotations
 
 import ctypes
 import sys
-import threading
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numba
@@ -295,9 +297,6 @@ def reset_kernel(P, R, S, O, W, mask, eta, nu, with_task: bool) -> None:
                   unmanaged(eta), unmanaged(nu), with_task)
 
 
-_THREADS = threading.local()  # numba thread count this module last set on each calling thread
-
-
 def entry_point(kernel: Any, args: tuple) -> Any:
     """The compiled ``kernel`` for the types of ``args``, callable without numba's dispatch.
 
@@ -347,25 +346,6 @@ def keep_heap_pages(nbytes: int, largest: int) -> None:
         _HEAP["mmap_threshold"] = threshold
     if nbytes > _HEAP["pad"] and mallopt(_M_TOP_PAD, min(int(nbytes), 2**30)) == 1:
         _HEAP["pad"] = int(nbytes)
-
-
-def _pooled(kernel: Any) -> Any:
-    """``kernel`` (a loop over copies on numba's thread pool), after giving the calling thread the whole pool."""
-    use_threads(False)
-    return kernel
-
-
-def use_threads(serial: bool) -> None:
-    """Run the next kernels of the calling thread on 1 thread (``serial``) or on numba's whole pool.
-
-    Below ``PARALLEL_MIN_BATCH`` copies waking the pool costs more than it saves, and OpenMP's idle threads
-    spin for a while after each kernel, stealing a core from the caller (e.g. an SB3 learner). numba's
-    thread count is per calling thread and is set only when it changes (the call costs ~1 us).
-    """
-    want = 1 if serial else numba.config.NUMBA_NUM_THREADS
-    if getattr(_THREADS, "n", None) != want:
-        numba.set_num_threads(want)
-        _THREADS.n = want
 
 
 @njit_kernel
@@ -578,7 +558,7 @@ class FormationSim:
         c = self.cfg
         eta = self._pose(eta if eta is not None else c.init_eta)
         nu = self._pose(nu if nu is not None else c.init_nu)
-        kernel = reset_kernel_serial if self._serial_now() else _pooled(reset_kernel)
+        kernel = reset_kernel_serial if self._serial_now() else reset_kernel
         kernel(self.params, self.reset_params, self.state, self.outputs, self.work, m, eta, nu, self.compiled)
         if not self.compiled:
             self.task.evaluate(self)
@@ -614,7 +594,7 @@ class FormationSim:
         if renew_outputs:  # evaluate need not write every row: it then starts from the old values
             self.renew_outputs(keep=None if self.compiled else np.ones(self.B, dtype=bool), infos=infos)
         try:
-            kernel = step_kernel_serial if self._serial_now() else _pooled(step_kernel)
+            kernel = step_kernel_serial if self._serial_now() else step_kernel
             args = (self.params, self.state, self.outputs, self.work, a, self.compiled, infos)
             if not _plain_array(a, 3):
                 stepped = kernel(*args)
