@@ -1,7 +1,7 @@
 """Pairwise work that scales (issue 24): the O(N K) neighbour selection of ``core.task.nearest_neighbours``
 against the O(N^2) rank count it replaced (kept here as the reference) and NumPy's stable argsort, on random
 keys with ties, NaN, invalid slots, infinite distances and K > N - 1, and on a real simulator's tables; the
-nearest distance of a large fleet from a grid (``core.task.nearest_by_grid``) against all pairs, bit for bit."""
+nearest distance of a large fleet from strips (``core.task.nearest_by_strips``) against all pairs, bit for bit."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from auv_formation_env.config import make_config
 from auv_formation_env.core.sim import FormationSim
 from auv_formation_env.core.task import (
     _INVALID_KEY,
-    GRID_MIN_AGENTS,
-    nearest_by_grid,
+    STRIPS_MIN_AGENTS,
+    nearest_by_strips,
     nearest_distances,
     nearest_neighbours,
     neighbour_keys,
@@ -245,10 +245,10 @@ def all_pairs_nearest(px: np.ndarray, py: np.ndarray) -> np.ndarray:
 
 
 def _fleets(rng: np.random.Generator) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """Positions (m) that stress a grid: spread, clustered, on a line, on a lattice (ties, points on cell
+    """Positions (m) that stress the strips: spread, clustered, on a line, on a lattice (ties, points on strip
     edges), coincident pairs, a far outlier, huge coordinates with close vehicles, a wedge formation."""
     fleets = []
-    for n in (GRID_MIN_AGENTS, GRID_MIN_AGENTS + 1, 64, 100, 256, 257):
+    for n in (STRIPS_MIN_AGENTS, STRIPS_MIN_AGENTS + 1, 64, 100, 256, 257):
         fleets.append((f"uniform {n}", rng.uniform(-500.0, 500.0, n), rng.uniform(-500.0, 500.0, n)))
     centres = rng.uniform(-5e4, 5e4, (4, 2))
     pick = rng.integers(0, 4, 200)
@@ -269,14 +269,14 @@ def _fleets(rng: np.random.Generator) -> list[tuple[str, np.ndarray, np.ndarray]
     return fleets
 
 
-def test_nearest_distance_from_a_grid_has_the_bits_of_all_pairs():
+def test_nearest_distance_from_strips_has_the_bits_of_all_pairs():
     rng = np.random.default_rng(24)
     for name, px, py in _fleets(rng):
         n = px.shape[0]
         positions = np.ascontiguousarray(px), np.ascontiguousarray(py)
         cells = np.full(4 * n + 1, -1, dtype=np.int64)
         squares = np.full(n, -1.0)
-        assert nearest_by_grid(*positions, n, cells, squares), name  # the grid ran (it applies to each fleet)
+        assert nearest_by_strips(*positions, n, cells, squares), name  # the strips ran (they apply to each fleet)
         nearest = np.full(n, -1.0)
         nearest_distances(*positions, n, cells, nearest)
         want = all_pairs_nearest(*positions)
@@ -285,7 +285,7 @@ def test_nearest_distance_from_a_grid_has_the_bits_of_all_pairs():
 
 
 @pytest.mark.parametrize("case", ["nan", "inf", "beyond the plant bound", "one point"])
-def test_nearest_distance_falls_back_to_all_pairs_where_a_grid_does_not_apply(case):
+def test_nearest_distance_falls_back_to_all_pairs_where_strips_do_not_apply(case):
     rng = np.random.default_rng(7)
     n = 64
     px, py = rng.uniform(-100.0, 100.0, n), rng.uniform(-100.0, 100.0, n)
@@ -298,7 +298,7 @@ def test_nearest_distance_falls_back_to_all_pairs_where_a_grid_does_not_apply(ca
     else:
         px[:], py[:] = 12.5, -3.0
     cells, squares = np.zeros(4 * n + 1, dtype=np.int64), np.full(n, -1.0)
-    assert not nearest_by_grid(px, py, n, cells, squares)
+    assert not nearest_by_strips(px, py, n, cells, squares)
     np.testing.assert_array_equal(squares, np.full(n, -1.0))  # untouched
     nearest = np.full(n, -1.0)
     nearest_distances(px, py, n, cells, nearest)
@@ -308,7 +308,7 @@ def test_nearest_distance_falls_back_to_all_pairs_where_a_grid_does_not_apply(ca
 
 @pytest.mark.parametrize("batch", [1, 3])
 def test_a_large_fleets_min_distance_is_the_all_pairs_minimum(batch):
-    """Through the step kernel (single and batched, each copy's grid in its chunk's scratch): ``min_distance``
+    """Through the step kernel (single and batched, each copy's strips in its chunk's scratch): ``min_distance``
     and ``collision`` of a fleet of 64 on a ring are the all-pairs minimum of its positions, step after step."""
     cfg = make_config(n_agents=64, comm_graph="ring", consensus_substeps="degree", formation_spacing=4.0,
                       init_pos_noise=3.0, terminate_on_collision=False)

@@ -171,7 +171,7 @@ class Work(NamedTuple):
     rkc: np.ndarray  # (C, 5, chunk 6 N) RK4 stages of a chunk's plant, and of its consensus
     plant: np.ndarray  # (C, chunk 14 N) a chunk's plant state, tau, 1/diag(M~), current, by component; after the
     # physics the task reuses it: the reference (task.chunk_reference: 9 N a copy), then the errors (task.errors: 6 N
-    # a copy, and a copy alone of a large fleet 4 N + 1 more as the int64 strips of task.nearest_by_grid)
+    # a copy, and a copy alone of a large fleet 4 N + 1 more as the int64 strips of task.nearest_by_strips)
     blown: np.ndarray  # (B,) bool: the plant's step left PLANT_BOUND and was undone (physics -> termination)
     rate_memo: np.ndarray  # (C, N, 2, M) a cache of consensus_terms: each sender's last M thetas and nominal rates
 

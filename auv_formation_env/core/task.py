@@ -81,8 +81,8 @@ PER_NEIGHBOR = 8
 REWARD_TERMS = ("tracking", "heading", "formation", "effort", "rate", "collision")
 MESSAGE_ROW_UNHEARD = np.array([0.0, np.inf] + [0.0] * 8)  # infos["messages"] of a pair outside the graph
 _INVALID_KEY = 1e200  # sort key of a neighbour slot without a valid message (after every valid one)
-GRID_MIN_AGENTS = 32  # nearest_distances bins a copy's vehicles into a grid from this fleet size on
-_GRID_SLACK = 1e-12  # relative to the fleet's extent: the margin of nearest_by_grid's stopping bound
+STRIPS_MIN_AGENTS = 32  # from this fleet size on, nearest_distances sorts a copy's vehicles into strips
+_STRIP_SLACK = 1e-12  # relative to the fleet's extent: the margin of nearest_by_strips' stopping bound
 _COS_PSI, _SIN_PSI = MSG_FIELDS.index("cos_psi"), MSG_FIELDS.index("sin_psi")  # a message's heading trig
 
 
@@ -123,18 +123,18 @@ def errors(x, ref, n: int, safety_radius: float, scratch, pos_error, heading_err
     agents at once.
 
     ``x`` (C 6 n,), ``ref`` (C n 9,) and the outputs (C n,) are the copies' rows as flat views (a single env:
-    C = 1); ``scratch`` (>= 6 C n + 4 n + 1,), its tail seen as int64 by :func:`nearest_by_grid`. Both pairwise
+    C = 1); ``scratch`` (>= 6 C n + 4 n + 1,), its tail seen as int64 by :func:`nearest_by_strips`. Both pairwise
     terms are all-pairs by their definitions (module docstring), n per agent whatever the graph. They run
     component first, agent i of copy c at ``i C + c`` of the scratch, so that their loops over the C copies
     vectorise (a copy's own loops over its 3 agents at N = 3 ran as scalar remainders); :func:`formation_errors`
-    and :func:`nearest_distances` say how they keep 0.5.1's bits (the nearest distance of a large fleet from a
-    grid since 0.6.5).
+    and :func:`nearest_distances` say how they keep 0.5.1's bits (the nearest distance of a large fleet from
+    strips since 0.6.5).
     """
     v = pos_error.shape[0]
     copies = v // n
     ex, ey, px, py = scratch[0:v], scratch[v:2 * v], scratch[2 * v:3 * v], scratch[3 * v:4 * v]
     mean, nearest = scratch[4 * v:5 * v], scratch[5 * v:6 * v]
-    cells = scratch[6 * v:6 * v + 4 * n + 1].view(np.int64)  # free floats as the grid's integers
+    cells = scratch[6 * v:6 * v + 4 * n + 1].view(np.int64)  # free floats as the strips' integers
     for c in range(copies):
         for i in range(n):
             r, t = c * n + i, i * copies + c
@@ -214,14 +214,14 @@ def nearest_distances(px, py, n: int, cells, nearest) -> None:
     per agent instead of one per pair. Each agent meets the j != i in ascending order (0.6.0 updated with its
     own pair too and undid that update).
 
-    A copy alone of at least ``GRID_MIN_AGENTS`` vehicles takes its minima from a grid instead
-    (:func:`nearest_by_grid`, ``cells`` its int64 scratch): the same floats, from the few vehicles near each
+    A copy alone of at least ``STRIPS_MIN_AGENTS`` vehicles takes its minima from strips instead
+    (:func:`nearest_by_strips`, ``cells`` its int64 scratch): the same floats, from the few vehicles near each
     one instead of all n (0.6.5).
     """
     copies = px.shape[0] // n
     for t in range(px.shape[0]):
         nearest[t] = np.inf
-    if copies == 1 and n >= GRID_MIN_AGENTS and nearest_by_grid(px, py, n, cells, nearest):
+    if copies == 1 and n >= STRIPS_MIN_AGENTS and nearest_by_strips(px, py, n, cells, nearest):
         for t in range(n):
             nearest[t] = math.sqrt(nearest[t])
         return
@@ -243,7 +243,7 @@ def nearest_distances(px, py, n: int, cells, nearest) -> None:
 
 
 @njit
-def nearest_by_grid(px, py, n: int, cells, nearest) -> bool:
+def nearest_by_strips(px, py, n: int, cells, nearest) -> bool:
     """nearest[i] = min over j != i of the squared distance |p_i - p_j|^2 of the n vehicles at ``px``, ``py``
     (n,), the same floats as the all-pairs loop of :func:`nearest_distances`, from strips: O(n) per copy for a
     spread fleet instead of O(n^2). False, with ``nearest`` untouched, where it does not apply (a position that
@@ -254,7 +254,7 @@ def nearest_by_grid(px, py, n: int, cells, nearest) -> bool:
     strip for a fleet in a line or a formation, a few for a swarm), and the vehicles are sorted by strip (a
     counting sort into ``cells``, int64 (>= 4 n + 1,)). Each vehicle visits the strips r = 0, 1, ... away from
     its own on either side. A vehicle r + 1 strips away or farther is at least r h away along the axis, so the
-    search stops once the least square found is at most (r h - slack)^2, the slack (``_GRID_SLACK`` of the
+    search stops once the least square found is at most (r h - slack)^2, the slack (``_STRIP_SLACK`` of the
     extent) covering the rounding of the strip indices. The minimum is then over a set that holds every vehicle
     as near as the nearest, and each square is computed as the all-pairs loop computes it ((px_i - px_j)^2 +
     (py_i - py_j)^2): a minimum of the same floats is the same float, whatever the order of the visits.
@@ -271,7 +271,7 @@ def nearest_by_grid(px, py, n: int, cells, nearest) -> bool:
     extent = xmax - xmin if along_x else ymax - ymin
     if not extent > 0.0:
         return False
-    per_strip, h, slack = n / extent, extent / n, _GRID_SLACK * extent
+    per_strip, h, slack = n / extent, extent / n, _STRIP_SLACK * extent
     strip_of, first = cells[0:n], cells[n:2 * n + 1]
     fill, members = cells[2 * n + 1:3 * n + 1], cells[3 * n + 1:4 * n + 1]
     for k in range(n + 1):
@@ -292,9 +292,9 @@ def nearest_by_grid(px, py, n: int, cells, nearest) -> bool:
             if k - r < 0 and k + r >= n:
                 break
             if k - r >= 0:
-                best = _nearest_in_cell(px, py, i, members, first[k - r], first[k - r + 1], best)
+                best = _nearest_in_strip(px, py, i, members, first[k - r], first[k - r + 1], best)
             if r > 0 and k + r < n:
-                best = _nearest_in_cell(px, py, i, members, first[k + r], first[k + r + 1], best)
+                best = _nearest_in_strip(px, py, i, members, first[k + r], first[k + r + 1], best)
             bound = r * h - slack
             if bound > 0.0 and best <= bound * bound:
                 break
@@ -303,9 +303,9 @@ def nearest_by_grid(px, py, n: int, cells, nearest) -> bool:
 
 
 @njit
-def _nearest_in_cell(px, py, i: int, members, lo: int, hi: int, best: float) -> float:
+def _nearest_in_strip(px, py, i: int, members, lo: int, hi: int, best: float) -> float:
     """The least of ``best`` and the squared distances from vehicle i to the vehicles ``members[lo:hi]`` (one
-    strip's) but i (:func:`nearest_by_grid`)."""
+    strip's) but i (:func:`nearest_by_strips`)."""
     for m in range(lo, hi):
         j = members[m]
         if j != i:
