@@ -9,7 +9,7 @@ from .config import SCENARIOS, EnvConfig, make_config
 from .core.vehicle import VehicleParams
 from .task import Task, TaskError, TaskView
 
-__version__ = "0.6.5"
+__version__ = "0.6.6"
 __all__ = ["SCENARIOS", "EnvConfig", "Task", "TaskError", "TaskView", "VehicleParams", "__version__", "make_config",
            "register_envs"]
 

@@ -17,9 +17,12 @@ k-th plain ``reset()``).
 
 A rejected call (a bad action, a failing ``reward_fn`` or task) raises and leaves every copy as it was.
 
-``copy=True`` (default) hands out arrays that the env never writes again: ``obs`` and the packed buffers
-behind the info arrays are arrays that the simulator renews before each step instead of copying them
-afterwards (``FormationSim.renew_outputs``), the flags and the integer and boolean info fields are copies.
+``copy=True`` (default) hands out arrays that the env never writes again while the program holds them:
+``obs`` and the packed buffers behind the info arrays are arrays that the simulator renews before each step
+instead of copying them afterwards (``FormationSim.renew_outputs``), the flags and the integer and boolean
+info fields are copies. Since 0.6.6 a renewal takes the arrays of two steps ago back when nothing outside the
+simulator refers to them any more (no name, container, view, buffer, tensor or weak reference: unobservable),
+instead of new memory.
 ``copy=False`` (as in Gymnasium's vector envs) hands out ``obs`` and the info arrays as views of the
 simulator's buffers, overwritten by the next ``step``/``reset``; it saves the new buffers. ``final_obs`` and
 ``final_info`` are copies in either mode (the same-step reset rewrites the buffers they were read from).

@@ -270,6 +270,69 @@ def test_handed_out_obs_and_infos_are_never_written_again():
         _assert_same(h, k)
 
 
+def _scribble(obs: np.ndarray, infos: dict) -> None:
+    """What a program may do to arrays handed out to it: write into them (then drop them)."""
+    obs[...] = np.nan
+    infos["messages"][...] = -7.0
+    infos["eta"][...] = np.nan
+
+
+@pytest.mark.parametrize(("graph", "n"), [("complete", 5), ("ring", 10)])
+def test_arrays_nothing_holds_are_reused_with_the_bits_of_copies(graph, n):
+    """copy=True writes a step's outputs into the arrays of two steps ago where nothing outside the simulator
+    holds them any more (0.6.6, ``FormationSim._spare_or_new``): the episode is copy=False's bit for bit across
+    auto-resets, even when the program wrote garbage into the arrays before dropping them (the unheard pairs of
+    the message tables are laid out again: most of the ring's at N = 10, the diagonal of the complete graph's)."""
+    kw = {**ENDS_AT_RANDOM, "n_agents": n, "comm_graph": graph}
+    fresh, views = AUVFormationVectorEnv(num_envs=4, **kw), AUVFormationVectorEnv(num_envs=4, copy=False, **kw)
+    fresh.reset(seed=SEED)
+    views.reset(seed=SEED)
+    rng = np.random.default_rng(3)
+    ended = 0
+    for _ in range(40):
+        a = rng.uniform(-1.0, 1.0, fresh.action_shape)
+        obs, rew, _, _, infos = fresh.step(a)
+        want_obs, want_rew, _, _, want = views.step(a)
+        ended += int(infos["_final"].sum())
+        np.testing.assert_array_equal(obs, want_obs)
+        np.testing.assert_array_equal(rew, want_rew)
+        for key in ("messages", "eta", "nu", "theta", "pos_error", "n_heard", "t"):
+            np.testing.assert_array_equal(infos[key], want[key], err_msg=key)
+        _scribble(obs, infos)
+        del obs, infos
+    assert ended > 0
+
+
+def test_a_retired_array_is_reused_only_when_nothing_holds_it():
+    """The renewal's spare (``FormationSim._spare_or_new``): the array retired by the renewal before comes back
+    when nothing holds it, and a name, a view, a buffer, DLPack, a torch tensor or a weak reference keeps it out of
+    use. Object identity proves it: the retired array lives on in the simulator, so a new one cannot have its id."""
+    import weakref
+
+    venv = AUVFormationVectorEnv(num_envs=2)
+    venv.reset(seed=SEED)
+    sim = venv.sim
+    sim.renew_outputs()
+    first = id(sim.outputs.obs), id(sim.outputs.messages), id(sim.outputs.info)
+    sim.renew_outputs()
+    sim.renew_outputs()
+    assert (id(sim.outputs.obs), id(sim.outputs.messages), id(sim.outputs.info)) == first
+    holders = [lambda a: a, lambda a: a[0], memoryview, np.frombuffer, np.from_dlpack, weakref.ref]
+    try:
+        import torch
+    except ImportError:  # the TorchRL extra is not installed
+        torch = None
+    if torch is not None:
+        holders.append(torch.from_numpy)
+    for hold in holders:
+        held = hold(sim.outputs.obs)
+        kept = id(sim.outputs.obs)
+        sim.renew_outputs()
+        sim.renew_outputs()
+        assert id(sim.outputs.obs) != kept, hold
+        del held
+
+
 _FAULTS_SCRIPT = """
 import resource
 import numpy as np

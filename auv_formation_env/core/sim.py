@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import ctypes
 import sys
+import weakref
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numba
@@ -429,6 +430,7 @@ class FormationSim:
         cols = np.arange(self.N)
         hear_lo, hear_hi = self.params.spans[0]
         self._unheard = np.nonzero((cols[None, :] < hear_lo[:, None]) | (cols[None, :] >= hear_hi[:, None]))
+        self._unheard_row = np.tile(MESSAGE_ROW_UNHEARD, self.N)  # (10 N,) a receiver's row of unheard pairs
         self.reset_params = self._reset_params()
         n_events = len(cfg.payload_events) + (self.N if cfg.payload_random_mass > 0 else 0)
         self.state: State = make_state(self.B, self.N, n_events, self.channel_params.depth)
@@ -442,12 +444,14 @@ class FormationSim:
         self.episode = np.full(self.B, -1, dtype=np.int64)
         self._no_pose = np.zeros((0, 3))
         self._step_entry: Any = None  # step_kernel resolved for this simulator's argument types (entry_point)
+        self._spares: dict[str, np.ndarray] = {}  # each renewed output's retired array (_spare_or_new)
         self.out: dict[str, Any] = self._views()
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         del state["out"]  # views: rebuilt on the unpickled arrays
         state["_step_entry"] = None  # compiled code: resolved again on the first step
+        state["_spares"] = {}  # retired arrays: nothing to carry over
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -637,8 +641,9 @@ class FormationSim:
         return self.serial or not pool_usable()
 
     def renew_outputs(self, keep: np.ndarray | None = None, infos: bool = True) -> None:
-        """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) new
-        arrays, so that the old ones can be handed out without a copy: the simulator never writes them again.
+        """Give ``outputs.obs``, ``outputs.info`` and ``outputs.messages`` (and their views in ``out``) other
+        arrays, so that the old ones can be handed out without a copy: the simulator never writes them again
+        while anything outside it holds them (:meth:`_spare_or_new`: a new array, or one nothing holds).
 
         Every step of the compiled task writes every row of the three (of ``messages`` each receiver's span of
         senders: the other pairs are laid out here, :meth:`_renewed_messages`); ``keep`` (B,) bool copies those
@@ -647,26 +652,49 @@ class FormationSim:
         the infos, :meth:`step`).
         """
         o = self.outputs
-        new = {k: _renewed(getattr(o, k), keep) for k in (_RENEWED if infos else ("obs",))}
+        new = {k: self._renewed(k, getattr(o, k), keep) for k in (_RENEWED if infos else ("obs",))}
         if infos:
             new["messages"] = self._renewed_messages(keep)
         if self.task_obs is not None:
-            self.task_obs = _renewed(self.task_obs, keep)
+            self.task_obs = self._renewed("task_obs", self.task_obs, keep)
         self._use_outputs(o._replace(**new))
 
+    def _renewed(self, name: str, a: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
+        """The array that takes over from ``a`` (output ``name``), holding ``a``'s rows of ``keep`` (B,) bool
+        (garbage elsewhere; all garbage without ``keep``): :meth:`_spare_or_new`."""
+        new = self._spare_or_new(name, a)
+        if keep is not None:
+            new[keep] = a[keep]
+        return new
+
+    def _spare_or_new(self, name: str, a: np.ndarray) -> np.ndarray:
+        """An array like ``a`` to write output ``name`` into from now on, and ``a`` retired (0.6.6).
+
+        The one that output's renewal before this retired, if nothing outside the simulator holds it any more
+        (:func:`_unshared`: no name, view, buffer, tensor or weak reference, so no program can see what is
+        written into it), else a new one. In a loop that keeps only the latest step's outputs, each renewal
+        writes into the arrays of two steps ago, as the arrays handed out are never written again: an array of
+        over 32 MiB (glibc's largest ``keep_heap_pages`` threshold) otherwise came as fresh pages on every
+        step, each faulted in and zeroed (the large fleets' message tables: 335 MB at B = 64, N = 256)."""
+        reused = name in self._spares and _unshared(self._spares, name)  # no local name for it before the count
+        new = self._spares[name] if reused else np.empty_like(a)
+        self._spares[name] = a
+        return new
+
     def _renewed_messages(self, keep: np.ndarray | None) -> np.ndarray:
-        """A new (B, N, N, 10) message table: the rows of ``keep`` copied over (:func:`_renewed`), and the pairs
+        """A new (B, N, N, 10) message table: the rows of ``keep`` copied over (:meth:`_renewed`), and the pairs
         that no step writes (``task.message_table`` writes each receiver's span of senders, ``Params.spans``)
         set to ``task.MESSAGE_ROW_UNHEARD``: one pair a copy at each end of the complete graph's diagonal, most
-        of a sparse graph's (then one plain fill before the kept rows, 1.5x as fast as a masked copy)."""
+        of a sparse graph's (then one plain fill before the kept rows, 1.5x as fast as a masked copy, from a
+        receiver's whole row of unheard pairs: the copy's inner loop runs over 10 N contiguous floats)."""
         rows, senders = self._unheard
         if 2 * rows.size <= self.N * self.N:
-            messages = _renewed(self.outputs.messages, keep)
+            messages = self._renewed("messages", self.outputs.messages, keep)
             if rows.size:
                 messages[:, rows, senders] = MESSAGE_ROW_UNHEARD
             return messages
-        messages = np.empty_like(self.outputs.messages)
-        messages[...] = MESSAGE_ROW_UNHEARD
+        messages = self._spare_or_new("messages", self.outputs.messages)
+        messages.reshape(self.B * self.N, -1)[...] = self._unheard_row  # 1.4x as fast as the (10,) row broadcast
         if keep is not None:
             messages[keep] = self.outputs.messages[keep]
         return messages
@@ -720,13 +748,20 @@ class FormationSim:
         return r
 
 
-def _renewed(a: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
-    """A new array like ``a`` holding ``a``'s rows of ``keep`` (B,) bool (garbage elsewhere; all garbage
-    without ``keep``)."""
-    new = np.empty_like(a)
-    if keep is not None:
-        new[keep] = a[keep]
-    return new
+def _references(holder: dict[str, np.ndarray], name: str) -> int:
+    """The reference count of ``holder[name]`` as seen from here (:data:`_ALONE` calibrates it)."""
+    return sys.getrefcount(holder[name])
+
+
+_ALONE = _references({"a": np.empty(1)}, "a")  # the count of an array that only a dict holds
+
+
+def _unshared(holder: dict[str, np.ndarray], name: str) -> bool:
+    """Whether ``holder[name]`` is held by ``holder`` alone: no other name, container, view (a NumPy view holds
+    its base), buffer (``memoryview``, ``np.frombuffer``), tensor (``torch.from_numpy``, DLPack) or weak
+    reference. Only a raw address (``ctypes``, ``__array_interface__``) escapes the count, as it escapes the
+    freeing of any NumPy array."""
+    return _references(holder, name) == _ALONE and weakref.getweakrefcount(holder[name]) == 0
 
 
 class _ChannelView:
