@@ -24,13 +24,14 @@ def warm_up() -> float:
     start = time.perf_counter()
     from .config import make_config
     from .core import paths, rng, vehicle
-    from .core.sim import PARALLEL_MIN_BATCH, FormationSim
+    from .core.sim import PARALLEL_MIN_BATCH, FormationSim, fill_kernel
 
     cfg = make_config(path="sinusoid", current="gauss_markov", payload_random_mass=10.0, max_cycles=4)
     for batch in (1, PARALLEL_MIN_BATCH):
         sim = FormationSim(cfg, batch)
         sim.reset(seeds=np.arange(batch, dtype=np.uint64), eta=None)
         sim.step(np.zeros((batch, cfg.n_agents, cfg.action_dim)))
+    fill_kernel(np.zeros((2, 10)), np.zeros(10))  # a sparse graph's message tables in a batched copy=True env
     user = FormationSim(cfg, 1, task=_DefaultTask())
     user.reset(seeds=np.zeros(1, dtype=np.uint64))
     user.step(np.zeros((1, cfg.n_agents, cfg.action_dim)))

@@ -56,7 +56,8 @@ def test_warm_up_does_not_import_the_vector_env():
     assert out.stdout.strip() == "False"
 
 
-KERNELS = ("step_kernel", "reset_kernel", "step_kernel_serial", "reset_kernel_serial", "task_kernel", "info_kernel")
+KERNELS = ("step_kernel", "reset_kernel", "step_kernel_serial", "reset_kernel_serial", "task_kernel", "info_kernel",
+           "fill_kernel")
 UNITS = ("_step_chunk", "_reset_one", "_reset_copy", "_initial_state")
 
 
@@ -67,6 +68,7 @@ def test_only_the_kernels_python_calls_get_the_full_llvm_pipeline():
     for name in UNITS:
         assert getattr(sim, name).py_func.__qualname__ in jit._UNITS, name
     assert sim._step_copies.py_func.__qualname__ in jit._UNITS  # the pooled loops: units of step/reset_kernel
+    assert sim._fill_rows.py_func.__qualname__ in jit._UNITS
 
 
 @pytest.mark.skipif(jit.numba.config.DISABLE_JIT, reason="plain Python: nothing is compiled")

@@ -277,14 +277,16 @@ def _scribble(obs: np.ndarray, infos: dict) -> None:
     infos["eta"][...] = np.nan
 
 
-@pytest.mark.parametrize(("graph", "n"), [("complete", 5), ("ring", 10)])
-def test_arrays_nothing_holds_are_reused_with_the_bits_of_copies(graph, n):
+@pytest.mark.parametrize(("graph", "n", "b"), [("complete", 5, 4), ("ring", 10, 4), ("ring", 10, 64)],
+                         ids=["complete", "ring", "ring-pooled"])
+def test_arrays_nothing_holds_are_reused_with_the_bits_of_copies(graph, n, b):
     """copy=True writes a step's outputs into the arrays of two steps ago where nothing outside the simulator
     holds them any more (0.6.6, ``FormationSim._spare_or_new``): the episode is copy=False's bit for bit across
     auto-resets, even when the program wrote garbage into the arrays before dropping them (the unheard pairs of
-    the message tables are laid out again: most of the ring's at N = 10, the diagonal of the complete graph's)."""
+    the message tables are laid out again: most of the ring's at N = 10, by ``core.sim.fill_kernel`` on the pool
+    from 64 copies, the diagonal of the complete graph's)."""
     kw = {**ENDS_AT_RANDOM, "n_agents": n, "comm_graph": graph}
-    fresh, views = AUVFormationVectorEnv(num_envs=4, **kw), AUVFormationVectorEnv(num_envs=4, copy=False, **kw)
+    fresh, views = AUVFormationVectorEnv(num_envs=b, **kw), AUVFormationVectorEnv(num_envs=b, copy=False, **kw)
     fresh.reset(seed=SEED)
     views.reset(seed=SEED)
     rng = np.random.default_rng(3)

@@ -354,6 +354,25 @@ def task_kernel(P, S, O, W) -> None:
     task_chunk(unmanaged(P), unmanaged(S), unmanaged(O), unmanaged(W), 0, S.t.shape[0], True)
 
 
+def _fill_loop(rows, row) -> None:
+    """Every row of ``rows`` (R, K) set to ``row`` (K,), the rows spread over the caller's numba threads: the
+    unheard pairs of a sparse graph's renewed message table (:meth:`FormationSim._renewed_messages`). A fill of
+    fresh memory is bound by its bandwidth, which two cores share: 15 ms on two threads against 25 ms on one for
+    the ring's 335 MB at N = 256, B = 64."""
+    for r in prange(rows.shape[0]):
+        for k in range(row.shape[0]):
+            rows[r, k] = row[k]
+
+
+_fill_rows = njit_parallel(_fill_loop)
+
+
+@njit_kernel
+def fill_kernel(rows, row) -> None:
+    """:func:`_fill_loop` over numba's thread pool."""
+    _fill_rows(unmanaged(rows), unmanaged(row))
+
+
 @njit_kernel
 def info_kernel(P, S, O) -> None:
     pu, su, ou = unmanaged(P), unmanaged(S), unmanaged(O)
@@ -437,7 +456,8 @@ class FormationSim:
         self.outputs: Outputs = make_outputs(self.B, self.N, observation_dim(self.n_obs))
         self.work = make_work(self.B, self.N, self.n_obs, chunk)
         self.serial = self.B < PARALLEL_MIN_BATCH
-        announce_cold_start((step_kernel_serial, reset_kernel_serial) if self.serial else (step_kernel, reset_kernel))
+        announce_cold_start((step_kernel_serial, reset_kernel_serial) if self.serial else
+                            (step_kernel, reset_kernel, fill_kernel))
         if not self.serial:  # the per-step fresh output arrays of a batched env, twice (keep_heap_pages)
             keep_heap_pages(2 * sum(a.nbytes for a in self.outputs), max(a.nbytes for a in self.outputs))
         self.seeds = np.zeros(self.B, dtype=np.uint64)
@@ -686,7 +706,8 @@ class FormationSim:
         that no step writes (``task.message_table`` writes each receiver's span of senders, ``Params.spans``)
         set to ``task.MESSAGE_ROW_UNHEARD``: one pair a copy at each end of the complete graph's diagonal, most
         of a sparse graph's (then one plain fill before the kept rows, 1.5x as fast as a masked copy, from a
-        receiver's whole row of unheard pairs: the copy's inner loop runs over 10 N contiguous floats)."""
+        receiver's whole row of unheard pairs, so that the inner loop runs over 10 N contiguous floats; on the
+        pool's threads in a batched simulator, :func:`fill_kernel`)."""
         rows, senders = self._unheard
         if 2 * rows.size <= self.N * self.N:
             messages = self._renewed("messages", self.outputs.messages, keep)
@@ -694,7 +715,11 @@ class FormationSim:
                 messages[:, rows, senders] = MESSAGE_ROW_UNHEARD
             return messages
         messages = self._spare_or_new("messages", self.outputs.messages)
-        messages.reshape(self.B * self.N, -1)[...] = self._unheard_row  # 1.4x as fast as the (10,) row broadcast
+        rows = messages.reshape(self.B * self.N, -1)  # a receiver's row of pairs: 1.4x as fast as (10,) rows
+        if self._serial_now():
+            rows[...] = self._unheard_row
+        else:
+            fill_kernel(rows, self._unheard_row)
         if keep is not None:
             messages[keep] = self.outputs.messages[keep]
         return messages
