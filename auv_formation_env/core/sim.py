@@ -715,11 +715,11 @@ class FormationSim:
                 messages[:, rows, senders] = MESSAGE_ROW_UNHEARD
             return messages
         messages = self._spare_or_new("messages", self.outputs.messages)
-        rows = messages.reshape(self.B * self.N, -1)  # a receiver's row of pairs: 1.4x as fast as (10,) rows
+        receivers = messages.reshape(self.B * self.N, -1)  # a receiver's row of pairs: 1.4x as fast as (10,) rows
         if self._serial_now():
-            rows[...] = self._unheard_row
+            receivers[...] = self._unheard_row
         else:
-            fill_kernel(rows, self._unheard_row)
+            fill_kernel(receivers, self._unheard_row)
         if keep is not None:
             messages[keep] = self.outputs.messages[keep]
         return messages
