@@ -117,7 +117,8 @@ class AUVFormationVectorEnv:
             raise ValueError(f"actions must be a numeric array of shape {self.action_shape}, got {actions!r}") from exc
         if a.shape != self.action_shape:
             raise ValueError(f"actions must have shape {self.action_shape} (copies, agents, action), got {a.shape}")
-        # copy=True: the step writes its obs and infos into new arrays, handed out as they are (no copy); a NaN
+        # copy=True: the step writes its obs and infos into arrays nothing else holds (new ones, or the spares of
+        # FormationSim.renew_outputs), handed out as they are (no copy); a NaN
         # or inf action: refused by the core before any change, each copy and agent named
         out = step_core(self.sim, a, self.agents, renew_outputs=self.copy)
         rewards = out["reward"].copy()
@@ -130,7 +131,7 @@ class AUVFormationVectorEnv:
             final_obs = out["obs"] if self.copy else out["obs"].copy()
             # copy=False: the info arrays are views of buffers that the reset below rewrites
             final_info = {k: v if self.copy else np.array(v) for k, v in infos.items() if k != "_final"}
-            if self.copy:  # new arrays with the continuing copies' rows; the reset fills the others
+            if self.copy:  # other arrays with the continuing copies' rows; the reset fills the others
                 self.sim.renew_outputs(keep=~done)
             infos = _merge(self._infos(self.sim.reset(mask=done)), infos, done)
             infos.update(_final=done, final_obs=final_obs, final_info=final_info)

@@ -86,7 +86,7 @@ __all__ = ["PARALLEL_MIN_BATCH", "FormationSim", "NonFiniteActions", "Task", "bu
            "leader_access_vector", "non_finite_message"]
 
 PARALLEL_MIN_BATCH = 64  # copies from which a step spreads over numba's thread pool
-_RENEWED = ("obs", "info")  # the outputs FormationSim.renew_outputs gives new arrays (and messages, laid out)
+_RENEWED = ("obs", "info")  # the outputs FormationSim.renew_outputs gives other arrays (and messages, laid out)
 MAX_INIT_TRIES = 64  # rejection-sampling rounds for initial poses at least 2 safety radii apart
 _INIT_STREAM = rng.STREAMS["init"]
 _PAYLOAD_STREAM = rng.STREAMS["payload"]
@@ -601,7 +601,7 @@ class FormationSim:
         An action with a NaN or inf is refused by the kernel before it changes anything
         (:class:`NonFiniteActions`, naming the copies and agents); out-of-range actions are clipped here. If
         the task or ``reward_fn`` fails, the simulator is restored and the error re-raised. ``renew_outputs``:
-        write the observations (``task_obs`` too), the packed infos and the message tables into new arrays
+        write the observations (``task_obs`` too), the packed infos and the message tables into other arrays
         (:meth:`renew_outputs`).
 
         ``infos=False`` (0.6.4) skips the infos: the step writes neither the packed info rows nor the message
