@@ -118,8 +118,8 @@ class AUVFormationVectorEnv:
         if a.shape != self.action_shape:
             raise ValueError(f"actions must have shape {self.action_shape} (copies, agents, action), got {a.shape}")
         # copy=True: the step writes its obs and infos into arrays nothing else holds (new ones, or the spares of
-        # FormationSim.renew_outputs), handed out as they are (no copy); a NaN
-        # or inf action: refused by the core before any change, each copy and agent named
+        # FormationSim.renew_outputs), handed out as they are (no copy); a NaN or inf action: refused by the core
+        # before any change, each copy and agent named
         out = step_core(self.sim, a, self.agents, renew_outputs=self.copy)
         rewards = out["reward"].copy()
         term = _per_agent(out["terminated"], self.n_agents)
