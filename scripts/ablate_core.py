@@ -10,6 +10,8 @@ round the same number of steps of the same configuration under the same actions:
 
     python -m auv_formation_env.scripts.ablate_core
     python -m auv_formation_env.scripts.ablate_core --cases 3x4096 3x1 --units observation broadcast
+    python -m auv_formation_env.scripts.ablate_core --cases 3x4096 --together --without-infos \
+        --units broadcast delivery sums feed-forward observation
 
 A unit's figure is ``1 - r0 / r``, with r the median over the rounds of the intact copy's time over the
 ablated copy's, and r0 the same median for a second intact copy (the harness's own bias, a few per cent: two
@@ -17,8 +19,11 @@ imported copies of the same code do not time the same): the share of the step th
 Removing a unit also removes the work its results would cause downstream (without ``channel.broadcast`` no
 message arrives, so the deliveries, the consensus sums and the neighbour slots get cheaper) and leaves the
 episode on another course, so a figure is an upper bound of the unit's own cost and the figures do not add up
-to 100 %. Every copy compiles the core afresh: about 1.5 minutes per unit on 2 cores, one numba thread
-(``NUMBA_NUM_THREADS=1``) in the timed process. ``docs/performance.md`` ("Where the rest goes") has a run.
+to 100 %. With ``--together`` the chosen units go from one copy at once, in one row: what the step would save
+if they all cost nothing (``docs/performance.md``, "What the last target needs", has such a run of the per-copy
+units). Every copy compiles the core afresh: about 1.5 minutes per unit on 2 cores, one numba thread
+(``NUMBA_NUM_THREADS=1``) in the timed process. ``docs/performance.md`` ("After 0.6.0: where the rest of the N = 3
+step goes") has a run of every unit.
 This is a development tool: nothing imports it.
 """
 
@@ -47,6 +52,8 @@ UNITS: dict[str, tuple[str, str]] = {
     "packed infos (info.info_copy)": ("sim", "                info_copy(P, S, O, b)"),
     "broadcast (channel.broadcast)": ("physics", "        channel.broadcast(fire"),
     "delivery (channel.deliver)": ("physics", "    channel.deliver(t, arrival"),
+    "sums (physics.consensus_terms)": ("physics", "        consensus_terms(S.t[b]"),
+    "feed-forward (physics.feedforward_terms)": ("physics", "        feedforward_terms(S.t[b]"),
     "consensus RK4 (physics.advance_consensus)": ("physics", "    advance_consensus(chunk_rows(S.theta"),
     "plant RK4 (physics.advance_plant)": ("physics", "    advance_plant(x, tau"),
 }
@@ -76,22 +83,23 @@ def without_call(source: str, call: str) -> str:
     return "\n".join(lines)
 
 
-def copy_package(source: Path, root: Path, name: str, unit: str | None) -> None:
+def copy_package(source: Path, root: Path, name: str, units: str | list[str] | None) -> None:
     """The package at ``source`` as package ``name`` under ``root`` (every ``auv_formation_env`` in its Python
-    sources renamed), with the call of ``unit`` (a key of :data:`UNITS`) removed."""
+    sources renamed), with the call of each of ``units`` (keys of :data:`UNITS`: one, a list, or None) removed."""
     target = root / name
     shutil.copytree(source, target, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     for path in target.rglob("*.py"):
         path.write_text(path.read_text().replace(PACKAGE, name))
-    if unit is not None:
+    for unit in [units] if isinstance(units, str) else units or []:
         module, call = UNITS[unit]
         path = target / "core" / f"{module}.py"
         path.write_text(without_call(path.read_text(), call))
 
 
-def time_pair(base: str, other: str, cases: list[tuple[int, int]]) -> list[float]:
+def time_pair(base: str, other: str, cases: list[tuple[int, int]], infos: bool = True) -> list[float]:
     """Per case (N, B), the median over :data:`ROUNDS` alternating rounds of package ``base``'s step time over
-    package ``other``'s (both importable, compiled here)."""
+    package ``other``'s (both importable, compiled here); ``infos=False``: the step without its infos
+    (``FormationSim.step(action, infos=False)``, the core the benchmark's "without infos" rows time)."""
     import importlib
 
     import numba
@@ -109,7 +117,7 @@ def time_pair(base: str, other: str, cases: list[tuple[int, int]]) -> list[float
             sim = sim_module.FormationSim(cfg, b)
             sim.reset(seeds=np.arange(b, dtype=np.uint64))
             actions = [np.random.default_rng(k).uniform(-1.0, 1.0, (b, n, cfg.action_dim)) for k in range(4)]
-            sim.step(actions[0])
+            sim.step(actions[0], infos=infos)
             sides.append((sim, actions))
         steps = max(3, AGENT_STEPS // (b * n))
         ratios = []
@@ -119,19 +127,19 @@ def time_pair(base: str, other: str, cases: list[tuple[int, int]]) -> list[float
                 sim, actions = sides[side]
                 start = time.perf_counter()
                 for k in range(steps):
-                    sim.step(actions[k % 4])
+                    sim.step(actions[k % 4], infos=infos)
                 took[side] = time.perf_counter() - start
             ratios.append(took[0] / took[1])
         medians.append(float(np.median(ratios)))
     return medians
 
 
-def run_child(root: Path, other: str, cases: list[tuple[int, int]]) -> list[float]:
+def run_child(root: Path, other: str, cases: list[tuple[int, int]], infos: bool = True) -> list[float]:
     """:func:`time_pair` of the intact copy against ``other`` in a fresh process of one numba thread."""
     env = dict(os.environ, NUMBA_NUM_THREADS="1", PYTHONPATH=f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-    out = subprocess.run([sys.executable, "-m", f"{PACKAGE}.scripts.ablate_core", "--child", other, "--cases",
-                          *(f"{n}x{b}" for n, b in cases)], env=env, check=True, capture_output=True,
-                         text=True).stdout
+    flags = ["--cases", *(f"{n}x{b}" for n, b in cases), *([] if infos else ["--without-infos"])]
+    out = subprocess.run([sys.executable, "-m", f"{PACKAGE}.scripts.ablate_core", "--child", other, *flags], env=env,
+                         check=True, capture_output=True, text=True).stdout
     return [float(v) for v in out.split()[-len(cases):]]
 
 
@@ -153,10 +161,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="NxB configurations to time (default 3x4096 3x1)")
     parser.add_argument("--units", nargs="+", default=None, help="units to ablate, by the word before the "
                         f"parenthesis (default all: {', '.join(u.split()[0] for u in UNITS)})")
+    parser.add_argument("--together", action="store_true", help="remove the chosen units from one copy at once "
+                        "(one row) instead of one copy per unit")
+    parser.add_argument("--without-infos", action="store_true", help="time the step without its infos "
+                        "(the core of the benchmark's 'without infos' rows)")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child is not None:
-        print(" ".join(f"{r:.6f}" for r in time_pair("auv_ablate_base", args.child, args.cases)))
+        ratios = time_pair("auv_ablate_base", args.child, args.cases, not args.without_infos)
+        print(" ".join(f"{r:.6f}" for r in ratios))
         return 0
     chosen = [u for u in UNITS if args.units is None or u.split()[0] in args.units]
     if not chosen:
@@ -166,16 +179,19 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(tmp)
         copy_package(source, root, "auv_ablate_base", None)
         copy_package(source, root, "auv_ablate_same", None)
-        bias = run_child(root, "auv_ablate_same", args.cases)
+        infos = not args.without_infos
+        bias = run_child(root, "auv_ablate_same", args.cases, infos)
         header = " | ".join(f"N = {n}, B = {b}" for n, b in args.cases)
-        print(f"| unit removed | {header} |")
+        print(f"| unit removed{'' if infos else ' (the step without infos)'} | {header} |")
         print("|---|" + "---:|" * len(args.cases))
         print("| (nothing: the harness's bias, intact / intact) | " + " | ".join(f"{r:.3f}x" for r in bias) + " |")
-        for k, unit in enumerate(chosen):
+        groups = [chosen] if args.together else [[unit] for unit in chosen]
+        for k, units in enumerate(groups):
             name = f"auv_ablate_{k}"
-            copy_package(source, root, name, unit)
-            got = shares(bias, run_child(root, name, args.cases))
-            print(f"| {unit} | " + " | ".join(f"{100 * s:.1f} %" for s in got) + " |", flush=True)
+            copy_package(source, root, name, units)
+            got = shares(bias, run_child(root, name, args.cases, infos))
+            label = units[0] if len(units) == 1 else "together: " + ", ".join(u.split()[0] for u in units)
+            print(f"| {label} | " + " | ".join(f"{100 * s:.1f} %" for s in got) + " |", flush=True)
             shutil.rmtree(root / name)
     return 0
 

@@ -658,6 +658,10 @@ def test_ablate_core_finds_each_call_site_once_and_removes_only_it(tmp_path):
     ablate_core.copy_package(core.parent, tmp_path, "auv_copy", "errors (task.errors)")
     copied = (tmp_path / "auv_copy" / "core" / "task.py").read_text()
     assert "auv_formation_env" not in copied and "pass  # ablated" in copied
+    together = [u for u in ablate_core.UNITS if u.split()[0] in ("broadcast", "delivery", "sums", "feed-forward")]
+    ablate_core.copy_package(core.parent, tmp_path, "auv_four", together)  # --together: one copy without all four
+    assert (tmp_path / "auv_four" / "core" / "physics.py").read_text().count("pass  # ablated") == 4
+    assert "pass  # ablated" not in (tmp_path / "auv_four" / "core" / "task.py").read_text()
     assert ablate_core.shares([1.02, 0.98], [1.02 / 0.8, 0.98]) == pytest.approx([0.2, 0.0])
     assert ablate_core.parse_case("3x4096") == (3, 4096)
     with pytest.raises(Exception, match="a case is NxB"):
