@@ -36,6 +36,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -83,14 +84,14 @@ def without_call(source: str, call: str) -> str:
     return "\n".join(lines)
 
 
-def copy_package(source: Path, root: Path, name: str, units: str | list[str] | None) -> None:
+def copy_package(source: Path, root: Path, name: str, units: Sequence[str] = ()) -> None:
     """The package at ``source`` as package ``name`` under ``root`` (every ``auv_formation_env`` in its Python
-    sources renamed), with the call of each of ``units`` (keys of :data:`UNITS`: one, a list, or None) removed."""
+    sources renamed), with the call of each of ``units`` (keys of :data:`UNITS`) removed."""
     target = root / name
     shutil.copytree(source, target, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     for path in target.rglob("*.py"):
         path.write_text(path.read_text().replace(PACKAGE, name))
-    for unit in [units] if isinstance(units, str) else units or []:
+    for unit in units:
         module, call = UNITS[unit]
         path = target / "core" / f"{module}.py"
         path.write_text(without_call(path.read_text(), call))
@@ -177,8 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     source = Path(__import__(PACKAGE).__file__).parent
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        copy_package(source, root, "auv_ablate_base", None)
-        copy_package(source, root, "auv_ablate_same", None)
+        copy_package(source, root, "auv_ablate_base")
+        copy_package(source, root, "auv_ablate_same")
         infos = not args.without_infos
         bias = run_child(root, "auv_ablate_same", args.cases, infos)
         header = " | ".join(f"N = {n}, B = {b}" for n, b in args.cases)

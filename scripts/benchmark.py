@@ -636,8 +636,8 @@ def sparse_fleet_rows(plan: Plan) -> list[dict[str, Any]]:
     interleaved, then the vector env at ``SPARSE_FLEET_BATCH`` copies (all of numba's threads) at both N, with
     ``copy=True`` (the default: every step's obs and infos in arrays the program never sees written again, the
     (B, N, N, 10) message table among them, 80 N bytes an agent-step) and ``copy=False`` (views of the
-    simulator's arrays), the four
-    interleaved (a group's thread count is read back after its loops: one count per group)."""
+    simulator's arrays), the four interleaved (a group's thread count is read back after its loops: one count
+    per group)."""
     threads, agents = max(plan.threads), sparse_fleet_agents(plan)
     meta = {"group": "sparse_fleet", "side": "ours", **SPARSE_FLEET_KW}
     single = [Case({"case": f"auv_formation_v0 parallel ring N={n}", **meta, "n_agents": n, "batch": 1,

@@ -655,7 +655,7 @@ def test_ablate_core_finds_each_call_site_once_and_removes_only_it(tmp_path):
         assert all(line in out for line in kept[:20])  # the lines before and around it are untouched
     with pytest.raises(ValueError, match="starts 0 lines, not one: update ablate_core.UNITS"):
         ablate_core.without_call("x = 1\n", "    nowhere(")
-    ablate_core.copy_package(core.parent, tmp_path, "auv_copy", "errors (task.errors)")
+    ablate_core.copy_package(core.parent, tmp_path, "auv_copy", ["errors (task.errors)"])
     copied = (tmp_path / "auv_copy" / "core" / "task.py").read_text()
     assert "auv_formation_env" not in copied and "pass  # ablated" in copied
     together = [u for u in ablate_core.UNITS if u.split()[0] in ("broadcast", "delivery", "sums", "feed-forward")]

@@ -702,12 +702,12 @@ class FormationSim:
         return new
 
     def _renewed_messages(self, keep: np.ndarray | None) -> np.ndarray:
-        """A new (B, N, N, 10) message table: the rows of ``keep`` copied over (:meth:`_renewed`), and the pairs
-        that no step writes (``task.message_table`` writes each receiver's span of senders, ``Params.spans``)
-        set to ``task.MESSAGE_ROW_UNHEARD``: one pair a copy at each end of the complete graph's diagonal, most
-        of a sparse graph's (then one plain fill before the kept rows, 1.5x as fast as a masked copy, from a
-        receiver's whole row of unheard pairs, so that the inner loop runs over 10 N contiguous floats; on the
-        pool's threads in a batched simulator, :func:`fill_kernel`)."""
+        """The (B, N, N, 10) message table that takes over (:meth:`_spare_or_new`): the rows of ``keep`` copied
+        over (:meth:`_renewed`), and the pairs that no step writes (``task.message_table`` writes each receiver's
+        span of senders, ``Params.spans``) set to ``task.MESSAGE_ROW_UNHEARD``: one pair a copy at each end of the
+        complete graph's diagonal, most of a sparse graph's (then one plain fill before the kept rows, 1.5x as
+        fast as a masked copy, from a receiver's whole row of unheard pairs, so that the inner loop runs over
+        10 N contiguous floats; on the pool's threads in a batched simulator, :func:`fill_kernel`)."""
         rows, senders = self._unheard
         if 2 * rows.size <= self.N * self.N:
             messages = self._renewed("messages", self.outputs.messages, keep)
